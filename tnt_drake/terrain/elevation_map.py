@@ -1,0 +1,226 @@
+"""The 2.5D elevation map: heights on a regular grid in the map frame.
+
+Frame (DESIGN.md): x east along columns, y north along rows, z up. Row 0 is the
+*southern* edge (lowest y): cell (row i, column j) has its centre at
+
+    (origin_x + (j + 0.5) * resolution, origin_y + (i + 0.5) * resolution).
+
+So ``heights[i, j]`` read as an image with ``origin="lower"`` shows the map as seen from
+above with north up.
+
+File format (``.npz``): ``heights`` float32 [H, W] in metres with NaN where unknown,
+``resolution`` (m per cell, scalar), ``origin`` (x, y of the lower-left corner), and an
+optional ``meta`` JSON string.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.errors import MapFormatError, OutOfMapError
+
+REQUIRED_FIELDS = ("heights", "resolution", "origin")
+
+
+@dataclass(frozen=True)
+class ElevationMap:
+    """Heights in metres on a regular grid; NaN marks unknown cells.
+
+    Attributes:
+        heights: float32 array [H, W], metres; NaN where unknown.
+        resolution_m: edge length of one square cell, metres (> 0).
+        origin_xy: (x, y) of the map's lower-left corner in the map frame, metres.
+        meta: free-form provenance (source, licence, seed, notes); JSON-serialisable.
+    """
+
+    heights: np.ndarray
+    resolution_m: float
+    origin_xy: tuple[float, float] = (0.0, 0.0)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        heights = self.heights
+        if not isinstance(heights, np.ndarray):
+            raise MapFormatError(f"heights must be a numpy array, got {type(heights).__name__}")
+        if heights.ndim != 2:
+            raise MapFormatError(f"heights must be 2-D [H, W], got shape {heights.shape}")
+        if heights.shape[0] < 2 or heights.shape[1] < 2:
+            raise MapFormatError(f"heights must be at least 2 x 2 cells, got {heights.shape}")
+        if not np.issubdtype(heights.dtype, np.floating):
+            raise MapFormatError(f"heights must be floating point, got dtype {heights.dtype}")
+        if np.isinf(heights).any():
+            raise MapFormatError("heights contain +-inf; use NaN for unknown cells")
+        heights = np.ascontiguousarray(heights, dtype=np.float32)
+        heights.setflags(write=False)
+        object.__setattr__(self, "heights", heights)
+        res = _finite_float(self.resolution_m, "resolution")
+        if res <= 0:
+            raise MapFormatError(f"resolution must be > 0 m per cell, got {res}")
+        object.__setattr__(self, "resolution_m", res)
+        origin = np.asarray(self.origin_xy, dtype=object).ravel()
+        if origin.size != 2:
+            raise MapFormatError(f"origin must be (x, y), got {self.origin_xy!r}")
+        ox, oy = (_finite_float(v, "origin") for v in origin)
+        object.__setattr__(self, "origin_xy", (ox, oy))
+        object.__setattr__(self, "meta", dict(self.meta))
+
+    # ---- geometry -------------------------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W): rows (north-south) and columns (east-west)."""
+        return self.heights.shape  # type: ignore[return-value]
+
+    @property
+    def size_xy_m(self) -> tuple[float, float]:
+        """Extent (width along x, height along y) in metres."""
+        h, w = self.shape
+        return (w * self.resolution_m, h * self.resolution_m)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the map's outer edges, metres."""
+        ox, oy = self.origin_xy
+        sx, sy = self.size_xy_m
+        return (ox, ox + sx, oy, oy + sy)
+
+    @property
+    def unknown(self) -> np.ndarray:
+        """Boolean [H, W]: True where the height is unknown (NaN)."""
+        return np.isnan(self.heights)
+
+    @property
+    def known_fraction(self) -> float:
+        return float(1.0 - self.unknown.mean())
+
+    def cell_center(self, row: np.ndarray | int, col: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+        """World (x, y) of the centre of cell (row, col); vectorised."""
+        ox, oy = self.origin_xy
+        x = ox + (np.asarray(col) + 0.5) * self.resolution_m
+        y = oy + (np.asarray(row) + 0.5) * self.resolution_m
+        return x, y
+
+    def world_to_grid(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous (row, col) coordinates of world (x, y): cell centres are integers."""
+        ox, oy = self.origin_xy
+        col = (np.asarray(x, dtype=float) - ox) / self.resolution_m - 0.5
+        row = (np.asarray(y, dtype=float) - oy) / self.resolution_m - 0.5
+        return row, col
+
+    def world_to_cell(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Integer (row, col) of the cell containing world (x, y) (may be off the map)."""
+        ox, oy = self.origin_xy
+        col = np.floor((np.asarray(x, dtype=float) - ox) / self.resolution_m).astype(np.int64)
+        row = np.floor((np.asarray(y, dtype=float) - oy) / self.resolution_m).astype(np.int64)
+        return row, col
+
+    def contains(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """True where world (x, y) lies on the map (inside its outer edges)."""
+        x0, x1, y0, y1 = self.bounds
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        return (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
+
+    def check_point(self, x: float, y: float, what: str = "point", allow_unknown: bool = False) -> tuple[int, int]:
+        """Return the cell of (x, y); raise :class:`OutOfMapError` if off the map or unknown."""
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise OutOfMapError(f"{what} ({x}, {y}) is not finite")
+        if not bool(self.contains(x, y)):
+            x0, x1, y0, y1 = self.bounds
+            raise OutOfMapError(
+                f"{what} ({x:.3f}, {y:.3f}) is outside the map "
+                f"(x in [{x0:.3f}, {x1:.3f}), y in [{y0:.3f}, {y1:.3f}))"
+            )
+        row, col = self.world_to_cell(x, y)
+        row, col = int(row), int(col)
+        if not allow_unknown and np.isnan(self.heights[row, col]):
+            raise OutOfMapError(f"{what} ({x:.3f}, {y:.3f}) lies in an unknown (NaN) cell {row, col}")
+        return row, col
+
+    def with_heights(self, heights: np.ndarray, **meta_updates: Any) -> "ElevationMap":
+        """A copy with new heights on the same grid (meta merged with ``meta_updates``)."""
+        return ElevationMap(heights, self.resolution_m, self.origin_xy, {**self.meta, **meta_updates})
+
+    # ---- I/O --------------------------------------------------------------------------
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the map as ``.npz`` atomically (a temp file renamed into place)."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(".npz")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez_compressed(
+                    fh,
+                    heights=self.heights,
+                    resolution=np.float64(self.resolution_m),
+                    origin=np.asarray(self.origin_xy, dtype=np.float64),
+                    meta=np.asarray(json.dumps(self.meta, default=str)),
+                )
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "ElevationMap":
+        """Read a ``.npz`` map; raise :class:`MapFormatError` with the reason on any problem."""
+        path = Path(path)
+        if not path.exists():
+            raise MapFormatError(f"map file not found: {path}")
+        if path.is_dir():
+            raise MapFormatError(f"map path is a directory, not a .npz file: {path}")
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                missing = [k for k in REQUIRED_FIELDS if k not in data.files]
+                if missing:
+                    raise MapFormatError(
+                        f"{path}: missing field(s) {', '.join(missing)} "
+                        f"(an elevation map needs {', '.join(REQUIRED_FIELDS)})"
+                    )
+                heights = data["heights"]
+                resolution = data["resolution"]
+                origin = data["origin"]
+                meta_raw = data["meta"] if "meta" in data.files else None
+        except MapFormatError:
+            raise
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+            raise MapFormatError(f"cannot read map file {path}: {exc}") from exc
+        if resolution.size != 1:
+            raise MapFormatError(f"{path}: resolution must be a scalar, got shape {resolution.shape}")
+        if origin.size != 2:
+            raise MapFormatError(f"{path}: origin must hold (x, y), got shape {origin.shape}")
+        if not np.issubdtype(resolution.dtype, np.number) or not np.issubdtype(origin.dtype, np.number):
+            raise MapFormatError(f"{path}: resolution and origin must be numeric")
+        meta: dict[str, Any] = {}
+        if meta_raw is not None:
+            try:
+                meta = json.loads(str(meta_raw))
+            except json.JSONDecodeError as exc:
+                raise MapFormatError(f"{path}: meta is not valid JSON: {exc}") from exc
+            if not isinstance(meta, dict):
+                raise MapFormatError(f"{path}: meta must be a JSON object")
+        try:
+            return cls(heights, float(resolution.reshape(())), tuple(origin.reshape(2).tolist()), meta)
+        except MapFormatError as exc:
+            raise MapFormatError(f"{path}: {exc}") from exc
+
+
+def _finite_float(value: Any, what: str) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise MapFormatError(f"{what} must be a number, got {value!r}") from exc
+    if not np.isfinite(out):
+        raise MapFormatError(f"{what} must be finite, got {out}")
+    return out
