@@ -1,0 +1,75 @@
+"""The ``tnt-drake`` command line: one entry point, one module per group of subcommands.
+
+Every subcommand module in :data:`COMMAND_MODULES` exposes ``register(subparsers)``,
+which adds its parsers and sets ``func`` on them; ``func(args) -> int`` returns the exit
+status. Exit codes (DESIGN.md): 0 success, 2 invalid input (one ``error: ...`` line on
+stderr, no traceback), 3 valid input but no traversable path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from tnt_drake import __version__
+from tnt_drake.errors import TntError
+
+# Modules are imported lazily per command so that `tnt-drake generate` does not pay for
+# importing drake or mujoco.
+COMMAND_MODULES: dict[str, str] = {
+    "plan": "tnt_drake.cli.plan_cmd",
+    "import-scan": "tnt_drake.cli.terrain_cmd",
+    "generate": "tnt_drake.cli.terrain_cmd",
+    "collect": "tnt_drake.cli.collect_cmd",
+    "probe": "tnt_drake.cli.collect_cmd",
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors exit 2 with one ``error:`` line (as every other error)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        sys.stderr.write(f"error: {message} (see `{self.prog} --help`)\n")
+        raise SystemExit(2)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = _Parser(prog="tnt-drake", description="TNT traversability and planning on rough terrain")
+    parser.add_argument("--version", action="version", version=f"tnt-drake {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    seen: set[str] = set()
+    for name, module in COMMAND_MODULES.items():
+        if module in seen or (only is not None and name != only):
+            continue
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name == module:  # that command group is not built yet
+                continue
+            raise
+        seen.add(module)
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    parser = build_parser(only=first if first in COMMAND_MODULES else None)
+    args = parser.parse_args(argv)
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 0 if not argv else 2
+    try:
+        return int(args.func(args) or 0)
+    except TntError as exc:
+        sys.stderr.write(f"error: {exc}\n")
+        return exc.exit_code
+    except KeyboardInterrupt:
+        sys.stderr.write("error: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
