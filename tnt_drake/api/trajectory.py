@@ -1,0 +1,137 @@
+"""The planner's output: a time-stamped trajectory, written as ``trajectory.json``.
+
+Fields (DESIGN.md): ``planner``, ``status`` (``ok``, ``fallback``, ...), ``cost``,
+``solve_time_s``, and per-sample arrays ``t``, ``x``, ``y``, ``yaw``, plus ``z``, ``roll``,
+``pitch`` where the planner's model gives them and ``v`` (m/s), ``steer`` (rad) where it
+outputs commands.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.errors import InvalidInputError
+
+PER_SAMPLE_REQUIRED = ("t", "x", "y", "yaw")
+PER_SAMPLE_OPTIONAL = ("z", "roll", "pitch", "v", "steer")
+STATUSES = ("ok", "fallback", "no_path", "failed")
+
+
+@dataclass
+class Trajectory:
+    """A planned trajectory; arrays are 1-D and of equal length ``N >= 1``."""
+
+    planner: str
+    status: str
+    cost: float
+    solve_time_s: float
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    z: np.ndarray | None = None
+    roll: np.ndarray | None = None
+    pitch: np.ndarray | None = None
+    v: np.ndarray | None = None
+    steer: np.ndarray | None = None
+    info: dict[str, Any] = field(default_factory=dict)  # planner-specific extras (stages, iterations)
+
+    def __post_init__(self) -> None:
+        if self.status not in STATUSES:
+            raise InvalidInputError(f"trajectory status must be one of {STATUSES}, got {self.status!r}")
+        n = None
+        for name in PER_SAMPLE_REQUIRED + PER_SAMPLE_OPTIONAL:
+            arr = getattr(self, name)
+            if arr is None:
+                continue
+            arr = np.asarray(arr, dtype=np.float64).reshape(-1)
+            setattr(self, name, arr)
+            if n is None:
+                n = arr.size
+            elif arr.size != n:
+                raise InvalidInputError(f"trajectory array {name} has {arr.size} samples, expected {n}")
+        if not n:
+            raise InvalidInputError("a trajectory needs at least one sample")
+
+    def __len__(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def xy(self) -> np.ndarray:
+        """[N, 2] positions."""
+        return np.stack([self.x, self.y], axis=1)
+
+    @property
+    def path_length_m(self) -> float:
+        return float(np.linalg.norm(np.diff(self.xy, axis=0), axis=1).sum()) if len(self) > 1 else 0.0
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "planner": self.planner,
+            "status": self.status,
+            "cost": _json_float(self.cost),
+            "solve_time_s": _json_float(self.solve_time_s),
+            "n_samples": len(self),
+            "path_length_m": self.path_length_m,
+        }
+        for name in PER_SAMPLE_REQUIRED + PER_SAMPLE_OPTIONAL:
+            arr = getattr(self, name)
+            if arr is not None:
+                out[name] = [_json_float(v) for v in arr.tolist()]
+        if self.info:
+            out["info"] = self.info
+        return out
+
+    def save_json(self, path: str | os.PathLike[str]) -> Path:
+        """Write ``trajectory.json`` atomically."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as fh:
+                json.dump(self.to_dict(), fh, indent=1, default=_json_default)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load_json(cls, path: str | os.PathLike[str]) -> "Trajectory":
+        try:
+            data = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise InvalidInputError(f"cannot read trajectory {path}: {exc}") from exc
+        kwargs = {k: data.get(k) for k in PER_SAMPLE_REQUIRED + PER_SAMPLE_OPTIONAL}
+        missing = [k for k in ("planner", "status", "cost", "solve_time_s", *PER_SAMPLE_REQUIRED) if data.get(k) is None]
+        if missing:
+            raise InvalidInputError(f"{path}: missing field(s) {', '.join(missing)}")
+        kwargs = {k: (np.asarray(v, dtype=float) if v is not None else None) for k, v in kwargs.items()}
+        return cls(data["planner"], data["status"], float(data["cost"] if data["cost"] is not None else math.nan),
+                   float(data["solve_time_s"]), info=data.get("info", {}), **kwargs)
+
+
+def _json_float(v: float) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)

@@ -1,0 +1,71 @@
+"""``tnt-drake plan``: plan on a saved elevation map; write trajectory.json and plan.png."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.paths import DEFAULT_MAP
+
+
+def _xy_list(text: str) -> list[float]:
+    try:
+        return [float(v) for v in text.split(",")]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers like 0.3,0.6, got {text!r}") from exc
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="plan a path on an elevation map (default: the shipped testbed course)",
+        description="Plan from start to goal on a saved elevation map. Writes DIR/trajectory.json and DIR/plan.png.",
+    )
+    p.add_argument("map", nargs="?", default=str(DEFAULT_MAP), help=f"elevation map .npz (default {DEFAULT_MAP.name})")
+    p.add_argument("--start", type=_xy_list, help="X,Y[,YAW] in metres/radians (default: west end, mid-height)")
+    p.add_argument("--goal", type=_xy_list, help="X,Y in metres (default: east end, mid-height)")
+    p.add_argument("--planner", default="astar", help="planner preset in planners/ (default astar)")
+    p.add_argument("--costmap", default=None, help="override the preset's costmap (geometric, quasi-static)")
+    p.add_argument("--out", default="out/plan", help="output folder (default out/plan)")
+    p.add_argument("--seed", type=int, default=0, help="random seed for sampling planners")
+    p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tnt_drake.api.planning import plan
+    from tnt_drake.terrain.elevation_map import ElevationMap
+    from tnt_drake.viz.plot import plot_plan
+
+    def say(msg: str) -> None:
+        if not args.quiet:
+            sys.stderr.write(f"[plan] {msg}\n")
+
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InvalidInputError(f"--out {out} exists and is not a folder")
+    emap = ElevationMap.load(args.map)
+    say(f"map {args.map}: {emap.shape[0]} x {emap.shape[1]} cells at {emap.resolution_m} m")
+    result = plan(emap, args.start, args.goal, planner=args.planner, costmap=args.costmap, seed=args.seed,
+                  progress=say)
+    traj = result.trajectory
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidInputError(f"cannot create output folder {out}: {exc}") from exc
+    start_xy = (traj.x[0], traj.y[0])
+    goal_xy = (traj.x[-1], traj.y[-1])
+    paths = [("A* guide", result.astar_xy, "deepskyblue")]
+    if result.preset.mppi is not None or result.preset.refine is not None:
+        paths.append((f"{traj.planner} ({traj.status})", traj.xy, "red"))
+    title = (f"{Path(args.map).name}: {traj.planner}, cost {traj.cost:.2f}, length {traj.path_length_m:.2f} m, "
+             f"max |roll| {abs(traj.roll).max():.2f} rad, max |pitch| {abs(traj.pitch).max():.2f} rad"
+             if traj.roll is not None else f"{Path(args.map).name}: {traj.planner}")
+    png = plot_plan(emap, result.costmap, paths, start_xy, goal_xy, out / "plan.png", title=title)
+    js = traj.save_json(out / "trajectory.json")
+    print(f"{traj.planner}: status {traj.status}, cost {traj.cost:.3f}, {len(traj)} samples, "
+          f"{traj.path_length_m:.2f} m, solved in {traj.solve_time_s:.2f} s")
+    print(f"wrote {js} and {png}")
+    return 0

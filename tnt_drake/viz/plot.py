@@ -1,0 +1,83 @@
+"""Static pictures of a plan: elevation, costmap and paths side by side (``plan.png``).
+
+Images are drawn with ``origin="lower"`` and the map's world extent, so north is up and
+the axes are in metres, matching the map frame of DESIGN.md.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg", force=False)
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
+from tnt_drake.traversability.costmap import Costmap  # noqa: E402
+
+# (label, xy[N, 2], matplotlib colour) for each path drawn.
+PathSpec = tuple[str, np.ndarray, str]
+
+
+def _extent(grid: ElevationMap | Costmap) -> list[float]:
+    h, w = grid.heights.shape if isinstance(grid, ElevationMap) else grid.shape
+    ox, oy = grid.origin_xy
+    return [ox, ox + w * grid.resolution_m, oy, oy + h * grid.resolution_m]
+
+
+def plot_plan(
+    emap: ElevationMap,
+    costmap: Costmap,
+    paths: Sequence[PathSpec],
+    start_xy: Sequence[float],
+    goal_xy: Sequence[float],
+    out_png: str | os.PathLike[str],
+    title: str = "",
+) -> Path:
+    """Write a two-panel PNG: elevation (left) and costmap (right), paths on both."""
+    width, height = emap.size_xy_m
+    panel_w = 6.0
+    panel_h = max(2.0, panel_w * height / width)
+    fig, axes = plt.subplots(1, 2, figsize=(2 * panel_w + 1.5, panel_h + 1.2), constrained_layout=True)
+    ext = _extent(emap)
+
+    terrain_cmap = plt.get_cmap("terrain").copy()
+    terrain_cmap.set_bad("0.55")
+    im0 = axes[0].imshow(np.ma.masked_invalid(emap.heights), origin="lower", extent=ext, cmap=terrain_cmap,
+                         interpolation="nearest")
+    fig.colorbar(im0, ax=axes[0], label="height [m] (grey: unknown)", shrink=0.85)
+    axes[0].set_title("elevation")
+
+    cost = np.ma.masked_where(costmap.lethal, costmap.cost)
+    cost_cmap = plt.get_cmap("magma_r").copy()
+    cost_cmap.set_bad("black")
+    im1 = axes[1].imshow(cost, origin="lower", extent=_extent(costmap), cmap=cost_cmap, vmin=0.0, vmax=1.0,
+                         interpolation="nearest")
+    fig.colorbar(im1, ax=axes[1], label="cost (0 easy, 1 hard; black: lethal)", shrink=0.85)
+    axes[1].set_title(f"costmap: {costmap.name}" if costmap.name else "costmap")
+
+    for ax in axes:
+        for label, xy, colour in paths:
+            xy = np.asarray(xy)
+            ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=2.0, label=label)
+        ax.plot(*start_xy[:2], "o", color="lime", mec="k", ms=9, label="start")
+        ax.plot(*goal_xy[:2], "*", color="gold", mec="k", ms=14, label="goal")
+        ax.set_xlabel("x [m] (east)")
+        ax.set_ylabel("y [m] (north)")
+        ax.set_aspect("equal")
+        ax.set_xlim(ext[0], ext[1])
+        ax.set_ylim(ext[2], ext[3])
+    axes[1].legend(loc="upper right", fontsize=8, framealpha=0.8)
+    if title:
+        fig.suptitle(title)
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_png.with_name(f".tmp-{out_png.name}")
+    fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+    os.replace(tmp, out_png)
+    return out_png
