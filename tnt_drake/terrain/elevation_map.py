@@ -26,12 +26,13 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import MapFormatError, OutOfMapError
+from tnt_drake.terrain.grid_frame import GridFrame
 
 REQUIRED_FIELDS = ("heights", "resolution", "origin")
 
 
 @dataclass(frozen=True)
-class ElevationMap:
+class ElevationMap(GridFrame):
     """Heights in metres on a regular grid; NaN marks unknown cells.
 
     Attributes:
@@ -79,19 +80,6 @@ class ElevationMap:
         return self.heights.shape  # type: ignore[return-value]
 
     @property
-    def size_xy_m(self) -> tuple[float, float]:
-        """Extent (width along x, height along y) in metres."""
-        h, w = self.shape
-        return (w * self.resolution_m, h * self.resolution_m)
-
-    @property
-    def bounds(self) -> tuple[float, float, float, float]:
-        """(x_min, x_max, y_min, y_max) of the map's outer edges, metres."""
-        ox, oy = self.origin_xy
-        sx, sy = self.size_xy_m
-        return (ox, ox + sx, oy, oy + sy)
-
-    @property
     def unknown(self) -> np.ndarray:
         """Boolean [H, W]: True where the height is unknown (NaN)."""
         return np.isnan(self.heights)
@@ -99,34 +87,6 @@ class ElevationMap:
     @property
     def known_fraction(self) -> float:
         return float(1.0 - self.unknown.mean())
-
-    def cell_center(self, row: np.ndarray | int, col: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
-        """World (x, y) of the centre of cell (row, col); vectorised."""
-        ox, oy = self.origin_xy
-        x = ox + (np.asarray(col) + 0.5) * self.resolution_m
-        y = oy + (np.asarray(row) + 0.5) * self.resolution_m
-        return x, y
-
-    def world_to_grid(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """Continuous (row, col) coordinates of world (x, y): cell centres are integers."""
-        ox, oy = self.origin_xy
-        col = (np.asarray(x, dtype=float) - ox) / self.resolution_m - 0.5
-        row = (np.asarray(y, dtype=float) - oy) / self.resolution_m - 0.5
-        return row, col
-
-    def world_to_cell(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        """Integer (row, col) of the cell containing world (x, y) (may be off the map)."""
-        ox, oy = self.origin_xy
-        col = np.floor((np.asarray(x, dtype=float) - ox) / self.resolution_m).astype(np.int64)
-        row = np.floor((np.asarray(y, dtype=float) - oy) / self.resolution_m).astype(np.int64)
-        return row, col
-
-    def contains(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
-        """True where world (x, y) lies on the map (inside its outer edges)."""
-        x0, x1, y0, y1 = self.bounds
-        x = np.asarray(x, dtype=float)
-        y = np.asarray(y, dtype=float)
-        return (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
 
     def check_point(self, x: float, y: float, what: str = "point", allow_unknown: bool = False) -> tuple[int, int]:
         """Return the cell of (x, y); raise :class:`OutOfMapError` if off the map or unknown."""

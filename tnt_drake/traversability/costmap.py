@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.grid_frame import GridFrame
 
 
 @dataclass(frozen=True)
-class Costmap:
+class Costmap(GridFrame):
     """Traversability cost on a grid (same frame and indexing as :class:`ElevationMap`)."""
 
     cost: np.ndarray  # float32 [H, W] in [0, 1], 0 = easy

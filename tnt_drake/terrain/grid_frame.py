@@ -1,0 +1,62 @@
+"""Grid geometry shared by every gridded layer (elevation maps, costmaps).
+
+One definition of the frame math of DESIGN.md: cell (row i, column j) has its centre at
+``(origin_x + (j + 0.5) * resolution, origin_y + (i + 0.5) * resolution)``; row 0 is the
+southern edge. Subclasses provide ``shape``, ``resolution_m`` and ``origin_xy``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class GridFrame:
+    """Mixin: world <-> grid conversions for a regular square grid."""
+
+    resolution_m: float
+    origin_xy: tuple[float, float]
+
+    @property
+    def shape(self) -> tuple[int, int]:  # pragma: no cover - provided by subclasses
+        raise NotImplementedError
+
+    @property
+    def size_xy_m(self) -> tuple[float, float]:
+        """Extent (width along x, height along y) in metres."""
+        h, w = self.shape
+        return (w * self.resolution_m, h * self.resolution_m)
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the map's outer edges, metres."""
+        ox, oy = self.origin_xy
+        sx, sy = self.size_xy_m
+        return (ox, ox + sx, oy, oy + sy)
+
+    def cell_center(self, row: np.ndarray | int, col: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
+        """World (x, y) of the centre of cell (row, col); vectorised."""
+        ox, oy = self.origin_xy
+        x = ox + (np.asarray(col) + 0.5) * self.resolution_m
+        y = oy + (np.asarray(row) + 0.5) * self.resolution_m
+        return x, y
+
+    def world_to_grid(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous (row, col) coordinates of world (x, y): cell centres are integers."""
+        ox, oy = self.origin_xy
+        col = (np.asarray(x, dtype=float) - ox) / self.resolution_m - 0.5
+        row = (np.asarray(y, dtype=float) - oy) / self.resolution_m - 0.5
+        return row, col
+
+    def world_to_cell(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Integer (row, col) of the cell containing world (x, y) (may be off the map)."""
+        ox, oy = self.origin_xy
+        col = np.floor((np.asarray(x, dtype=float) - ox) / self.resolution_m).astype(np.int64)
+        row = np.floor((np.asarray(y, dtype=float) - oy) / self.resolution_m).astype(np.int64)
+        return row, col
+
+    def contains(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
+        """True where world (x, y) lies on the map (inside its outer edges)."""
+        x0, x1, y0, y1 = self.bounds
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        return (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
