@@ -30,6 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--costmap", default=None, help="override the preset's costmap (geometric, quasi-static)")
     p.add_argument("--out", default="out/plan", help="output folder (default out/plan)")
     p.add_argument("--seed", type=int, default=0, help="random seed for sampling planners")
+    p.add_argument("--html", action="store_true", help="also write DIR/plan.html, a Meshcat scene that opens offline")
+    p.add_argument("--color-by", choices=("traversability", "elevation"), default="traversability",
+                   help="initial terrain colouring of the HTML scene (both layers are in it)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=run)
 
@@ -65,6 +68,12 @@ def run(args: argparse.Namespace) -> int:
              if traj.roll is not None else f"{Path(args.map).name}: {traj.planner}")
     png = plot_plan(emap, result.costmap, paths, start_xy, goal_xy, out / "plan.png", title=title)
     js = traj.save_json(out / "trajectory.json")
+    if args.html:
+        from tnt_drake.viz.meshcat_scene import write_plan_html
+
+        html = write_plan_html(emap, result.costmap, traj, out / "plan.html", astar_xy=result.astar_xy,
+                               rollouts_xy=result.rollouts_xy, color_by=args.color_by)
+        say(f"wrote {html}")
     print(f"{traj.planner}: status {traj.status}, cost {traj.cost:.3f}, {len(traj)} samples, "
           f"{traj.path_length_m:.2f} m, solved in {traj.solve_time_s:.2f} s")
     print(f"wrote {js} and {png}")
