@@ -23,6 +23,7 @@ COMMAND_MODULES: dict[str, str] = {
     "generate": "tnt_drake.cli.terrain_cmd",
     "collect": "tnt_drake.cli.collect_cmd",
     "probe": "tnt_drake.cli.collect_cmd",
+    "train": "tnt_drake.cli.train_cmd",
 }
 
 
