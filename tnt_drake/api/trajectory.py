@@ -110,7 +110,7 @@ class Trajectory:
         return path
 
     @classmethod
-    def load_json(cls, path: str | os.PathLike[str]) -> "Trajectory":
+    def load_json(cls, path: str | os.PathLike[str]) -> Trajectory:
         try:
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:

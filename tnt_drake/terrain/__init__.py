@@ -1,7 +1,46 @@
 """Elevation maps: the type and its file format, scan import, rock-field generation,
-and the policy for unknown cells."""
+and the policy for unknown cells.
+
+The generator's dispatcher is imported from its module,
+``from tnt_drake.terrain.generate import generate``: re-exporting a function named
+``generate`` here would shadow the ``tnt_drake.terrain.generate`` module attribute.
+"""
 
 from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.generate import (
+    GENERATOR_VERSION,
+    KINDS,
+    CorridorCfg,
+    FlatCfg,
+    OutdoorCfg,
+    RockTestbedCfg,
+    RouteCheck,
+    StepCfg,
+    TerrainCfg,
+    TiltedPlaneCfg,
+    make_cfg,
+    punch_unknown,
+    quasi_static_route,
+)
+from tnt_drake.terrain.scan import import_scan
 from tnt_drake.terrain.unknown import UnknownPolicy, fill_unknown
 
-__all__ = ["ElevationMap", "UnknownPolicy", "fill_unknown"]
+__all__ = [
+    "ElevationMap",
+    "UnknownPolicy",
+    "fill_unknown",
+    "import_scan",
+    "make_cfg",
+    "punch_unknown",
+    "quasi_static_route",
+    "RouteCheck",
+    "KINDS",
+    "GENERATOR_VERSION",
+    "TerrainCfg",
+    "FlatCfg",
+    "TiltedPlaneCfg",
+    "StepCfg",
+    "CorridorCfg",
+    "RockTestbedCfg",
+    "OutdoorCfg",
+]

@@ -104,7 +104,7 @@ class ElevationMap(GridFrame):
             raise OutOfMapError(f"{what} ({x:.3f}, {y:.3f}) lies in an unknown (NaN) cell {row, col}")
         return row, col
 
-    def with_heights(self, heights: np.ndarray, **meta_updates: Any) -> "ElevationMap":
+    def with_heights(self, heights: np.ndarray, **meta_updates: Any) -> ElevationMap:
         """A copy with new heights on the same grid (meta merged with ``meta_updates``)."""
         return ElevationMap(heights, self.resolution_m, self.origin_xy, {**self.meta, **meta_updates})
 
@@ -125,6 +125,7 @@ class ElevationMap(GridFrame):
                     origin=np.asarray(self.origin_xy, dtype=np.float64),
                     meta=np.asarray(json.dumps(self.meta, default=str)),
                 )
+            os.chmod(tmp, 0o644)  # mkstemp creates 0600; maps are ordinary shared files
             os.replace(tmp, path)
         except BaseException:
             if os.path.exists(tmp):
@@ -133,7 +134,7 @@ class ElevationMap(GridFrame):
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "ElevationMap":
+    def load(cls, path: str | os.PathLike[str]) -> ElevationMap:
         """Read a ``.npz`` map; raise :class:`MapFormatError` with the reason on any problem."""
         path = Path(path)
         if not path.exists():

@@ -1,0 +1,127 @@
+"""``tnt-drake import-scan`` and ``tnt-drake generate``: make elevation-map files.
+
+    tnt-drake import-scan FILE --out MAP.npz [--full-scale-m 0.6] [--resolution-m 0.008]
+    tnt-drake generate --seed S --difficulty D --out MAP.npz [--kind rock_testbed|outdoor|...]
+
+Both print one summary line on success. Bad input raises the typed errors of
+:mod:`tnt_drake.errors` (exit 2 through :func:`tnt_drake.cli.main.main`); the output is
+written atomically, so a failed run leaves no file behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.elevation_map import ElevationMap
+
+
+def register(subparsers: Any) -> None:
+    from tnt_drake.terrain.generate import KINDS
+
+    p = subparsers.add_parser(
+        "import-scan",
+        help="import an 8-bit greyscale elevation image (BMP/PNG) as a map .npz",
+        description="Import an 8-bit greyscale elevation image: pixel 0 = unknown, v in 1..255 -> "
+        "v / 255 * full scale. The image's top row becomes the map's north edge.",
+    )
+    p.add_argument("file", metavar="FILE", help="the image (8-bit greyscale BMP or PNG)")
+    p.add_argument("--out", required=True, metavar="MAP.npz", help="where to write the map")
+    p.add_argument("--full-scale-m", type=float, default=0.6, help="height of pixel value 255, metres (0.6)")
+    p.add_argument("--resolution-m", type=float, default=0.008, help="metres per pixel (0.008)")
+    p.add_argument("--origin", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
+                   help="map-frame position of the south-west corner, metres (0 0)")
+    p.add_argument("--convert-colour", action="store_true",
+                   help="accept a colour image by converting it to luminance (refused otherwise)")
+    p.add_argument("--licence", default=None, help="licence note to record (default: from a LICENSE file beside FILE)")
+    p.set_defaults(func=run_import_scan)
+
+    g = subparsers.add_parser(
+        "generate",
+        help="generate a seeded terrain (rock testbed, outdoor, analytic test shapes) as a map .npz",
+        description="Generate a seeded terrain. Same seed, difficulty and options give bit-identical heights.",
+    )
+    g.add_argument("--kind", default="rock_testbed", choices=sorted(KINDS), help="terrain kind (rock_testbed)")
+    g.add_argument("--seed", type=int, required=True, help="non-negative integer seed")
+    g.add_argument("--difficulty", type=float, required=True, help="difficulty in [0, 1]")
+    g.add_argument("--out", required=True, metavar="MAP.npz", help="where to write the map")
+    g.add_argument("--resolution-m", type=float, default=None, help="cell edge, metres (kind's default)")
+    g.add_argument("--size-x-m", type=float, default=None, help="east-west extent, metres (kind's default)")
+    g.add_argument("--size-y-m", type=float, default=None, help="north-south extent, metres (kind's default)")
+    g.add_argument("--unknown-fraction", type=float, default=None,
+                   help="fraction of cells to make unknown (NaN holes), in [0, 1) (0)")
+    g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="set any config field of the kind; VALUE is JSON (0.3, [0.1, 0.4]); repeatable")
+    g.set_defaults(func=run_generate)
+
+
+def run_import_scan(args: argparse.Namespace) -> int:
+    from tnt_drake.terrain.scan import import_scan
+
+    out = _out_path(args.out)
+    emap = import_scan(args.file, full_scale_m=args.full_scale_m, resolution_m=args.resolution_m,
+                       origin_xy=tuple(args.origin), convert_colour=args.convert_colour, licence=args.licence)
+    _save(emap, out)
+    return 0
+
+
+def run_generate(args: argparse.Namespace) -> int:
+    from tnt_drake.terrain.generate import generate
+
+    out = _out_path(args.out)
+    overrides: dict[str, Any] = {}
+    for flag, name in (("resolution_m", "resolution_m"), ("size_x_m", "size_x_m"), ("size_y_m", "size_y_m"),
+                       ("unknown_fraction", "unknown_fraction")):
+        value = getattr(args, flag)
+        if value is not None:
+            overrides[name] = _finite(value, "--" + flag.replace("_", "-"))
+    for item in args.set:
+        name, sep, raw = item.partition("=")
+        if not sep or not name.strip():
+            raise InvalidInputError(f"--set expects NAME=VALUE, got {item!r}")
+        try:
+            overrides[name.strip()] = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise InvalidInputError(f"--set {name.strip()}: value {raw!r} is not JSON (a number or [a, b])") from exc
+    emap = generate(args.kind, args.seed, args.difficulty, **overrides)
+    _save(emap, out)
+    return 0
+
+
+def summary(emap: ElevationMap, path: Path) -> str:
+    """One line: where, shape, resolution and extent, height range, known fraction."""
+    rows, cols = emap.shape
+    sx, sy = emap.size_xy_m
+    known = emap.heights[~emap.unknown]
+    lo, hi = (float(known.min()), float(known.max())) if known.size else (math.nan, math.nan)
+    return (f"wrote {path}: {rows} x {cols} cells at {emap.resolution_m:g} m ({sx:.3f} x {sy:.3f} m), "
+            f"heights {lo:.3f}..{hi:.3f} m, known {emap.known_fraction:.1%}")
+
+
+def _out_path(raw: str) -> Path:
+    out = Path(raw)
+    if out.suffix != ".npz":
+        raise InvalidInputError(f"--out must name a .npz file, got {raw!r}")
+    if out.is_dir():
+        raise InvalidInputError(f"--out {raw!r} is a directory; give a file name ending in .npz")
+    return out
+
+
+def _save(emap: ElevationMap, out: Path) -> None:
+    try:
+        path = emap.save(out)
+    except OSError as exc:
+        raise InvalidInputError(f"cannot write {out}: {exc.strerror or exc}") from exc
+    print(summary(emap, path))
+
+
+def _finite(value: float, flag: str) -> float:
+    if not np.isfinite(value):
+        raise InvalidInputError(f"{flag} must be a finite number, got {value}")
+    return float(value)
