@@ -49,7 +49,7 @@ class Costmap(GridFrame):
 
     @classmethod
     def on_grid_of(cls, emap: Any, cost: np.ndarray, lethal: np.ndarray | None = None, name: str = "",
-                   **meta: Any) -> "Costmap":
+                   **meta: Any) -> Costmap:
         """A costmap on the same grid as ``emap`` (an ElevationMap or another Costmap)."""
         if lethal is None:
             lethal = np.zeros(np.shape(cost), dtype=bool)
