@@ -1,0 +1,158 @@
+"""Quasi-static roll and pitch from the terrain under the four wheels, batched in torch.
+
+The formula is the one definition in :mod:`tnt_drake.vehicle.attitude`
+(``roll_pitch_signed`` / ``roll_pitch_magnitude``; wheel numbering 1 FL, 2 RL, 3 RR,
+4 FR; REP 103 signs: positive roll = left side up, positive pitch = nose down). This module
+only supplies the wheel heights: bilinear samples of the map at the wheel contact points
+of pose (x, y, yaw), with the sampling rule of :mod:`.patches` (unknown cells filled with
+the nearest known height, off-map points clamped to the border).
+
+For a plane rising to the north at angle ``a`` (``z = y tan a``) and heading ``psi`` this
+gives ``roll = atan(tan a cos psi)`` and ``pitch = -atan(tan a sin psi)``: facing east the
+left side is uphill (roll +a), facing north the nose is up (pitch -a).
+
+:func:`roll_pitch_map` evaluates every cell at a set of headings by sampling only the four
+wheel points per pose; :func:`roll_pitch_from_patches` reads the wheel heights off
+already-extracted patches instead. The two agree exactly on planes and to within the
+patch's resampling error elsewhere (tested).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.traversability.patches import (
+    DEFAULT_SPEC,
+    HeightGrid,
+    PatchSpec,
+    TensorLike,
+    _grid_sample,
+    _normalise,
+    as_height_grid,
+    check_stride,
+    headings_tensor,
+    to_tensor,
+)
+from tnt_drake.vehicle.attitude import roll_pitch_magnitude, roll_pitch_signed, wheel_offsets_world
+from tnt_drake.vehicle.params import V4W, VehicleParams
+
+DEFAULT_HEADINGS: tuple[float, ...] = (-math.pi / 2, -math.pi / 4, 0.0, math.pi / 4, math.pi / 2)
+"""The paper's heading set (radians, CCW from +x)."""
+
+
+class RollPitch(NamedTuple):
+    """Roll and pitch in radians, same shape each."""
+
+    roll: torch.Tensor
+    pitch: torch.Tensor
+
+
+def _attitude(h: list[torch.Tensor], params: VehicleParams, magnitude: bool) -> RollPitch:
+    """The attitude formula on four per-wheel tensors (contiguous: ~10x faster than ``h[..., i]`` slices)."""
+    fn = roll_pitch_magnitude if magnitude else roll_pitch_signed
+    return RollPitch(*fn(h, params))
+
+
+def _wheel_heights(emap: ElevationMap | HeightGrid, x: TensorLike, y: TensorLike, yaw: TensorLike,
+                   params: VehicleParams) -> torch.Tensor:
+    """Wheel-major heights ``[4, *B]`` for world poses broadcast to B."""
+    grid = as_height_grid(emap)
+    xt, yt, yawt = torch.broadcast_tensors(to_tensor(x, grid, "x"), to_tensor(y, grid, "y"),
+                                           to_tensor(yaw, grid, "yaw"))
+    rows, cols = grid.world_to_grid(xt, yt)
+    dxs, dys = wheel_offsets_world(yawt, params)
+    res = grid.resolution_m
+    wr = torch.stack([rows + dy / res for dy in dys])
+    wc = torch.stack([cols + dx / res for dx in dxs])
+    norm = _normalise(grid, wr.reshape(1, -1), wc.reshape(1, -1))
+    return _grid_sample(grid, norm, with_known=False)[0, 0].reshape(wr.shape)
+
+
+def wheel_heights(emap: ElevationMap | HeightGrid, x: TensorLike, y: TensorLike, yaw: TensorLike,
+                  params: VehicleParams = V4W) -> torch.Tensor:
+    """Terrain heights under wheels 1..4 for world poses: ``x, y, yaw`` broadcast to B -> ``[*B, 4]``."""
+    return _wheel_heights(emap, x, y, yaw, params).movedim(0, -1)
+
+
+def roll_pitch_at_poses(emap: ElevationMap | HeightGrid, x: TensorLike, y: TensorLike, yaw: TensorLike,
+                        params: VehicleParams = V4W, magnitude: bool = False) -> RollPitch:
+    """Quasi-static (roll, pitch) [*B] for world poses (signed REP 103, or the paper's magnitudes)."""
+    return _attitude(list(_wheel_heights(emap, x, y, yaw, params)), params, magnitude)
+
+
+def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAULT_HEADINGS, stride: int = 1,
+                   params: VehicleParams = V4W, magnitude: bool = False) -> RollPitch:
+    """Roll and pitch at every (strided) cell centre for each heading.
+
+    Args:
+        emap: the map (prepared or not).
+        headings: [K] yaw angles, radians (default the paper's five).
+        stride: evaluate rows ``0, stride, 2 stride, ...`` and the same columns.
+        params: vehicle geometry (wheel contact points).
+        magnitude: return the paper's magnitudes instead of the signed REP 103 angles.
+
+    Returns:
+        ``RollPitch(roll, pitch)``, each ``[K, H', W']`` with ``H' = ceil(H / stride)``,
+        ``W' = ceil(W / stride)``; entry ``[k, i, j]`` is the pose at cell
+        ``(i * stride, j * stride)`` with heading ``headings[k]``.
+    """
+    grid = as_height_grid(emap)
+    stride = check_stride(stride)
+    heads = headings_tensor(headings, grid)
+    h, w = grid.shape
+    rows = torch.arange(0, h, stride, dtype=grid.dtype, device=grid.device)
+    cols = torch.arange(0, w, stride, dtype=grid.dtype, device=grid.device)
+    dxs, dys = wheel_offsets_world(heads, params)  # 4 x [K] metres
+    res = grid.resolution_m
+    # Offsets are constant per (heading, wheel), so the sample grid is separable: x depends
+    # on (k, wheel, col) only and y on (k, wheel, row); write both into one [K, 4, H', W', 2].
+    sx, ox, sy, oy = grid.normaliser()
+    gx = (cols[None, None, :] + torch.stack(dxs, dim=-1)[:, :, None] / res) * sx + ox  # [K, 4, W']
+    gy = (rows[None, None, :] + torch.stack(dys, dim=-1)[:, :, None] / res) * sy + oy  # [K, 4, H']
+    k = heads.numel()
+    norm = torch.empty((k, 4, rows.numel(), cols.numel(), 2), dtype=grid.dtype, device=grid.device)
+    norm[..., 0] = gx[:, :, None, :]
+    norm[..., 1] = gy[:, :, :, None]
+    hw = _grid_sample(grid, norm.reshape(1, -1, 2), with_known=False)[0, 0].reshape(norm.shape[:-1])
+    return _attitude(list(hw.unbind(1)), params, magnitude)
+
+
+def roll_pitch_from_patches(patches: torch.Tensor, spec: PatchSpec = DEFAULT_SPEC, params: VehicleParams = V4W,
+                            magnitude: bool = False) -> RollPitch:
+    """Quasi-static (roll, pitch) [*B] from patches ``[*B, R, C]`` (axes of :mod:`.patches`).
+
+    The wheel heights are bilinear samples of each patch at the wheel contact points
+    (``params.wheel_positions_body`` placed with ``spec``'s geometry). ``spec`` must be
+    the one the patches were extracted with, and its footprint must contain the wheels.
+    """
+    if not isinstance(patches, torch.Tensor) or patches.ndim < 2:
+        raise InvalidInputError("patches must be a tensor [..., R, C]")
+    n_rows, n_cols = int(patches.shape[-2]), int(patches.shape[-1])
+    if n_rows < 2 or n_cols < 2:
+        raise InvalidInputError(f"patches need at least 2 x 2 samples, got {n_rows} x {n_cols}")
+    wheels = params.wheel_positions_body
+    pr, pc = spec.body_to_index(wheels[:, 0], wheels[:, 1], (n_rows, n_cols))
+    # The wheels must lie within the lattice of sample centres, else they would be clamped.
+    if pr.min() < 0 or pr.max() > n_rows - 1 or pc.min() < 0 or pc.max() > n_cols - 1:
+        raise InvalidInputError(
+            f"the wheels (wheelbase {params.wheelbase_m} m, track {params.track_m} m) lie outside the sample "
+            f"centres of a {n_rows} x {n_cols} patch over {spec.length_m} x {spec.width_m} m: use a larger "
+            "footprint or more samples"
+        )
+    norm = np.stack([pc * (2.0 / (n_cols - 1)) - 1.0, pr * (2.0 / (n_rows - 1)) - 1.0], axis=-1)  # [4, 2]
+    batch = patches.shape[:-2]
+    flat = patches.reshape(-1, 1, n_rows, n_cols)
+    if flat.shape[0] == 0:
+        return _attitude([patches.new_zeros(batch)] * 4, params, magnitude)
+    grid = torch.as_tensor(norm, dtype=patches.dtype, device=patches.device)
+    grid = grid[None, None].expand(flat.shape[0], 1, 4, 2)
+    hw = F.grid_sample(flat, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    hw = hw.reshape(-1, 4).T.contiguous()  # wheel-major [4, N]
+    return _attitude([hw[i].reshape(batch) for i in range(4)], params, magnitude)
