@@ -5,6 +5,9 @@ import pytest
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 from tnt_drake.paths import rockbed_scan_files  # noqa: E402
+from tnt_drake.runtime import configure_threads  # noqa: E402
+
+configure_threads()
 
 SCAN_SKIP_REASON = (
     "real rock-bed scans not found: they live in ../shared/data/rockbed_scans beside the "

@@ -7,6 +7,7 @@ planner preset (:mod:`tnt_drake.api.presets`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -52,9 +53,10 @@ def parse_pose(value: Sequence[float] | None, what: str, allow_yaw: bool) -> tup
 
 
 def default_start_goal(emap: ElevationMap) -> tuple[tuple[float, float, float], tuple[float, float]]:
-    """West-to-east across the map at mid-height, 0.3 m (or 10 %) in from the edges."""
+    """West-to-east across the map at mid-height, 0.4 m (or 15 %) in from the edges: far
+    enough that the vehicle's footprint (0.48 m long) stays on the map while it settles."""
     x0, x1, y0, y1 = emap.bounds
-    margin = min(0.3, 0.1 * (x1 - x0))
+    margin = min(0.4, 0.15 * (x1 - x0))
     ymid = 0.5 * (y0 + y1)
     return (x0 + margin, ymid, 0.0), (x1 - margin, ymid)
 
@@ -88,7 +90,9 @@ def plan(
     say = progress or (lambda _msg: None)
     preset = load_preset(planner) if isinstance(planner, str) else planner
     if costmap is not None:
-        preset = PlannerPreset(**{**preset.__dict__, "costmap": costmap})
+        from tnt_drake.traversability.registry import check_costmap_name
+
+        preset = dataclasses.replace(preset, costmap=check_costmap_name(costmap))
     default_start, default_goal = default_start_goal(emap)
     start = parse_pose(start, "start", allow_yaw=True) or default_start
     goal = parse_pose(goal, "goal", allow_yaw=False) or default_goal
@@ -109,13 +113,88 @@ def plan(
     stages["astar_s"] = time.perf_counter() - t1
     astar_xy = np.asarray(astar.waypoints_xy, dtype=float)
 
-    if preset.mppi is None and preset.refine is None:
+    if preset.mppi is None:
+        if preset.refine is not None:
+            raise InvalidInputError(f"preset {preset.name}: a [refine] stage needs an [mppi] stage to warm-start it")
         traj = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
-        traj = Trajectory(**{**traj.__dict__, "planner": preset.name, "cost": float(astar.cost),
-                             "solve_time_s": time.perf_counter() - t0})
+        traj = dataclasses.replace(traj, planner=preset.name, cost=float(astar.cost),
+                                   solve_time_s=time.perf_counter() - t0)
         traj.info.update(stages)
         return PlanResult(traj, cmap, preset, astar_xy, None, stages)
-    raise InvalidInputError(f"preset {preset.name}: the MPPI / refinement stages are not available yet")
+
+    from tnt_drake.api.stack import build_mppi_stack
+
+    stack = build_mppi_stack(preset, emap, cmap, params, seed=seed)
+    say(f"MPPI ({'guided' if stack.planner.guided else 'plain'}, {stack.stage.dynamics} model, "
+        f"K={stack.config.num_samples}, T={stack.config.horizon})")
+    t2 = time.perf_counter()
+    state0 = start_state(emap, start[0], start[1], start_yaw, params)
+    rh = stack.planner.plan(state0, goal, goal_radius_m=stack.stage.goal_radius_m, max_steps=stack.stage.max_steps,
+                            path_xy=astar_xy if stack.planner.guided else None)
+    stages["mppi_s"] = time.perf_counter() - t2
+    stages["mppi_steps"] = rh.steps
+    mppi_traj = trajectory_from_rollout(preset.name, rh.states.numpy(), rh.controls.numpy(), rh.dt, params,
+                                        rh.cost, stages["mppi_s"])
+    violated = bool(rh.violated.any())
+    rollouts = None
+    if stack.planner.last_result is not None:
+        rollouts = stack.planner.last_result.sampled_xy.numpy()
+    if not rh.reached or violated:
+        reason = (f"MPPI ended {rh.final_distance_m:.2f} m from the goal after {rh.steps} steps" if not rh.reached
+                  else "MPPI's trajectory breaks a hard limit (lethal cell, map edge or attitude)")
+        say(f"fallback to the A* path: {reason}")
+        traj = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
+        traj = dataclasses.replace(traj, planner=preset.name, status="fallback", cost=float(astar.cost),
+                                   solve_time_s=time.perf_counter() - t0)
+        traj.info.update(stages, fallback_reason=reason)
+        return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages)
+
+    traj = mppi_traj
+    if preset.refine is not None:
+        from tnt_drake.api.refine_stage import run_refinement
+
+        say("trajectory refinement")
+        t3 = time.perf_counter()
+        traj = run_refinement(preset, emap, cmap, mppi_traj, goal, params, progress=say)
+        stages["refine_s"] = time.perf_counter() - t3
+    traj = dataclasses.replace(traj, solve_time_s=time.perf_counter() - t0)
+    traj.info.update(stages)
+    return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages)
+
+
+def start_state(emap: ElevationMap, x: float, y: float, yaw: float, params: VehicleParams = V4W) -> np.ndarray:
+    """The 12-dim state at rest at planar pose (x, y, yaw), attitude from the terrain."""
+    from tnt_drake.vehicle.dynamics import NX, S
+
+    z, roll, pitch = attitude_along(emap, np.array([x]), np.array([y]), np.array([yaw]), params)
+    state = np.zeros(NX)
+    state[[S.X, S.Y, S.Z, S.ROLL, S.PITCH, S.YAW]] = [x, y, z[0], roll[0], pitch[0], yaw]
+    return state
+
+
+def trajectory_from_rollout(planner: str, states: np.ndarray, controls: np.ndarray, dt: float,
+                            params: VehicleParams, cost: float, solve_time_s: float,
+                            status: str = "ok") -> Trajectory:
+    """A Trajectory from model states [N+1, 12] and the controls [N, 2] between them.
+
+    ``v`` and ``steer`` are the commanded speed (m/s) and steer angle (rad); the last sample
+    repeats the last command (or zeros for a single state).
+    """
+    from tnt_drake.vehicle.dynamics import S, U
+
+    states = np.asarray(states, dtype=float)
+    controls = np.asarray(controls, dtype=float).reshape(-1, 2)
+    n = states.shape[0]
+    padded = np.zeros((n, 2))
+    if len(controls):
+        padded[: len(controls)] = controls
+        padded[len(controls):] = controls[-1]
+    return Trajectory(
+        planner, status, float(cost), float(solve_time_s), np.arange(n) * dt,
+        states[:, S.X], states[:, S.Y], np.unwrap(states[:, S.YAW]), z=states[:, S.Z], roll=states[:, S.ROLL],
+        pitch=states[:, S.PITCH], v=params.throttle_to_speed(padded[:, U.THROTTLE]),
+        steer=params.steering_to_angle(padded[:, U.STEERING]),
+    )
 
 
 def trajectory_from_path(emap: ElevationMap, xy: np.ndarray, start_yaw: float, speed_mps: float,

@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 0 if not argv else 2
+    from tnt_drake.runtime import configure_threads
+
+    configure_threads()
     try:
         return int(args.func(args) or 0)
     except TntError as exc:

@@ -1,0 +1,207 @@
+"""Closed-loop planning on a robot: ``session.update_map(map, pose)``, ``session.step(state)``.
+
+A :class:`PlannerSession` keeps one planner stack per map update (costmap, A* guide,
+MPPI with its warm start) and answers every control period with a :class:`Command`
+found within a per-step wall-time budget:
+
+* presets with an ``[mppi]`` table: MPPI, warm-started by shifting the previous solution
+  (kept across map updates), with as many iterations as fit in the budget;
+* the ``astar`` presets: a pure-pursuit tracker along the A* path.
+
+Maps may be robot-centred local maps (as from an onboard elevation mapper). When the goal
+lies off the current map, the session plans to a *sub-goal*: the point of the map nearest
+the goal along the straight line from the robot, pulled inside the map by a margin.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.errors import InvalidInputError, NoPathError, TntError
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.traversability.registry import build_costmap
+from tnt_drake.vehicle.dynamics import NX, S
+from tnt_drake.vehicle.params import V4W, VehicleParams
+
+
+@dataclass(frozen=True)
+class Command:
+    """One control period's answer: what to send to the robot, and how it was found."""
+
+    throttle: float  # [-1, 1]
+    steering: float  # [-1, 1], positive turns left
+    compute_time_s: float
+    deadline_hit: bool  # the planner stopped early to meet the budget
+    status: str  # "ok", "no_map", "no_path", "goal_reached", "hold"
+
+    @property
+    def is_stop(self) -> bool:
+        return self.throttle == 0.0 and self.steering == 0.0
+
+
+STOP = dict(throttle=0.0, steering=0.0, deadline_hit=False)
+
+
+def sub_goal(emap: ElevationMap, xy: Sequence[float], goal_xy: Sequence[float], margin_m: float = 0.15
+             ) -> tuple[float, float]:
+    """The goal itself when it lies on the map (``margin_m`` inside its edges); else the last
+    point of the segment robot -> goal that does."""
+    x0, x1, y0, y1 = emap.bounds
+    lo = np.array([x0 + margin_m, y0 + margin_m])
+    hi = np.array([x1 - margin_m, y1 - margin_m])
+    p, g = np.asarray(xy[:2], float), np.asarray(goal_xy[:2], float)
+    if np.all(g >= lo) and np.all(g <= hi):
+        return float(g[0]), float(g[1])
+    d = g - p
+    t_max = 1.0  # largest t with p + t d inside the box, moving toward the goal
+    for k in range(2):
+        if abs(d[k]) > 1e-12:
+            bound = hi[k] if d[k] > 0 else lo[k]
+            t_max = min(t_max, max(0.0, (bound - p[k]) / d[k]))
+    q = np.clip(p + t_max * d, lo, hi)
+    return float(q[0]), float(q[1])
+
+
+class PlannerSession:
+    """A planner driving a robot, one control period at a time.
+
+    Args:
+        planner: preset name or :class:`PlannerPreset`.
+        goal_xy: the goal (map frame, metres).
+        step_budget_s: wall-time budget of one :meth:`step` (the robot's control period, or
+            less); the MPPI answer found by then is returned.
+        goal_radius_m: within this distance :meth:`step` commands a stop (status ``goal_reached``).
+        params: the vehicle.
+        seed: sampler seed (the same seed and inputs give the same commands, budget permitting).
+    """
+
+    def __init__(self, planner: str | PlannerPreset, goal_xy: Sequence[float], step_budget_s: float = 0.05,
+                 goal_radius_m: float = 0.2, params: VehicleParams = V4W, seed: int = 0):
+        self.preset = load_preset(planner) if isinstance(planner, str) else planner
+        g = tuple(float(v) for v in goal_xy)
+        if len(g) != 2 or not all(math.isfinite(v) for v in g):
+            raise InvalidInputError(f"goal must be two finite numbers, got {goal_xy!r}")
+        if not (math.isfinite(step_budget_s) and step_budget_s > 0):
+            raise InvalidInputError(f"step_budget_s must be > 0, got {step_budget_s}")
+        self.goal_xy = g
+        self.step_budget_s = float(step_budget_s)
+        self.goal_radius_m = float(goal_radius_m)
+        self.params = params
+        self.seed = int(seed)
+        self.emap: ElevationMap | None = None
+        self.costmap = None
+        self.path_xy: np.ndarray | None = None
+        self.stack = None
+        self.active_goal: tuple[float, float] | None = None
+        self.map_updates = 0
+        self.last_update_s = 0.0
+        self.last_error: str | None = None
+
+    # ---- map updates ---------------------------------------------------------------------------
+    def update_map(self, emap: ElevationMap, pose: Sequence[float]) -> None:
+        """Take a new elevation map (global or robot-centred) and the robot's pose
+        ``(x, y, ...)``: rebuild the costmap, the A* guide and the planner on it.
+
+        Raises nothing for an unplannable map: the next :meth:`step` answers ``no_path``
+        (and stops) until a later map allows a plan. Bad arguments raise InvalidInputError.
+        """
+        t0 = time.perf_counter()
+        pose = np.asarray(pose, dtype=float).reshape(-1)
+        if pose.size < 2 or not np.isfinite(pose[:2]).all():
+            raise InvalidInputError(f"pose must start with finite x, y, got {pose.tolist()}")
+        self.emap = emap
+        self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown)
+        self.active_goal = sub_goal(emap, pose[:2], self.goal_xy)
+        self.map_updates += 1
+        previous_u = self.stack.planner.mppi.U.clone() if self.stack is not None else None
+        self.stack = None
+        self.path_xy = None
+        self.last_error = None
+        try:
+            self._plan_guide(pose)
+            if self.preset.mppi is not None:
+                from tnt_drake.api.stack import build_mppi_stack
+
+                self.stack = build_mppi_stack(self.preset, emap, self.costmap, self.params, seed=self.seed)
+                state = self._state12(pose)
+                self.stack.planner.reset(state, self.active_goal,
+                                         path_xy=self.path_xy if self.stack.planner.guided else None)
+                if previous_u is not None and not self.stack.planner.guided:
+                    self.stack.planner.mppi.set_nominal(previous_u)
+        except TntError as exc:  # no path on this map, start in a lethal cell, ...
+            self.stack = None
+            self.last_error = str(exc)
+        self.last_update_s = time.perf_counter() - t0
+
+    def _plan_guide(self, pose: np.ndarray) -> None:
+        from tnt_drake.planners.astar import plan_astar
+
+        astar = self.preset.astar
+        res = plan_astar(self.costmap, pose[:2], self.active_goal, w_trav=astar.w_trav,
+                         coarse=astar.grid == "coarse", coarse_cells_long_axis=astar.coarse_cells_long_axis)
+        self.path_xy = np.asarray(res.waypoints_xy, dtype=float)
+
+    def _state12(self, state: Sequence[float]) -> np.ndarray:
+        s = np.asarray(state, dtype=float).reshape(-1)
+        if s.size == NX:
+            return s
+        if s.size in (3, 6):  # (x, y, yaw) or a pose
+            out = np.zeros(NX)
+            if s.size == 3:
+                out[[S.X, S.Y, S.YAW]] = s
+            else:
+                out[:6] = s
+            return out
+        raise InvalidInputError(f"state must have 12 entries (or a 6-DoF pose / x, y, yaw), got {s.size}")
+
+    # ---- control -------------------------------------------------------------------------------
+    def step(self, state: Sequence[float]) -> Command:
+        """The command for this control period from the robot's ``state`` [12]."""
+        t0 = time.perf_counter()
+        s = self._state12(state)
+        if not np.isfinite(s).all():
+            raise InvalidInputError(f"state must be finite, got {s.tolist()}")
+        if math.dist(s[:2], self.goal_xy) <= self.goal_radius_m:
+            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="goal_reached")
+        if self.emap is None:
+            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="no_map")
+        if self.path_xy is None:
+            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="no_path")
+        if self.stack is None:
+            thr, steer = pure_pursuit(s, self.path_xy, self.params, self.preset.astar.nominal_speed_mps)
+            return Command(thr, steer, time.perf_counter() - t0, False, "ok")
+        planner = self.stack.planner
+        remaining = self.step_budget_s - (time.perf_counter() - t0)
+        try:
+            thr, steer = planner.command(s, deadline_s=max(remaining, 1e-4))
+        except (InvalidInputError, NoPathError) as exc:
+            self.last_error = str(exc)
+            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="hold")
+        res = planner.last_result
+        return Command(thr, steer, time.perf_counter() - t0, bool(res.deadline_hit) if res else False, "ok")
+
+
+def pure_pursuit(state: np.ndarray, path_xy: np.ndarray, params: VehicleParams, speed_mps: float,
+                 lookahead_m: float = 0.35) -> tuple[float, float]:
+    """Pure-pursuit (throttle, steering) toward the path point ``lookahead_m`` ahead of the
+    path point nearest the vehicle; the tracker of the A*-only presets."""
+    xy = state[:2]
+    d = np.linalg.norm(path_xy - xy, axis=1)
+    i = int(np.argmin(d))
+    seg = np.linalg.norm(np.diff(path_xy[i:], axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    j = i + int(np.searchsorted(s, lookahead_m))
+    target = path_xy[min(j, len(path_xy) - 1)]
+    yaw = state[S.YAW]
+    dx, dy = target - xy
+    local_y = -math.sin(yaw) * dx + math.cos(yaw) * dy
+    dist2 = max(dx * dx + dy * dy, 1e-6)
+    curvature = 2.0 * local_y / dist2
+    delta = math.atan(params.wheelbase_m * curvature)
+    return float(params.speed_to_throttle(speed_mps)), float(params.angle_to_steering(delta))
