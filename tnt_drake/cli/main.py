@@ -58,7 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only=first if first in COMMAND_MODULES else None)
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # usage errors (already reported as one error line) and --help
+        return int(exc.code or 0)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 0 if not argv else 2

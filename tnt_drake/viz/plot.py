@@ -45,16 +45,14 @@ def plot_plan(
     fig, axes = plt.subplots(1, 2, figsize=(2 * panel_w + 1.5, panel_h + 1.2), constrained_layout=True)
     ext = _extent(emap)
 
-    terrain_cmap = plt.get_cmap("terrain").copy()
-    terrain_cmap.set_bad("0.55")
+    terrain_cmap = plt.get_cmap("terrain").with_extremes(bad="0.55")
     im0 = axes[0].imshow(np.ma.masked_invalid(emap.heights), origin="lower", extent=ext, cmap=terrain_cmap,
                          interpolation="nearest")
     fig.colorbar(im0, ax=axes[0], label="height [m] (grey: unknown)", shrink=0.85)
     axes[0].set_title("elevation")
 
     cost = np.ma.masked_where(costmap.lethal, costmap.cost)
-    cost_cmap = plt.get_cmap("magma_r").copy()
-    cost_cmap.set_bad("black")
+    cost_cmap = plt.get_cmap("magma_r").with_extremes(bad="black")
     im1 = axes[1].imshow(cost, origin="lower", extent=_extent(costmap), cmap=cost_cmap, vmin=0.0, vmax=1.0,
                          interpolation="nearest")
     fig.colorbar(im1, ax=axes[1], label="cost (0 easy, 1 hard; black: lethal)", shrink=0.85)

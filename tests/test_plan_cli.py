@@ -1,0 +1,200 @@
+"""`tnt-drake plan` end to end, and every kind of bad input the foundation issue names."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tnt_drake.api.planning import plan
+from tnt_drake.api.presets import load_preset
+from tnt_drake.cli.main import main
+from tnt_drake.errors import TntError
+from tnt_drake.paths import TERRAIN_DIR
+from tnt_drake.terrain.elevation_map import ElevationMap
+
+SHIPPED = sorted(TERRAIN_DIR.glob("*.npz"))
+LETHAL_PRESET = """
+name = "astar_lethal"
+costmap = "quasi-static"
+[unknown]
+mode = "lethal"
+[astar]
+grid = "fine"
+"""
+
+
+def run_cli(capsys, *args: str) -> tuple[int, str, str]:
+    code = main(list(args))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_clean_error(code: int, err: str, expected: int = 2, contains: str = "") -> None:
+    assert code == expected
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    assert contains in lines[0], lines[0]
+
+
+def save_map(tmp_path: Path, heights: np.ndarray, name: str = "m.npz", res: float = 0.02) -> Path:
+    return ElevationMap(heights.astype(np.float32), res, (0.0, 0.0)).save(tmp_path / name)
+
+
+@pytest.mark.parametrize("map_path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_plan_runs_on_every_shipped_map(map_path: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "out"
+    code, stdout, err = run_cli(capsys, "plan", str(map_path), "--out", str(out), "--quiet")
+    assert code == 0, err
+    traj = json.loads((out / "trajectory.json").read_text())
+    for key in ("planner", "status", "cost", "solve_time_s", "t", "x", "y", "yaw", "z", "roll", "pitch"):
+        assert key in traj
+    assert traj["status"] == "ok"
+    n = len(traj["t"])
+    assert n >= 2 and all(len(traj[k]) == n for k in ("x", "y", "yaw", "z", "roll", "pitch"))
+    assert np.all(np.diff(traj["t"]) > 0)
+    emap = ElevationMap.load(map_path)
+    assert emap.contains(np.array(traj["x"]), np.array(traj["y"])).all()
+    png = (out / "plan.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+def test_plan_default_needs_no_arguments(tmp_path: Path, capsys, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = run_cli(capsys, "plan", "--quiet")
+    assert code == 0, err
+    assert (tmp_path / "out" / "plan" / "trajectory.json").is_file()
+    assert (tmp_path / "out" / "plan" / "plan.png").is_file()
+
+
+def test_start_equal_to_goal_is_fine(tmp_path: Path, capsys) -> None:
+    path = save_map(tmp_path, np.zeros((40, 60)))
+    code, _, err = run_cli(capsys, "plan", str(path), "--start", "0.5,0.4", "--goal", "0.5,0.4", "--out",
+                           str(tmp_path / "o"), "--quiet", "--planner", "astar_fine")
+    assert code == 0, err
+    traj = json.loads((tmp_path / "o" / "trajectory.json").read_text())
+    assert traj["cost"] == 0.0 and traj["path_length_m"] == 0.0
+
+
+def test_flat_map_straight_line(tmp_path: Path) -> None:
+    emap = ElevationMap(np.zeros((40, 100), np.float32), 0.02)
+    res = plan(emap, (0.2, 0.41, 0.0), (1.8, 0.41), planner="astar_fine")
+    traj = res.trajectory
+    assert traj.path_length_m == pytest.approx(1.6, abs=0.03)
+    assert np.allclose(traj.roll, 0.0, atol=1e-9) and np.allclose(traj.pitch, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "make, contains",
+    [
+        (lambda d: d / "missing.npz", "not found"),
+        (lambda d: (d / "junk.npz").write_bytes(b"not a zip at all") and d / "junk.npz", "cannot read"),
+        (lambda d: np.savez(d / "nofields.npz", heights=np.zeros((4, 4), np.float32)) or d / "nofields.npz",
+         "missing field"),
+        (lambda d: np.savez(d / "nanres.npz", heights=np.zeros((4, 4), np.float32), resolution=np.nan,
+                            origin=np.zeros(2)) or d / "nanres.npz", "finite"),
+        (lambda d: np.savez(d / "strres.npz", heights=np.zeros((4, 4), np.float32), resolution="a",
+                            origin=np.zeros(2)) or d / "strres.npz", "numeric"),
+        (lambda d: np.savez(d / "inforigin.npz", heights=np.zeros((4, 4), np.float32), resolution=0.1,
+                            origin=np.array([np.inf, 0.0])) or d / "inforigin.npz", "finite"),
+        (lambda d: np.savez(d / "shape.npz", heights=np.zeros(16, np.float32), resolution=0.1,
+                            origin=np.zeros(2)) or d / "shape.npz", "2-D"),
+        (lambda d: np.savez(d / "dtype.npz", heights=np.zeros((4, 4), np.int32), resolution=0.1,
+                            origin=np.zeros(2)) or d / "dtype.npz", "floating"),
+        (lambda d: np.savez(d / "allnan.npz", heights=np.full((8, 8), np.nan, np.float32), resolution=0.1,
+                            origin=np.zeros(2)) or d / "allnan.npz", "no known cell"),
+    ],
+    ids=["missing", "unreadable", "no-fields", "nan-resolution", "text-resolution", "inf-origin", "1-D heights",
+         "int heights", "all-unknown"],
+)
+def test_bad_map_files_exit_2_and_write_nothing(make, contains, tmp_path: Path, capsys) -> None:
+    path = make(tmp_path)
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "plan", str(path), "--out", str(out))
+    assert_clean_error(code, err, 2, contains)
+    assert not out.exists()
+
+
+def test_bad_start_goal_exit_2(tmp_path: Path, capsys) -> None:
+    heights = np.zeros((40, 60))
+    heights[:, 25:30] = np.nan
+    path = save_map(tmp_path, heights)
+    out = tmp_path / "out"
+    preset = tmp_path / "astar_lethal.toml"
+    preset.write_text(LETHAL_PRESET)
+    cases = [
+        (["--start", "5,0.4"], "outside the map"),
+        (["--goal", "0.3,-1"], "outside the map"),
+        (["--start", "0.3,nan"], "finite"),
+        (["--start", "0.3"], "x, y"),
+        (["--start", "a,b"], "comma-separated"),
+        (["--start", "0.55,0.4", "--planner", str(preset)], "unknown"),
+        (["--planner", "no_such_preset"], "unknown planner preset"),
+        (["--costmap", "magic"], "unknown costmap"),
+    ]
+    for extra, contains in cases:
+        code, _, err = run_cli(capsys, "plan", str(path), "--out", str(out), *extra)
+        assert_clean_error(code, err, 2, contains)
+        assert not out.exists()
+
+
+def test_no_traversable_path_exits_3(tmp_path: Path, capsys) -> None:
+    heights = np.zeros((40, 60))
+    heights[:, 25:30] = np.nan  # an unknown band across the map: impassable under the lethal policy
+    path = save_map(tmp_path, heights)
+    preset = tmp_path / "astar_lethal.toml"
+    preset.write_text(LETHAL_PRESET)
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "plan", str(path), "--planner", str(preset), "--start", "0.2,0.4",
+                           "--goal", "1.0,0.4", "--out", str(out))
+    assert_clean_error(code, err, 3, "")
+    assert not out.exists()
+    # the same map under the default (high-cost) policy is crossable
+    code, _, err = run_cli(capsys, "plan", str(path), "--planner", "astar_fine", "--start", "0.2,0.4",
+                           "--goal", "1.0,0.4", "--out", str(out), "--quiet")
+    assert code == 0, err
+
+
+def test_preset_unknown_key_is_an_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "bad"\ncostmap = "quasi-static"\n[astar]\ngrid = "fine"\nspeed = 3\n')
+    with pytest.raises(TntError, match="unknown key"):
+        load_preset(bad)
+    bad.write_text('name = "bad"\ncolour = "red"\n')
+    with pytest.raises(TntError, match="unknown key"):
+        load_preset(bad)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    hole_fraction=st.floats(0.0, 0.6),
+    preset=st.sampled_from(["astar", "astar_fine"]),
+    data=st.data(),
+)
+def test_random_maps_never_raise_unhandled(seed: int, hole_fraction: float, preset: str, data) -> None:
+    rng = np.random.default_rng(seed)
+    h, w = data.draw(st.integers(4, 40)), data.draw(st.integers(4, 40))
+    heights = rng.normal(0.0, 0.05, (h, w)).cumsum(axis=1).astype(np.float32)
+    heights[rng.random((h, w)) < hole_fraction] = np.nan
+    if np.isnan(heights).all():
+        heights[0, 0] = 0.0
+    emap = ElevationMap(heights, 0.05, (rng.uniform(-1, 1), rng.uniform(-1, 1)))
+    x0, x1, y0, y1 = emap.bounds
+    pad = 0.1
+    start = (rng.uniform(x0 - pad, x1 + pad), rng.uniform(y0 - pad, y1 + pad))
+    goal = (rng.uniform(x0 - pad, x1 + pad), rng.uniform(y0 - pad, y1 + pad))
+    try:
+        res = plan(emap, start, goal, planner=preset)
+    except TntError:
+        return
+    traj = res.trajectory
+    assert math.isfinite(traj.cost)
+    assert np.isfinite(traj.x).all() and np.isfinite(traj.y).all()
+    assert emap.contains(traj.x, traj.y).all()
