@@ -1,0 +1,111 @@
+"""The closed-loop planner session: sub-goals, commands, determinism, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tnt_drake.api.session import PlannerSession, pure_pursuit, sub_goal
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.vehicle.dynamics import NX, S
+from tnt_drake.vehicle.model import KinematicAckermann
+from tnt_drake.vehicle.params import V4W
+
+
+def flat(h: int = 60, w: int = 150, res: float = 0.02) -> ElevationMap:
+    return ElevationMap(np.zeros((h, w), np.float32), res)
+
+
+def state(x: float, y: float, yaw: float = 0.0) -> np.ndarray:
+    s = np.zeros(NX)
+    s[[S.X, S.Y, S.YAW]] = (x, y, yaw)
+    return s
+
+
+def test_sub_goal_inside_and_outside() -> None:
+    emap = ElevationMap(np.zeros((100, 100), np.float32), 0.01)  # 1 m x 1 m
+    assert sub_goal(emap, (0.5, 0.5), (0.7, 0.6)) == (0.7, 0.6)
+    # straight east, off the map: the last point of the segment 0.15 m inside the east edge
+    assert sub_goal(emap, (0.5, 0.5), (2.5, 0.5)) == pytest.approx((0.85, 0.5))
+    gx, gy = sub_goal(emap, (0.5, 0.5), (2.5, 1.5))
+    assert gx == pytest.approx(0.85)
+    assert (gy - 0.5) / (gx - 0.5) == pytest.approx(0.5)  # on the line toward the goal
+
+
+def test_no_map_and_goal_reached_stop() -> None:
+    session = PlannerSession("astar_fine", (2.5, 0.6))
+    cmd = session.step(state(0.4, 0.6))
+    assert cmd.status == "no_map" and cmd.is_stop
+    cmd = session.step(state(2.45, 0.6))
+    assert cmd.status == "goal_reached" and cmd.is_stop
+
+
+def test_pure_pursuit_turns_toward_the_path() -> None:
+    path = np.array([[0.0, 0.0], [1.0, 1.0]])
+    thr, steer = pure_pursuit(state(0.0, 0.0, 0.0), path, V4W, 0.5)
+    assert thr == pytest.approx(0.5 / V4W.max_speed_mps)
+    assert steer > 0.0  # path to the left: steer left
+    _, steer = pure_pursuit(state(0.0, 0.0, math.pi / 2), path, V4W, 0.5)
+    assert steer < 0.0  # facing north, the path goes right
+
+
+def test_astar_session_tracks_to_goal_in_the_model() -> None:
+    emap = flat()
+    session = PlannerSession("astar_fine", (2.6, 0.9), goal_radius_m=0.15)
+    model = KinematicAckermann(dt=0.05)
+    x = state(0.4, 0.4, 0.0)
+    session.update_map(emap, x[:6])
+    for _ in range(300):
+        cmd = session.step(x)
+        if cmd.status == "goal_reached":
+            break
+        assert cmd.status == "ok"
+        x = model.step(torch.tensor(x)[None], torch.tensor([[cmd.throttle, cmd.steering]]))[0].numpy()
+    assert math.dist(x[:2], (2.6, 0.9)) <= 0.15
+
+
+def test_mppi_session_is_deterministic_and_bounded() -> None:
+    emap = flat()
+    runs = []
+    for _ in range(2):
+        session = PlannerSession("mppi", (2.6, 0.6), step_budget_s=30.0, seed=3)
+        session.update_map(emap, state(0.4, 0.6)[:6])
+        cmds = [session.step(state(0.4 + 0.02 * k, 0.6)) for k in range(3)]
+        runs.append([(c.throttle, c.steering) for c in cmds])
+        for c in cmds:
+            assert c.status == "ok" and -1 <= c.throttle <= 1 and -1 <= c.steering <= 1
+    assert runs[0] == runs[1]
+    assert runs[0][-1][0] > 0.2  # it drives toward the goal
+
+
+def test_unplannable_map_answers_no_path() -> None:
+    heights = np.zeros((60, 150), np.float32)
+    heights[:, 70:75] = np.nan
+    from tnt_drake.api.presets import PlannerPreset
+    from tnt_drake.terrain.unknown import UnknownPolicy
+
+    preset = PlannerPreset(name="lethal", costmap="quasi-static", unknown=UnknownPolicy(mode="lethal"))
+    session = PlannerSession(preset, (2.6, 0.6))
+    session.update_map(ElevationMap(heights, 0.02), state(0.4, 0.6)[:6])
+    cmd = session.step(state(0.4, 0.6))
+    assert cmd.status == "no_path" and cmd.is_stop
+    assert "path" in session.last_error
+
+
+def test_bad_input() -> None:
+    with pytest.raises(InvalidInputError):
+        PlannerSession("astar", (math.nan, 0.0))
+    with pytest.raises(InvalidInputError):
+        PlannerSession("astar", (1.0, 0.0), step_budget_s=0.0)
+    session = PlannerSession("astar_fine", (2.5, 0.6))
+    session.update_map(flat(), state(0.4, 0.6)[:6])
+    with pytest.raises(InvalidInputError):
+        session.step(np.full(NX, np.nan))
+    with pytest.raises(InvalidInputError):
+        session.step(np.zeros(5))
+    with pytest.raises(InvalidInputError):
+        session.update_map(flat(), (math.inf, 0.0))
