@@ -1,0 +1,116 @@
+"""Collection rate of `tnt-drake collect`, in driving-minutes per wall-clock minute, for 1 and 2
+workers, and the projected wall time of the paper-sized 139-minute dataset.
+
+    python benchmarks/bench_collect.py [--minutes 2] [--shard-minutes 0.25] [--out benchmarks/results/collect.md]
+
+Each setting collects ``--minutes`` of driving on the default terrain mix of the command
+into a fresh temporary folder (the same seed, so both settings drive the same shards),
+back to back in one run because absolute times on a shared machine drift. The whole
+machine's rate is what counts: with W workers, W shards are driven at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+PAPER_MINUTES = 139.0
+
+
+def _run(minutes: float, shard_minutes: float, workers: int, seed: int) -> dict:
+    from tnt_drake.cli.collect_cmd import DEFAULT_TERRAINS
+    from tnt_drake.data.collect import CollectConfig, collect
+
+    out = Path(tempfile.mkdtemp(prefix=f"bench-collect-w{workers}-"))
+    try:
+        cfg = CollectConfig(minutes=minutes, seed=seed, terrains=DEFAULT_TERRAINS, shard_minutes=shard_minutes)
+        cpu0 = _cpu_s()
+        t0 = time.perf_counter()
+        manifest = collect(cfg, out / "ds", workers=workers, progress=False)
+        wall = time.perf_counter() - t0
+        cpu = _cpu_s() - cpu0  # this process + its reaped workers
+        tot = manifest["totals"]
+        shard_wall = [e["wall_s"] for e in manifest["shards"]]
+        return {"workers": workers, "minutes": tot["minutes"], "wall_s": wall, "cpu_s": cpu,
+                "rate": tot["minutes"] / (wall / 60.0), "steps": tot["steps"], "maps": tot["maps"],
+                "episodes": tot["episodes"], "events": tot["events"], "dropped": tot["dropped_episodes"],
+                "bytes": tot["bytes"], "shard_wall_mean_s": sum(shard_wall) / len(shard_wall)}
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def _cpu_s() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=2.0, help="driving minutes per setting")
+    ap.add_argument("--shard-minutes", type=float, default=0.25)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "collect.md"))
+    args = ap.parse_args()
+    load_before = os.getloadavg()
+    results = [_run(args.minutes, args.shard_minutes, w, args.seed) for w in (1, 2)]
+    load_after = os.getloadavg()
+    by_w = {r["workers"]: r for r in results}
+    best = max(results, key=lambda r: r["rate"])
+    project_min = PAPER_MINUTES / best["rate"]
+    cpu_per_min = min(r["cpu_s"] / r["minutes"] for r in results)
+    ideal_min = PAPER_MINUTES * cpu_per_min / min(2, os.cpu_count() or 1) / 60.0
+    mb_per_min = best["bytes"] / 1e6 / best["minutes"]
+    maps_per_min = best["maps"] / best["minutes"]
+    cmd = (f"python benchmarks/bench_collect.py --minutes {args.minutes:g} --shard-minutes {args.shard_minutes:g} "
+           f"--seed {args.seed}")
+    lines = [
+        "# Collection rate of `tnt-drake collect`",
+        "",
+        f"Command: `{cmd}`  ",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores (shared with other "
+        f"jobs: load average {load_before[0]:.1f} before, {load_after[0]:.1f} after), Python "
+        f"{platform.python_version()}.  ",
+        f"Each setting drove {args.minutes:g} minutes on the default terrain mix in "
+        f"{args.shard_minutes:g}-minute shards (seed {args.seed}); rates are for the whole machine.",
+        "",
+        "| workers | driving-min | wall s | driving-min per wall-min | CPU s per driving-min | steps | local maps "
+        "| episodes | MB written |",
+        "|--:|--:|--:|--:|--:|--:|--:|--:|--:|",
+    ]
+    for r in results:
+        lines.append(f"| {r['workers']} | {r['minutes']:.2f} | {r['wall_s']:.1f} | **{r['rate']:.2f}** | "
+                     f"{r['cpu_s'] / r['minutes']:.1f} | {r['steps']} | {r['maps']} | {r['episodes']} | "
+                     f"{r['bytes'] / 1e6:.1f} |")
+    lines += [
+        "",
+        f"Speed-up of 2 workers over 1: {by_w[2]['rate'] / by_w[1]['rate']:.2f}x.",
+        "",
+        f"**Projected paper-sized set ({PAPER_MINUTES:g} driving-minutes)** with {best['workers']} worker(s): "
+        f"{project_min:.0f} wall-minutes ({project_min / 60:.2f} h), about {maps_per_min * PAPER_MINUTES:,.0f} "
+        f"local maps and {mb_per_min * PAPER_MINUTES / 1e3:.1f} GB, with",
+        "",
+        "    tnt-drake collect --minutes 139 --workers 2 --out DIR",
+        "",
+        "(default 1-minute shards; rerun the same command to resume after a kill).",
+        "",
+        f"From CPU time instead (independent of the other jobs' load): {cpu_per_min:.1f} CPU-s per driving-minute, "
+        f"so on {min(2, os.cpu_count() or 1)} otherwise idle cores the set takes about {ideal_min:.0f} wall-minutes.",
+        "",
+        "Events per setting: " + "; ".join(f"W={r['workers']}: {json.dumps(r['events'], sort_keys=True)}, "
+                                           f"{r['dropped']} numerical dropped" for r in results),
+        "",
+    ]
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,423 @@
+"""A scripted teleoperator that drives like a person exploring a rock testbed.
+
+The TNT paper's data come from a human driving the vehicle over the testbed: varied speeds,
+steering sweeps, climbing onto and down from rocks, deliberately aggressive moves that
+provoke large roll and pitch, and the same rock configuration at several speeds. This
+module reproduces that recipe with seeded randomness:
+
+* Driving is a sequence of **segments** (1-4 s), each a mode: ``cruise`` (steady speed
+  and steering), ``sweep`` (sinusoidal steering), ``climb`` (pure pursuit onto a high spot
+  of the map), ``aggressive`` (full throttle, steering slammed from lock to lock, sudden
+  reversals), ``reverse`` (backing off) and ``pause``.
+* Commands are **smooth like a human's**: each segment sets targets and the output moves
+  towards them at a limited rate (faster in aggressive segments).
+* A person keeps the car on the testbed: near the map edge the steering turns back towards
+  the centre, and when too close to turn the car backs away (``edge_escape``, a multi-point
+  turn); a car that does not move under throttle is backed off (``backoff``) and driven
+  away at another angle; one that got nowhere for ``give_up_s`` sets :attr:`gave_up`
+  (the collector then ends the episode as ``stuck`` and resets, as a person would).
+* Each episode starts from a **plan**: usually in front of a high spot, facing it, so that
+  the first segment climbs it; with probability ``p_repeat`` a previous episode's start and
+  target are reused at a *different speed*, giving the same rocks at several speeds.
+
+Everything random comes from the ``numpy.random.Generator`` passed in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import fill_unknown
+from tnt_drake.vehicle.params import V4W, VehicleParams
+
+MODES: tuple[str, ...] = ("cruise", "sweep", "climb", "aggressive", "reverse", "pause")
+
+
+@dataclass(frozen=True)
+class TeleopConfig:
+    """Knobs of the scripted driver (throttle and steering are normalised to [-1, 1])."""
+
+    segment_s: tuple[float, float] = (1.0, 4.0)  # segment duration range
+    mode_weights: tuple[float, ...] = (0.22, 0.18, 0.30, 0.14, 0.11, 0.05)  # in MODES order
+    speed_levels: tuple[float, ...] = (0.25, 0.4, 0.55, 0.7, 0.85, 1.0)  # forward throttle levels
+    throttle_rate_per_s: float = 1.5  # how fast a person moves the trigger
+    steering_rate_per_s: float = 3.0  # and the wheel
+    aggressive_rate_scale: float = 4.0  # rate limits are this much higher in aggressive segments
+    edge_margin_m: float = 0.45  # turn back when the car is this close (along its travel) to the edge keep-out
+    edge_escape_m: float = 0.12  # closer than this: back away (three-point turn) instead
+    start_margin_m: float = 0.42  # starts keep the body centre this far from the map edge
+    high_spot_quantile: float = 0.9  # "high spots": cells above this height quantile
+    p_aimed_start: float = 0.7  # a new episode starts in front of a high spot, facing it
+    aimed_start_distance_m: tuple[float, float] = (0.5, 1.3)
+    p_repeat: float = 0.3  # reuse a previous episode's start and target at another speed
+    stuck_backoff_s: float = 0.8  # back off after this long under throttle without moving
+    stuck_speed_mps: float = 0.05
+    give_up_s: float = 6.0  # a person resets the car when it got nowhere for this long ...
+    give_up_progress_m: float = 0.15  # ... i.e. never left a circle of this radius
+
+    def __post_init__(self) -> None:
+        if len(self.mode_weights) != len(MODES) or min(self.mode_weights) < 0 or sum(self.mode_weights) <= 0:
+            raise ConfigError(f"mode_weights needs {len(MODES)} non-negative weights ({', '.join(MODES)})")
+        lo, hi = self.segment_s
+        if not (0 < lo <= hi):
+            raise ConfigError(f"segment_s must be (min, max) with 0 < min <= max, got {self.segment_s}")
+        if not self.speed_levels or min(self.speed_levels) <= 0 or max(self.speed_levels) > 1:
+            raise ConfigError("speed_levels must be throttle values in (0, 1]")
+        for name in ("p_aimed_start", "p_repeat", "high_spot_quantile"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"TeleopConfig.{name} must lie in [0, 1]")
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """Where an episode starts and what its first segment does."""
+
+    x: float
+    y: float
+    yaw: float
+    target_xy: tuple[float, float] | None  # high spot the first (climb) segment drives onto
+    throttle: float  # speed level of the first segment
+    repeat_of: int | None = None  # index of the plan this one repeats (same start, new speed)
+
+
+@dataclass
+class _Segment:
+    mode: str
+    duration_s: float
+    throttle: float
+    steering: float = 0.0
+    sweep_amp: float = 0.0
+    sweep_period_s: float = 2.0
+    sweep_phase: float = 0.0
+    flip_period_s: float = 0.6
+    target_xy: tuple[float, float] | None = None
+    elapsed_s: float = 0.0
+
+
+@dataclass
+class _History:
+    plans: list[EpisodePlan] = field(default_factory=list)
+    speeds: list[set[float]] = field(default_factory=list)
+
+
+def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
+    """Angle wrapped to [-pi, pi)."""
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+class Teleoperator:
+    """Seeded human-like driver on one terrain.
+
+    Usage per episode::
+
+        plan = teleop.plan_episode()          # start pose + first segment
+        obs = sim.reset(plan.x, plan.y, plan.yaw)
+        teleop.begin(plan)
+        while ...:
+            throttle, steering = teleop.command(obs.pose, obs.twist_body)
+            obs = sim.step(throttle, steering)
+
+    Args:
+        emap: the world map (a person sees the rocks).
+        rng: source of every random choice.
+        params: vehicle (limits, wheelbase for pure pursuit).
+        config: driver knobs.
+        dt_s: control period (s) at which :meth:`command` is called.
+    """
+
+    def __init__(self, emap: ElevationMap, rng: np.random.Generator, params: VehicleParams = V4W,
+                 config: TeleopConfig | None = None, dt_s: float = 0.05) -> None:
+        if not isinstance(rng, np.random.Generator):
+            raise InvalidInputError("rng must be a numpy.random.Generator (seeded randomness is passed explicitly)")
+        if not (math.isfinite(dt_s) and dt_s > 0):
+            raise InvalidInputError(f"dt_s must be > 0, got {dt_s}")
+        self.emap = emap
+        self.rng = rng
+        self.params = params
+        self.config = config or TeleopConfig()
+        self.dt_s = float(dt_s)
+        x0, x1, y0, y1 = emap.bounds
+        m = self.config.start_margin_m
+        if x1 - x0 <= 2 * m or y1 - y0 <= 2 * m:
+            raise InvalidInputError(
+                f"map {x1 - x0:.2f} x {y1 - y0:.2f} m is too small to drive on: it needs more than "
+                f"{2 * m:.2f} m in each direction (the start margin on both sides)"
+            )
+        self._start_box = (x0 + m, x1 - m, y0 + m, y1 - m)
+        self._high_spots = self._find_high_spots()
+        self._history = _History()
+        self._seg: _Segment | None = None
+        self._throttle = 0.0
+        self._steering = 0.0
+        self._no_progress_s = 0.0
+        self._track: deque[tuple[float, float, float]] = deque()
+        self._t = 0.0
+        self.gave_up = False
+        self._modes_used: dict[str, int] = {m: 0 for m in (*MODES, "edge_escape", "backoff")}
+        # The footprint's half diagonal plus the sim's out-of-map margin (and half a cell of
+        # height-field border): how close the body centre may come to the map edge.
+        half_diag = 0.5 * math.hypot(params.footprint_length_m, params.footprint_width_m)
+        self._edge_keepout_m = half_diag + 0.05 + 0.5 * emap.resolution_m
+
+    # ---- episode planning ------------------------------------------------------------
+    def _find_high_spots(self) -> np.ndarray:
+        """[K, 2] world (x, y) of cells above the height quantile, inside the start box."""
+        h = fill_unknown(self.emap.heights)
+        rows, cols = np.indices(h.shape)
+        x, y = self.emap.cell_center(rows.ravel(), cols.ravel())
+        x0, x1, y0, y1 = self._start_box
+        inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+        hv = h.ravel()
+        if not inside.any():
+            return np.zeros((0, 2))
+        thresh = np.quantile(hv[inside], self.config.high_spot_quantile)
+        # Only spots that stand out: a flat map has no high spots worth aiming at.
+        sel = inside & (hv >= thresh) & (hv > np.median(hv[inside]) + 0.01)
+        return np.stack([x[sel], y[sel]], axis=1)
+
+    def _random_start(self) -> tuple[float, float, float]:
+        x0, x1, y0, y1 = self._start_box
+        return (float(self.rng.uniform(x0, x1)), float(self.rng.uniform(y0, y1)),
+                float(self.rng.uniform(-math.pi, math.pi)))
+
+    def plan_episode(self) -> EpisodePlan:
+        """Choose the next episode's start pose and first segment (see module docstring)."""
+        cfg, rng = self.config, self.rng
+        hist = self._history
+        if hist.plans and rng.random() < cfg.p_repeat:
+            k = int(rng.integers(len(hist.plans)))
+            prev = hist.plans[k]
+            base = prev.repeat_of if prev.repeat_of is not None else k
+            unused = [s for s in cfg.speed_levels if s not in hist.speeds[base]]
+            speed = float(rng.choice(unused if unused else cfg.speed_levels))
+            hist.speeds[base].add(speed)
+            plan = EpisodePlan(prev.x, prev.y, prev.yaw, prev.target_xy, speed, repeat_of=base)
+            hist.plans.append(plan)
+            hist.speeds.append(hist.speeds[base])
+            return plan
+        speed = float(rng.choice(cfg.speed_levels))
+        plan = None
+        if len(self._high_spots) and rng.random() < cfg.p_aimed_start:
+            for _ in range(20):
+                tx, ty = self._high_spots[int(rng.integers(len(self._high_spots)))]
+                d = rng.uniform(*cfg.aimed_start_distance_m)
+                bearing = rng.uniform(-math.pi, math.pi)
+                sx, sy = tx - d * math.cos(bearing), ty - d * math.sin(bearing)
+                if self._in_start_box(sx, sy):
+                    yaw = float(wrap_angle(bearing + rng.normal(0.0, math.radians(8.0))))
+                    plan = EpisodePlan(float(sx), float(sy), yaw, (float(tx), float(ty)), speed)
+                    break
+        if plan is None:
+            x, y, yaw = self._random_start()
+            plan = EpisodePlan(x, y, yaw, None, speed)
+        hist.plans.append(plan)
+        hist.speeds.append({speed})
+        return plan
+
+    def random_start(self) -> EpisodePlan:
+        """A uniformly random start (used when a planned start cannot be settled)."""
+        x, y, yaw = self._random_start()
+        return EpisodePlan(x, y, yaw, None, float(self.rng.choice(self.config.speed_levels)))
+
+    def _in_start_box(self, x: float, y: float) -> bool:
+        x0, x1, y0, y1 = self._start_box
+        return x0 <= x <= x1 and y0 <= y <= y1
+
+    def begin(self, plan: EpisodePlan) -> None:
+        """Start an episode from ``plan`` (the vehicle has just been reset at its pose)."""
+        self._throttle = 0.0
+        self._steering = 0.0
+        self._no_progress_s = 0.0
+        self._track.clear()
+        self._t = 0.0
+        self.gave_up = False
+        if plan.target_xy is not None:
+            self._seg = _Segment("climb", float(self.rng.uniform(2.0, 4.0)), plan.throttle, target_xy=plan.target_xy)
+        else:
+            self._seg = _Segment("cruise", float(self.rng.uniform(*self.config.segment_s)), plan.throttle)
+        self._modes_used[self._seg.mode] += 1
+
+    @property
+    def modes_used(self) -> dict[str, int]:
+        """How many segments of each mode were driven so far."""
+        return dict(self._modes_used)
+
+    # ---- segments --------------------------------------------------------------------
+    def _new_segment(self, x: float, y: float, yaw: float, mode: str | None = None) -> _Segment:
+        cfg, rng = self.config, self.rng
+        if mode is None:
+            w = np.asarray(cfg.mode_weights, dtype=float)
+            mode = MODES[int(rng.choice(len(MODES), p=w / w.sum()))]
+        dur = float(rng.uniform(*cfg.segment_s))
+        speed = float(rng.choice(cfg.speed_levels))
+        if mode == "cruise":
+            steer = 0.0 if rng.random() < 0.3 else float(rng.uniform(-0.7, 0.7))
+            seg = _Segment(mode, dur, speed, steering=steer)
+        elif mode == "sweep":
+            seg = _Segment(mode, dur, min(speed, 0.8), sweep_amp=float(rng.uniform(0.5, 1.0)),
+                           sweep_period_s=float(rng.uniform(1.2, 3.5)),
+                           sweep_phase=float(rng.uniform(0, 2 * math.pi)))
+        elif mode == "climb":
+            target = self._pick_target(x, y, yaw)
+            seg = _Segment(mode, dur + 1.0, speed, target_xy=target)
+        elif mode == "aggressive":
+            seg = _Segment(mode, float(rng.uniform(0.8, 2.5)), float(rng.uniform(0.85, 1.0)),
+                           steering=float(rng.choice([-1.0, 1.0])), flip_period_s=float(rng.uniform(0.3, 0.9)))
+            if rng.random() < 0.25:  # slam into reverse
+                seg.throttle = -seg.throttle
+        elif mode == "reverse":
+            seg = _Segment(mode, float(rng.uniform(0.8, 2.0)), -float(rng.uniform(0.25, 0.7)),
+                           steering=float(rng.uniform(-1.0, 1.0)))
+        else:  # pause
+            seg = _Segment("pause", float(rng.uniform(0.3, 1.0)), 0.0, steering=self._steering)
+        self._modes_used[seg.mode] += 1
+        return seg
+
+    def _pick_target(self, x: float, y: float, yaw: float) -> tuple[float, float] | None:
+        """A high spot 0.4-2 m ahead within +-70 degrees, or None (then drive straight on)."""
+        if not len(self._high_spots):
+            return None
+        d = self._high_spots - np.array([x, y])
+        dist = np.hypot(d[:, 0], d[:, 1])
+        bearing = np.abs(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - yaw))
+        ok = (dist > 0.4) & (dist < 2.0) & (bearing < math.radians(70.0))
+        if not ok.any():
+            return None
+        idx = np.flatnonzero(ok)
+        tx, ty = self._high_spots[int(self.rng.choice(idx))]
+        return (float(tx), float(ty))
+
+    def _edge_distance(self, x: float, y: float, heading: float) -> float:
+        """Distance (m) the body centre can travel along ``heading`` before the footprint nears the map edge."""
+        x0, x1, y0, y1 = self.emap.bounds
+        m = self._edge_keepout_m
+        c, s = math.cos(heading), math.sin(heading)
+        dist = math.inf
+        if c > 1e-9:
+            dist = min(dist, (x1 - m - x) / c)
+        elif c < -1e-9:
+            dist = min(dist, (x0 + m - x) / c)
+        if s > 1e-9:
+            dist = min(dist, (y1 - m - y) / s)
+        elif s < -1e-9:
+            dist = min(dist, (y0 + m - y) / s)
+        return dist
+
+    def _edge_guard(self, x: float, y: float, yaw: float, reversing: bool, speed: float) -> tuple[str, float] | None:
+        """What a person does near the edge: ("turn", steering) towards the centre, ("escape",
+        steering) to back away in a multi-point turn when too close to turn, or None.
+
+        ``speed``: |forward speed| (m/s); the escape distance grows by the stopping distance.
+        """
+        heading = yaw + (math.pi if reversing else 0.0)
+        dist = self._edge_distance(x, y, heading)
+        stop = speed * speed / (2.0 * self.params.max_accel_mps2)
+        if dist > self.config.edge_margin_m + stop:
+            return None
+        x0, x1, y0, y1 = self.emap.bounds
+        bearing = math.atan2(0.5 * (y0 + y1) - y, 0.5 * (x0 + x1) - x)  # towards the map centre
+        # Yaw rate has the sign of (speed x steering), so reversing flips what steering does.
+        if dist < self.config.edge_escape_m + stop:
+            # Travel the other way, steered so that the car's facing turns towards the centre.
+            face = 1.0 if float(wrap_angle(bearing - yaw)) > 0 else -1.0
+            return ("escape", face * (1.0 if reversing else -1.0))
+        travel = 1.0 if float(wrap_angle(bearing - heading)) > 0 else -1.0
+        return ("turn", -travel if reversing else travel)  # turn the direction of travel inwards
+
+    def _watch_progress(self, x: float, y: float) -> None:
+        """Set :attr:`gave_up` when the car stayed within ``give_up_progress_m`` for ``give_up_s``.
+
+        The sim's own ``stuck`` event needs throttle held for its whole window, which a
+        driver rocking back and forth never does; a person would still give up and reset.
+        """
+        cfg = self.config
+        self._t += self.dt_s
+        self._track.append((self._t, x, y))
+        while len(self._track) > 1 and self._track[1][0] <= self._t - cfg.give_up_s:
+            self._track.popleft()
+        t0, x0, y0 = self._track[0]
+        if self._t - t0 >= cfg.give_up_s - 1e-9:
+            pts = np.asarray(self._track)
+            if float(np.max(np.hypot(pts[:, 1] - x0, pts[:, 2] - y0))) < cfg.give_up_progress_m:
+                self.gave_up = True
+
+    # ---- the control step ------------------------------------------------------------
+    def command(self, pose: np.ndarray, twist_body: np.ndarray) -> tuple[float, float]:
+        """(throttle, steering) in [-1, 1] for the current pose [6] and body twist [6]."""
+        if self._seg is None:
+            raise InvalidInputError("call begin(plan) after each reset before command()")
+        x, y, yaw = float(pose[0]), float(pose[1]), float(pose[5])
+        vx = float(twist_body[0])
+        cfg, dt = self.config, self.dt_s
+        seg = self._seg
+        if seg.elapsed_s >= seg.duration_s:
+            if seg.mode == "backoff":  # after backing off, drive away at a different angle
+                seg = self._seg = self._new_segment(x, y, yaw, mode="cruise")
+                seg.steering = float(self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.6, 1.0))
+            else:
+                seg = self._seg = self._new_segment(x, y, yaw)
+        # A person backs off, with more throttle, when the car does not move under throttle.
+        if abs(self._throttle) > 0.2 and abs(vx) < cfg.stuck_speed_mps:
+            self._no_progress_s += dt
+        else:
+            self._no_progress_s = 0.0
+        if self._no_progress_s > cfg.stuck_backoff_s:
+            away = -1.0 if self._throttle > 0 else 1.0
+            seg = self._seg = _Segment("backoff", float(self.rng.uniform(0.8, 1.6)),
+                                       away * float(self.rng.uniform(0.5, 0.9)),
+                                       steering=float(self.rng.uniform(-1.0, 1.0)))
+            self._modes_used["backoff"] += 1
+            self._no_progress_s = 0.0
+
+        throttle_t, steer_t = seg.throttle, seg.steering
+        if seg.mode == "sweep":
+            steer_t = seg.sweep_amp * math.sin(2 * math.pi * seg.elapsed_s / seg.sweep_period_s + seg.sweep_phase)
+        elif seg.mode == "climb":
+            if seg.target_xy is not None:
+                if math.hypot(seg.target_xy[0] - x, seg.target_xy[1] - y) < 0.15:
+                    seg.target_xy = None  # on top: carry on straight, over and down the far side
+                else:
+                    steer_t = pure_pursuit_steering(x, y, yaw, seg.target_xy, self.params)
+        elif seg.mode == "aggressive":
+            flips = int(seg.elapsed_s / seg.flip_period_s)
+            steer_t = seg.steering * (1.0 if flips % 2 == 0 else -1.0)
+        reversing = throttle_t < 0 or (throttle_t == 0 and self._throttle < 0)
+        edge = self._edge_guard(x, y, yaw, reversing, abs(vx))
+        fresh_escape = seg.mode == "edge_escape" and seg.elapsed_s < 0.3  # let a new escape take hold
+        if edge is not None and edge[0] == "escape" and not fresh_escape:
+            # Travel the other way for a moment, steered so that the car ends up facing inwards
+            # (again, in the other direction, if that runs into an edge too: a multi-point turn).
+            seg = self._seg = _Segment("edge_escape", float(self.rng.uniform(0.6, 1.2)),
+                                       0.35 if reversing else -0.35, steering=edge[1])
+            self._modes_used["edge_escape"] += 1
+            throttle_t, steer_t = seg.throttle, seg.steering
+        elif edge is not None and seg.mode != "edge_escape":
+            steer_t = edge[1]
+            throttle_t = math.copysign(min(abs(throttle_t), 0.6), throttle_t) if throttle_t else 0.3
+
+        self._watch_progress(x, y)
+        scale = cfg.aggressive_rate_scale if seg.mode in ("aggressive", "edge_escape") else 1.0
+        self._throttle = _rate_limit(self._throttle, throttle_t, cfg.throttle_rate_per_s * scale * dt)
+        self._steering = _rate_limit(self._steering, steer_t, cfg.steering_rate_per_s * scale * dt)
+        seg.elapsed_s += dt
+        return (float(np.clip(self._throttle, -1, 1)), float(np.clip(self._steering, -1, 1)))
+
+
+def pure_pursuit_steering(x: float, y: float, yaw: float, target: tuple[float, float],
+                          params: VehicleParams = V4W) -> float:
+    """Normalised steering in [-1, 1] that drives the body centre through ``target`` (bicycle model)."""
+    dx, dy = target[0] - x, target[1] - y
+    ld = max(math.hypot(dx, dy), 0.2)
+    alpha = float(wrap_angle(math.atan2(dy, dx) - yaw))
+    delta = math.atan2(2.0 * params.wheelbase_m * math.sin(alpha), ld)
+    return float(params.angle_to_steering(delta))
+
+
+def _rate_limit(current: float, target: float, max_delta: float) -> float:
+    return current + float(np.clip(target - current, -max_delta, max_delta))
