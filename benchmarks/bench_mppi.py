@@ -1,0 +1,354 @@
+"""MPPI speed (ours against pytorch_mppi 0.9.1 on identical dynamics and cost) and plan quality.
+
+Speed: K = 800 samples, T = 20 steps, the 6-DoF quasi-static model on a shipped rock
+testbed, the quasi-static costmap as a bilinear cost field, the coarse A* cost-to-go as
+the terminal cost. Both optimisers get the SAME dynamics (``QuasiStatic6DoF.step``), the
+SAME cost (our :class:`~tnt_drake.planners.costs.CostModel`: its per-step form for
+pytorch_mppi's ``running_cost``, its terminal form for ``terminal_state_cost``), the same
+white Gaussian noise (sigma), lambda, bounds and the textbook control cost (our
+``control_cost=1``, ``noise_correlation=0``). The script checks that the two compute the
+same sample costs on the same perturbed controls before timing anything. Timed, median
+over repeats, ours and the peer interleaved so that load on the shared machine hits both:
+
+* ``iteration``: one MPPI update (sample, roll out, cost, weight, update): our
+  ``MPPI.iterate`` against pytorch_mppi's ``_command`` (its ``command`` minus the shift);
+* ``command``: one closed-loop step: our ``MPPIPlanner.command`` (shift, one update,
+  evaluation of the new nominal) against pytorch_mppi's ``command``;
+* and pytorch_mppi with our cost evaluated vectorised in its terminal cost (running
+  cost 0), which isolates its per-step overhead from the cost's.
+
+Quality: receding-horizon plans (plain, plain + cost-to-go, TNT-guided) on a dead-end
+(U-shaped) obstacle with the kinematic model, and across the rock testbed with the
+6-DoF model: success, steps, cost, hard-constraint violations, time per re-plan.
+
+Run from the repository root::
+
+    python benchmarks/bench_mppi.py [--threads 2,1] [--repeats 30] [--seeds 3] [--out benchmarks/results/mppi.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tnt_drake.costfield import GridField
+from tnt_drake.planners.costs import build_cost_model
+from tnt_drake.planners.guidance import GuidanceConfig
+from tnt_drake.planners.mppi import MPPIConfig, MPPIPlanner, rollout
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.traversability.geometric import quasi_static_costmap
+from tnt_drake.vehicle.dynamics import NX, S
+from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
+
+REPO = Path(__file__).resolve().parent.parent
+MAP = REPO / "terrain" / "testbed_medium.npz"
+K, T = 800, 20
+SIGMA = (0.3, 0.3)
+LAMBDA = 0.1
+START_XY, GOAL_XY = (0.3, 0.65), (2.8, 0.65)
+
+
+def start_state(x: float, y: float, yaw: float = 0.0) -> torch.Tensor:
+    s = torch.zeros(NX)
+    s[S.X], s[S.Y], s[S.YAW] = x, y, yaw
+    return s
+
+
+def testbed():
+    emap = ElevationMap.load(MAP)
+    costmap = quasi_static_costmap(emap)
+    dyn = QuasiStatic6DoF(emap)
+    field = GridField.from_costmap(costmap, interp="bilinear")
+    return emap, costmap, dyn, field
+
+
+class PerStepCost:
+    """Our cost model in pytorch_mppi's per-step form (``step_dependent_dynamics=True``).
+
+    pytorch_mppi calls ``dynamics(state, u, t)`` then ``running_cost(new_state, u, t)`` once per
+    step; the adapter keeps the step's start state and the previous control, which our
+    running terms need (step length, smoothness), so the per-step sum equals our
+    ``rollout_cost`` (tests/test_mppi.py checks that identity).
+    """
+
+    def __init__(self, dyn, cost, u_prev: torch.Tensor):
+        self.dyn, self.cost, self.u_prev = dyn, cost, u_prev
+        self.prev_state = None
+        self.prev_u = None
+
+    def dynamics(self, state, u, t):
+        self.prev_state = state
+        return self.dyn.step(state, u)
+
+    def running_cost(self, state, u, t):
+        up = self.u_prev.expand_as(u) if t == 0 else self.prev_u
+        self.prev_u = u
+        return self.cost.step_cost(self.prev_state, state, u, up)
+
+    def terminal_cost(self, states, actions):
+        return self.cost.terminal_cost(states[0, :, -1])  # states [1, K, T, nx]: last state of each rollout
+
+
+class VectorisedTerminalCost:
+    """pytorch_mppi with running cost 0 and our whole-rollout cost as its terminal cost."""
+
+    def __init__(self, cost, state0: torch.Tensor, u_prev: torch.Tensor):
+        self.cost, self.state0, self.u_prev = cost, state0, u_prev
+
+    @staticmethod
+    def running_cost(state, u):
+        return torch.zeros(state.shape[0], dtype=state.dtype)
+
+    def terminal_cost(self, states, actions):
+        s = states[0]
+        full = torch.cat([self.state0.expand(s.shape[0], 1, NX), s], dim=1)
+        return self.cost.rollout_cost(full, actions[0], self.u_prev)
+
+
+def peer(dynamics, running, terminal, seed: int, step_dependent: bool):
+    from pytorch_mppi import MPPI as PeerMPPI
+
+    torch.manual_seed(seed)  # pytorch_mppi samples from torch's global generator
+    return PeerMPPI(dynamics, running, NX, torch.diag(torch.tensor(SIGMA) ** 2), num_samples=K, horizon=T,
+                    lambda_=LAMBDA, u_min=torch.tensor([-1.0, -1.0]), u_max=torch.tensor([1.0, 1.0]),
+                    terminal_state_cost=terminal, step_dependent_dynamics=step_dependent)
+
+
+def check_identical_costs(ours: MPPIPlanner, pm, x0: torch.Tensor) -> float:
+    """Max relative difference between the peer's sample costs and ours on the peer's samples."""
+    nominal = torch.tensor([0.4, 0.1]).repeat(T, 1)
+    pm.U = nominal.clone()
+    pm._command(x0)  # one update: fills pm.perturbed_action and pm.cost_total (control cost included)
+    samples = pm.perturbed_action
+    with torch.inference_mode():
+        states = rollout(ours.dynamics, x0, samples)
+        c = ours.cost.rollout_cost(states, samples, ours.u_prev)
+        # our MPPI's control cost with control_cost = 1: lambda * sum_t U_t^T Sigma^-1 (v_t - U_t)
+        c = c + LAMBDA * ((samples - nominal) * (nominal * ours.mppi.sigma_inv2)).sum(dim=(1, 2))
+    pm.U = torch.zeros(T, 2)
+    return float(((c - pm.cost_total).abs() / pm.cost_total.abs().clamp_min(1.0)).max())
+
+
+def timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def bench_speed(repeats: int) -> dict:
+    _, costmap, dyn, field = testbed()
+    x0 = start_state(*START_XY)
+    cost = build_cost_model(costmap, field, dyn.dt, goal_xy=GOAL_XY)
+    cfg = MPPIConfig(num_samples=K, horizon=T, temperature=LAMBDA, sigma=SIGMA, noise_correlation=0.0,
+                     control_cost=1.0, iterations=1, seed=0)
+    ours = MPPIPlanner(dyn, cost, cfg)
+    ours.reset(x0, GOAL_XY)
+    adapter = PerStepCost(dyn, cost, ours.u_prev)
+    pm = peer(adapter.dynamics, adapter.running_cost, adapter.terminal_cost, 0, step_dependent=True)
+    vec = VectorisedTerminalCost(cost, x0, ours.u_prev)
+    pm_vec = peer(lambda s, u: dyn.step(s, u), vec.running_cost, vec.terminal_cost, 0, step_dependent=False)
+    diff = check_identical_costs(ours, pm, x0)
+    if diff > 1e-4:
+        raise SystemExit(f"costs differ between ours and pytorch_mppi (max rel. diff {diff:.2e}): not comparable")
+    diff_vec = check_identical_costs(ours, pm_vec, x0)
+    if diff_vec > 1e-4:
+        raise SystemExit(f"vectorised-terminal peer's costs differ (max rel. diff {diff_vec:.2e})")
+
+    def ours_iter():
+        with torch.inference_mode():
+            ours.mppi.iterate(x0, ours.u_prev)
+
+    def ours_cmd():
+        ours.command(x0)
+
+    states, samples = ours.mppi._states, ours.mppi._samples
+
+    def ours_rollout():
+        with torch.inference_mode():
+            rollout(dyn, x0, samples, out=states)
+
+    def ours_cost():
+        with torch.inference_mode():
+            cost.rollout_cost(states, samples, ours.u_prev)
+
+    rows = {"ours iteration": [], "pytorch_mppi iteration": [], "ours command": [], "pytorch_mppi command": [],
+            "pytorch_mppi iteration, vectorised cost": [], "ours rollout": [], "ours cost": []}
+    for _ in range(3):  # warm-up: lazily built tables, allocator
+        ours_iter(), ours_cmd(), pm._command(x0), pm.command(x0), pm_vec._command(x0)
+    for _ in range(repeats):
+        rows["ours iteration"].append(timed(ours_iter))
+        rows["pytorch_mppi iteration"].append(timed(lambda: pm._command(x0)))
+        rows["ours command"].append(timed(ours_cmd))
+        rows["pytorch_mppi command"].append(timed(lambda: pm.command(x0)))
+        rows["pytorch_mppi iteration, vectorised cost"].append(timed(lambda: pm_vec._command(x0)))
+        rows["ours rollout"].append(timed(ours_rollout))
+        rows["ours cost"].append(timed(ours_cost))
+    return {"rows": rows, "cost_diff": diff, "cost_diff_vec": diff_vec}
+
+
+def u_trap() -> Costmap:
+    res, n = 0.05, 60
+    c = (np.arange(n) + 0.5) * res
+    x, y = np.meshgrid(c, c)
+    back = (x > 1.8) & (x < 1.95) & (y > 0.8) & (y < 2.2)
+    arms = (x > 1.2) & (x < 1.95) & (((y > 0.8) & (y < 0.95)) | ((y > 2.05) & (y < 2.2)))
+    lethal = back | arms
+    return Costmap(lethal.astype(np.float32), lethal, res, (0.0, 0.0), name="u_trap")
+
+
+VARIANTS = {  # name: (guided, cost-to-go terminal)
+    "plain MPPI (Euclidean terminal)": (False, False),
+    "plain MPPI + A* cost-to-go": (False, True),
+    "TNT-guided MPPI (A* warm start + mixture + cost-to-go)": (True, True),
+}
+
+
+def bench_quality(seeds: int) -> list[dict]:
+    out = []
+    scenes = [
+        ("U-shaped dead end, kinematic", u_trap(), KinematicAckermann(), (0.5, 1.5), (2.6, 1.5), 120),
+    ]
+    _, cm, dyn6, _ = testbed()
+    scenes.append(("rock testbed_medium west-east, 6-DoF", cm, dyn6, START_XY, GOAL_XY, 120))
+    for scene, costmap, dyn, start, goal, steps in scenes:
+        field = GridField.from_costmap(costmap, interp="bilinear")
+        for name, (guided, ctg) in VARIANTS.items():
+            for seed in range(seeds):
+                cost = build_cost_model(costmap, field, dyn.dt, use_cost_to_go=ctg)
+                cfg = MPPIConfig(seed=seed, guidance=GuidanceConfig(enabled=guided))
+                res = MPPIPlanner(dyn, cost, cfg).plan(start_state(*start), goal, goal_radius_m=0.15, max_steps=steps)
+                out.append({"scene": scene, "variant": name, "seed": seed, "reached": res.reached,
+                            "steps": res.steps, "final_m": res.final_distance_m, "cost": res.cost,
+                            "violations": int(res.violated.sum()),
+                            "max_roll_deg": math.degrees(float(res.states[:, S.ROLL].abs().max())),
+                            "replan_ms": 1e3 * statistics.median(res.solve_times_s[1:] or res.solve_times_s)})
+                print(f"  {scene} | {name} | seed {seed}: reached={res.reached} steps={res.steps}", flush=True)
+    return out
+
+
+def speed_table(speed: dict, threads: int, repeats: int) -> list[str]:
+    med = {k: statistics.median(v) * 1e3 for k, v in speed["rows"].items()}
+    ours = med["ours iteration"]
+    return [
+        f"### {threads} torch thread{'s' if threads > 1 else ''} (median of {repeats} interleaved repeats, ms; "
+        f"load average {speed['load']})",
+        "",
+        "| what | ours | pytorch_mppi 0.9.1 | ratio (peer / ours) |",
+        "|---|---:|---:|---:|",
+        f"| one MPPI iteration | {ours:.2f} | {med['pytorch_mppi iteration']:.2f} | "
+        f"{med['pytorch_mppi iteration'] / ours:.2f} |",
+        f"| one closed-loop command | {med['ours command']:.2f} | {med['pytorch_mppi command']:.2f} | "
+        f"{med['pytorch_mppi command'] / med['ours command']:.2f} |",
+        f"| one iteration, peer given our vectorised cost | {ours:.2f} | "
+        f"{med['pytorch_mppi iteration, vectorised cost']:.2f} | "
+        f"{med['pytorch_mppi iteration, vectorised cost'] / ours:.2f} |",
+        "",
+        f"Parts of our iteration (timed in the same loop): the rollout through the dynamics, {T} 6-DoF steps of "
+        f"K = {K} (the same code in both optimisers), {med['ours rollout']:.2f} ms "
+        f"({100 * med['ours rollout'] / ours:.0f} %); the whole-rollout cost [K, T], {med['ours cost']:.2f} ms.",
+        "",
+    ]
+
+
+def write_report(path: Path, args, speeds: dict[int, dict], quality: list[dict], wall_s: float) -> None:
+    first = next(iter(speeds.values()))
+    lines = [
+        "# MPPI benchmark",
+        "",
+        f"- command: `python benchmarks/bench_mppi.py --threads {args.threads} --repeats {args.repeats} "
+        f"--seeds {args.seeds}`",
+        f"- date: {_dt.datetime.now().isoformat(timespec='seconds')}; wall time {wall_s:.0f} s",
+        f"- machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (load averages below), "
+        f"torch {torch.__version__}, CPU, float32",
+        f"- problem: K = {K}, T = {T}, lambda = {LAMBDA}, sigma = {SIGMA}, white noise, textbook control cost; "
+        f"`QuasiStatic6DoF` (dt 0.1 s) on `terrain/{MAP.name}` (163 x 388 cells), the quasi-static costmap as "
+        "a bilinear field, the coarse A* cost-to-go as terminal cost",
+        f"- identical cost check: max relative difference of the sample costs computed by pytorch_mppi and by "
+        f"ours on the same perturbed controls: {first['cost_diff']:.1e} (per-step peer), "
+        f"{first['cost_diff_vec']:.1e} (vectorised peer)",
+        "- iteration: sample, roll out, cost, weight, update (ours `MPPI.iterate`, peer `_command`); command: "
+        "one closed-loop step (ours `MPPIPlanner.command`: shift + one iteration, the update executed "
+        "unevaluated as the peer does; peer `command`)",
+        "",
+        "## Speed",
+        "",
+    ]
+    for threads, speed in speeds.items():
+        lines += speed_table(speed, threads, args.repeats)
+    lines += [
+        f"## Plan quality (receding horizon in the model, goal radius 0.15 m, {args.quality_threads} torch thread)",
+        "",
+        "| scene | variant | reached | steps (median) | final distance m (median) | cost (median) | "
+        "violating states | re-plan ms (median) |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in quality:
+        groups.setdefault((r["scene"], r["variant"]), []).append(r)
+    for (scene, variant), rs in groups.items():
+        lines.append(
+            f"| {scene} | {variant} | {sum(r['reached'] for r in rs)}/{len(rs)} | "
+            f"{statistics.median(r['steps'] for r in rs):.0f} | {statistics.median(r['final_m'] for r in rs):.2f} | "
+            f"{statistics.median(r['cost'] for r in rs):.2f} | {sum(r['violations'] for r in rs)} | "
+            f"{statistics.median(r['replan_ms'] for r in rs):.1f} |")
+    one = speeds.get(1) or first
+    share = statistics.median(one["rows"]["ours rollout"]) / statistics.median(one["rows"]["ours iteration"])
+    lines += [
+        "",
+        "## Notes",
+        "",
+        f"- The dynamics are the same code in both optimisers and take ~{100 * share:.0f} % of our iteration "
+        "(T sequential 6-DoF steps, each dominated by per-call overhead at K = 800); the ratio comes from the "
+        "rest: ours evaluates the cost once on [K, T] and avoids per-step Python work, the peer calls the "
+        "running cost T times. A whole-horizon `rollout` on the model (planar steps, then one batched "
+        "terrain placement of all K x T poses), which `tnt_drake.planners.mppi.rollout` uses when a model "
+        "has one, is the remaining lever.",
+        "- With a load average above the 2 cores, 2 torch threads are many times slower than 1 here (the "
+        "OpenMP workers wait for a core); compare the two tables only with their load averages in mind.",
+    ]
+    lines += ["", "`MPPIConfig` defaults (K = 800, T = 20, lambda = 0.1, sigma = (0.3, 0.3), AR(1) noise 0.8, "
+              f"8 first iterations, 1 per re-plan), seeds 0..{args.seeds - 1}; a re-plan of the guided variant "
+              "includes building its guide (pure pursuit along the A* path).", ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", default="2,1", help="comma-separated torch thread counts to time (default 2,1)")
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--seeds", type=int, default=3, help="seeds per plan-quality case (0 skips them)")
+    ap.add_argument("--quality-threads", type=int, default=1)
+    ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "mppi.md")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    speeds = {}
+    for threads in (int(t) for t in args.threads.split(",")):
+        torch.set_num_threads(threads)
+        print(f"speed, {threads} thread(s) ...", flush=True)
+        load = f"{os.getloadavg()[0]:.1f}"
+        speeds[threads] = bench_speed(args.repeats)
+        speeds[threads]["load"] = f"{load} -> {os.getloadavg()[0]:.1f}"
+        for k, v in speeds[threads]["rows"].items():
+            print(f"  {k}: {statistics.median(v) * 1e3:.2f} ms", flush=True)
+    torch.set_num_threads(args.quality_threads)
+    print("quality ...", flush=True)
+    quality = bench_quality(args.seeds) if args.seeds > 0 else []
+    write_report(args.out, args, speeds, quality, time.perf_counter() - t0)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
