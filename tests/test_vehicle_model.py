@@ -359,3 +359,27 @@ def test_casadi_backends_accept_whole_columns():
     nxt_np, _, _ = model.planar_step_with_jacobians(p, u)
     np.testing.assert_allclose(zrp_c, zrp, atol=1e-9)
     np.testing.assert_allclose(nxt_c, nxt_np, atol=1e-9)
+
+
+def test_batched_rollout_equals_repeated_steps():
+    """QuasiStatic6DoF.rollout (one attitude call for the whole horizon) == iterating step."""
+    import numpy as np
+    import torch
+
+    from tnt_drake.terrain.elevation_map import ElevationMap
+    from tnt_drake.vehicle.model import QuasiStatic6DoF
+
+    rng = np.random.default_rng(0)
+    heights = rng.normal(0, 0.02, (60, 80)).cumsum(0).astype(np.float32)
+    model = QuasiStatic6DoF.from_map(ElevationMap(heights, 0.02), dt=0.1)
+    state0 = torch.zeros(5, 12, dtype=torch.float64)
+    state0[:, 0], state0[:, 1] = 0.6, 0.6
+    u = torch.tensor(rng.uniform(-1, 1, (5, 7, 2)))
+    whole = model.rollout(state0, u)
+    x = state0
+    steps = [x]
+    for t in range(7):
+        x = model.step(x, u[:, t])
+        steps.append(x)
+    assert whole.shape == (5, 8, 12)
+    assert torch.allclose(whole, torch.stack(steps, 1), atol=1e-12)

@@ -434,7 +434,8 @@ class GridField:
             raise InvalidInputError(f"xy must be float32 or float64, got {xy.dtype}")
         if xy.ndim == 0 or xy.shape[-1] != 2:
             raise InvalidInputError(f"xy must have shape [..., 2] (x, y in metres), got {tuple(xy.shape)}")
-        lo, hi, cell_max, table = self._torch_data(xy.device, xy.dtype)
+        with torch.inference_mode(False):  # cache normal tensors even when first called under inference mode
+            lo, hi, cell_max, table = self._torch_data(xy.device, xy.dtype)
         batch = xy.shape[:-1]
         out = _evaluate(_TorchOps, xy.reshape(-1, 2), lo, hi, cell_max, table, self.shape[1] - 1, self._degree + 1,
                         1.0 / self._res, self._weight, order)

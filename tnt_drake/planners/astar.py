@@ -514,7 +514,8 @@ class CostToGo:
             pts = pts.to(torch.float32)
         if pts.ndim < 1 or pts.shape[-1] != 2:
             raise InvalidInputError(f"points must have shape [..., 2] (x, y), got {tuple(pts.shape)}")
-        table = self._table(pts.dtype, pts.device)
+        with torch.inference_mode(False):  # a cached table made under inference mode breaks later autograd
+            table = self._table(pts.dtype, pts.device)
         h, w = self.shape
         ox, oy = self.origin_xy
         res = self.resolution_m

@@ -380,6 +380,31 @@ class QuasiStatic6DoF(KinematicAckermann):
         wy = (pitch - state[..., S.PITCH]) / self.dt
         return self._assemble(x, y, z, roll, pitch, yaw, v, wz, wx, wy)
 
+    def rollout(self, state0: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Whole-horizon rollout ``state0[B, 12]``, ``u[B, T, 2]`` -> ``states[B, T+1, 12]``.
+
+        Equal to iterating :meth:`step` (same operations), but z, roll and pitch depend only
+        on the planar pose, so all B x T poses are placed on the terrain in ONE batched
+        attitude call instead of T small ones (the per-call overhead dominated MPPI).
+        """
+        _check_last_dim(state0, NX, "state", STATE_NAMES)
+        _check_last_dim(u, NU, "u", ("throttle", "steering"))
+        u = u.to(state0.dtype)
+        x, y, yaw = state0[..., S.X], state0[..., S.Y], state0[..., S.YAW]
+        cols: list[list[torch.Tensor]] = [[], [], [], [], []]
+        for t in range(u.shape[-2]):
+            x, y, yaw, v, wz = _planar_step(x, y, yaw, u[..., t, 0], u[..., t, 1], self.params, self.dt, _TorchOps)
+            for c, val in zip(cols, (x, y, yaw, v, wz), strict=True):
+                c.append(val)
+        xs, ys, yaws, vs, wzs = (torch.stack(c, -1) for c in cols)  # [B, T]
+        z, roll, pitch = self.attitude_from_planar(xs, ys, yaws)
+        prev_roll = torch.cat([state0[..., S.ROLL, None], roll[..., :-1]], -1)
+        prev_pitch = torch.cat([state0[..., S.PITCH, None], pitch[..., :-1]], -1)
+        wx = (roll - prev_roll) / self.dt
+        wy = (pitch - prev_pitch) / self.dt
+        rest = self._assemble(xs, ys, z, roll, pitch, yaws, vs, wzs, wx, wy)  # [B, T, 12]
+        return torch.cat([state0.unsqueeze(-2), rest], -2)
+
     # numpy -----------------------------------------------------------------------------------
     def attitude_numpy(self, x: Any, y: Any, yaw: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Vectorised numpy ``(z, roll, pitch)`` at planar poses (equal shapes), no Jacobian."""
