@@ -37,6 +37,8 @@ class PlanResult:
     astar_xy: np.ndarray  # [N, 2] the A* guide path
     rollouts_xy: np.ndarray | None = None  # [n, T+1, 2] a subset of MPPI samples, if MPPI ran
     stages: dict[str, Any] = field(default_factory=dict)
+    start_xy: tuple[float, float] = (0.0, 0.0)  # as requested (the trajectory ends within the goal radius)
+    goal_xy: tuple[float, float] = (0.0, 0.0)
 
 
 def parse_pose(value: Sequence[float] | None, what: str, allow_yaw: bool) -> tuple[float, ...] | None:
@@ -120,7 +122,7 @@ def plan(
         traj = dataclasses.replace(traj, planner=preset.name, cost=float(astar.cost),
                                    solve_time_s=time.perf_counter() - t0)
         traj.info.update(stages)
-        return PlanResult(traj, cmap, preset, astar_xy, None, stages)
+        return PlanResult(traj, cmap, preset, astar_xy, None, stages, tuple(start[:2]), tuple(goal))
 
     from tnt_drake.api.stack import build_mppi_stack
 
@@ -147,7 +149,7 @@ def plan(
         traj = dataclasses.replace(traj, planner=preset.name, status="fallback", cost=float(astar.cost),
                                    solve_time_s=time.perf_counter() - t0)
         traj.info.update(stages, fallback_reason=reason)
-        return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages)
+        return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal))
 
     traj = mppi_traj
     if preset.refine is not None:
@@ -159,7 +161,7 @@ def plan(
         stages["refine_s"] = time.perf_counter() - t3
     traj = dataclasses.replace(traj, solve_time_s=time.perf_counter() - t0)
     traj.info.update(stages)
-    return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages)
+    return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal))
 
 
 def start_state(emap: ElevationMap, x: float, y: float, yaw: float, params: VehicleParams = V4W) -> np.ndarray:

@@ -11,13 +11,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError
 
 PER_SAMPLE_REQUIRED = ("t", "x", "y", "yaw")
@@ -96,19 +96,8 @@ class Trajectory:
 
     def save_json(self, path: str | os.PathLike[str]) -> Path:
         """Write ``trajectory.json`` atomically."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as fh:
-                json.dump(self.to_dict(), fh, indent=1, default=_json_default)
-            os.chmod(tmp, 0o644)  # mkstemp creates 0600
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        payload = json.dumps(self.to_dict(), indent=1, default=_json_default)
+        return atomic_write(path, lambda fh: fh.write(payload), binary=False)
 
     @classmethod
     def load_json(cls, path: str | os.PathLike[str]) -> Trajectory:

@@ -58,8 +58,7 @@ def run(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise InvalidInputError(f"cannot create output folder {out}: {exc}") from exc
-    start_xy = (traj.x[0], traj.y[0])
-    goal_xy = (traj.x[-1], traj.y[-1])
+    start_xy, goal_xy = result.start_xy, result.goal_xy
     paths = [("A* guide", result.astar_xy, "deepskyblue")]
     if result.preset.mppi is not None or result.preset.refine is not None:
         paths.append((f"{traj.planner} ({traj.status})", traj.xy, "red"))
@@ -72,7 +71,8 @@ def run(args: argparse.Namespace) -> int:
         from tnt_drake.viz.meshcat_scene import write_plan_html
 
         html = write_plan_html(emap, result.costmap, traj, out / "plan.html", astar_xy=result.astar_xy,
-                               rollouts_xy=result.rollouts_xy, color_by=args.color_by)
+                               rollouts_xy=result.rollouts_xy, color_by=args.color_by,
+                               start_xy=start_xy, goal_xy=goal_xy)
         say(f"wrote {html}")
     print(f"{traj.planner}: status {traj.status}, cost {traj.cost:.3f}, {len(traj)} samples, "
           f"{traj.path_length_m:.2f} m, solved in {traj.solve_time_s:.2f} s")

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import MapFormatError, OutOfMapError
 from tnt_drake.terrain.grid_frame import GridFrame
 
@@ -114,24 +114,10 @@ class ElevationMap(GridFrame):
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".npz", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez_compressed(
-                    fh,
-                    heights=self.heights,
-                    resolution=np.float64(self.resolution_m),
-                    origin=np.asarray(self.origin_xy, dtype=np.float64),
-                    meta=np.asarray(json.dumps(self.meta, default=str)),
-                )
-            os.chmod(tmp, 0o644)  # mkstemp creates 0600; maps are ordinary shared files
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        meta = np.asarray(json.dumps(self.meta, default=str))
+        return atomic_write(path, lambda fh: np.savez_compressed(
+            fh, heights=self.heights, resolution=np.float64(self.resolution_m),
+            origin=np.asarray(self.origin_xy, dtype=np.float64), meta=meta))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> ElevationMap:

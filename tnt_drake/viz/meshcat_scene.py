@@ -40,7 +40,6 @@ import contextlib
 import logging
 import math
 import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -53,6 +52,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from scipy import ndimage
 
 from tnt_drake.api.trajectory import Trajectory
+from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
@@ -479,18 +479,7 @@ class PlanScene:
     def static_html(self, path: str | os.PathLike[str]) -> Path:
         """Write the scene as one self-contained HTML page (opens offline), atomically."""
         html = self._mc().StaticHtml()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".html", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(html)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        return atomic_write(path, lambda fh: fh.write(html), binary=False)
 
 
 def write_plan_html(
