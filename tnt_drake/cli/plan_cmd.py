@@ -9,6 +9,8 @@ from pathlib import Path
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.paths import DEFAULT_MAP
 
+DEFAULT_PLANNER = "tnt_mppi_drake"  # TNT-guided MPPI + Drake refinement: the whole pipeline
+
 
 def _xy_list(text: str) -> list[float]:
     try:
@@ -26,7 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("map", nargs="?", default=str(DEFAULT_MAP), help=f"elevation map .npz (default {DEFAULT_MAP.name})")
     p.add_argument("--start", type=_xy_list, help="X,Y[,YAW] in metres/radians (default: west end, mid-height)")
     p.add_argument("--goal", type=_xy_list, help="X,Y in metres (default: east end, mid-height)")
-    p.add_argument("--planner", default="astar", help="planner preset in planners/ (default astar)")
+    p.add_argument("--planner", default=DEFAULT_PLANNER, help=f"planner preset in planners/ (default {DEFAULT_PLANNER})")
     p.add_argument("--costmap", default=None, help="override the preset's costmap (geometric, quasi-static)")
     p.add_argument("--out", default="out/plan", help="output folder (default out/plan)")
     p.add_argument("--seed", type=int, default=0, help="random seed for sampling planners")
