@@ -1,0 +1,485 @@
+"""Trajectory refinement (Drake SNOPT / IPOPT, CasADi IPOPT) and the OSQP control smoother.
+
+Known answers: on flat ground with only a time cost the optimum is the straight line at
+full speed, ``T = (distance - goal_tolerance) / max_speed``; on a side-slope band steeper
+than ``max_roll`` for the straight heading, the roll limit forces ``|cos yaw| <=
+tan(max_roll) / slope`` inside the band; on a uniform side slope the roll limit confines
+the heading to a cone that excludes the goal's direction, so no trajectory exists.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tnt_drake.costfield.field import GridField
+from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
+from tnt_drake.planners import refine as refine_mod
+from tnt_drake.planners.refine import (
+    RefineConfig,
+    RefineProblem,
+    SolveOutcome,
+    WarmStart,
+    evaluate_block,
+    initial_guess,
+    refine,
+)
+from tnt_drake.planners.smoothing_qp import control_step_limits, smooth_controls_qp
+from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
+from tnt_drake.vehicle.params import V4W, VehicleParams
+
+RES = 0.05
+BACKENDS = [("drake", "snopt"), ("drake", "ipopt"), ("casadi", "ipopt")]
+FAST_BACKENDS = [("drake", "snopt"), ("casadi", "ipopt")]
+
+
+# ---- fixtures ---------------------------------------------------------------------------------
+def height_field(fn, shape=(40, 60)) -> GridField:
+    """A height GridField with ``heights[i, j] = fn(x, y)`` at the cell centres."""
+    h, w = shape
+    x = (np.arange(w) + 0.5) * RES
+    y = (np.arange(h) + 0.5) * RES
+    xx, yy = np.meshgrid(x, y)
+    return GridField(fn(xx, yy), RES)
+
+
+def rollout(model, start, controls, dt) -> WarmStart:
+    """A dynamically consistent warm start: ``controls`` [M, 2] rolled from ``start``."""
+    ref = KinematicAckermann(model.params, dt=dt)
+    states = [np.asarray(start, dtype=float)]
+    for u in controls:
+        nxt, _, _ = ref.planar_step_with_jacobians(states[-1][None], np.asarray(u, dtype=float)[None])
+        states.append(nxt[0])
+    return WarmStart.from_rollout(np.array(states), controls, dt, source="test")
+
+
+def straight_warm_start(model, start, length_m, throttle=0.5, dt=0.1) -> WarmStart:
+    speed = throttle * model.params.max_speed_mps
+    steps = int(round(length_m / (speed * dt)))
+    return rollout(model, start, np.tile([throttle, 0.0], (steps, 1)), dt)
+
+
+def cfg(backend="casadi", solver="ipopt", **kw) -> RefineConfig:
+    base = {"knots": 15, "max_time_s": 30.0}
+    base.update(kw)
+    return RefineConfig(backend=backend, solver=solver, **base)
+
+
+@pytest.fixture(scope="module")
+def flat_model():
+    return QuasiStatic6DoF(height_field(lambda x, y: 0.0 * x))
+
+
+# ---- config -----------------------------------------------------------------------------------
+def test_config_validation_and_preset_table():
+    assert RefineConfig().solver_name == "snopt" and RefineConfig(backend="casadi").solver_name == "ipopt"
+    assert RefineConfig(backend="drake", solver="ipopt").label == "drake/ipopt"
+    for bad in ({"knots": 2}, {"backend": "acados"}, {"solver": "knitro"}, {"backend": "casadi", "solver": "snopt"},
+                {"w_trav_per_s": -1.0}, {"max_time_s": 0.0}, {"max_iterations": 0}, {"allow_reverse": 1},
+                {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}):
+        with pytest.raises(ConfigError):
+            RefineConfig(**bad)
+    assert RefineConfig.from_table({"knots": 20, "backend": "casadi"}).knots == 20
+    with pytest.raises(ConfigError, match="unknown key"):
+        RefineConfig.from_table({"knotz": 20})
+
+
+# ---- problem definition -----------------------------------------------------------------------
+def test_variable_time_step_identity_matches_the_model_at_that_dt():
+    """step(X, (thr * dt / dt_ref, s); dt_ref) == step(X, (thr, s); dt) for the model itself."""
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-1, -1, -3], [1, 1, 3], (50, 3))
+    U = rng.uniform(-1, 1, (50, 2))
+    dt, dt_ref = 0.07, 0.19
+    direct, _, _ = KinematicAckermann(V4W, dt=dt).planar_step_with_jacobians(X, U)
+    scaled, _, _ = KinematicAckermann(V4W, dt=dt_ref).planar_step_with_jacobians(
+        X, np.stack([U[:, 0] * dt / dt_ref, U[:, 1]], 1))
+    np.testing.assert_allclose(scaled, direct, atol=1e-12)
+
+
+def test_block_values_and_jacobians_agree_across_float_dual_and_casadi():
+    import casadi as ca
+
+    from tnt_drake.planners.refine_casadi import CasadiLookups
+    from tnt_drake.planners.refine_drake import BlockEvaluator
+
+    rng = np.random.default_rng(1)
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
+    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
+    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=6), cost_field=cost)
+    tr = problem.transcribe(8.0)
+    X = np.column_stack([rng.uniform(0.3, 2.5, 6), rng.uniform(0.3, 1.6, 6), rng.uniform(-1, 1, 6)])
+    z = tr.pack(X, rng.uniform(-0.9, 0.9, (5, 2)), 4.0)
+    zs = ca.MX.sym("z", tr.nz)
+    lk_ca = CasadiLookups(tr)
+    for block in tr.costs + tr.constraints:
+        ev = BlockEvaluator(block, tr)
+        f_dual, jac_local = ev.value_and_jacobian(z[ev.vars_idx])
+        np.testing.assert_allclose(ev.values(z[ev.vars_idx]), f_dual, atol=1e-12, err_msg=block.name)
+        jac = np.zeros((jac_local.shape[0], tr.nz))
+        jac[:, ev.vars_idx] = jac_local
+        # finite differences of the float evaluation
+        eps = 1e-6
+        for j in ev.vars_idx:
+            dz = np.zeros(tr.nz)
+            dz[j] = eps
+            fd = (ev.values((z + dz)[ev.vars_idx]) - ev.values((z - dz)[ev.vars_idx])) / (2 * eps)
+            np.testing.assert_allclose(jac[:, j], fd, atol=2e-6, err_msg=f"{block.name} d/dz[{j}]")
+        outs = evaluate_block(block, zs, lk_ca, lambda v, idx: v[[int(i) for i in idx]])
+        p = len(outs)
+        for i, out in enumerate(outs):
+            fun = ca.Function("f", [zs], [out, ca.jacobian(out, zs)])
+            val, jca = fun(z)
+            np.testing.assert_allclose(np.asarray(val).ravel(), f_dual[i::p], atol=1e-9, err_msg=block.name)
+            np.testing.assert_allclose(np.asarray(jca), jac[i::p], atol=1e-9, err_msg=block.name)
+
+
+def test_warm_start_resampling_known_answers():
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    states = np.array([[0, 0, 0], [1, 2, 0.5], [2, 4, 1.0], [4, 8, 2.0]], dtype=float)
+    controls = np.array([[0.2, -0.5], [0.6, 0.5], [1.0, 0.0]])
+    ws = WarmStart(t, states, controls)
+    X, U, T = ws.resample(5)  # knots at 0, 1, 2, 3, 4
+    assert T == 4.0
+    np.testing.assert_allclose(X[:, 0], [0, 1, 2, 3, 4])  # piecewise linear in time
+    np.testing.assert_allclose(U, [[0.2, -0.5], [0.6, 0.5], [1.0, 0.0], [1.0, 0.0]])
+    X, U, _ = ws.resample(3)  # intervals [0, 2] and [2, 4]: time averages
+    np.testing.assert_allclose(U, [[0.4, 0.0], [1.0, 0.0]])
+    # time integral of the controls is preserved
+    np.testing.assert_allclose((U * 2.0).sum(0), (controls * np.diff(t)[:, None]).sum(0))
+
+
+@pytest.mark.parametrize("bad", ["nan_state", "inf_control", "nan_time", "lengths", "times"])
+def test_non_finite_or_malformed_warm_starts_are_rejected(bad):
+    t = np.linspace(0, 1, 5)
+    states = np.zeros((5, 3))
+    controls = np.zeros((4, 2))
+    if bad == "nan_state":
+        states[2, 1] = np.nan
+    elif bad == "inf_control":
+        controls[1, 0] = np.inf
+    elif bad == "nan_time":
+        t[3] = np.nan
+    elif bad == "lengths":
+        controls = np.zeros((5, 2))
+    elif bad == "times":
+        t[2] = t[1]
+    with pytest.raises(InvalidInputError):
+        WarmStart(t, states, controls)
+
+
+def test_problem_rejects_bad_inputs(flat_model):
+    with pytest.raises(OutOfMapError):
+        RefineProblem(flat_model, (0.5, 0.5, 0.0), (10.0, 0.5), cfg())
+    with pytest.raises(InvalidInputError):
+        RefineProblem(flat_model, (0.5, math.nan, 0.0), (1.0, 0.5), cfg())
+    with pytest.raises(InvalidInputError, match="bicubic"):
+        RefineProblem(flat_model, (0.5, 0.5, 0.0), (1.0, 0.5), cfg(),
+                      cost_field=height_field(lambda x, y: x * 0).with_interp("bilinear"))
+    with pytest.raises(InvalidInputError, match="terrain"):
+        RefineProblem(QuasiStatic6DoF(), (0.5, 0.5, 0.0), (1.0, 0.5), cfg())
+    with pytest.raises(InvalidInputError):
+        refine(RefineProblem(flat_model, (0.5, 0.5, 0.0), (1.0, 0.5), cfg()), np.zeros((5, 3)))
+
+
+def test_check_finds_dynamics_attitude_and_lethal_violations(flat_model):
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.0)
+    lethal = np.zeros((40, 60), dtype=bool)
+    problem = RefineProblem(flat_model, start, (ws.states[-1, 0], 1.0), cfg(),
+                            lethal=Costmap(np.zeros((40, 60)), lethal, RES, (0.0, 0.0)))
+    assert problem.check(ws.t, ws.states, ws.controls).ok
+    bent = ws.states.copy()
+    bent[5, 1] += 0.01
+    assert set(problem.check(ws.t, bent, ws.controls).violations) == {"dynamics"}
+    lethal = lethal.copy()  # Costmap froze the first one
+    lethal[20, 30] = True  # the cell at (1.5..1.55, 1.0..1.05): on the line
+    blocked = RefineProblem(flat_model, start, (ws.states[-1, 0], 1.0), cfg(),
+                            lethal=Costmap(np.zeros((40, 60)), lethal, RES, (0.0, 0.0)))
+    assert "lethal" in blocked.check(ws.t, ws.states, ws.controls).violations
+    tight = RefineProblem(QuasiStatic6DoF(height_field(lambda x, y: 0.3 * y), VehicleParams(max_roll_rad=0.2)),
+                          start, (ws.states[-1, 0], 1.0), cfg())
+    assert "roll" in tight.check(ws.t, ws.states, ws.controls).violations  # heading east across a 17 deg slope
+
+
+# ---- solves -----------------------------------------------------------------------------------
+def test_flat_map_straight_line_at_full_speed_same_optimum_in_every_backend(flat_model):
+    start, length = (0.3, 1.0, 0.0), 2.2
+    ws = straight_warm_start(flat_model, start, length)
+    goal = (float(ws.states[-1, 0]), 1.0)
+    dist = goal[0] - start[0]
+    results = {}
+    for backend, solver in BACKENDS:
+        c = cfg(backend, solver, w_trav_per_s=0.0, w_attitude_per_rad2_s=0.0)
+        res = refine(RefineProblem(flat_model, start, goal, c), ws)
+        assert res.status == "ok", (backend, solver, res.reason)
+        t_star = (dist - c.goal_tolerance_m) / V4W.max_speed_mps
+        assert res.t[-1] == pytest.approx(t_star, rel=1e-4), (backend, solver)
+        assert res.cost == pytest.approx(t_star, rel=1e-4)
+        np.testing.assert_allclose(res.states[:, 1], 1.0, atol=1e-5)
+        np.testing.assert_allclose(res.states[:, 2], 0.0, atol=1e-5)
+        np.testing.assert_allclose(res.controls[:, 0], 1.0, atol=1e-4)
+        assert res.cost < res.warm_start_cost
+        results[(backend, solver)] = res
+    ref = results[("casadi", "ipopt")]
+    for res in results.values():
+        assert res.cost == pytest.approx(ref.cost, rel=1e-5)
+        np.testing.assert_allclose(res.states, ref.states, atol=1e-4)
+    traj = ref.to_trajectory("tnt_refine")
+    assert traj.status == "ok" and len(traj) == 15
+    np.testing.assert_allclose(traj.v[:-1], ref.controls[:, 0] * V4W.max_speed_mps)
+    np.testing.assert_allclose(traj.roll, 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
+def test_high_cost_blob_on_the_line_is_avoided(flat_model, backend, solver):
+    cx, cy, sigma = 1.5, 1.05, 0.2
+    blob = height_field(lambda x, y: np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * sigma**2)))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.4)
+    goal = (float(ws.states[-1, 0]), 1.0)
+    res = refine(RefineProblem(flat_model, start, goal, cfg(backend, solver, knots=20, w_trav_per_s=20.0),
+                               cost_field=blob), ws)
+    assert res.status == "ok", res.reason
+    on_path = blob.value_np(res.states[:, 0], res.states[:, 1])
+    assert on_path.max() < 0.35  # the warm start passes within 0.05 m of the peak (value ~0.97)
+    assert blob.value_np(ws.states[:, 0], ws.states[:, 1]).max() > 0.95
+    assert np.hypot(res.states[:, 0] - cx, res.states[:, 1] - cy).min() > 1.4 * sigma
+    assert res.cost < res.warm_start_cost
+
+
+@pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
+def test_roll_limit_forces_steep_crossing_of_a_side_slope_band(backend, solver):
+    slope, y0, y1 = 0.5, 1.2, 1.8
+    params = VehicleParams(max_roll_rad=0.3)
+    model = QuasiStatic6DoF(height_field(lambda x, y: slope * np.clip(y - y0, 0.0, y1 - y0), (60, 80)), params)
+    heading = math.atan2(1.8, 3.0)
+    start = (0.5, 0.6, heading)
+    ws = rollout(model, start, np.tile([0.6, 0.0], (49, 1)), 0.1)
+    goal = tuple(ws.states[-1, :2])
+    res = refine(RefineProblem(model, start, goal, cfg(backend, solver, knots=25)), ws)
+    # the straight line crosses the band at 31 deg from the contour: roll atan(0.5 cos 31 deg) = 0.405 rad
+    assert "roll" in res.warm_start_violations
+    assert res.status == "ok", res.reason
+    assert np.abs(res.roll).max() <= params.max_roll_rad + 1e-3
+    assert np.abs(res.roll).max() >= params.max_roll_rad - 0.02  # the limit is active
+    in_band = (res.states[:, 1] > y0 + 0.2) & (res.states[:, 1] < y1 - 0.2)  # all four wheels on the slope
+    assert in_band.any()
+    cos_max = math.tan(params.max_roll_rad) / slope  # roll = atan(slope * |cos yaw|) inside the band
+    assert np.abs(np.cos(res.states[in_band, 2])).max() <= cos_max + 0.01
+
+
+def _assert_is_warm_start(res, ws):
+    assert res.status == "fallback" and res.reason
+    np.testing.assert_array_equal(res.t, ws.t)
+    np.testing.assert_array_equal(res.states, ws.states)
+    np.testing.assert_array_equal(res.controls, ws.controls)
+    traj = res.to_trajectory()
+    assert traj.status == "fallback"
+    np.testing.assert_array_equal(traj.x, ws.states[:, 0])
+    np.testing.assert_array_equal(traj.yaw, ws.states[:, 2])
+
+
+@pytest.mark.parametrize("backend,solver", BACKENDS)
+def test_one_iteration_falls_back_to_the_warm_start(flat_model, backend, solver):
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.0)
+    res = refine(RefineProblem(flat_model, start, (float(ws.states[-1, 0]), 1.0),
+                               cfg(backend, solver, max_iterations=1)), ws)
+    _assert_is_warm_start(res, ws)
+    assert "converge" in res.reason
+
+
+@pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
+def test_tiny_time_limit_falls_back_to_the_warm_start(flat_model, backend, solver):
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.0)
+    res = refine(RefineProblem(flat_model, start, (float(ws.states[-1, 0]), 1.0),
+                               cfg(backend, solver, max_time_s=1e-4)), ws)
+    _assert_is_warm_start(res, ws)
+    assert "time limit" in res.reason
+
+
+@pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
+def test_goal_outside_the_reachable_heading_cone_falls_back(backend, solver):
+    """On a uniform 29 deg side slope with max_roll 0.3 rad, |cos yaw| <= tan(0.3) / tan(0.5):
+    every velocity points at least 55 deg away from east, so a goal due east is unreachable."""
+    params = VehicleParams(max_roll_rad=0.3)
+    model = QuasiStatic6DoF(height_field(lambda x, y: math.tan(0.5) * y, (60, 60)), params)
+    start = (0.5, 1.5, math.pi / 2)
+    ws = rollout(model, start, np.vstack([np.tile([0.5, -1.0], (8, 1)), np.tile([0.6, 0.0], (20, 1))]), 0.1)
+    res = refine(RefineProblem(model, start, (2.5, 1.5), cfg(backend, solver, max_iterations=80)), ws)
+    _assert_is_warm_start(res, ws)
+
+
+def test_acceptance_rejects_worse_or_invalid_solver_points(flat_model, monkeypatch):
+    """The acceptance rule itself, with a stub solver that 'succeeds' at chosen points."""
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.0)
+    goal = (float(ws.states[-1, 0]), 1.0)
+    problem = RefineProblem(flat_model, start, goal, cfg())
+    tr = problem.transcribe(3 * ws.duration_s)
+    z_ws, _ = initial_guess(tr, ws)
+    slower = tr.pack(*_scaled_time(tr, z_ws, 1.5))  # the same path, slower: valid but more expensive
+
+    def fake(point):
+        return lambda *a, **k: SolveOutcome(point, True, "stub", 3, 0.0)
+
+    monkeypatch.setattr(refine_mod, "solve_with_backend", fake(slower))
+    res = refine(problem, ws)
+    assert res.status == "fallback" and "higher cost" in res.reason
+    assert res.refined_cost > res.warm_start_cost
+    off_map = z_ws.copy()
+    off_map[tr.ix(np.arange(1, tr.n), 1)] += 5.0  # a "solution" far off the map
+    monkeypatch.setattr(refine_mod, "solve_with_backend", fake(off_map))
+    res = refine(problem, ws)
+    assert res.status == "fallback" and "fails the check" in res.reason and "map" in res.violations
+    monkeypatch.setattr(refine_mod, "solve_with_backend", fake(z_ws))  # exactly the warm start: equal cost is fine
+    assert refine(problem, ws).status == "ok"
+
+
+def _scaled_time(tr, z, factor):
+    X, U, T = tr.unpack(z)
+    return X, U / factor, T * factor
+
+
+@pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
+def test_same_inputs_same_outputs(flat_model, backend, solver):
+    blob = height_field(lambda x, y: np.exp(-((x - 1.5) ** 2 + (y - 1.05) ** 2) / 0.08))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.4)
+    goal = (float(ws.states[-1, 0]), 1.0)
+    runs = [refine(RefineProblem(flat_model, start, goal, cfg(backend, solver), cost_field=blob), ws)
+            for _ in range(2)]
+    assert runs[0].status == runs[1].status == "ok"
+    np.testing.assert_array_equal(runs[0].states, runs[1].states)
+    np.testing.assert_array_equal(runs[0].controls, runs[1].controls)
+    assert runs[0].cost == runs[1].cost
+
+
+# ---- OSQP smoother ----------------------------------------------------------------------------
+def test_smoother_respects_bounds_and_rate_limits_and_reduces_roughness():
+    rng = np.random.default_rng(3)
+    u = np.clip(rng.normal(0.4, 0.6, (60, 2)), -1.2, 1.2)  # some entries outside the box on purpose
+    rate = control_step_limits(V4W, 0.1)
+    np.testing.assert_allclose(rate, [2.0 * 0.1 / 1.2, 3.0 * 0.1 / 0.5])
+    res = smooth_controls_qp(u, [0.0, -1.0], [1.0, 1.0], smooth_weight=2.0, max_step_change=rate, u_prev=[0.0, 0.0])
+    assert res.ok and res.iterations > 0
+    out = res.controls
+    assert out.shape == u.shape
+    assert out[:, 0].min() >= 0.0 and out.max() <= 1.0 and out[:, 1].min() >= -1.0
+    assert (np.abs(np.diff(out, axis=0)) <= rate + 1e-6).all()
+    assert (np.abs(out[0]) <= rate + 1e-6).all()
+    assert (np.diff(out, axis=0) ** 2).sum() < 0.1 * (np.diff(u, axis=0) ** 2).sum()
+
+
+def test_smoother_known_answers():
+    u = np.array([[0.1, 0.2], [0.5, -0.3], [0.9, 0.0]])
+    np.testing.assert_allclose(smooth_controls_qp(u, smooth_weight=0.0).controls, u, atol=1e-7)  # no smoothing
+    # one control, two steps, w = 1: minimise (a - 0)^2 + (b - 1)^2 + (b - a)^2 -> a = 1/3, b = 2/3
+    res = smooth_controls_qp([[0.0], [1.0]], smooth_weight=1.0)
+    np.testing.assert_allclose(res.controls.ravel(), [1 / 3, 2 / 3], atol=1e-7)
+    # rate limit 0.2 binding: a step from 0 to 1 becomes 0.4 -> 0.6
+    res = smooth_controls_qp([[0.0], [1.0]], smooth_weight=0.0, max_step_change=0.2)
+    np.testing.assert_allclose(res.controls.ravel(), [0.4, 0.6], atol=1e-7)
+
+
+def test_smoother_rejects_bad_input():
+    for kwargs in ({"lower": 1.0, "upper": 0.0}, {"smooth_weight": -1.0}, {"max_step_change": -0.1},
+                   {"track_weight": 0.0}, {"u_prev": [2.0, 0.0]}):
+        with pytest.raises(InvalidInputError):
+            smooth_controls_qp(np.zeros((4, 2)), **kwargs)
+    with pytest.raises(InvalidInputError):
+        smooth_controls_qp([[0.0, math.nan]])
+    with pytest.raises(InvalidInputError):
+        smooth_controls_qp(np.zeros(4))
+
+
+def test_warm_start_from_an_astar_like_path_reaches_the_goal_and_refines(flat_model):
+    from tnt_drake.planners.refine import warm_start_from_path
+
+    start, goal = (0.3, 0.5, 0.0), (2.6, 1.4)
+    path = np.array([[0.3, 0.5], [1.5, 0.5], [2.6, 1.4]])
+    ws = warm_start_from_path(flat_model, path, start, goal, goal_radius_m=0.1)
+    assert ws.source == "path"
+    assert math.hypot(ws.states[-1, 0] - goal[0], ws.states[-1, 1] - goal[1]) <= 0.1
+    problem = RefineProblem(flat_model, start, goal, cfg())
+    found = problem.check(ws.t, ws.states, ws.controls).violations
+    assert "dynamics" not in found and "goal" not in found  # a model rollout that ends at the goal
+    res = refine(problem, ws)
+    assert res.status == "ok" and res.cost < res.warm_start_cost
+
+
+def test_densify_resimulates_between_samples_exactly(flat_model):
+    """Exact-arc steps compose: sub-steps of a held control land on the next sample."""
+    start = (0.3, 0.5, 0.2)
+    ws = rollout(flat_model, start, np.tile([0.8, 0.6], (10, 1)), 0.1)
+    problem = RefineProblem(flat_model, start, (1.0, 1.0), cfg())
+    t, X = problem.densify(ws.t, ws.states, ws.controls, max_step_s=0.025)
+    assert len(t) == 10 * 4 + 1
+    np.testing.assert_allclose(X[::4], ws.states, atol=1e-12)
+    np.testing.assert_allclose(t[::4], ws.t)
+    r = V4W.wheelbase_m / math.tan(0.6 * V4W.max_steer_rad)  # rear axle on a circle; the centre at sqrt(r^2 + (L/2)^2)
+    rear = X[:, :2] - 0.5 * V4W.wheelbase_m * np.stack([np.cos(X[:, 2]), np.sin(X[:, 2])], 1)
+    centre = rear[0] + r * np.array([-math.sin(0.2), math.cos(0.2)])
+    np.testing.assert_allclose(np.linalg.norm(rear - centre, axis=1), r, atol=1e-9)
+
+
+def test_casadi_cache_reuses_the_compiled_problem_with_new_start_and_goal(flat_model):
+    from tnt_drake.planners import refine_casadi
+
+    refine_casadi.clear_cache()
+    blob = height_field(lambda x, y: np.exp(-((x - 1.5) ** 2 + (y - 1.05) ** 2) / 0.08))
+    c = cfg("casadi", "ipopt")
+    ws_a = straight_warm_start(flat_model, (0.3, 1.0, 0.0), 2.4)
+    ws_b = straight_warm_start(flat_model, (0.3, 0.8, 0.0), 2.2)
+
+    def run(ws):
+        goal = (float(ws.states[-1, 0]), float(ws.states[-1, 1]))
+        return refine(RefineProblem(flat_model, tuple(ws.states[0]), goal, c, cost_field=blob), ws)
+
+    first = run(ws_a)
+    other = run(ws_b)  # same map objects and config: same compiled solver, other parameters
+    again = run(ws_a)
+    assert len(refine_casadi._CACHE) == 1
+    assert first.status == other.status == again.status == "ok"
+    assert other.states[0, 1] == pytest.approx(0.8) and abs(other.states[-1, 1] - 0.8) <= 0.1 + 1e-6
+    np.testing.assert_array_equal(first.states, again.states)
+    assert first.cost == again.cost
+
+
+@pytest.mark.parametrize("samples", [1, 2, 3])
+def test_running_cost_quadrature_known_answers(flat_model, samples):
+    """Straight line at speed v from x0 over T: the integral of c = x is x0 T + v T^2 / 2 (the
+    trapezoid rule is exact for linear integrands); for c = x^2 the rule's error is
+    v^2 T^3 / (6 (N-1)^2 m^2) (per sub-interval h^3 f'' / 12)."""
+    n, T, v, x0 = 6, 2.0, 0.6, 0.3
+    start = (x0, 1.0, 0.0)
+    ws = rollout(flat_model, start, np.tile([v / V4W.max_speed_mps, 0.0], (n - 1, 1)), T / (n - 1))
+    for field_fn, exact, err in ((lambda x, y: x, x0 * T + v * T**2 / 2, 0.0),
+                                 (lambda x, y: x * x, ((x0 + v * T) ** 3 - x0**3) / (3 * v),
+                                  v**2 * T**3 / (6 * (n - 1) ** 2 * samples**2))):
+        c = cfg(knots=n, w_time_per_s=0.0, w_smooth_per_step=0.0, w_trav_per_s=1.0, cost_samples_per_interval=samples)
+        problem = RefineProblem(flat_model, start, (2.0, 1.0), c, cost_field=height_field(field_fn))
+        tr = problem.transcribe(4.0)
+        terms = tr.cost_terms(tr.pack(ws.states, ws.controls, T))
+        assert terms["running"] + terms["running_end"] == pytest.approx(exact + err, rel=1e-6, abs=1e-9)
+
+
+def test_warm_start_from_trajectory_round_trip(flat_model):
+    from tnt_drake.api.trajectory import Trajectory
+
+    ws = rollout(flat_model, (0.3, 0.5, 0.1), np.tile([0.7, 0.3], (12, 1)), 0.1)
+    ctrl = np.vstack([ws.controls, ws.controls[-1:]])
+    traj = Trajectory("mppi", "ok", 1.0, 0.1, ws.t, ws.states[:, 0], ws.states[:, 1], ws.states[:, 2],
+                      v=ctrl[:, 0] * V4W.max_speed_mps, steer=ctrl[:, 1] * V4W.max_steer_rad)
+    back = WarmStart.from_trajectory(traj, V4W)
+    np.testing.assert_allclose(back.controls, ws.controls, atol=1e-12)
+    np.testing.assert_array_equal(back.states, ws.states)
+    straight = straight_warm_start(flat_model, (0.3, 0.5, 0.0), 1.0, throttle=0.5)
+    bare = Trajectory("astar", "ok", 1.0, 0.0, straight.t, straight.states[:, 0], straight.states[:, 1],
+                      straight.states[:, 2])  # no commands: derived from the samples
+    np.testing.assert_allclose(WarmStart.from_trajectory(bare, V4W).controls, straight.controls, atol=1e-9)

@@ -1,0 +1,1087 @@
+"""Trajectory refinement: the one problem definition both optimiser backends solve.
+
+The refinement stage takes a trajectory from MPPI (or A* plus a kinematic rollout, or any
+state + control arrays) and optimises it over the vehicle model with a gradient-based
+NLP solver: Drake's MathematicalProgram with SNOPT or IPOPT
+(:mod:`tnt_drake.planners.refine_drake`) or CasADi's Opti with IPOPT and an exact Hessian
+(:mod:`tnt_drake.planners.refine_casadi`). This module defines the problem once; the
+backends only translate it.
+
+Transcription (direct, N knots)
+-------------------------------
+Decision vector ``z = [X (N x 3, row-major), U ((N-1) x 2, row-major), T]``:
+
+* ``X[k] = (x, y, yaw)`` planar pose at knot k (the vehicle model's body origin, metres
+  and radians); z, roll and pitch are *not* variables: in the quasi-static 6-DoF model
+  they are algebraic functions of the pose (``attitude_from_planar``);
+* ``U[k] = (throttle, steering)`` in the model's units ([-1, 1]), held over interval k,
+  from knot k to knot k+1 (so there are N - 1 of them);
+* ``T`` the total time (s); every interval lasts ``dt = T / (N - 1)``.
+
+Constraints: ``X[k+1] = step(X[k], U[k]; dt)`` with the model's exact-arc planar step;
+``X[0]`` = the start pose; ``|X[N-1] - goal| <= goal_tolerance_m``; knots 1..N-1 inside
+the map's field domain (less ``map_margin_m``) and with ``|roll| <= max_roll_rad -
+attitude_margin_rad``, ``|pitch| <= max_pitch_rad - attitude_margin_rad`` (from
+:class:`~tnt_drake.vehicle.params.VehicleParams`, 6-DoF model only); throttle in
+``[0, 1]`` (``[-1, 1]`` with ``allow_reverse``), steering in [-1, 1]; optionally the rate
+limits ``|dthrottle| <= a_max / v_max * dt`` and ``|dsteering| <= steer_rate / steer_max
+* dt`` between consecutive intervals (linear in U and T).
+
+Cost (seconds-based; weights in :class:`RefineConfig`)::
+
+    J = w_time * T
+      + integral over [0, T] of  w_trav c(x, y) + w_attitude (roll^2 + pitch^2)
+      + w_smooth * sum_k |U[k+1] - U[k]|^2                       (control smoothness)
+
+with ``c`` the bicubic (C2) :class:`~tnt_drake.costfield.GridField` of the costmap
+(DESIGN.md: the optimisers need C2). The integral is the composite trapezoid rule over
+``m = cost_samples_per_interval`` sub-intervals of every interval: at the knots and at
+the poses the model's step reaches after j/m of an interval (with m = 1, the knots only).
+
+One definition, three evaluators
+--------------------------------
+Every cost and constraint is a *row block*: a function of a few local variables per row
+(a knot, or an interval) written once, in :func:`_running_rows`, :func:`_dynamics_rows`
+etc., with ``+ - * /`` and three lookups (cost field, attitude, planar step) supplied by
+a *lookup backend*:
+
+* :class:`FloatLookups` - plain numpy; used to evaluate the cost and to check results;
+* ``DualLookups`` (refine_drake) - numpy forward-mode :class:`~tnt_drake.costfield.autodiff.Dual`
+  numbers through the model's numpy-with-Jacobian functions; Drake gets values and
+  gradients of each whole block in one vectorised call, as AutoDiffXd;
+* ``CasadiLookups`` (refine_casadi) - CasADi MX through the field's ``casadi_function`` and
+  the model's CasADi functions, so IPOPT gets an exact Hessian.
+
+Variable time step. The model's planar step has a fixed ``dt``. Kinematic motion depends
+on time only through the distance driven, so ``step(X, (throttle, s); dt) =
+step(X, (throttle * dt / dt_ref, s); dt_ref)`` exactly, for any ``dt_ref >= dt`` (the
+scaled throttle then stays in [-1, 1], below the model's clip). The transcription builds
+the model once with ``dt_ref >= T_max / (N - 1)`` and feeds it the scaled throttle; a test
+checks the identity against the model built with ``dt`` itself. (If the model ever gains
+speed-dependent dynamics this identity breaks, and the model should take ``dt`` as an
+argument instead.)
+
+Acceptance (:func:`refine`)
+---------------------------
+The warm start is resampled to N knots (:meth:`WarmStart.resample`) and its cost is
+computed by the same :meth:`Transcription.cost` as the refined result. The refined
+trajectory is returned (status ``"ok"``) only if the solver reports success within
+``max_time_s``, it passes :meth:`RefineProblem.check` (dynamics re-simulated with the
+model, bounds, attitude limits, map, lethal cells, goal; tolerance
+``check_tolerance``), and its cost is not higher than the warm start's, unless the warm
+start itself fails the check (a valid trajectory beats an invalid one). Otherwise the
+warm start is returned unchanged, with status ``"fallback"`` and the reason.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
+from tnt_drake.vehicle.dynamics import NU
+from tnt_drake.vehicle.params import VehicleParams
+
+BACKENDS = ("drake", "casadi")
+SOLVERS = ("auto", "ipopt", "snopt")
+NX_PLANAR = 3  # x, y, yaw: the transcription's pose (z, roll, pitch follow from it)
+
+
+# ---- configuration ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the refinement stage (the keys of a planner preset's ``[refine]`` table).
+
+    Attributes:
+        knots: N, knots of the transcription (>= 3).
+        backend: ``"drake"`` (MathematicalProgram) or ``"casadi"`` (Opti).
+        solver: ``"snopt"`` or ``"ipopt"`` for Drake; CasADi always uses IPOPT. ``"auto"``
+            picks SNOPT for Drake (faster than Drake's limited-memory IPOPT, DESIGN.md) and
+            IPOPT for CasADi.
+        max_time_s: wall-time budget of one refinement (problem setup and solve); a
+            solve that ends later is rejected (fallback).
+        max_iterations: IPOPT iterations / SNOPT major iterations.
+        solver_tolerance: optimality and feasibility tolerance handed to the solver.
+        w_time_per_s: weight of the total time T.
+        w_trav_per_s: weight of the time integral of the cost field (cost value x s).
+        w_attitude_per_rad2_s: weight of the time integral of roll^2 + pitch^2 (rad^2 s).
+        w_smooth_per_step: weight of each squared change of the (unitless) controls
+            between consecutive intervals.
+        cost_samples_per_interval: m, poses per interval at which the running cost (cost
+            field, attitude) is integrated, by the composite trapezoid rule: knot k and
+            m - 1 poses inside the interval, from the model's step. 1 samples the knots only;
+            on rock fields rougher than the knot spacing the optimiser then learns to place
+            knots between the rocks (it slows down where that pays), so the default is 2.
+        goal_tolerance_m: the last knot must be within this distance of the goal.
+        attitude_margin_rad: the NLP keeps |roll|, |pitch| this far below the vehicle's
+            ``max_roll_rad`` / ``max_pitch_rad`` (the acceptance check uses the limits).
+        map_margin_m: knots stay this far inside the field's domain (cell-centre box).
+        allow_reverse: throttle lower bound -1 instead of 0.
+        enforce_rate_limits: bound the change of throttle / steering between intervals by
+            the vehicle's ``max_accel_mps2`` / ``max_steer_rate_radps``.
+        max_duration_factor: T may be at most this factor times the warm start's duration
+            (or times the straight-line time at full speed, if that is longer).
+        smooth_warm_start: smooth the warm start's controls with the OSQP QP
+            (:func:`~tnt_drake.planners.smoothing_qp.smooth_controls_qp`: bounds and rate
+            limits) before they initialise the NLP; the fallback stays the raw warm start.
+        lethal_cost: cost-field value given to lethal cells when the field is built from
+            a costmap (:meth:`RefineProblem.from_costmap`); a knot in a lethal cell also
+            fails the acceptance check.
+        check_tolerance: tolerance of the acceptance check (m, rad, control units).
+    """
+
+    knots: int = 40
+    backend: str = "drake"
+    solver: str = "auto"
+    max_time_s: float = 10.0
+    max_iterations: int = 500
+    solver_tolerance: float = 1e-6
+    w_time_per_s: float = 1.0
+    w_trav_per_s: float = 4.0
+    w_attitude_per_rad2_s: float = 10.0
+    w_smooth_per_step: float = 0.5
+    cost_samples_per_interval: int = 2
+    goal_tolerance_m: float = 0.1
+    attitude_margin_rad: float = 0.0
+    map_margin_m: float = 0.0
+    allow_reverse: bool = False
+    enforce_rate_limits: bool = True
+    max_duration_factor: float = 3.0
+    smooth_warm_start: bool = True
+    lethal_cost: float = 1.0
+    check_tolerance: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if isinstance(self.knots, bool) or not isinstance(self.knots, (int, np.integer)) or self.knots < 3:
+            raise ConfigError(f"refine.knots must be an integer >= 3, got {self.knots!r}")
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"refine.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"refine.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        if self.backend == "casadi" and self.solver == "snopt":
+            raise ConfigError("refine.solver = 'snopt' needs backend = 'drake' (the CasADi backend uses IPOPT)")
+        for name in ("max_iterations", "cost_samples_per_interval"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ConfigError(f"refine.{name} must be an integer >= 1, got {v!r}")
+        positive = ("max_time_s", "solver_tolerance", "goal_tolerance_m", "check_tolerance")
+        non_negative = ("w_time_per_s", "w_trav_per_s", "w_attitude_per_rad2_s", "w_smooth_per_step",
+                        "attitude_margin_rad", "map_margin_m", "lethal_cost")
+        for name in positive + non_negative:
+            v = getattr(self, name)
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            if not ok or (v <= 0 if name in positive else v < 0):
+                what = "> 0" if name in positive else ">= 0"
+                raise ConfigError(f"refine.{name} must be a finite number {what}, got {v!r}")
+        if not (isinstance(self.max_duration_factor, (int, float)) and self.max_duration_factor >= 1.0
+                and math.isfinite(self.max_duration_factor)):
+            raise ConfigError(f"refine.max_duration_factor must be a finite number >= 1, got {self.max_duration_factor!r}")
+        for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"refine.{name} must be true or false, got {getattr(self, name)!r}")
+
+    @property
+    def solver_name(self) -> str:
+        """The NLP solver actually used: ``"snopt"`` or ``"ipopt"``."""
+        if self.solver == "auto":
+            return "snopt" if self.backend == "drake" else "ipopt"
+        return self.solver
+
+    @property
+    def label(self) -> str:
+        """``"drake/snopt"``, ``"drake/ipopt"`` or ``"casadi/ipopt"``."""
+        return f"{self.backend}/{self.solver_name}"
+
+    @classmethod
+    def from_table(cls, table: dict[str, Any] | None) -> RefineConfig:
+        """From a preset's ``[refine]`` table; unknown keys are a :class:`ConfigError`."""
+        from tnt_drake.api.presets import build_dataclass
+
+        return build_dataclass(cls, table or {}, "[refine]")
+
+
+# ---- warm start -------------------------------------------------------------------------------
+def _finite_array(a: Any, shape_tail: tuple[int, ...], what: str, min_rows: int) -> np.ndarray:
+    try:
+        arr = np.array(a, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"{what} must be a numeric array: {exc}") from exc
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail or arr.shape[0] < min_rows:
+        tail = ", ".join(str(s) for s in shape_tail)
+        raise InvalidInputError(f"{what} must have shape [n >= {min_rows}{', ' + tail if tail else ''}], "
+                                f"got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InvalidInputError(f"{what} must be finite (the warm start has NaN or inf entries)")
+    return arr
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """A trajectory to refine: samples ``t[M+1]``, ``states[M+1, 3]`` (x, y, yaw) and
+    ``controls[M, 2]`` (throttle, steering held from ``t[k]`` to ``t[k+1]``).
+
+    Times must increase strictly; everything must be finite (:class:`InvalidInputError`).
+    """
+
+    t: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        t = _finite_array(self.t, (), "warm-start times", 2)
+        states = _finite_array(self.states, (NX_PLANAR,), "warm-start states (x, y, yaw)", 2)
+        controls = _finite_array(self.controls, (NU,), "warm-start controls (throttle, steering)", 1)
+        if not (len(t) == len(states) == len(controls) + 1):
+            raise InvalidInputError(f"a warm start needs len(t) == len(states) == len(controls) + 1, got "
+                                    f"{len(t)}, {len(states)}, {len(controls)}")
+        if not (np.diff(t) > 0).all():
+            raise InvalidInputError("warm-start times must increase strictly")
+        for name, arr in (("t", t), ("states", states), ("controls", controls)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    @classmethod
+    def from_rollout(cls, states: Any, controls: Any, dt: float, t0: float = 0.0, source: str = "rollout"
+                     ) -> WarmStart:
+        """From a model rollout: ``states[M+1, 12]`` (the dynamics layout) or ``[M+1, 3]``
+        (x, y, yaw), ``controls[M, 2]``, step ``dt`` seconds."""
+        from tnt_drake.vehicle.dynamics import NX, S
+
+        st = np.asarray(_to_numpy(states), dtype=np.float64)
+        if st.ndim == 2 and st.shape[1] == NX:
+            st = st[:, [S.X, S.Y, S.YAW]]
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise InvalidInputError(f"dt must be a finite number of seconds > 0, got {dt!r}")
+        ctrl = np.asarray(_to_numpy(controls), dtype=np.float64)
+        t = t0 + dt * np.arange(len(st))
+        return cls(t, st, ctrl, source)
+
+    @classmethod
+    def from_mppi(cls, result: Any) -> WarmStart:
+        """From :meth:`tnt_drake.planners.mppi.MPPIPlanner.plan`'s ``RecedingHorizonResult``."""
+        return cls.from_rollout(result.states, result.controls, float(result.dt), source="mppi")
+
+    @classmethod
+    def from_trajectory(cls, traj: Any, params: VehicleParams) -> WarmStart:
+        """From a :class:`~tnt_drake.api.trajectory.Trajectory`.
+
+        Sample k's command (``v[k]``, ``steer[k]``) is held over ``[t[k], t[k+1]]``. A
+        trajectory without commands gets approximate ones (an initial guess only): speed
+        from the distance between samples, steer angle from the heading change per metre
+        (``atan(L dyaw / ds)``).
+        """
+        t = np.asarray(traj.t, dtype=np.float64)
+        states = np.stack([traj.x, traj.y, traj.yaw], axis=1)
+        if traj.v is not None and traj.steer is not None:
+            v = np.asarray(traj.v, dtype=np.float64)[:-1]
+            steer = np.asarray(traj.steer, dtype=np.float64)[:-1]
+        else:
+            d = np.diff(states, axis=0)
+            ds = np.hypot(d[:, 0], d[:, 1])
+            dt = np.diff(t)
+            v = np.asarray(traj.v, dtype=np.float64)[:-1] if traj.v is not None else ds / np.where(dt > 0, dt, 1.0)
+            steer = np.arctan(params.wheelbase_m * d[:, 2] / np.maximum(ds, 1e-9))
+        controls = np.stack([v / params.max_speed_mps, steer / params.max_steer_rad], axis=1)
+        return cls(t, states, controls, source=getattr(traj, "planner", "trajectory"))
+
+    def resample(self, knots: int) -> tuple[np.ndarray, np.ndarray, float]:
+        """The warm start on ``knots`` uniform knots: ``X[N, 3]``, ``U[N-1, 2]``, ``T``.
+
+        Poses are interpolated linearly in time (yaw unwrapped first); the control of each
+        new interval is the time average of the held controls over it (exact for the
+        piecewise-constant input), so no command is dropped.
+        """
+        n = int(knots)
+        t_rel = self.t - self.t[0]
+        total = float(t_rel[-1])
+        tau = np.linspace(0.0, total, n)
+        st = self.states.copy()
+        st[:, 2] = np.unwrap(st[:, 2])
+        X = np.stack([np.interp(tau, t_rel, st[:, j]) for j in range(NX_PLANAR)], axis=1)
+        # cumulative integral of the held controls at the sample times, linear in between
+        cum = np.vstack([np.zeros(NU), np.cumsum(self.controls * np.diff(t_rel)[:, None], axis=0)])
+        cum_tau = np.stack([np.interp(tau, t_rel, cum[:, j]) for j in range(NU)], axis=1)
+        U = np.diff(cum_tau, axis=0) / np.diff(tau)[:, None]
+        return X, U, total
+
+
+def _to_numpy(a: Any) -> Any:
+    if hasattr(a, "detach"):
+        return a.detach().cpu().numpy()
+    return a
+
+
+def warm_start_from_path(model: Any, path_xy: Any, start: Sequence[float], goal: Sequence[float], *,
+                         speed: float = 0.7, goal_radius_m: float = 0.1, max_steps: int | None = None,
+                         lookahead_m: float = 0.5) -> WarmStart:
+    """A warm start without MPPI: pure pursuit along ``path_xy`` (an A* path, [P, 2]) rolled
+    through ``model`` (torch ``step``, its own ``dt``) from ``start`` (x, y, yaw) until within
+    ``goal_radius_m`` of ``goal`` or ``max_steps`` steps (default: 3x the path's length at
+    ``speed``). Uses :class:`~tnt_drake.planners.guidance.PathGuide`'s pure pursuit.
+    """
+    import torch
+
+    from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
+    from tnt_drake.vehicle.dynamics import NX, S
+
+    path = np.asarray(path_xy, dtype=np.float64)
+    guide = PathGuide(path, GuidanceConfig(lookahead_m=lookahead_m, speed=speed), dtype=torch.float64)
+    x = torch.zeros(NX, dtype=torch.float64)
+    x[S.X], x[S.Y], x[S.YAW] = float(start[0]), float(start[1]), float(start[2])
+    params = model.params
+    if max_steps is None:
+        max_steps = int(math.ceil(3.0 * guide.length_m / (speed * params.max_speed_mps * model.dt))) + 10
+    ctrl, states = guide.pure_pursuit(model, x, max_steps)  # [B, T, 2], [B, T+1, 3 or 12]
+    # the middle look-ahead of the batch; stop at the first sample within the goal radius
+    mid = ctrl.shape[0] // 2
+    ctrl_np, st_np = ctrl[mid].numpy(), states[mid].numpy()
+    d = np.hypot(st_np[:, S.X] - goal[0], st_np[:, S.Y] - goal[1])  # x, y lead both layouts
+    inside = np.nonzero(d <= goal_radius_m)[0]
+    end = int(inside[0]) if inside.size else int(np.argmin(d))
+    end = max(end, 1)
+    return WarmStart.from_rollout(st_np[: end + 1], ctrl_np[:end], model.dt, source="path")
+
+
+# ---- lookups (the backend-specific part) ------------------------------------------------------
+class FloatLookups:
+    """Plain numpy evaluation of the three lookups the row functions use.
+
+    ``trav(x, y) -> c``, ``attitude(x, y, yaw) -> (roll, pitch)``, ``step(x, y, yaw,
+    throttle_scaled, steering) -> (x', y', yaw')`` with the reference-``dt`` model; all
+    arguments [R] arrays; and the problem data the rows read: ``goal`` (x, y).
+    """
+
+    def __init__(self, problem: RefineProblem, step_model: Any):
+        self.problem = problem
+        self.step_model = step_model
+        self.goal = problem.goal
+
+    def trav(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.problem.cost_field.value_np(x, y)
+
+    def attitude(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, roll, pitch = self.problem.model.attitude_numpy(x, y, yaw)
+        return roll, pitch
+
+    def step(self, x, y, yaw, thr, st):
+        nxt, _, _ = self.step_model.planar_step_with_jacobians(np.stack([x, y, yaw], -1), np.stack([thr, st], -1))
+        return nxt[:, 0], nxt[:, 1], nxt[:, 2]
+
+
+# ---- row blocks: the problem, written once ---------------------------------------------------
+RowFn = Callable[[list[Any], Any], list[Any]]
+
+
+@dataclass(frozen=True)
+class RowBlock:
+    """One vectorised piece of the problem: ``fn(cols, lookups) -> outputs``.
+
+    ``index[R, m]`` picks the m local variables of each of R rows from ``z``; ``fn`` gets
+    them as m columns (each [R]: numpy arrays, Duals or CasADi MX columns) and returns p
+    output columns. Costs sum all outputs; constraints bound them by ``lower``/``upper``
+    [R, p]. ``linear`` marks blocks whose outputs are affine in ``z`` (Drake adds them as
+    linear costs / constraints).
+    """
+
+    name: str
+    index: np.ndarray
+    fn: RowFn
+    lower: np.ndarray | None = None
+    upper: np.ndarray | None = None
+    linear: bool = False
+
+    @property
+    def rows(self) -> int:
+        return int(self.index.shape[0])
+
+    @property
+    def n_outputs(self) -> int:
+        return 1 if self.lower is None else int(self.lower.shape[1])
+
+
+def _integrand(x, y, yaw, lk, w_trav: float, w_att: float, has_trav: bool, has_att: bool):
+    """The running cost rate (per second) at poses (x, y, yaw): ``w_trav c + w_att (roll^2 + pitch^2)``."""
+    rate = 0.0
+    if has_trav:
+        rate = rate + w_trav * lk.trav(x, y)
+    if has_att:
+        roll, pitch = lk.attitude(x, y, yaw)
+        rate = rate + w_att * (roll * roll + pitch * pitch)
+    return rate
+
+
+def _running_rows(q: np.ndarray, n_intervals: int, samples: int, dt_ref: float, weights: tuple) -> RowFn:
+    """Per interval k: ``dt / m * sum_j q_kj g(pose_kj)`` over m = ``samples`` poses at fractions
+    j / m of the interval (j = 0 is knot k, with weight ``q[k]``; the others weight 1); locals
+    (x, y, yaw, thr, st, T). A sub-sample pose is the model's planar step over that fraction of
+    the interval (the throttle scaled as in :func:`_dynamics_rows`): the composite trapezoid
+    rule on m sub-intervals per interval, closed by :func:`_last_knot_rows`."""
+
+    def fn(cols, lk):
+        x, y, yaw, thr, st, total = cols
+        h = total * (1.0 / (n_intervals * samples))  # sub-interval length, s
+        acc = h * q * _integrand(x, y, yaw, lk, *weights)
+        for j in range(1, samples):
+            xj, yj, yawj = lk.step(x, y, yaw, thr * total * (j / (samples * n_intervals * dt_ref)), st)
+            acc = acc + h * _integrand(xj, yj, yawj, lk, *weights)
+        return [acc]
+
+    return fn
+
+
+def _last_knot_rows(n_intervals: int, samples: int, weights: tuple) -> RowFn:
+    """The trapezoid's closing half weight at the last knot; locals (x, y, yaw, T)."""
+
+    def fn(cols, lk):
+        x, y, yaw, total = cols
+        return [total * (0.5 / (n_intervals * samples)) * _integrand(x, y, yaw, lk, *weights)]
+
+    return fn
+
+
+def _smooth_rows(w_smooth: float) -> RowFn:
+    """Per pair of intervals: ``w_smooth |U[k+1] - U[k]|^2``; locals (thr_k, st_k, thr_k+1, st_k+1)."""
+
+    def fn(cols, lk):
+        t0, s0, t1, s1 = cols
+        dthr, dst = t1 - t0, s1 - s0
+        return [w_smooth * (dthr * dthr + dst * dst)]
+
+    return fn
+
+
+def _time_rows(w_time: float) -> RowFn:
+    def fn(cols, lk):
+        return [w_time * cols[0]]
+
+    return fn
+
+
+def _dynamics_rows(n_intervals: int, dt_ref: float) -> RowFn:
+    """Per interval: ``X[k+1] - step(X[k], U[k]; dt)`` (3 outputs); locals
+    (x, y, yaw, thr, st, x', y', yaw', T). The throttle is scaled by ``dt / dt_ref`` for
+    the reference-``dt`` model (module docstring)."""
+
+    def fn(cols, lk):
+        x, y, yaw, thr, st, x1, y1, yaw1, total = cols
+        scaled = thr * total * (1.0 / (n_intervals * dt_ref))
+        xn, yn, yawn = lk.step(x, y, yaw, scaled, st)
+        return [x1 - xn, y1 - yn, yaw1 - yawn]
+
+    return fn
+
+
+def _attitude_rows() -> RowFn:
+    def fn(cols, lk):
+        roll, pitch = lk.attitude(cols[0], cols[1], cols[2])
+        return [roll, pitch]
+
+    return fn
+
+
+def _goal_rows() -> RowFn:
+    """``|p - goal|^2`` at the last knot; the goal comes from the lookups (a CasADi parameter there)."""
+
+    def fn(cols, lk):
+        gx, gy = lk.goal
+        dx, dy = cols[0] - gx, cols[1] - gy
+        return [dx * dx + dy * dy]
+
+    return fn
+
+
+def _rate_rows(n_intervals: int, rate_thr_per_s: float, rate_st_per_s: float) -> RowFn:
+    """Per pair of intervals: ``dU -+ rate * dt`` (4 outputs: upper then lower side, per control)."""
+
+    def fn(cols, lk):
+        t0, s0, t1, s1, total = cols
+        dt = total * (1.0 / n_intervals)
+        dthr, dst = t1 - t0, s1 - s0
+        return [dthr - rate_thr_per_s * dt, dthr + rate_thr_per_s * dt, dst - rate_st_per_s * dt,
+                dst + rate_st_per_s * dt]
+
+    return fn
+
+
+def evaluate_block(block: RowBlock, z: Any, lookups: Any, take: Callable[[Any, np.ndarray], Any]) -> list[Any]:
+    """Outputs of ``block`` at ``z``: ``take(z, idx)`` gathers one local column."""
+    cols = [take(z, block.index[:, j]) for j in range(block.index.shape[1])]
+    return block.fn(cols, lookups)
+
+
+# ---- the problem ------------------------------------------------------------------------------
+@dataclass
+class CheckReport:
+    """What :meth:`RefineProblem.check` found: ``ok`` and, per violated rule, the worst excess."""
+
+    ok: bool
+    violations: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def reason(self) -> str:
+        if self.ok:
+            return ""
+        return "; ".join(f"{k} off by {v:.3g}" for k, v in self.violations.items())
+
+
+_FIELDS: list[tuple[Any, float, Any]] = []  # (costmap, lethal_cost, field), most recent last
+_FIELDS_KEPT = 4
+
+
+def cost_field_of(costmap: Any, lethal_cost: float) -> Any:
+    """The bicubic cost field of ``costmap`` (lethal cells at ``lethal_cost``), memoised by
+    the costmap's identity: repeated refinements on one costmap then share one field object,
+    which is what lets the CasADi backend reuse its compiled problem."""
+    from tnt_drake.costfield.field import GridField
+
+    for i, (cm, lc, fld) in enumerate(_FIELDS):
+        if cm is costmap and lc == lethal_cost:
+            _FIELDS.append(_FIELDS.pop(i))
+            return fld
+    fld = GridField.from_costmap(costmap, interp="bicubic", lethal_value=lethal_cost)
+    _FIELDS.append((costmap, lethal_cost, fld))
+    del _FIELDS[:-_FIELDS_KEPT]
+    return fld
+
+
+class RefineProblem:
+    """Refinement from ``start`` (x, y, yaw) to ``goal`` (x, y) over ``model``.
+
+    Args:
+        model: a :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF` (attitude limits and
+            cost from its elevation field) or :class:`~tnt_drake.vehicle.model.KinematicAckermann`
+            (planar only); its ``params`` give the limits.
+        start: (x, y, yaw) of knot 0 (fixed).
+        goal: (x, y).
+        config: :class:`RefineConfig`.
+        cost_field: the bicubic cost :class:`~tnt_drake.costfield.GridField` (None: no
+            traversability term).
+        lethal: a :class:`~tnt_drake.traversability.costmap.Costmap` whose ``lethal`` cells
+            no knot may occupy (checked after the solve).
+
+    Raises:
+        InvalidInputError: a bilinear cost field, non-finite start / goal.
+        OutOfMapError: start or goal outside the map box.
+    """
+
+    def __init__(self, model: Any, start: Sequence[float], goal: Sequence[float], config: RefineConfig | None = None,
+                 *, cost_field: Any = None, lethal: Any = None):
+        self.config = config or RefineConfig()
+        if not isinstance(self.config, RefineConfig):
+            raise ConfigError(f"config must be a RefineConfig, got {type(self.config).__name__} "
+                              "(RefineConfig.from_table turns a preset's [refine] table into one)")
+        self.model = model
+        self.params: VehicleParams = model.params
+        self.cost_field = cost_field
+        self.lethal = lethal
+        if cost_field is not None and getattr(cost_field, "degree", 3) != 3:
+            raise InvalidInputError("the refinement needs a C2 cost field: build it with interp='bicubic' "
+                                    "(field.with_interp('bicubic'))")
+        self.has_attitude = hasattr(model, "attitude_from_planar_with_jacobian") and hasattr(model, "attitude_numpy")
+        if self.has_attitude:
+            model.field  # noqa: B018 - raises InvalidInputError when the 6-DoF model has no terrain yet
+        try:
+            s = np.asarray(start, dtype=np.float64).ravel()
+            g = np.asarray(goal, dtype=np.float64).ravel()
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"start must be (x, y, yaw) and goal (x, y), numbers: {exc}") from exc
+        if s.size != 3 or not np.isfinite(s).all():
+            raise InvalidInputError(f"start must be a finite (x, y, yaw), got {start!r}")
+        if g.size != 2 or not np.isfinite(g).all():
+            raise InvalidInputError(f"goal must be a finite (x, y), got {goal!r}")
+        self.start = s
+        self.goal = (float(g[0]), float(g[1]))
+        self.box = self._map_box()
+        if self.box is not None:
+            x0, x1, y0, y1 = self.box
+            for what, p in (("start", s[:2]), ("goal", g)):
+                if not (x0 <= p[0] <= x1 and y0 <= p[1] <= y1):
+                    raise OutOfMapError(f"{what} ({p[0]:.3f}, {p[1]:.3f}) lies outside the refinement's map box "
+                                        f"x [{x0:.3f}, {x1:.3f}], y [{y0:.3f}, {y1:.3f}] (cell centres less "
+                                        f"map_margin_m = {self.config.map_margin_m})")
+
+    @classmethod
+    def from_costmap(cls, model: Any, costmap: Any, start: Sequence[float], goal: Sequence[float],
+                     config: RefineConfig | None = None) -> RefineProblem:
+        """The usual construction: cost field = the bicubic field of ``costmap`` with lethal
+        cells at ``config.lethal_cost``; lethal cells checked afterwards."""
+        cfg = config or RefineConfig()
+        return cls(model, start, goal, cfg, cost_field=cost_field_of(costmap, cfg.lethal_cost), lethal=costmap)
+
+    def _map_box(self) -> tuple[float, float, float, float] | None:
+        boxes = []
+        if self.cost_field is not None:
+            boxes.append(self.cost_field.domain)
+        if self.has_attitude:
+            boxes.append(self.model.field.domain)
+        if not boxes:
+            return None
+        m = self.config.map_margin_m
+        b = np.array(boxes)
+        box = (b[:, 0].max() + m, b[:, 1].min() - m, b[:, 2].max() + m, b[:, 3].min() - m)
+        if not (box[1] > box[0] and box[3] > box[2]):
+            raise ConfigError(f"refine.map_margin_m = {m} leaves no room inside the map")
+        return box
+
+    # ---- limits ------------------------------------------------------------------------------
+    @property
+    def throttle_bounds(self) -> tuple[float, float]:
+        return (-1.0 if self.config.allow_reverse else 0.0, 1.0)
+
+    @property
+    def rate_limits_per_s(self) -> tuple[float, float]:
+        """Largest change of (throttle, steering) per second (control units / s)."""
+        p = self.params
+        return p.max_accel_mps2 / p.max_speed_mps, p.max_steer_rate_radps / p.max_steer_rad
+
+    def transcribe(self, max_duration_s: float) -> Transcription:
+        """The N-knot transcription with ``T <= max_duration_s``."""
+        return Transcription(self, max_duration_s)
+
+    # ---- the acceptance check ---------------------------------------------------------------
+    def check(self, t: Any, states: Any, controls: Any) -> CheckReport:
+        """Check samples ``t[M+1]``, ``states[M+1, 3]``, ``controls[M, 2]`` (held over each
+        interval; intervals may differ) against the problem's rules, on the model itself:
+
+        * ``dynamics``: every step re-simulated with the model's planar step for its own
+          duration (max |error| in m / rad);
+        * ``start``, ``goal`` (distance beyond ``goal_tolerance_m``), ``map`` (beyond the
+          box), ``lethal`` (a sample in a lethal cell);
+        * ``throttle``, ``steering`` (beyond their bounds), ``rate`` (beyond the rate limits);
+        * ``roll``, ``pitch``: beyond the vehicle's limits at samples 1..M (6-DoF model).
+
+        A rule is violated when its excess is above ``check_tolerance``.
+        """
+        cfg = self.config
+        tol = cfg.check_tolerance
+        t = np.asarray(t, dtype=np.float64)
+        X = np.asarray(states, dtype=np.float64)
+        U = np.asarray(controls, dtype=np.float64)
+        out: dict[str, float] = {}
+
+        def note(name: str, excess: float) -> None:
+            if not math.isfinite(excess) or excess > tol:
+                out[name] = float(excess) if math.isfinite(excess) else math.inf
+
+        if not (np.isfinite(t).all() and np.isfinite(X).all() and np.isfinite(U).all()):
+            return CheckReport(False, {"finite": math.inf})
+        dts = np.diff(t)
+        # one reference-dt model and scaled throttle: exact for any step length (module doc)
+        dt_ref = float(dts.max())
+        ref = copy.copy(self.model)
+        ref.dt = dt_ref
+        nxt, _, _ = ref.planar_step_with_jacobians(X[:-1], np.stack([U[:, 0] * dts / dt_ref, U[:, 1]], -1))
+        note("dynamics", float(np.abs(nxt - X[1:]).max()))
+        note("start", float(np.abs(X[0] - self.start).max()))
+        note("goal", float(math.hypot(X[-1, 0] - self.goal[0], X[-1, 1] - self.goal[1]) - cfg.goal_tolerance_m))
+        lo, hi = self.throttle_bounds
+        note("throttle", float(max(lo - U[:, 0].min(), U[:, 0].max() - hi)))
+        note("steering", float(np.abs(U[:, 1]).max() - 1.0))
+        if cfg.enforce_rate_limits and len(U) > 1:
+            rt, rs = self.rate_limits_per_s
+            dt_pair = dts[1:]  # the change from interval k to k+1 happens at knot k+1: allow the next interval's rate
+            excess = np.maximum(np.abs(np.diff(U[:, 0])) - rt * dt_pair, np.abs(np.diff(U[:, 1])) - rs * dt_pair)
+            note("rate", float(excess.max()))
+        if self.box is not None:
+            x0, x1, y0, y1 = self.box
+            xs, ys = X[1:, 0], X[1:, 1]
+            note("map", float(np.max(np.maximum.reduce([x0 - xs, xs - x1, y0 - ys, ys - y1]))))
+        if self.lethal is not None and np.asarray(self.lethal.lethal).any():
+            lm = self.lethal
+            col = np.floor((X[:, 0] - lm.origin_xy[0]) / lm.resolution_m).astype(int)
+            row = np.floor((X[:, 1] - lm.origin_xy[1]) / lm.resolution_m).astype(int)
+            h, w = lm.lethal.shape
+            inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+            hit = np.zeros(len(X), dtype=bool)
+            hit[inside] = lm.lethal[row[inside], col[inside]]
+            if hit.any():
+                out["lethal"] = float(hit.sum())
+        if self.has_attitude:
+            _, roll, pitch = self.model.attitude_numpy(X[1:, 0], X[1:, 1], X[1:, 2])
+            note("roll", float(np.abs(roll).max() - self.params.max_roll_rad))
+            note("pitch", float(np.abs(pitch).max() - self.params.max_pitch_rad))
+        return CheckReport(not out, out)
+
+    def densify(self, t: Any, states: Any, controls: Any, max_step_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+        """The trajectory between its samples: each interval re-simulated from its start
+        sample with the model in sub-steps of at most ``max_step_s``.
+
+        Returns ``t_dense[D]`` and ``states_dense[D, 3]`` (the samples' own poses at the
+        interval starts, the model's in between, and the last sample). The acceptance check
+        looks at samples only; this is for judging what happens between them.
+        """
+        t = np.asarray(t, dtype=np.float64)
+        X = np.asarray(states, dtype=np.float64)
+        U = np.asarray(controls, dtype=np.float64)
+        dts = np.diff(t)
+        subs = np.maximum(1, np.ceil(dts / max_step_s - 1e-9).astype(int))  # 0.1 / 0.025 is 4, not 5
+        h = dts / subs  # sub-step of each interval
+        h_ref = float(h.max())
+        ref = copy.copy(self.model)
+        ref.dt = h_ref
+        ts, xs = [], []
+        for k in range(len(U)):
+            p = X[k : k + 1]
+            u = np.array([[U[k, 0] * h[k] / h_ref, U[k, 1]]])
+            for i in range(subs[k]):
+                ts.append(t[k] + i * h[k])
+                xs.append(p[0])
+                p, _, _ = ref.planar_step_with_jacobians(p, u)
+        ts.append(t[-1])
+        xs.append(X[-1])
+        return np.array(ts), np.array(xs)
+
+    def attitude(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, roll, pitch) [M] at ``states[M, 3]`` (zeros for the planar model)."""
+        X = np.asarray(states, dtype=np.float64)
+        if not self.has_attitude:
+            zero = np.zeros(len(X))
+            return zero, zero.copy(), zero.copy()
+        z, roll, pitch = self.model.attitude_numpy(X[:, 0], X[:, 1], X[:, 2])
+        return np.asarray(z), np.asarray(roll), np.asarray(pitch)
+
+
+class Transcription:
+    """The decision-vector layout, bounds and row blocks of one solve (module docstring)."""
+
+    def __init__(self, problem: RefineProblem, max_duration_s: float):
+        cfg = problem.config
+        self.problem = problem
+        n = self.n = int(cfg.knots)
+        self.n_intervals = n - 1
+        self.nz = 3 * n + 2 * (n - 1) + 1
+        self.t_index = self.nz - 1
+        if not (math.isfinite(max_duration_s) and max_duration_s > 0):
+            raise InvalidInputError(f"max_duration_s must be a finite number > 0, got {max_duration_s!r}")
+        self.t_bounds = (1e-3 * self.n_intervals, float(max_duration_s))
+        # Any dt_ref >= T_max / (N - 1) is exact (module docstring); rounding T_max up to a power
+        # of two lets problems on the same map share one compiled CasADi graph.
+        self.dt_ref = 2.0 ** math.ceil(math.log2(self.t_bounds[1])) / self.n_intervals
+        self.step_model = copy.copy(problem.model)
+        self.step_model.dt = self.dt_ref
+        self.lower, self.upper = self._variable_bounds()
+        self.costs, self.constraints = self._blocks()
+
+    # ---- layout ------------------------------------------------------------------------------
+    def ix(self, k: Any, j: int) -> Any:
+        """Index in z of pose component j (0 x, 1 y, 2 yaw) at knot k."""
+        return 3 * np.asarray(k) + j
+
+    def iu(self, k: Any, j: int) -> Any:
+        """Index in z of control j (0 throttle, 1 steering) of interval k."""
+        return 3 * self.n + 2 * np.asarray(k) + j
+
+    def pack(self, X: np.ndarray, U: np.ndarray, T: float) -> np.ndarray:
+        return np.concatenate([np.asarray(X, dtype=np.float64).ravel(), np.asarray(U, dtype=np.float64).ravel(),
+                               [float(T)]])
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        z = np.asarray(z, dtype=np.float64)
+        n = self.n
+        return z[: 3 * n].reshape(n, 3).copy(), z[3 * n : 3 * n + 2 * (n - 1)].reshape(n - 1, 2).copy(), float(z[-1])
+
+    def _variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        p = self.problem
+        n = self.n
+        X_lo = np.full((n, 3), -np.inf)
+        X_hi = np.full((n, 3), np.inf)
+        if p.box is not None:
+            x0, x1, y0, y1 = p.box
+            X_lo[:, 0], X_hi[:, 0], X_lo[:, 1], X_hi[:, 1] = x0, x1, y0, y1
+        X_lo[0] = X_hi[0] = p.start
+        lo_thr, hi_thr = p.throttle_bounds
+        U_lo = np.tile([lo_thr, -1.0], (n - 1, 1))
+        U_hi = np.tile([hi_thr, 1.0], (n - 1, 1))
+        lo = self.pack(X_lo, U_lo, self.t_bounds[0])
+        hi = self.pack(X_hi, U_hi, self.t_bounds[1])
+        return lo, hi
+
+    def _blocks(self) -> tuple[list[RowBlock], list[RowBlock]]:
+        p, cfg = self.problem, self.problem.config
+        n, m = self.n, self.n_intervals
+        k_int = np.arange(m)
+        costs = [RowBlock("time", np.array([[self.t_index]]), _time_rows(cfg.w_time_per_s), linear=True)]
+        has_trav = p.cost_field is not None and cfg.w_trav_per_s > 0
+        has_att = p.has_attitude and cfg.w_attitude_per_rad2_s > 0
+        if has_trav or has_att:
+            weights = (cfg.w_trav_per_s, cfg.w_attitude_per_rad2_s, has_trav, has_att)
+            samples = int(cfg.cost_samples_per_interval)
+            q = np.ones(m)
+            q[0] = 0.5
+            idx = np.stack([self.ix(k_int, 0), self.ix(k_int, 1), self.ix(k_int, 2), self.iu(k_int, 0),
+                            self.iu(k_int, 1), np.full(m, self.t_index)], 1)
+            costs.append(RowBlock("running", idx, _running_rows(q, m, samples, self.dt_ref, weights)))
+            last = np.array([[self.ix(n - 1, 0), self.ix(n - 1, 1), self.ix(n - 1, 2), self.t_index]])
+            costs.append(RowBlock("running_end", last, _last_knot_rows(m, samples, weights)))
+        pairs = np.arange(m - 1)
+        pair_idx = np.stack([self.iu(pairs, 0), self.iu(pairs, 1), self.iu(pairs + 1, 0), self.iu(pairs + 1, 1)], 1)
+        if cfg.w_smooth_per_step > 0 and m > 1:
+            costs.append(RowBlock("smoothness", pair_idx, _smooth_rows(cfg.w_smooth_per_step)))
+
+        cons: list[RowBlock] = []
+        dyn_idx = np.stack([self.ix(k_int, 0), self.ix(k_int, 1), self.ix(k_int, 2), self.iu(k_int, 0),
+                            self.iu(k_int, 1), self.ix(k_int + 1, 0), self.ix(k_int + 1, 1), self.ix(k_int + 1, 2),
+                            np.full(m, self.t_index)], 1)
+        zeros = np.zeros((m, 3))
+        cons.append(RowBlock("dynamics", dyn_idx, _dynamics_rows(m, self.dt_ref), zeros, zeros.copy()))
+        if p.has_attitude:
+            k1 = np.arange(1, n)
+            att_idx = np.stack([self.ix(k1, 0), self.ix(k1, 1), self.ix(k1, 2)], 1)
+            lim = np.array([p.params.max_roll_rad, p.params.max_pitch_rad]) - cfg.attitude_margin_rad
+            if (lim <= 0).any():
+                raise ConfigError(f"refine.attitude_margin_rad = {cfg.attitude_margin_rad} leaves no attitude range")
+            cons.append(RowBlock("attitude", att_idx, _attitude_rows(), np.tile(-lim, (n - 1, 1)),
+                                 np.tile(lim, (n - 1, 1))))
+        goal_idx = np.array([[self.ix(n - 1, 0), self.ix(n - 1, 1)]])
+        cons.append(RowBlock("goal", goal_idx, _goal_rows(), np.array([[-np.inf]]),
+                             np.array([[cfg.goal_tolerance_m ** 2]])))
+        if cfg.enforce_rate_limits and m > 1:
+            rt, rs = p.rate_limits_per_s
+            rate_idx = np.concatenate([pair_idx, np.full((m - 1, 1), self.t_index)], 1)
+            inf = np.full(m - 1, np.inf)
+            zero = np.zeros(m - 1)
+            lo = np.stack([-inf, zero, -inf, zero], 1)
+            hi = np.stack([zero, inf, zero, inf], 1)
+            cons.append(RowBlock("rate", rate_idx, _rate_rows(m, rt, rs), lo, hi, linear=True))
+        return costs, cons
+
+    # ---- float evaluation --------------------------------------------------------------------
+    def float_lookups(self) -> FloatLookups:
+        return FloatLookups(self.problem, self.step_model)
+
+    def cost(self, z: np.ndarray) -> float:
+        """The objective J at ``z`` (the same function for every backend's result)."""
+        lk = self.float_lookups()
+        z = np.asarray(z, dtype=np.float64)
+        return float(sum(np.sum(o) for b in self.costs for o in evaluate_block(b, z, lk, _take_np)))
+
+    def cost_terms(self, z: np.ndarray) -> dict[str, float]:
+        """Per-block values of J (they sum to :meth:`cost`)."""
+        lk = self.float_lookups()
+        return {b.name: float(sum(np.sum(o) for o in evaluate_block(b, z, lk, _take_np))) for b in self.costs}
+
+    def constraint_values(self, z: np.ndarray) -> dict[str, np.ndarray]:
+        """Each constraint block's outputs [R, p] at ``z``."""
+        lk = self.float_lookups()
+        return {b.name: np.stack([np.broadcast_to(o, (b.rows,)) for o in evaluate_block(b, z, lk, _take_np)], 1)
+                for b in self.constraints}
+
+    def clip_to_bounds(self, z: np.ndarray) -> np.ndarray:
+        return np.clip(z, self.lower, self.upper)
+
+
+def _take_np(z: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    return z[idx]
+
+
+# ---- result -----------------------------------------------------------------------------------
+@dataclass
+class SolveOutcome:
+    """What a backend returns: the solver's point and its own verdict."""
+
+    z: np.ndarray | None
+    success: bool
+    solver_status: str
+    iterations: int
+    solve_time_s: float
+    timed_out: bool = False
+    setup_time_s: float = 0.0  # of solve_time_s, building the program before the solver ran
+
+
+@dataclass
+class RefineResult:
+    """The refinement's answer.
+
+    Attributes:
+        status: ``"ok"`` (the refined trajectory) or ``"fallback"`` (the warm start, unchanged).
+        reason: why it fell back ("" when ok).
+        t: [M] sample times (s); states [M, 3] (x, y, yaw); controls [M-1, 2] (throttle,
+            steering held over each interval); z, roll, pitch [M] from the model.
+        cost: J of the returned trajectory, evaluated by :meth:`Transcription.cost` on N
+            knots (for a fallback: of the warm start resampled to N knots).
+        warm_start_cost: J of the warm start on N knots; refined_cost: J of the solver's
+            point (nan when it returned none).
+        solver: ``"drake/snopt"``, ``"drake/ipopt"`` or ``"casadi/ipopt"``.
+        solver_status: the solver's own status text. iterations: its iteration count
+            (IPOPT iterations, SNOPT major iterations; -1 when unknown).
+        solve_time_s: wall time of the whole refinement (setup plus solve).
+        setup_time_s: of that, the time before the NLP solver started (transcription,
+            warm start, OSQP smoothing, building the Drake program / CasADi graph).
+        violations / warm_start_violations: the acceptance check's findings.
+        refined: (t, states, controls) of the solver's point even when rejected (or None).
+        solver_success: the solver's own verdict (converged), whatever the acceptance said.
+    """
+
+    status: str
+    reason: str
+    t: np.ndarray
+    states: np.ndarray
+    controls: np.ndarray
+    z: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    cost: float
+    warm_start_cost: float
+    refined_cost: float
+    solver: str
+    solver_status: str
+    iterations: int
+    solve_time_s: float
+    setup_time_s: float
+    violations: dict[str, float]
+    warm_start_violations: dict[str, float]
+    params: VehicleParams
+    refined: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    solver_success: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def to_trajectory(self, planner: str = "refine") -> Any:
+        """A :class:`~tnt_drake.api.trajectory.Trajectory`; sample k carries the command of
+        interval k (the last sample repeats the last command)."""
+        from tnt_drake.api.trajectory import Trajectory
+
+        ctrl = np.vstack([self.controls, self.controls[-1:]])
+        info = {"refine_status": self.status, "refine_reason": self.reason, "solver": self.solver,
+                "solver_status": self.solver_status, "iterations": self.iterations,
+                "warm_start_cost": self.warm_start_cost}
+        return Trajectory(planner, self.status, self.cost, self.solve_time_s, self.t.copy(), self.states[:, 0].copy(),
+                          self.states[:, 1].copy(), self.states[:, 2].copy(), z=self.z.copy(), roll=self.roll.copy(),
+                          pitch=self.pitch.copy(), v=ctrl[:, 0] * self.params.max_speed_mps,
+                          steer=ctrl[:, 1] * self.params.max_steer_rad, info=info)
+
+
+def solve_with_backend(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float) -> SolveOutcome:
+    """Dispatch to the configured backend."""
+    if config.backend == "drake":
+        from tnt_drake.planners.refine_drake import solve_drake
+
+        return solve_drake(tr, z0, config.solver_name, config, time_left_s)
+    from tnt_drake.planners.refine_casadi import solve_casadi
+
+    return solve_casadi(tr, z0, config, time_left_s)
+
+
+def initial_guess(tr: Transcription, warm: WarmStart) -> tuple[np.ndarray, np.ndarray]:
+    """(z of the warm start on N knots, z the NLP starts from).
+
+    The NLP starts from the resampled poses and (with ``smooth_warm_start``) the OSQP-
+    smoothed controls, clipped into the variable bounds.
+    """
+    cfg = tr.problem.config
+    X, U, T = warm.resample(tr.n)
+    z_ws = tr.pack(X, U, T)
+    U0 = U
+    if cfg.smooth_warm_start and len(U) > 1:
+        from tnt_drake.planners.smoothing_qp import smooth_controls_qp
+
+        lo_thr, hi_thr = tr.problem.throttle_bounds
+        rate = None
+        if cfg.enforce_rate_limits:
+            rate = np.array(tr.problem.rate_limits_per_s) * (T / tr.n_intervals)
+        sm = smooth_controls_qp(U, [lo_thr, -1.0], [hi_thr, 1.0], smooth_weight=1.0, max_step_change=rate)
+        if sm.ok:
+            U0 = sm.controls
+    z0 = tr.clip_to_bounds(tr.pack(X, U0, T))
+    z0[tr.ix(0, 0) : tr.ix(0, 2) + 1] = tr.problem.start
+    return z_ws, z0
+
+
+def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
+    """Refine ``warm_start`` on ``problem``; never returns a trajectory that fails the check
+    unless it is the warm start itself (status ``"fallback"``; module docstring)."""
+    if not isinstance(warm_start, WarmStart):
+        raise InvalidInputError(f"warm_start must be a WarmStart, got {type(warm_start).__name__} "
+                                "(use WarmStart.from_mppi / from_trajectory / from_rollout)")
+    cfg = problem.config
+    t0 = time.perf_counter()
+    # T may grow to a factor of the warm start's duration, or of the straight-line time when the
+    # warm start is short of the goal (an MPPI run that stopped early)
+    straight_s = math.hypot(problem.goal[0] - problem.start[0], problem.goal[1] - problem.start[1]) / (
+        problem.params.max_speed_mps)
+    max_duration = cfg.max_duration_factor * max(warm_start.duration_s, straight_s)
+    tr = problem.transcribe(max_duration)
+    z_ws, z0 = initial_guess(tr, warm_start)
+    cost_ws = tr.cost(z_ws)
+    check_ws = problem.check(warm_start.t - warm_start.t[0], warm_start.states, warm_start.controls)
+    elapsed = time.perf_counter() - t0
+    outcome = None
+    if elapsed < cfg.max_time_s:
+        outcome = solve_with_backend(tr, z0, cfg, cfg.max_time_s - elapsed)
+    total_time = time.perf_counter() - t0
+
+    refined = None
+    cost_ref = math.nan
+    check_ref = CheckReport(False, {})
+    if outcome is not None and outcome.z is not None and np.isfinite(outcome.z).all():
+        X, U, T = tr.unpack(outcome.z)
+        times = np.linspace(0.0, T, tr.n)
+        refined = (times, X, U)
+        cost_ref = tr.cost(outcome.z)
+        check_ref = problem.check(times, X, U)
+
+    if outcome is None:
+        reason = f"time limit: setup alone took {elapsed:.3g} s of max_time_s = {cfg.max_time_s}"
+    elif outcome.timed_out or total_time > cfg.max_time_s:
+        reason = f"time limit: {total_time:.3g} s > max_time_s = {cfg.max_time_s} ({outcome.solver_status})"
+    elif not outcome.success:
+        reason = f"solver did not converge: {outcome.solver_status}"
+    elif refined is None:
+        reason = "the solver returned a non-finite point"
+    elif not check_ref.ok:
+        reason = f"the refined trajectory fails the check: {check_ref.reason}"
+    elif check_ws.ok and not cost_ref <= cost_ws:
+        reason = f"higher cost than the warm start ({cost_ref:.6g} > {cost_ws:.6g})"
+    else:
+        reason = ""
+
+    solver_status = outcome.solver_status if outcome is not None else "not run"
+    iterations = outcome.iterations if outcome is not None else 0
+    setup = total_time if outcome is None else elapsed + outcome.setup_time_s
+    success = bool(outcome is not None and outcome.success)
+    if not reason:
+        times, X, U = refined
+        z, roll, pitch = problem.attitude(X)
+        return RefineResult("ok", "", times, X, U, z, roll, pitch, cost_ref, cost_ws, cost_ref, cfg.label,
+                            solver_status, iterations, total_time, setup, {}, dict(check_ws.violations), problem.params,
+                            refined, success)
+    t = warm_start.t.copy()
+    st = warm_start.states.copy()
+    z, roll, pitch = problem.attitude(st)
+    return RefineResult("fallback", reason, t, st, warm_start.controls.copy(), z, roll, pitch, cost_ws, cost_ws,
+                        cost_ref, cfg.label, solver_status, iterations, total_time, setup, dict(check_ref.violations),
+                        dict(check_ws.violations), problem.params, refined, success)
+
+
+__all__ = [
+    "BACKENDS",
+    "SOLVERS",
+    "CheckReport",
+    "FloatLookups",
+    "RefineConfig",
+    "RefineProblem",
+    "RefineResult",
+    "RowBlock",
+    "SolveOutcome",
+    "Transcription",
+    "WarmStart",
+    "cost_field_of",
+    "evaluate_block",
+    "initial_guess",
+    "refine",
+    "solve_with_backend",
+    "warm_start_from_path",
+]

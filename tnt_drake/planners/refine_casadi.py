@@ -1,0 +1,198 @@
+"""CasADi backend of the refinement: the problem of :mod:`tnt_drake.planners.refine` in
+``casadi.Opti``, solved by IPOPT with the exact Hessian.
+
+The row functions are evaluated once, symbolically, on MX columns of the decision vector
+(``Z[index[:, j]]``): the lookups are the cost field's :meth:`~tnt_drake.costfield.GridField.casadi_function`
+(the same bicubic spline, through ``casadi.bspline``) and the vehicle model's
+``casadi_planar_step`` / ``casadi_attitude_from_planar``, applied to whole columns at
+once (CasADi maps a scalar function over a column argument). CasADi differentiates the
+graph to second order, so IPOPT runs with its exact Hessian (DESIGN.md: the fastest
+combination measured). Variable bounds are passed as simple bounds
+(``detect_simple_bounds``), so the fixed start pose and the box are IPOPT bounds, not
+general constraints.
+
+Compiled problems are cached. Building the graph and, at the first solve, IPOPT's
+derivative functions costs a few hundred milliseconds, more than many solves. The start
+pose, the goal and the upper bound on T are Opti *parameters*, so every later refinement
+on the same map objects (model and cost field, compared by identity), with the same
+knots, reference step and :class:`~tnt_drake.planners.refine.RefineConfig`, reuses the
+compiled solver (replanning in a loop pays the build once). :func:`clear_cache` empties it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.planners.refine import RefineConfig, SolveOutcome, Transcription, evaluate_block
+
+CACHE_SIZE = 4  # compiled problems kept (each holds references to its model and fields)
+
+
+class CasadiLookups:
+    """The three lookups of the row functions on CasADi MX columns ([R x 1]); ``goal`` is a
+    pair of MX parameters (or numbers)."""
+
+    def __init__(self, tr: Transcription, goal: Any = None):
+        self.problem = tr.problem
+        self.step_model = tr.step_model
+        self.goal = tr.problem.goal if goal is None else goal
+        self._trav = None
+
+    def trav(self, x: Any, y: Any) -> Any:
+        if self._trav is None:
+            self._trav = self.problem.cost_field.casadi_function("cost_field")
+        return self._trav(x, y)
+
+    def attitude(self, x: Any, y: Any, yaw: Any) -> tuple[Any, Any]:
+        _, roll, pitch = self.problem.model.casadi_attitude_from_planar(x, y, yaw)
+        return roll, pitch
+
+    def step(self, x: Any, y: Any, yaw: Any, thr: Any, st: Any) -> tuple[Any, Any, Any]:
+        r = x.shape[0]
+        out = self.step_model.casadi_planar_step([x, y, yaw], [thr, st])  # vertcat of three [R x 1] columns
+        return out[0:r], out[r : 2 * r], out[2 * r : 3 * r]
+
+
+def _take_mx(z: Any, idx: np.ndarray) -> Any:
+    return z[[int(i) for i in idx]]
+
+
+def _add_bounded(opti: Any, expr: Any, lo: np.ndarray, hi: np.ndarray) -> None:
+    """``lo <= expr <= hi`` elementwise (``expr`` a column); infinite sides are left out."""
+    lo_f, hi_f = np.isfinite(lo), np.isfinite(hi)
+    if (lo_f & hi_f & (lo == hi)).all():
+        opti.subject_to(expr == lo)
+    elif lo_f.all() and hi_f.all():
+        opti.subject_to(opti.bounded(lo, expr, hi))
+    elif hi_f.all() and not lo_f.any():
+        opti.subject_to(expr <= hi)
+    elif lo_f.all() and not hi_f.any():
+        opti.subject_to(expr >= lo)
+    else:  # mixed: one row at a time
+        for i in range(len(lo)):
+            _add_bounded(opti, expr[i], lo[i : i + 1], hi[i : i + 1])
+
+
+@dataclass
+class CompiledOpti:
+    """An Opti problem with its solver chosen, and the parameters one solve sets."""
+
+    refs: tuple[Any, ...]  # the objects the cache key names by id (kept alive, compared by identity)
+    opti: Any
+    z: Any
+    start: Any  # parameter [3]: (x, y, yaw) of knot 0
+    goal: Any  # parameter [2]
+    t_max: Any  # parameter: upper bound on T
+
+
+def build_opti(tr: Transcription, config: RefineConfig) -> CompiledOpti:
+    """The ``casadi.Opti`` of ``tr`` with IPOPT (exact Hessian) chosen; start, goal and the
+    upper bound on T are parameters (set them before each solve)."""
+    import casadi as ca
+
+    opti = ca.Opti()
+    z = opti.variable(tr.nz)
+    p_start = opti.parameter(3)
+    p_goal = opti.parameter(2)
+    p_tmax = opti.parameter()
+    lk = CasadiLookups(tr, goal=(p_goal[0], p_goal[1]))
+    total = 0
+    for block in tr.costs:
+        for out in evaluate_block(block, z, lk, _take_mx):
+            total = total + ca.sum1(out)
+    opti.minimize(total)
+    for block in tr.constraints:
+        for i, out in enumerate(evaluate_block(block, z, lk, _take_mx)):
+            _add_bounded(opti, out, block.lower[:, i], block.upper[:, i])
+    start_idx = [int(tr.ix(0, j)) for j in range(3)]
+    opti.subject_to(z[start_idx] == p_start)
+    opti.subject_to(opti.bounded(tr.t_bounds[0], z[tr.t_index], p_tmax))
+    rest = np.ones(tr.nz, dtype=bool)
+    rest[start_idx] = False
+    rest[tr.t_index] = False
+    lo_ok, hi_ok = np.isfinite(tr.lower) & rest, np.isfinite(tr.upper) & rest
+    both = np.nonzero(lo_ok & hi_ok)[0]
+    if both.size:
+        opti.subject_to(opti.bounded(tr.lower[both], z[both.tolist()], tr.upper[both]))
+    only_lo = np.nonzero(lo_ok & ~hi_ok)[0]
+    if only_lo.size:
+        opti.subject_to(z[only_lo.tolist()] >= tr.lower[only_lo])
+    only_hi = np.nonzero(hi_ok & ~lo_ok)[0]
+    if only_hi.size:
+        opti.subject_to(z[only_hi.tolist()] <= tr.upper[only_hi])
+    tol = config.solver_tolerance
+    # The wall-time limit is part of the compiled solver, so it is the whole budget; refine()
+    # rejects a result that, with its setup, ends after max_time_s.
+    ipopt_opts = {"max_iter": int(config.max_iterations), "max_wall_time": float(config.max_time_s), "tol": tol,
+                  "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": "exact"}
+    opti.solver("ipopt", {"print_time": False, "detect_simple_bounds": True, "error_on_fail": False}, ipopt_opts)
+    p = tr.problem
+    refs = (p.model, p.model.field if p.has_attitude else None, p.cost_field)
+    return CompiledOpti(refs, opti, z, p_start, p_goal, p_tmax)
+
+
+_CACHE: OrderedDict[tuple, CompiledOpti] = OrderedDict()
+
+
+def _cache_key(tr: Transcription, config: RefineConfig) -> tuple:
+    p = tr.problem
+    field = p.model.field if p.has_attitude else None
+    return (id(p.model), id(field), id(p.cost_field), tr.n, tr.dt_ref, config, p.params, p.box, p.has_attitude)
+
+
+def compiled_for(tr: Transcription, config: RefineConfig) -> tuple[CompiledOpti, bool]:
+    """The cached compiled problem for ``tr`` (built if absent): ``(compiled, was_cached)``."""
+    key = _cache_key(tr, config)
+    entry = _CACHE.get(key)
+    p = tr.problem
+    now = (p.model, p.model.field if p.has_attitude else None, p.cost_field)
+    if entry is not None and all(a is b for a, b in zip(entry.refs, now, strict=True)):
+        _CACHE.move_to_end(key)
+        return entry, True
+    entry = build_opti(tr, config)
+    _CACHE[key] = entry
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return entry, False
+
+
+def clear_cache() -> None:
+    """Forget every compiled problem."""
+    _CACHE.clear()
+
+
+def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float) -> SolveOutcome:
+    """Solve ``tr`` from ``z0`` with CasADi Opti + IPOPT (exact Hessian).
+
+    ``time_left_s`` is not handed to the (cached) solver, whose limit is ``max_time_s``;
+    the caller judges the total time.
+    """
+    t0 = time.perf_counter()
+    entry, _ = compiled_for(tr, config)
+    opti, z = entry.opti, entry.z
+    opti.set_value(entry.start, tr.problem.start)
+    opti.set_value(entry.goal, np.asarray(tr.problem.goal, dtype=np.float64))
+    opti.set_value(entry.t_max, tr.t_bounds[1])
+    opti.set_initial(z, z0)
+    setup = time.perf_counter() - t0
+    zsol: np.ndarray | None
+    try:
+        sol = opti.solve()
+        zsol = np.asarray(sol.value(z), dtype=np.float64).reshape(-1)
+    except RuntimeError:  # an evaluation error inside IPOPT: take the last iterate, if any
+        try:
+            zsol = np.asarray(opti.debug.value(z), dtype=np.float64).reshape(-1)
+        except RuntimeError:
+            zsol = None
+    stats = opti.stats()
+    status = str(stats.get("return_status", "unknown"))
+    return SolveOutcome(zsol, bool(stats.get("success", False)), f"IPOPT: {status}", int(stats.get("iter_count", -1)),
+                        time.perf_counter() - t0, timed_out="time" in status.lower(), setup_time_s=setup)
+
+
+__all__ = ["CACHE_SIZE", "CasadiLookups", "CompiledOpti", "build_opti", "clear_cache", "compiled_for", "solve_casadi"]

@@ -1,0 +1,273 @@
+"""Drake backend of the refinement: the problem of :mod:`tnt_drake.planners.refine` as a
+``pydrake.solvers.MathematicalProgram``, solved by SNOPT or IPOPT.
+
+Every row block of the transcription becomes ONE Drake cost or constraint over the
+variables it touches, evaluated by ONE vectorised Python function (DESIGN.md: one
+callback per knot is too slow). Called with ``AutoDiffXd`` variables, the function takes
+their values, evaluates the block's row function on numpy forward-mode
+:class:`~tnt_drake.costfield.autodiff.Dual` numbers (the cost field's and the vehicle
+model's numpy-with-Jacobian functions supply the lookups), scatters the per-row
+derivatives into the block's Jacobian and returns ``AutoDiffXd`` by the chain rule; called
+with floats it evaluates the plain numpy lookups. The gradient sparsity pattern of each
+block (row r depends only on its own local variables) is declared to Drake, so SNOPT and
+IPOPT see sparse Jacobians. Blocks marked linear (the time cost, the rate limits) are
+added as Drake linear costs / constraints, with coefficients read off the same row
+function once.
+
+Drake's IPOPT runs with a limited-memory Hessian approximation (DESIGN.md), so it needs
+more iterations than CasADi's exact-Hessian IPOPT; SNOPT is Drake's faster choice.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.costfield.autodiff import Dual, is_autodiff
+from tnt_drake.errors import ConfigError
+from tnt_drake.planners.refine import FloatLookups, RefineConfig, RowBlock, SolveOutcome, Transcription
+
+# SNOPT's exit codes (SNOPT 7 user guide, "EXIT conditions"), for readable fallback reasons.
+SNOPT_INFO = {
+    1: "optimality conditions satisfied",
+    2: "feasible point found",
+    3: "requested accuracy could not be achieved",
+    11: "infeasible linear constraints",
+    12: "infeasible linear equalities",
+    13: "nonlinear infeasibilities minimized",
+    14: "infeasibilities minimized",
+    21: "unbounded objective",
+    22: "constraint violation limit reached",
+    31: "iteration limit reached",
+    32: "major iteration limit reached",
+    33: "the superbasics limit is too small",
+    34: "time limit reached",
+    41: "current point cannot be improved",
+    42: "singular basis",
+    43: "cannot satisfy the general constraints",
+    44: "ill-conditioned null-space basis",
+    45: "unable to compute acceptable LU factors",
+}
+
+
+def _dual_chain(values: np.ndarray, jac: np.ndarray, inputs: list[Dual]) -> list[Dual]:
+    """Duals of ``values[R, p]`` whose Jacobian wrt the Dual ``inputs`` (q of them) is ``jac[R, p, q]``."""
+    out = []
+    for i in range(values.shape[1]):
+        d = sum(jac[:, i, j : j + 1] * inputs[j].d for j in range(len(inputs)))
+        out.append(Dual(values[:, i], d))
+    return out
+
+
+class DualLookups:
+    """The three lookups of the row functions on :class:`Dual` columns (value + per-row Jacobian)."""
+
+    def __init__(self, tr: Transcription):
+        self.problem = tr.problem
+        self.step_model = tr.step_model
+        self.goal = tr.problem.goal
+
+    def trav(self, x: Dual, y: Dual) -> Dual:
+        v, g = self.problem.cost_field.value_grad_np(x.v, y.v)
+        return _dual_chain(v[:, None], g[:, None, :], [x, y])[0]
+
+    def attitude(self, x: Dual, y: Dual, yaw: Dual) -> tuple[Dual, Dual]:
+        zrp, jac = self.problem.model.attitude_from_planar_with_jacobian(x.v, y.v, yaw.v)
+        _, roll, pitch = _dual_chain(zrp, jac, [x, y, yaw])
+        return roll, pitch
+
+    def step(self, x: Dual, y: Dual, yaw: Dual, thr: Dual, st: Dual) -> tuple[Dual, Dual, Dual]:
+        nxt, a, b = self.step_model.planar_step_with_jacobians(np.stack([x.v, y.v, yaw.v], -1),
+                                                              np.stack([thr.v, st.v], -1))
+        xn, yn, yawn = _dual_chain(nxt, np.concatenate([a, b], axis=2), [x, y, yaw, thr, st])
+        return xn, yn, yawn
+
+
+def _chain_to_inputs(jac: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """``jac @ grad``; Drake's solvers pass the identity as ``grad`` (derivatives wrt the
+    binding's own variables), so that common case skips the dense product."""
+    if grad.shape[0] == grad.shape[1] and np.array_equal(grad, np.eye(grad.shape[0])):
+        return jac
+    return jac @ grad
+
+
+class BlockEvaluator:
+    """One row block as a function of its own variables ``z_b`` (a subset of z).
+
+    Attributes:
+        vars_idx: [nb] indices into z of the block's variables (sorted, unique).
+        local: [R, m] the block's index array renumbered into ``vars_idx``.
+    """
+
+    def __init__(self, block: RowBlock, tr: Transcription):
+        self.block = block
+        self.vars_idx = np.unique(block.index)
+        self.local = np.searchsorted(self.vars_idx, block.index)
+        self.float_lookups = FloatLookups(tr.problem, tr.step_model)
+        self.dual_lookups = DualLookups(tr)
+        self.n_calls = 0
+
+    @property
+    def nb(self) -> int:
+        return int(self.vars_idx.size)
+
+    def _outputs(self, vals: np.ndarray, dual: bool) -> list[Any]:
+        loc = self.local
+        cols = [vals[loc[:, j]] for j in range(loc.shape[1])]
+        if dual:
+            return self.block.fn(Dual.seed(cols), self.dual_lookups)
+        return self.block.fn(cols, self.float_lookups)
+
+    def value_and_jacobian(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Outputs ``F[R * p]`` (row-major: row r, output i at ``r * p + i``) and ``dF/dz_b [R * p, nb]``."""
+        outs = self._outputs(vals, dual=True)
+        r, m = self.local.shape
+        p = len(outs)
+        f = np.empty((r, p))
+        jac = np.zeros((r * p, self.nb))
+        rows = np.arange(r) * p
+        for i, o in enumerate(outs):
+            if isinstance(o, Dual):
+                f[:, i] = o.v
+                np.add.at(jac, (rows[:, None] + i, self.local), np.broadcast_to(o.d, (r, m)))
+            else:  # an output that does not depend on the variables
+                f[:, i] = o
+        return f.reshape(-1), jac
+
+    def values(self, vals: np.ndarray) -> np.ndarray:
+        outs = self._outputs(vals, dual=False)
+        r = self.local.shape[0]
+        return np.stack([np.broadcast_to(np.asarray(o, dtype=np.float64), (r,)) for o in outs], 1).reshape(-1)
+
+    def sparsity(self) -> list[tuple[int, int]]:
+        r, m = self.local.shape
+        p = self.block.n_outputs
+        return [(ri * p + i, int(self.local[ri, j])) for ri in range(r) for i in range(p) for j in range(m)]
+
+    # ---- Drake callbacks -------------------------------------------------------------------
+    def constraint(self, zb: np.ndarray) -> np.ndarray:
+        self.n_calls += 1
+        if not is_autodiff(zb):
+            return self.values(np.asarray(zb, dtype=np.float64))
+        from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+        vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
+        grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
+        f, jac = self.value_and_jacobian(vals)
+        return np.asarray(InitializeAutoDiff(f, _chain_to_inputs(jac, grad))).reshape(-1)
+
+    def cost(self, zb: np.ndarray) -> Any:
+        self.n_calls += 1
+        if not is_autodiff(zb):
+            return float(self.values(np.asarray(zb, dtype=np.float64)).sum())
+        from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+
+        vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
+        grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
+        f, jac = self.value_and_jacobian(vals)
+        return AutoDiffXd(float(f.sum()), _chain_to_inputs(jac.sum(axis=0, keepdims=True), grad)[0])
+
+    def linear_form(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A [R * p, nb], b [R * p]) with outputs = A z_b + b (for a block marked linear)."""
+        f0, jac = self.value_and_jacobian(np.zeros(self.nb))
+        return jac, f0
+
+
+def build_program(tr: Transcription, z0: np.ndarray) -> tuple[Any, Any, list[BlockEvaluator]]:
+    """The MathematicalProgram of ``tr``: ``(prog, z variables, evaluators)``."""
+    from pydrake.solvers import MathematicalProgram
+
+    prog = MathematicalProgram()
+    z = prog.NewContinuousVariables(tr.nz, "z")
+    prog.AddBoundingBoxConstraint(tr.lower, tr.upper, z)
+    evaluators = []
+    for block in tr.costs:
+        ev = BlockEvaluator(block, tr)
+        zb = z[ev.vars_idx]
+        if block.linear:
+            a, b = ev.linear_form()
+            prog.AddLinearCost(a.sum(axis=0), float(b.sum()), zb)
+        else:
+            prog.AddCost(ev.cost, zb, description=block.name)  # one gradient row, dense in its own variables
+        evaluators.append(ev)
+    for block in tr.constraints:
+        ev = BlockEvaluator(block, tr)
+        zb = z[ev.vars_idx]
+        lo = block.lower.reshape(-1)
+        hi = block.upper.reshape(-1)
+        if block.linear:
+            a, b = ev.linear_form()
+            prog.AddLinearConstraint(a, lo - b, hi - b, zb)
+        else:
+            binding = prog.AddConstraint(ev.constraint, lo, hi, zb, description=block.name)
+            binding.evaluator().SetGradientSparsityPattern(ev.sparsity())
+        evaluators.append(ev)
+    prog.SetInitialGuess(z, z0)
+    return prog, z, evaluators
+
+
+def _iterations_from_log(path: str, solver: str) -> int:
+    try:
+        with open(path, errors="replace") as fh:
+            text = fh.read()
+    except OSError:
+        return -1
+    pattern = r"Number of Iterations\.*:\s*(\d+)" if solver == "ipopt" else r"No\. of major iterations\s+(\d+)"
+    found = re.findall(pattern, text)
+    return int(found[-1]) if found else -1
+
+
+def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineConfig, time_left_s: float
+                ) -> SolveOutcome:
+    """Solve ``tr`` from ``z0`` with Drake's ``"snopt"`` or ``"ipopt"`` within ``time_left_s``."""
+    from pydrake.solvers import CommonSolverOption, IpoptSolver, SnoptSolver, SolverOptions
+
+    t0 = time.perf_counter()
+    if solver not in ("snopt", "ipopt"):
+        raise ConfigError(f"the Drake backend solves with 'snopt' or 'ipopt', got {solver!r}")
+    nlp = SnoptSolver() if solver == "snopt" else IpoptSolver()
+    if not nlp.available() or not nlp.enabled():
+        raise ConfigError(f"Drake's {solver.upper()} solver is not available in this pydrake build; "
+                          "use refine.solver = 'ipopt' / 'snopt' or backend = 'casadi'")
+    prog, z, _ = build_program(tr, z0)
+    opts = SolverOptions()
+    sid = nlp.solver_id()
+    limit = max(1e-3, time_left_s - (time.perf_counter() - t0))
+    tol = config.solver_tolerance
+    if solver == "ipopt":
+        for key, value in (("max_iter", int(config.max_iterations)), ("max_wall_time", float(limit)), ("tol", tol),
+                           ("constr_viol_tol", tol), ("print_level", 0), ("file_print_level", 3), ("sb", "yes")):
+            opts.SetOption(sid, key, value)
+    else:
+        for key, value in (("Major iterations limit", int(config.max_iterations)), ("Iterations limit", 1_000_000),
+                           ("Time limit", float(limit)), ("Major optimality tolerance", tol),
+                           ("Major feasibility tolerance", tol)):
+            opts.SetOption(sid, key, value)
+    setup = time.perf_counter() - t0
+    fd, log = tempfile.mkstemp(prefix="tnt_refine_", suffix=".log")
+    os.close(fd)
+    try:
+        opts.SetOption(CommonSolverOption.kPrintFileName, log)
+        result = nlp.Solve(prog, z0, opts)
+        iterations = _iterations_from_log(log, solver)
+    finally:
+        os.unlink(log)
+    details = result.get_solver_details()
+    if solver == "ipopt":
+        status = f"IPOPT: {details.ConvertStatusToString()}"
+        timed_out = "time" in status.lower()
+    else:
+        info = int(details.info)
+        status = f"SNOPT {info}: {SNOPT_INFO.get(info, 'see the SNOPT manual')}"
+        timed_out = info == 34
+    zsol = np.asarray(result.GetSolution(z), dtype=np.float64)
+    return SolveOutcome(zsol, bool(result.is_success()), status, iterations, time.perf_counter() - t0, timed_out,
+                        setup)
+
+
+__all__ = ["SNOPT_INFO", "BlockEvaluator", "DualLookups", "build_program", "solve_drake"]
