@@ -33,25 +33,36 @@ def _six_dof(emap: ElevationMap, params: VehicleParams, dt: float) -> Dynamics:
     return QuasiStatic6DoF.from_map(emap, params=params, dt=dt)
 
 
-# name -> factory(emap, params, dt); the learned models register here too (tnt_drake.models).
+def _tal(emap: ElevationMap, params: VehicleParams, dt: float) -> Dynamics:
+    """The learned TAL-like model with the shipped weights (its step is the training data's 0.1 s)."""
+    from tnt_drake.models.tal import TALDynamics
+
+    return _learned_dt_check(TALDynamics(), dt)
+
+
+def _wmvct(emap: ElevationMap, params: VehicleParams, dt: float) -> Dynamics:
+    from tnt_drake.models.wmvct import WMVCTDynamics
+
+    return _learned_dt_check(WMVCTDynamics(), dt)
+
+
+def _learned_dt_check(model: Dynamics, dt: float) -> Dynamics:
+    if abs(float(model.dt) - dt) > 1e-9:
+        raise ConfigError(f"the learned model was trained with dt = {model.dt} s; set the preset's mppi.dt_s to it "
+                          f"(got {dt})")
+    return model
+
+
+# name -> factory(emap, params, dt); set_map(emap) is called after construction
 DYNAMICS: dict[str, Callable[[ElevationMap, VehicleParams, float], Dynamics]] = {
     "kinematic": _kinematic,
     "6dof": _six_dof,
+    "tal": _tal,
+    "wmvct": _wmvct,
 }
 
 
-def _register_learned() -> None:
-    """Learned models (TAL, WM-VCT) are optional: they need shipped weights."""
-    try:
-        from tnt_drake.models import dynamics_factories
-    except ImportError:
-        return
-    for name, factory in dynamics_factories().items():
-        DYNAMICS.setdefault(name, factory)
-
-
 def build_dynamics(name: str, emap: ElevationMap, params: VehicleParams = V4W, dt: float = 0.1) -> Dynamics:
-    _register_learned()
     if name not in DYNAMICS:
         raise ConfigError(f"unknown dynamics {name!r}; choose one of {', '.join(sorted(DYNAMICS))}")
     model = DYNAMICS[name](emap, params, dt)

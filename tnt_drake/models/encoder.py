@@ -1,0 +1,393 @@
+"""The TNT map encoder ``e(E)``: an elevation map -> the 14 label channels in one pass.
+
+Architecture (the paper: a 4-layer residual CNN encoder, 3 transposed convolutions and
+upsampling to the 14-channel map; kept small for the CPU):
+
+1. **Input.** The map is resampled (bilinear, ``align_corners=False``) from its own
+   resolution to about the working cell ``cell_m`` (an even number of cells covering the
+   map's extent) (so maps of different resolutions look the
+   same to the net), padded by edge replication to a multiple of 8 cells, and given as
+   two channels: heights minus the map's median known height, over ``height_scale_m``,
+   with unknown cells filled by the project's rule; and the known mask.
+2. **Encoder, 4 conv layers**, each halving the grid: a 3x3 conv (1/2), then three
+   residual blocks of one 3x3 conv each (1/4, 1/8, 1/16; skips are 1x1 strided convs).
+   Receptive field about 90 working cells (1.5 m at 1.6 cm): the 0.48 m footprint plus
+   the surroundings a label's headings sweep.
+3. **Decoder, 3 transposed convs** (2x2, stride 2) from 1/16 back to 1/2, each added to
+   the encoder feature of the same scale (U-Net-style residual skips), then a 1x1 conv to
+   14 channels at 1/2 of the working grid (3.2 cm: the spacing of the stride-4 labels on
+   8 mm maps). Nothing runs at full resolution but the last step, which is what makes a
+   320 x 260 map cost a few milliseconds.
+4. **Upsampling** (bilinear) to the output grid: the input map's own (H, W) unless
+   ``out_size`` is given.
+
+The net predicts labels normalised per channel (training-set mean and std, stored as
+buffers in the state dict); :meth:`MapEncoder.predict` returns physical units. The
+buffers ``label_lo`` / ``label_hi`` (5th / 95th percentiles of the training labels) are
+what the ``tnt`` costmap (:mod:`tnt_drake.traversability.tnt`) scales channels by.
+
+Training (:func:`train_encoder_on_labels`): reconstruction loss = mean squared error of
+the normalised channels at the labelled cells (the label grid is every ``stride``-th cell,
+so the full-resolution prediction is compared at ``[::stride, ::stride]``), on random
+crops of the training maps, with the shared loop :func:`tnt_drake.models.training.fit`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked
+from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
+from tnt_drake.paths import MODELS_DIR
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import fill_unknown
+from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS, LabelFile
+
+KIND = "encoder"
+DEFAULT_WEIGHTS = MODELS_DIR / "encoder.pt"
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """Architecture of :class:`MapEncoder` (stored in the model file).
+
+    Attributes:
+        cell_m: working resolution the map is resampled to (metres per cell).
+        channels: widths of the 4 encoder layers (the 3 transposed convs mirror them,
+            ``channels[2], channels[1], channels[0]``, for the additive skips).
+        height_scale_m: heights are divided by this.
+        out_size: (H, W) of the output grid, or None for the input map's own grid.
+    """
+
+    cell_m: float = 0.016
+    channels: tuple[int, ...] = (16, 24, 32, 32)
+    height_scale_m: float = 0.1
+    out_size: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        if self.out_size is not None:
+            object.__setattr__(self, "out_size", tuple(int(v) for v in self.out_size))
+            if len(self.out_size) != 2 or min(self.out_size) < 1:
+                raise ConfigError(f"encoder out_size must be (H, W) >= 1, got {self.out_size!r}")
+        if len(self.channels) != 4 or min(self.channels) < 1:
+            raise ConfigError(f"the encoder has 4 conv layers: give 4 widths >= 1, got {self.channels!r}")
+        for name in ("cell_m", "height_scale_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"encoder {name} must be > 0, got {v!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> EncoderConfig:
+        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ModelFileError(f"encoder config has unknown field(s) {', '.join(unknown)}; the file is from "
+                                 "another version")
+        return cls(**d)
+
+
+class _Res(nn.Module):
+    """One 3x3 conv + ReLU with a residual skip (1x1 strided conv when the shape changes)."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int, dilation: int = 1) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(c_in, c_out, 3, stride=stride, padding=dilation, dilation=dilation)
+        self.skip = nn.Identity() if (c_in == c_out and stride == 1) else nn.Conv2d(c_in, c_out, 1, stride=stride)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.conv(x) + self.skip(x))
+
+
+class MapEncoder(nn.Module):
+    """``e(E)``: ``forward(x [B, 2, h, w]) -> [B, 14, h / 2, w / 2]`` normalised channels at half the
+    working grid (h, w multiples of 16); :meth:`predict` does the whole map -> physical channels pipeline."""
+
+    def __init__(self, config: EncoderConfig | None = None) -> None:
+        super().__init__()
+        cfg = config or EncoderConfig()
+        self.config = cfg
+        c1, c2, c3, c4 = cfg.channels
+        self.l1 = nn.Conv2d(2, c1, 3, stride=2, padding=1)
+        self.l2 = _Res(c1, c2, 2)
+        self.l3 = _Res(c2, c3, 2)
+        self.l4 = _Res(c3, c4, 2)
+        self.t1 = nn.ConvTranspose2d(c4, c3, 2, stride=2)
+        self.t2 = nn.ConvTranspose2d(c3, c2, 2, stride=2)
+        self.t3 = nn.ConvTranspose2d(c2, c1, 2, stride=2)
+        self.head = nn.Conv2d(c1, N_CHANNELS, 1)
+        for name, value in (("label_mean", 0.0), ("label_std", 1.0), ("label_lo", 0.0), ("label_hi", 1.0)):
+            self.register_buffer(name, torch.full((N_CHANNELS,), value))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f1 = F.relu(self.l1(x))  # 1/2
+        f2 = self.l2(f1)  # 1/4
+        f3 = self.l3(f2)  # 1/8
+        f4 = self.l4(f3)  # 1/16
+        u = F.relu(self.t1(f4) + f3)
+        u = F.relu(self.t2(u) + f2)
+        u = F.relu(self.t3(u) + f1)
+        return self.head(u)
+
+    def set_label_stats(self, samples: torch.Tensor) -> None:
+        """Per-channel normalisation from label values ``[14, N]`` (mean/std and 5th/95th percentiles)."""
+        if samples.ndim != 2 or samples.shape[0] != N_CHANNELS or samples.shape[1] < 2:
+            raise InvalidInputError(f"label samples must be [{N_CHANNELS}, N >= 2], got {tuple(samples.shape)}")
+        s = samples.to(torch.float32)
+        self.label_mean.copy_(s.mean(1))
+        self.label_std.copy_(s.std(1).clamp_min(1e-6))
+        q = torch.quantile(s[:, :: max(1, s.shape[1] // 200_000)], torch.tensor([0.05, 0.95]), dim=1)
+        self.label_lo.copy_(q[0])
+        self.label_hi.copy_(torch.maximum(q[1], q[0] + 1e-6))
+
+    # -- the map -> tensor pipeline (one definition, used by training and inference) --
+    def input_tensor(self, heights: np.ndarray, resolution_m: float) -> tuple[torch.Tensor, tuple[int, int]]:
+        """Map heights ``[H, W]`` (NaN unknown) -> net input ``[1, 2, h16, w16]`` and the unpadded working size."""
+        known = ~np.isnan(heights)
+        if not known.any():
+            raise InvalidInputError("the map has no known cell; the encoder needs heights")
+        filled = fill_unknown(heights)
+        datum = float(np.median(filled[known]))
+        x = torch.from_numpy(np.stack([(filled - datum) / self.config.height_scale_m, known.astype(np.float32)]))
+        x = x[None].to(torch.float32)
+        h, w = heights.shape
+        scale = resolution_m / self.config.cell_m
+        # Even working sizes (the cell is stretched by < 1 cell per map), so the half-resolution
+        # head's cells cover exactly the map's extent.
+        hw = (max(2, 2 * round(h * scale / 2)), max(2, 2 * round(w * scale / 2)))
+        if hw != (h, w):
+            x = F.interpolate(x, size=hw, mode="bilinear", align_corners=False)
+        ph, pw = (-hw[0]) % 16, (-hw[1]) % 16
+        if ph or pw:
+            x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+        return x, hw
+
+    def predict_normalised(self, heights: np.ndarray, resolution_m: float,
+                           out_size: tuple[int, int] | None = None) -> torch.Tensor:
+        """``[14, Ho, Wo]`` normalised channels on the output grid (default: the map's (H, W),
+        or the config's ``out_size``). Differentiable w.r.t. the weights."""
+        x, (h, w) = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
+        # The head runs at half the working grid; its (h / 2, w / 2) cells cover the unpadded map.
+        y = self(x)[:, :, :h // 2, :w // 2]
+        size = out_size or self.config.out_size or tuple(np.shape(heights))
+        return F.interpolate(y, size=size, mode="bilinear", align_corners=False)[0]
+
+    def denormalise(self, y: torch.Tensor) -> torch.Tensor:
+        """Normalised ``[14, ...]`` -> physical channel values."""
+        shape = (N_CHANNELS,) + (1,) * (y.ndim - 1)
+        return self.label_mean.view(shape) + self.label_std.view(shape) * y
+
+    @torch.no_grad()
+    def predict(self, emap: ElevationMap, out_size: tuple[int, int] | None = None) -> np.ndarray:
+        """The 14 channels (:data:`~tnt_drake.traversability.labels.CHANNELS`, physical units) of a map:
+        float32 ``[14, Ho, Wo]`` (default the map's own grid)."""
+        if not isinstance(emap, ElevationMap):
+            raise InvalidInputError(f"the encoder needs an ElevationMap, got {type(emap).__name__}")
+        was = self.training
+        self.eval()
+        try:
+            return self.denormalise(self.predict_normalised(emap.heights, emap.resolution_m, out_size)).numpy()
+        finally:
+            self.train(was)
+
+
+def load_encoder(path: str | Path = DEFAULT_WEIGHTS) -> tuple[MapEncoder, dict[str, Any]]:
+    """A trained :class:`MapEncoder` (eval mode, frozen) and its ``meta``; ModelFileError on a bad file."""
+    payload = load_model_file(path, KIND)
+    try:
+        cfg = EncoderConfig.from_dict(payload["config"])
+    except (TypeError, ConfigError) as exc:
+        raise ModelFileError(f"{path}: invalid encoder config ({exc}); the file is damaged or from another "
+                             "version") from exc
+    net = MapEncoder(cfg)
+    load_state_checked(net, payload["state_dict"], path)
+    net.eval().requires_grad_(False)
+    return net, payload["meta"]
+
+
+# ---- training --------------------------------------------------------------------------------------
+@dataclass
+class LabelledMap:
+    """One training example: map heights ``[H, W]`` (NaN unknown), its resolution, labels ``[14, H', W']``
+    at ``stride``."""
+
+    heights: np.ndarray
+    resolution_m: float
+    labels: torch.Tensor
+    stride: int
+    name: str = ""
+
+    @classmethod
+    def from_files(cls, emap: ElevationMap, labels: LabelFile) -> LabelledMap:
+        if tuple(labels.map_shape) != tuple(emap.shape):
+            raise InvalidInputError(f"{labels.path}: labels are for a {labels.map_shape} map, not {emap.shape}")
+        return cls(np.asarray(emap.heights), emap.resolution_m, torch.from_numpy(labels.labels), labels.stride,
+                   labels.path.stem)
+
+
+def _crop(ex: LabelledMap, crop: int | None, gen: torch.Generator | None) -> tuple[np.ndarray, torch.Tensor]:
+    """A random crop aligned to the label grid: map rows ``[i0 s, (i0 + n) s)`` and label rows ``[i0, i0 + n)``."""
+    s = ex.stride
+    hp, wp = ex.labels.shape[1:]
+    if crop is None or gen is None:
+        return ex.heights, ex.labels
+    ch, cw = min(crop, hp), min(crop, wp)
+    i0 = int(torch.randint(0, hp - ch + 1, (1,), generator=gen))
+    j0 = int(torch.randint(0, wp - cw + 1, (1,), generator=gen))
+    heights = ex.heights[i0 * s:(i0 + ch) * s, j0 * s:(j0 + cw) * s]
+    lab = ex.labels[:, i0:i0 + ch, j0:j0 + cw]
+    # The last label row may sit on the map's last rows: keep the crop's label grid consistent.
+    n_r, n_c = math.ceil(heights.shape[0] / s), math.ceil(heights.shape[1] / s)
+    return heights, lab[:, :n_r, :n_c]
+
+
+def reconstruction_loss(net: MapEncoder, heights: np.ndarray, resolution_m: float, labels: torch.Tensor,
+                        stride: int) -> torch.Tensor:
+    """Mean squared error of the normalised channels at the labelled cells (``[::stride, ::stride]``)."""
+    pred = net.predict_normalised(heights, resolution_m)[:, ::stride, ::stride]
+    target = (labels - net.label_mean[:, None, None]) / net.label_std[:, None, None]
+    if pred.shape != target.shape:
+        raise InvalidInputError(f"prediction {tuple(pred.shape)} and labels {tuple(target.shape)} do not match; "
+                                "the labels were made for another map")
+    return F.mse_loss(pred, target)
+
+
+@torch.no_grad()
+def evaluate_encoder(net: MapEncoder, maps: list[LabelledMap]) -> dict[str, Any]:
+    """Per-channel R^2 and RMSE (physical units) over all labelled cells of ``maps``, and the mean
+    normalised MSE."""
+    preds, targets = [], []
+    for ex in maps:
+        pred = net.denormalise(net.predict_normalised(ex.heights, ex.resolution_m)[:, ::ex.stride, ::ex.stride])
+        preds.append(pred.reshape(N_CHANNELS, -1))
+        targets.append(ex.labels.reshape(N_CHANNELS, -1))
+    p, t = torch.cat(preds, 1), torch.cat(targets, 1)
+    err = p - t
+    mse = (err**2).mean(1)
+    var = t.var(1).clamp_min(1e-12)
+    norm_mse = ((err / net.label_std[:, None]) ** 2).mean()
+    return {"cells": int(t.shape[1]), "maps": len(maps), "normalised_mse": float(norm_mse),
+            "per_channel": {c: {"r2": float(1.0 - mse[i] / var[i]), "rmse": float(mse[i].sqrt()),
+                                "label_std": float(var[i].sqrt())} for i, c in enumerate(CHANNELS)},
+            "mean_r2": float((1.0 - mse / var).mean())}
+
+
+def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val: list[LabelledMap],
+                            train_cfg: TrainConfig, crop: int | None = 64, crops_per_map: int = 2,
+                            checkpoint: str | Path | None = None, resume: bool = False,
+                            stream: Any = None) -> tuple[MapEncoder, TrainResult]:
+    """Fit a :class:`MapEncoder` to labelled maps (module docstring); best weights by validation MSE."""
+    if not train or not val:
+        raise InvalidInputError(f"need training and validation maps, got {len(train)} and {len(val)}")
+    with seeded(train_cfg.seed):
+        net = MapEncoder(config)
+    net.set_label_stats(torch.cat([ex.labels.reshape(N_CHANNELS, -1) for ex in train], 1))
+
+    def batches(gen: torch.Generator) -> list[tuple[np.ndarray, float, torch.Tensor, int]]:
+        order = torch.randperm(len(train) * max(1, crops_per_map), generator=gen) % len(train)
+        out = []
+        for i in order.tolist():
+            ex = train[i]
+            h, lab = _crop(ex, crop, gen)
+            out.append((h, ex.resolution_m, lab, ex.stride))
+        return out
+
+    def loss_fn(model: nn.Module, batch: tuple[np.ndarray, float, torch.Tensor, int]) -> torch.Tensor:
+        return reconstruction_loss(model, *batch)  # type: ignore[arg-type]
+
+    def validate(model: nn.Module) -> float:
+        return float(np.mean([float(reconstruction_loss(model, ex.heights, ex.resolution_m, ex.labels, ex.stride))
+                              for ex in val]))
+
+    result = fit(net, train_cfg, batches=batches, loss_fn=loss_fn, validate=validate, kind=KIND,
+                 model_config=config.to_dict(), name="train encoder", checkpoint=checkpoint, resume=resume,
+                 stream=stream)
+    net.requires_grad_(False)
+    return net, result
+
+
+def load_labelled_maps(root: str | Path, names: list[str]) -> list[LabelledMap]:
+    """Maps ``names`` (stems) of a folder and their label files (:func:`~tnt_drake.traversability.labels.map_files`)."""
+    from tnt_drake.traversability.labels import label_path, load_labels, map_files
+
+    by_stem = {f.stem: f for f in map_files(root)}
+    out = []
+    for name in names:
+        f = by_stem[name]
+        lp = label_path(root, f)
+        if not lp.is_file():
+            raise InvalidInputError(f"{f.name} has no labels ({lp}); run `tnt-drake label --data {root}` first")
+        out.append(LabelledMap.from_files(ElevationMap.load(f), load_labels(lp)))
+    return out
+
+
+def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date: str) -> int:
+    """The body of ``tnt-drake train encoder`` (options: :func:`tnt_drake.cli.tnt_cmd.add_encoder_args`)."""
+    from tnt_drake.data.dataset import split_terrains
+    from tnt_drake.models.cards import write_model_card
+    from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
+    from tnt_drake.traversability.labels import map_files
+
+    if args.crop < 8 or args.crops_per_map < 1:
+        raise ConfigError("--crop must be >= 8 label cells and --crops-per-map >= 1")
+    torch.set_num_threads(args.threads)
+    stems = [f.stem for f in map_files(args.data)]
+    splits = split_terrains(stems, args.split_seed)
+    maps = {k: load_labelled_maps(args.data, v) for k, v in splits.items()}
+    for k in ("train", "val"):
+        if not maps[k]:
+            raise ConfigError(f"the {k} split of {args.data} is empty; label more maps")
+    strides = sorted({ex.stride for v in maps.values() for ex in v})
+    sys.stderr.write(f"train encoder: {', '.join(f'{k} {len(v)}' for k, v in maps.items())} maps, label stride "
+                     f"{strides}\n")
+    config = EncoderConfig()
+    net, result = train_encoder_on_labels(config, maps["train"], maps["val"], train_cfg, args.crop,
+                                          args.crops_per_map, args.work_dir / "encoder-last.pt", args.resume)
+    test = maps["test"] or maps["val"]
+    metrics = evaluate_encoder(net, test)
+    command = (f"tnt-drake train encoder --data {args.data} --out {args.out} --epochs {args.epochs} --max-minutes "
+               f"{args.max_minutes:g} --seed {args.seed} --split-seed {args.split_seed} --lr {args.lr:g} "
+               f"--patience {args.patience} --crop {args.crop} --crops-per-map {args.crops_per_map} "
+               f"--threads {args.threads}")
+    meta = {"dataset": str(args.data), "command": command, "date": date, "test_metrics": metrics,
+            "label_strides": strides, "maps": {k: len(v) for k, v in maps.items()},
+            "best_epoch": result.best_epoch, "epochs_run": result.epochs_run, "stopped": result.stopped}
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = save_model_file(args.out / "encoder.pt", KIND, config.to_dict(), net.state_dict(), meta)
+    table = ["| channel | test R^2 | RMSE | label std |", "|---|---|---|---|"]
+    table += [f"| {c} | {v['r2']:.3f} | {v['rmse']:.4g} | {v['label_std']:.4g} |"
+              for c, v in metrics["per_channel"].items()]
+    write_model_card(args.out / "encoder.md", "encoder: TNT map encoder e(E) -> 14 channels", (
+        "A 4-layer residual CNN over the elevation map (resampled to 1.6 cm cells), 3 transposed convolutions with "
+        "additive skips, and bilinear upsampling to the map's own grid, predicting the 14 TNT label channels "
+        "(roll, pitch; mu and sigma of dv, domega, dx, dy, droll, dpitch; heading-averaged) in one pass. "
+        "Per-channel normalisation (mean/std) and the 5th/95th percentiles used by the `tnt` costmap are stored in "
+        "the weights. Load with `tnt_drake.models.encoder.load_encoder()`; `net.predict(emap) -> [14, H, W]`."), {
+        "Data": {"maps folder": str(args.data), **{f"{k} maps": len(v) for k, v in maps.items()},
+                 "label stride (cells)": strides,
+                 "labels": f"`tnt-drake label --data {args.data} --stride {strides[0]}` (models/dvel.pt, models/dpose.pt)"},
+        "Command": f"`{command}`",
+        "Model": {"config": config.to_dict(), "parameters": sum(p.numel() for p in net.parameters()),
+                  "file bytes": file_size_bytes(path)},
+        "Held-out test metrics (maps never seen in training)": (
+            f"{metrics['cells']} labelled cells on {metrics['maps']} maps; mean R^2 {metrics['mean_r2']:.3f}, "
+            f"normalised MSE {metrics['normalised_mse']:.3f}.\n\n" + "\n".join(table)),
+        "Training": {"epochs run": result.epochs_run, "best epoch": result.best_epoch, "stopped": result.stopped,
+                     "wall time s": round(result.wall_s, 1), "best val MSE (normalised)": round(result.best_val, 4)},
+        "Date": date,
+    })
+    sys.stderr.write(f"train encoder: wrote {path} (test mean R^2 {metrics['mean_r2']:.3f})\n")
+    return 0
