@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError
 
 FORMAT_NAME = "tnt-drake-model"
@@ -64,23 +64,7 @@ def save_model_file(path: str | os.PathLike[str], kind: str, config: Mapping[str
     }
     if training is not None:
         payload["training"] = dict(training)
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".pt", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(payload, fh)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes the file 0600; a shipped model is a normal file
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+    return atomic_write(path, lambda fh: torch.save(payload, fh))
 
 
 def load_model_file(path: str | os.PathLike[str], kind: str | None = None) -> dict[str, Any]:
