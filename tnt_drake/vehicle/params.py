@@ -49,7 +49,10 @@ class VehicleParams:
     max_steer_rad: float = 0.5  # front-wheel (bicycle-model) angle at full lock
     max_accel_mps2: float = 2.0
     max_steer_rate_radps: float = 3.0
-    max_roll_rad: float = math.radians(40.0)  # rollover threshold used by planners and the sim
+    # Rollover thresholds of planners and the sim: a safety margin below the static tip-over
+    # angle atan(track / 2 / com_height) = 43.9 deg (a parked vehicle on a 40-44 deg side slope
+    # is counted as rolled over although it would still stand).
+    max_roll_rad: float = math.radians(40.0)
     max_pitch_rad: float = math.radians(45.0)
 
     def __post_init__(self) -> None:
