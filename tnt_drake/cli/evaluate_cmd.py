@@ -1,0 +1,94 @@
+"""``tnt-drake evaluate``: closed-loop comparison of planner presets on held-out courses
+(the paper's Table I), written as CSV, a Markdown table and plots; resumable."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+DEFAULT_PLANNERS = "astar,tnt_mppi,mppi_geometric"
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "evaluate",
+        help="drive planner presets through held-out courses in the simulator and tabulate the paper's metrics",
+        description="Closed-loop evaluation: every planner preset drives the MuJoCo vehicle across every course "
+                    "through the planner API (local maps at 2 Hz, commands at 20 Hz, late commands when a step "
+                    "takes longer than the control period). One JSON per finished episode in OUT/episodes, so a "
+                    "rerun with the same settings skips what is done. Writes OUT/results.csv, OUT/table.md and "
+                    "plots.",
+    )
+    p.add_argument("--planners", default=DEFAULT_PLANNERS,
+                   help=f"comma-separated preset names (planners/NAME.toml; default {DEFAULT_PLANNERS})")
+    p.add_argument("--courses", type=int, default=8, help="number of courses (default 8)")
+    p.add_argument("--course-seed", type=int, default=0, help="which set of courses (default 0)")
+    p.add_argument("--out", required=True, help="output folder (created; an existing run is resumed)")
+    p.add_argument("--workers", type=int, default=1, help="parallel episodes (spawned processes; default 1)")
+    p.add_argument("--timeout-s", type=float, default=40.0, help="simulated time limit per episode (default 40)")
+    p.add_argument("--step-budget-fraction", type=float, default=0.8,
+                   help="planner step budget as a fraction of the 50 ms control period (default 0.8)")
+    p.add_argument("--clock", choices=("cpu", "wall"), default="cpu",
+                   help="time that makes commands late: the planner thread's CPU time (default; robust on a "
+                        "shared machine) or wall time")
+    p.add_argument("--no-latency", action="store_true",
+                   help="commands and maps act at once, whatever they cost (an infinitely fast computer)")
+    p.add_argument("--global-map", action="store_true", help="plan on the whole world map, not local maps")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
+    p.set_defaults(func=run_evaluate)
+
+
+def parse_planners(text: str) -> list[str]:
+    from tnt_drake.api.presets import load_preset
+    from tnt_drake.errors import InvalidInputError
+
+    names = [s.strip() for s in str(text).split(",") if s.strip()]
+    if not names:
+        raise InvalidInputError("--planners needs at least one preset name (comma-separated)")
+    if len(set(names)) != len(names):
+        raise InvalidInputError(f"--planners lists a preset twice: {text!r}")
+    for name in names:
+        if "/" in name or "\\" in name or name.endswith(".toml"):  # names key the episode files
+            raise InvalidInputError(f"--planners takes preset names (planners/NAME.toml), not paths: {name!r}")
+        load_preset(name)  # ConfigError naming the available presets
+    return names
+
+
+def run_evaluate(args: argparse.Namespace) -> int:
+    from tnt_drake.errors import InvalidInputError
+    from tnt_drake.eval.closed_loop import ClosedLoopConfig, load_episodes, run_evaluation
+    from tnt_drake.eval.courses import check_held_out, courses_table, make_courses, training_terrains
+    from tnt_drake.eval.report import write_report
+
+    planners = parse_planners(args.planners)
+    if args.courses <= 0:
+        raise InvalidInputError(f"--courses must be >= 1, got {args.courses}")
+    if args.workers <= 0:
+        raise InvalidInputError(f"--workers must be >= 1, got {args.workers}")
+    config = ClosedLoopConfig(timeout_s=args.timeout_s, step_budget_fraction=args.step_budget_fraction,
+                              clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map)
+    courses = make_courses(args.courses, args.course_seed)
+    check_held_out(courses, *training_terrains())
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "courses.md").write_text(courses_table(courses))
+    errors: list[dict[str, Any]] = []
+    if not args.report_only:
+        res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers)
+        errors = res["errors"]
+    ids = {c.course_id for c in courses}
+    episodes = [e for e in load_episodes(out) if e["planner"] in planners and e["course"]["course_id"] in ids]
+    if not episodes:
+        raise InvalidInputError(f"no finished episodes for these planners and courses in {out}")
+    write_report(out, episodes, planners, clock=config.clock, plots=not args.no_plots)
+    sys.stdout.write((out / "table.md").read_text())
+    sys.stderr.write(f"[evaluate] wrote {out / 'results.csv'}, {out / 'table.md'}"
+                     f"{'' if args.no_plots else ' and plots'}\n")
+    if errors:
+        sys.stderr.write(f"[evaluate] {len(errors)} episode(s) failed with an exception (not saved; rerun to "
+                         f"retry): {'; '.join(e['detail'] for e in errors[:3])}\n")
+        return 1
+    return 0

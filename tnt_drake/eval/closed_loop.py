@@ -1,0 +1,334 @@
+"""Closed-loop episodes: a planner preset drives the simulated vehicle across a course.
+
+The robot is the MuJoCo :class:`~tnt_drake.sim.VehicleSim`; the planner is a
+:class:`~tnt_drake.api.session.PlannerSession` (any preset, no special cases). Two
+threads of a real robot are modelled, each paying for its own computation time in the
+simulated world:
+
+* **Control** (every control period, 20 Hz): ``session.step(state)`` with a step budget of
+  ``step_budget_fraction`` of the period. *Late-command semantics*: a call started at tick
+  ``k`` that takes ``c`` seconds acts from the start of the period in which it finishes,
+  tick ``k + ceil(c / dt) - 1`` (so a call within one period acts at once, the usual
+  discrete-time loop), and the planner reads the state again at the first tick after it
+  finished, ``k + ceil(c / dt)``. Until then the previous command keeps acting.
+* **Mapping** (2 Hz, ``SimConfig.map_update_hz``): the onboard mapper's robot-centred map
+  is cut when due and handed to ``session.update_map`` after the time the previous update
+  took (the first map at once: the vehicle waits parked for it); while one map is being
+  processed no new one is cut. A slow costmap thus plans on stale maps, but does not
+  block the control thread.
+
+Computation time is measured with ``clock``: ``"cpu"`` (the calling thread's CPU time,
+``time.thread_time``; robust on a shared machine, where wall time also counts other
+people's jobs) or ``"wall"`` (``time.perf_counter``). Both are recorded for every call.
+Note the session's own step budget is always wall time: on a loaded machine MPPI gets
+fewer iterations within it, which the recorded wall times show.
+
+Episodes end on a simulator event (``goal_reached``, ``rollover``, ``stuck``,
+``out_of_map``, ``numerical``) or at ``timeout_s`` of simulated time (``timeout``).
+
+:func:`run_evaluation` runs planners x courses episodes on spawned worker processes, one
+JSON file per finished episode (atomic write), skipping finished ones on a rerun.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.eval.courses import Course
+from tnt_drake.eval.metrics import episode_metrics
+
+CLOCKS = ("cpu", "wall")
+RECORD_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """How an episode is run (part of a run's identity: a resumed run must match).
+
+    Attributes:
+        timeout_s: simulated time limit of an episode (s).
+        step_budget_fraction: the session's per-step budget as a fraction of the control
+            period; < 1 leaves room for the call's overhead so that an in-budget MPPI
+            answer is not late.
+        clock: ``"cpu"`` or ``"wall"``: which measured time makes commands and maps late.
+        latency: False turns late commands / late maps off (every call acts at once), for
+            an "infinitely fast computer" reference.
+        goal_radius_m: the episode succeeds when the chassis is this close to the goal.
+        local_maps: plan on robot-centred local maps (True) or on the whole world map.
+        map_noise_std_m: height noise of the simulated mapper (m).
+    """
+
+    timeout_s: float = 40.0
+    step_budget_fraction: float = 0.8
+    clock: str = "cpu"
+    latency: bool = True
+    goal_radius_m: float = 0.2
+    local_maps: bool = True
+    map_noise_std_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.timeout_s, (int, float)) and math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise InvalidInputError(f"timeout must be a positive number of seconds, got {self.timeout_s!r}")
+        if not (0 < self.step_budget_fraction <= 1):
+            raise InvalidInputError(f"step budget fraction must lie in (0, 1], got {self.step_budget_fraction!r}")
+        if self.clock not in CLOCKS:
+            raise InvalidInputError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
+        if not self.goal_radius_m > 0:
+            raise InvalidInputError(f"goal radius must be > 0, got {self.goal_radius_m!r}")
+        if not self.map_noise_std_m >= 0:
+            raise InvalidInputError(f"map noise must be >= 0, got {self.map_noise_std_m!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ClosedLoopConfig:
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+class _Timer:
+    """Wall and CPU time of a block."""
+
+    def __enter__(self) -> _Timer:
+        self.w0, self.c0 = time.perf_counter(), time.thread_time()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.wall = time.perf_counter() - self.w0
+        self.cpu = time.thread_time() - self.c0
+
+    def get(self, clock: str) -> float:
+        return self.cpu if clock == "cpu" else self.wall
+
+
+def late_ticks(compute_s: float, period_s: float) -> int:
+    """Whole periods a command computed in ``compute_s`` comes late: ``ceil(c / dt) - 1``,
+    0 for a call that fits in one period. (Half a microsecond of slack absorbs float noise.)"""
+    return max(0, math.ceil(compute_s / period_s - 1e-5) - 1)
+
+
+def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedLoopConfig(), seed: int = 0,
+                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Drive ``planner`` (a preset name) over ``course``; return the episode record (JSON-able):
+    outcome, the 20 Hz trajectory (``t`` [N+1], ``pose`` [N+1, 6], ``cmd`` [N, 2] acting in
+    each period), every planning call and map update with its times, and :func:`episode_metrics`."""
+    from tnt_drake.api.session import PlannerSession
+    from tnt_drake.sim import SimConfig, VehicleSim
+    from tnt_drake.sim.world import state_vector
+
+    t_start = time.perf_counter()
+    emap = course.load_map()
+    sim_cfg = SimConfig()
+    dt = sim_cfg.control_period_s
+    sim = VehicleSim(emap, config=sim_cfg)
+    sx, sy, syaw = course.start
+    gx, gy = course.goal
+    obs = sim.reset(sx, sy, syaw, seed=seed)
+    record: dict[str, Any] = {
+        "version": RECORD_VERSION, "planner": planner, "course": course.to_dict(), "seed": int(seed),
+        "config": asdict(config), "control_period_s": dt, "map_update_hz": sim_cfg.map_update_hz,
+    }
+    if obs.event is not None:  # the course's start is bad for this vehicle: not the planner's failure
+        record.update(outcome="invalid_start", failure_cause="invalid_start", detail=obs.event.detail, time_s=0.0, valid=False,
+                      t=[0.0], pose=[list(map(float, obs.pose))], cmd=[], calls={}, maps={},
+                      wall_s=time.perf_counter() - t_start)
+        record["metrics"] = episode_metrics(np.array(record["t"]), np.array(record["pose"]), np.zeros((0, 2)), [])
+        return record
+    sim.set_goal(gx, gy, config.goal_radius_m)
+    session = PlannerSession(planner, (gx, gy), step_budget_s=config.step_budget_fraction * dt,
+                             goal_radius_m=config.goal_radius_m, seed=seed)
+
+    def cut_map() -> Any:
+        return sim.local_elevation_map(noise_std_m=config.map_noise_std_m) if config.local_maps else emap
+
+    def update(m: Any, pose: np.ndarray, cut: int, ready: int) -> float:
+        with _Timer() as tm:
+            session.update_map(m, pose)
+        for key, val in (("cut_tick", cut), ("ready_tick", ready), ("cpu_s", tm.cpu), ("wall_s", tm.wall)):
+            maps[key].append(val)
+        if session.last_error:
+            map_errors[session.last_error] += 1
+        return tm.get(config.clock)
+
+    calls = {k: [] for k in ("tick", "cpu_s", "wall_s", "late_ticks", "deadline_hit", "status")}
+    maps = {k: [] for k in ("cut_tick", "ready_tick", "cpu_s", "wall_s")}
+    map_errors: Counter[str] = Counter()  # why a map update left the planner without a plan
+    # First map: processed at once (the vehicle is parked until it has one).
+    map_lag_s = update(cut_map(), np.asarray(obs.pose, float), 0, 0)
+    pending_map: tuple[int, int, Any, np.ndarray] | None = None  # (ready tick, cut tick, map, pose at cut)
+
+    ts, poses, cmds = [0.0], [np.asarray(obs.pose, float).copy()], []
+    acting = (0.0, 0.0)
+    pending_cmd: tuple[int, tuple[float, float]] | None = None  # (tick it acts from, command)
+    next_call = 0
+    n_ticks = int(math.ceil(config.timeout_s / dt - 1e-9))
+    outcome, detail = "timeout", f"no event in {config.timeout_s:g} s of simulated time"
+    for k in range(n_ticks):
+        # mapping thread
+        if pending_map is not None and k >= pending_map[0]:
+            _ready, cut, m, pose_at_cut = pending_map
+            map_lag_s = update(m, pose_at_cut, cut, k)
+            pending_map = None
+        if pending_map is None and sim.map_due:
+            lag = int(math.ceil(map_lag_s / dt - 1e-5)) if config.latency else 0
+            pending_map = (k + lag, k, cut_map(), np.asarray(obs.pose, float).copy())
+            if lag == 0:  # (latency off) hand it over now
+                update(pending_map[2], pending_map[3], k, k)
+                pending_map = None
+        # control thread
+        if k >= next_call:
+            with _Timer() as tm:
+                cmd = session.step(state_vector(obs))
+            late = late_ticks(tm.get(config.clock), dt) if config.latency else 0
+            for key, val in (("tick", k), ("cpu_s", tm.cpu), ("wall_s", tm.wall), ("late_ticks", late),
+                             ("deadline_hit", bool(cmd.deadline_hit)), ("status", cmd.status)):
+                calls[key].append(val)
+            pending_cmd = (k + late, (float(cmd.throttle), float(cmd.steering)))
+            next_call = k + late + 1
+        if pending_cmd is not None and k >= pending_cmd[0]:
+            acting, pending_cmd = pending_cmd[1], None
+        obs = sim.step(*acting)
+        ts.append(float(obs.t))
+        poses.append(np.asarray(obs.pose, float).copy())
+        cmds.append(acting)
+        if progress is not None and (k + 1) % 100 == 0:
+            progress(f"t={obs.t:5.1f} s, {math.hypot(obs.pose[0] - gx, obs.pose[1] - gy):.2f} m to goal")
+        if sim.done:
+            ev = sim.event
+            outcome, detail = ev.kind, ev.detail
+            break
+    cause = None if outcome == "goal_reached" else outcome
+    if outcome == "timeout" and calls["status"] and calls["status"][-1] in ("no_path", "hold", "no_map"):
+        detail += f"; the planner's last answer was {calls['status'][-1]!r}"
+        if session.last_error:
+            detail += f" ({session.last_error})"
+        cause = f"timeout_{calls['status'][-1]}"  # stopped: it found no plan, rather than drove too slowly
+    pose_a = np.asarray(poses)
+    if outcome == "numerical":  # the last pose is NaN: keep the trajectory up to the blow-up
+        pose_a, ts, cmds = pose_a[:-1], ts[:-1], cmds[:-1]
+    record.update(
+        outcome=outcome, failure_cause=cause, detail=detail, time_s=float(ts[-1]), valid=outcome != "numerical",
+        t=[float(v) for v in ts], pose=pose_a.tolist(), cmd=[list(c) for c in cmds],
+        calls=calls, maps=maps, status_counts=dict(Counter(calls["status"])), map_errors=dict(map_errors),
+        final_distance_m=float(math.hypot(pose_a[-1, 0] - gx, pose_a[-1, 1] - gy)),
+    )
+    step_times = calls["cpu_s"] if config.clock == "cpu" else calls["wall_s"]
+    record["metrics"] = episode_metrics(np.asarray(ts), pose_a, np.asarray(cmds, float).reshape(-1, 2), step_times,
+                                        late_ticks=calls["late_ticks"])
+    record["wall_s"] = time.perf_counter() - t_start
+    return record
+
+
+# ---- many episodes ---------------------------------------------------------------------------------
+def episode_key(planner: str, course: Course) -> str:
+    return f"{planner}__{course.course_id}"
+
+
+def episode_seed(course_index: int, course_seed: int) -> int:
+    """Sim and sampler seed of an episode: the same for every planner on a course (common random numbers)."""
+    return int(np.random.SeedSequence(int(course_seed), spawn_key=(11, int(course_index))).generate_state(1)[0])
+
+
+def _episode_task(task: dict[str, Any]) -> dict[str, Any]:
+    """Worker entry point: one episode; an unexpected exception becomes an ``error`` record
+    (not saved, so that a rerun tries again)."""
+    from tnt_drake.runtime import configure_threads
+
+    configure_threads(1)
+    course = Course.from_dict(task["course"])
+    try:
+        return run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]), task["seed"])
+    except Exception as exc:  # noqa: BLE001 - report and go on with the other episodes
+        return {"planner": task["planner"], "course": task["course"], "outcome": "error",
+                "detail": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+
+
+def _atomic_write_json(path: Path, obj: Any) -> None:
+    from tnt_drake.data.shards import atomic_write_bytes
+
+    atomic_write_bytes(path, json.dumps(obj).encode())
+
+
+def load_episodes(out: Path) -> list[dict[str, Any]]:
+    """Every finished episode record under ``out/episodes``."""
+    recs = []
+    for p in sorted((Path(out) / "episodes").glob("*.json")):
+        try:
+            recs.append(json.loads(p.read_text()))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"cannot read episode record {p} ({exc}); delete it to rerun that episode") from exc
+    return recs
+
+
+def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path,
+                   config: ClosedLoopConfig = ClosedLoopConfig(), course_seed: int = 0, workers: int = 1,
+                   log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every planner on every course (resumable); return ``{"ran", "skipped", "errors"}``.
+
+    ``out/run.json`` fixes the run's settings: a rerun into the same folder must use the
+    same closed-loop config and course seed (more planners or courses are fine).
+    """
+    from tnt_drake.api.presets import load_preset
+    from tnt_drake.data.workers import run_tasks
+
+    say = log or (lambda msg: sys.stderr.write(msg + "\n"))
+    if not planners:
+        raise InvalidInputError("give at least one planner preset")
+    if not courses:
+        raise InvalidInputError("give at least one course")
+    for name in planners:
+        load_preset(name)  # unknown preset -> ConfigError before any work starts
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InvalidInputError(f"workers must be a positive integer, got {workers!r}")
+    out = Path(out)
+    (out / "episodes").mkdir(parents=True, exist_ok=True)
+    settings = {"version": RECORD_VERSION, "config": asdict(config), "course_seed": int(course_seed)}
+    run_file = out / "run.json"
+    if run_file.is_file():
+        old = json.loads(run_file.read_text())
+        if old.get("config") != settings["config"] or old.get("course_seed") != settings["course_seed"]:
+            raise ConfigError(f"{out} holds a run with other settings ({old.get('config')}, course seed "
+                              f"{old.get('course_seed')}); use a new --out folder or the same settings")
+    else:
+        _atomic_write_json(run_file, settings)
+    tasks, skipped = [], 0
+    index_of = {c.course_id: i for i, c in enumerate(courses)}
+    for course in courses:
+        for planner in planners:
+            if (out / "episodes" / f"{episode_key(planner, course)}.json").is_file():
+                skipped += 1
+                continue
+            tasks.append({"planner": planner, "course": course.to_dict(), "config": asdict(config),
+                          "seed": episode_seed(index_of[course.course_id], course_seed)})
+    total = len(tasks)
+    say(f"[evaluate] {len(planners)} planner(s) x {len(courses)} course(s): {total} to run, "
+        f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
+    errors: list[dict[str, Any]] = []
+    done = [0]
+    t0 = time.perf_counter()
+
+    def on_result(_i: int, rec: dict[str, Any]) -> None:
+        done[0] += 1
+        cid = rec["course"]["course_id"]
+        if rec["outcome"] == "error":
+            errors.append(rec)
+            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: ERROR {rec['detail']}")
+            return
+        _atomic_write_json(out / "episodes" / f"{rec['planner']}__{cid}.json", rec)
+        m = rec["metrics"]
+        say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: {rec['outcome']} at {rec['time_s']:.1f} s "
+            f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall; "
+            f"{time.perf_counter() - t0:.0f} s elapsed)")
+
+    run_tasks(_episode_task, tasks, workers, on_result)
+    return {"ran": total - len(errors), "skipped": skipped, "errors": errors}

@@ -1,0 +1,158 @@
+"""The paper's Table I metrics, per episode and per planner.
+
+Per episode (from the driven 20 Hz trajectory):
+
+* ``mean_abs_roll_rad``, ``mean_abs_pitch_rad``: mean of |roll|, |pitch| over all samples
+  (t = 0 included);
+* ``mean_abs_droll_rad``, ``mean_abs_dpitch_rad``: mean |change| between consecutive
+  samples (per control period; angle differences wrapped to (-pi, pi]);
+* ``mean_abs_dthrottle``, ``mean_abs_dsteering``: mean |change| of the command acting in
+  consecutive control periods (normalised units, [-1, 1] commands);
+* ``compute_median_s``, ``compute_p99_s``: of the planner's per-step call times;
+  ``late_fraction``: share of calls whose command came late.
+
+Per planner (:func:`aggregate`): success rate with a Wilson 95 % interval over the valid
+episodes (a simulator blow-up or a bad start is neither success nor failure); traversal
+time (mean +- std) over the successful episodes; the stability metrics (mean +- std
+across episodes) over all valid episodes; pooled step compute median / p99; failure causes
+of the valid episodes, and the invalid ones by kind.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from tnt_drake.errors import InvalidInputError
+
+Z95 = 1.959963984540054  # two-sided 95 % normal quantile
+STABILITY_KEYS = ("mean_abs_roll_rad", "mean_abs_pitch_rad", "mean_abs_droll_rad", "mean_abs_dpitch_rad",
+                  "mean_abs_dthrottle", "mean_abs_dsteering")
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (95 % by default); (0, 1) for n = 0."""
+    if n < 0 or successes < 0 or successes > n:
+        raise InvalidInputError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
+    if n == 0:
+        return 0.0, 1.0
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact(b: int, c: int) -> float:
+    """Two-sided exact McNemar p-value for paired outcomes: ``b`` courses where only A
+    succeeded, ``c`` where only B did (ties carry no information); 1.0 when b = c = 0."""
+    if b < 0 or c < 0:
+        raise InvalidInputError(f"discordant counts must be >= 0, got {b}, {c}")
+    n = b + c
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)
+
+
+def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
+    """Planners ``a`` and ``b`` on the courses both drove (valid episodes): how often only one
+    of them succeeded, and the exact McNemar p-value of that split."""
+    def wins(name: str) -> dict[str, bool]:
+        return {e["course"]["course_id"]: e["outcome"] == "goal_reached"
+                for e in episodes if e["planner"] == name and e.get("valid", True)}
+
+    sa, sb = wins(a), wins(b)
+    common = sorted(set(sa) & set(sb))
+    only_a = sum(sa[c] and not sb[c] for c in common)
+    only_b = sum(sb[c] and not sa[c] for c in common)
+    return {"a": a, "b": b, "n_common": len(common), "only_a": only_a, "only_b": only_b,
+            "both": sum(sa[c] and sb[c] for c in common), "p_value": mcnemar_exact(only_a, only_b)}
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
+
+
+def _mean_abs_diff(x: np.ndarray, angle: bool = False) -> float:
+    if x.shape[0] < 2:
+        return 0.0
+    d = np.diff(x)
+    return float(np.mean(np.abs(wrap_angle(d) if angle else d)))
+
+
+def episode_metrics(t: np.ndarray, pose: np.ndarray, cmd: np.ndarray, step_compute_s: Sequence[float],
+                    late_ticks: Sequence[int] | None = None) -> dict[str, float]:
+    """Metrics of one episode.
+
+    Args:
+        t: [N] sample times (s).
+        pose: [N, 6] x, y, z, roll, pitch, yaw at those times.
+        cmd: [M, 2] (throttle, steering) acting in each control period.
+        step_compute_s: the planner's per-call compute times (s).
+        late_ticks: per call, how many periods its command came late.
+    """
+    t = np.asarray(t, float)
+    pose = np.asarray(pose, float)
+    cmd = np.asarray(cmd, float).reshape(-1, 2)
+    if pose.ndim != 2 or pose.shape[1] != 6 or pose.shape[0] != t.shape[0] or pose.shape[0] == 0:
+        raise InvalidInputError(f"pose must be [N, 6] with N = len(t) > 0, got {pose.shape} and {t.shape}")
+    comp = np.asarray(step_compute_s, float)
+    late = np.asarray(late_ticks if late_ticks is not None else [], float)
+    return {
+        "mean_abs_roll_rad": float(np.mean(np.abs(pose[:, 3]))),
+        "mean_abs_pitch_rad": float(np.mean(np.abs(pose[:, 4]))),
+        "max_abs_roll_rad": float(np.max(np.abs(pose[:, 3]))),
+        "max_abs_pitch_rad": float(np.max(np.abs(pose[:, 4]))),
+        "mean_abs_droll_rad": _mean_abs_diff(pose[:, 3], angle=True),
+        "mean_abs_dpitch_rad": _mean_abs_diff(pose[:, 4], angle=True),
+        "mean_abs_dthrottle": _mean_abs_diff(cmd[:, 0]),
+        "mean_abs_dsteering": _mean_abs_diff(cmd[:, 1]),
+        "path_length_m": float(np.sum(np.hypot(np.diff(pose[:, 0]), np.diff(pose[:, 1])))),
+        "compute_median_s": float(np.median(comp)) if comp.size else 0.0,
+        "compute_p99_s": float(np.percentile(comp, 99)) if comp.size else 0.0,
+        "late_fraction": float(np.mean(late > 0)) if late.size else 0.0,
+        "n_calls": int(comp.size),
+    }
+
+
+def _mean_std(values: Iterable[float]) -> tuple[float, float]:
+    v = np.asarray(list(values), float)
+    if v.size == 0:
+        return float("nan"), float("nan")
+    return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0
+
+
+def aggregate(episodes: Sequence[dict[str, Any]], clock: str = "cpu") -> dict[str, Any]:
+    """Summary of one planner's episodes (records from :func:`~tnt_drake.eval.closed_loop.run_episode`)."""
+    valid = [e for e in episodes if e.get("valid", True)]
+    ok = [e for e in valid if e["outcome"] == "goal_reached"]
+    n, k = len(valid), len(ok)
+    lo, hi = wilson_interval(k, n)
+    out: dict[str, Any] = {
+        "n_episodes": len(episodes), "n_valid": n, "n_success": k,
+        "success_rate": k / n if n else float("nan"), "success_ci_lo": lo, "success_ci_hi": hi,
+    }
+    out["time_mean_s"], out["time_std_s"] = _mean_std(e["time_s"] for e in ok)
+    for key in STABILITY_KEYS:
+        out[f"{key}_mean"], out[f"{key}_std"] = _mean_std(e["metrics"][key] for e in valid)
+    field = "cpu_s" if clock == "cpu" else "wall_s"
+    pooled = np.concatenate([np.asarray(e["calls"].get(field, []), float) for e in valid] or [np.zeros(0)])
+    wall = np.concatenate([np.asarray(e["calls"].get("wall_s", []), float) for e in valid] or [np.zeros(0)])
+    late = np.concatenate([np.asarray(e["calls"].get("late_ticks", []), float) for e in valid] or [np.zeros(0)])
+    maps = np.concatenate([np.asarray(e["maps"].get(field, []), float) for e in valid] or [np.zeros(0)])
+    out["compute_median_s"] = float(np.median(pooled)) if pooled.size else float("nan")
+    out["compute_p99_s"] = float(np.percentile(pooled, 99)) if pooled.size else float("nan")
+    out["wall_compute_median_s"] = float(np.median(wall)) if wall.size else float("nan")
+    out["wall_compute_p99_s"] = float(np.percentile(wall, 99)) if wall.size else float("nan")
+    out["late_fraction"] = float(np.mean(late > 0)) if late.size else float("nan")
+    out["map_update_median_s"] = float(np.median(maps)) if maps.size else float("nan")
+    causes = Counter(e.get("failure_cause") or e["outcome"] for e in valid if e["outcome"] != "goal_reached")
+    out["failures"] = dict(sorted(causes.items()))
+    out["invalid"] = dict(sorted(Counter(e["outcome"] for e in episodes if not e.get("valid", True)).items()))
+    return out
