@@ -101,6 +101,8 @@ def test_bad_input() -> None:
         PlannerSession("astar", (math.nan, 0.0))
     with pytest.raises(InvalidInputError):
         PlannerSession("astar", (1.0, 0.0), step_budget_s=0.0)
+    with pytest.raises(InvalidInputError, match="offline only"):
+        PlannerSession("tnt_mppi_drake", (1.0, 0.0))
     session = PlannerSession("astar_fine", (2.5, 0.6))
     session.update_map(flat(), state(0.4, 0.6)[:6])
     with pytest.raises(InvalidInputError):

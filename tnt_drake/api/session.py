@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tnt_drake.api.presets import PlannerPreset, load_preset
-from tnt_drake.errors import InvalidInputError, NoPathError, TntError
+from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.registry import build_costmap
 from tnt_drake.vehicle.dynamics import NX, S
@@ -84,6 +84,11 @@ class PlannerSession:
     def __init__(self, planner: str | PlannerPreset, goal_xy: Sequence[float], step_budget_s: float = 0.05,
                  goal_radius_m: float = 0.2, params: VehicleParams = V4W, seed: int = 0):
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
+        if self.preset.refine is not None:
+            # Not implemented yet: refining at 2 Hz inside a 50 ms control budget needs an
+            # asynchronous refiner whose result warm-starts MPPI; until then say so.
+            raise ConfigError(f"preset {self.preset.name} has a [refine] stage, which runs offline only "
+                              "(tnt-drake plan); closed loop supports A* and MPPI presets (e.g. tnt_mppi)")
         g = tuple(float(v) for v in goal_xy)
         if len(g) != 2 or not all(math.isfinite(v) for v in g):
             raise InvalidInputError(f"goal must be two finite numbers, got {goal_xy!r}")
