@@ -463,8 +463,8 @@ def test_load_split_and_evaluate_on_a_written_dataset(tmp_path: Path) -> None:
 
 
 def test_train_command_errors_exit_2(tmp_path: Path, capsys) -> None:
-    assert cli_main(["train", "uncertainty", "--data", "x"]) == 2
-    assert "not implemented yet" in capsys.readouterr().err
+    assert cli_main(["train", "uncertainty", "--data", str(tmp_path / "nope")]) == 2
+    assert "error:" in capsys.readouterr().err
     assert cli_main(["train"]) == 2
     assert "give what to train" in capsys.readouterr().err
     assert cli_main(["train", "kinodynamics", "--data", str(tmp_path / "nope")]) == 2

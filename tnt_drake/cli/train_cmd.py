@@ -1,7 +1,8 @@
 """``tnt-drake train KIND ...``: train a model that ships in ``models/``.
 
 Each kind is one entry of :data:`TRAIN_KINDS`: the module that implements it, which
-exposes ``add_train_arguments(parser)`` (its options) and ``run_train(args) -> int``. A
+exposes ``add_train_arguments(parser)`` (its options) and ``run_train(args) -> int`` (or,
+when one module serves several kinds, ``add_KIND_args`` and ``train_KIND``). A
 kind mapped to None is planned but not built yet: it exits 2 with a message. To add a
 kind, write its module and put its path in the table.
 """
@@ -15,14 +16,14 @@ from tnt_drake.errors import ConfigError
 
 TRAIN_KINDS: dict[str, str | None] = {
     "kinodynamics": "tnt_drake.models.kino_cli",  # TAL and WM-VCT
-    "uncertainty": None,  # velocity- and pose-uncertainty nets
-    "encoder": None,  # the traversability map encoder
+    "uncertainty": "tnt_drake.cli.tnt_cmd",  # velocity- and pose-uncertainty nets
+    "encoder": "tnt_drake.cli.tnt_cmd",  # the traversability map encoder
 }
 
 _HELP = {
     "kinodynamics": "learned 6-DoF vehicle models (TAL, WM-VCT) from a collected dataset",
-    "uncertainty": "velocity- and pose-uncertainty nets (not available yet)",
-    "encoder": "traversability map encoder (not available yet)",
+    "uncertainty": "velocity- and pose-uncertainty nets (dvel, dpose) from a collected dataset",
+    "encoder": "the traversability map encoder, from labelled maps (tnt-drake label)",
 }
 
 
@@ -45,8 +46,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             continue
         p = kinds.add_parser(kind, help=_HELP.get(kind, ""), description=_HELP.get(kind, ""))
         mod = importlib.import_module(module)
-        mod.add_train_arguments(p)
-        p.set_defaults(func=mod.run_train)
+        # A module serving several kinds names its functions per kind (add_KIND_args, train_KIND).
+        add = getattr(mod, f"add_{kind}_args", None) or mod.add_train_arguments
+        run = getattr(mod, f"train_{kind}", None) or mod.run_train
+        add(p)
+        p.set_defaults(func=run)
     parser.set_defaults(func=lambda args: _no_kind(parser))
 
 

@@ -3,6 +3,8 @@
 ``geometric``     the grid_map-style slope/roughness/step baseline (calls big rocks lethal)
 ``quasi-static``  the TNT paper's roll/pitch from the heights under the four wheels,
                   averaged over the heading set
+``tnt``           the learned TNT map: the map encoder's 14 channels (roll, pitch, velocity
+                  and pose-prediction uncertainty), weighted by ``traversability/default.toml``
 """
 
 from __future__ import annotations
@@ -27,9 +29,16 @@ def _quasi_static(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
     return quasi_static_costmap(emap, policy=policy)
 
 
+def _tnt(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
+    from tnt_drake.traversability.tnt import tnt_costmap
+
+    return tnt_costmap(emap, policy=policy)
+
+
 COSTMAPS: dict[str, Callable[[ElevationMap, UnknownPolicy], Costmap]] = {
     "geometric": _geometric,
     "quasi-static": _quasi_static,
+    "tnt": _tnt,
 }
 
 

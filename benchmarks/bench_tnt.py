@@ -1,0 +1,147 @@
+"""TNT inference cost: encoder pass, the whole `tnt` costmap, labelling, side by side with the baselines.
+
+    python benchmarks/bench_tnt.py [--threads 2,1] [--repeats 15] [--out benchmarks/results/tnt.md]
+
+On one 320 x 260 map (the paper's output size) from ``generate('rock_testbed', seed=0,
+difficulty=0.5)`` at 8 mm (2.56 x 2.08 m; the encoder works at 1.6 cm, so 160 x 130
+working cells) and the same map at 1.6 cm (5.12 x 4.16 m, 320 x 260 working cells):
+
+* encoder ``predict`` (map -> 14 channels on the 320 x 260 grid), target <= 10 ms;
+* the full ``tnt`` costmap (encoder + normalise + weighted sum + unknown policy);
+* the peers on the same map: the geometric and the quasi-static costmaps (ratio = peer
+  time / tnt time; > 1 means tnt is faster);
+* labelling (``label_map``, stride 4: what training needs per map) and the uncertainty
+  nets' throughput in patches per second.
+
+Shipped weights (``models/encoder.pt``, ``dvel.pt``, ``dpose.pt``) are used when present,
+else freshly initialised nets of the same architecture (the cost does not depend on the
+weights); the report says which. Median of ``--repeats`` (interleaved), wall clock.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tnt_drake.models.encoder import DEFAULT_WEIGHTS as ENC_PATH
+from tnt_drake.models.encoder import MapEncoder, load_encoder
+from tnt_drake.models.uncertainty import DEFAULT_WEIGHTS as UNC_PATHS
+from tnt_drake.models.uncertainty import UncertaintyConfig, UncertaintyNet, load_uncertainty
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import UnknownPolicy
+from tnt_drake.traversability.geometric import geometric_costmap, quasi_static_costmap
+from tnt_drake.traversability.labels import label_map
+from tnt_drake.traversability.tnt import TntEstimator
+
+
+def build_maps() -> dict[str, ElevationMap]:
+    from tnt_drake.terrain.generate import generate
+
+    base = generate("rock_testbed", 0, 0.5, size_x_m=260 * 0.008, size_y_m=320 * 0.008, resolution_m=0.008)
+    h = np.ascontiguousarray(base.heights[:320, :260])
+    return {"320x260 @ 8 mm": ElevationMap(h, 0.008), "320x260 @ 16 mm": ElevationMap(h * 2.0, 0.016)}
+
+
+def timeit(fn, repeats: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", default="2,1")
+    ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tnt.md"))
+    args = ap.parse_args(argv)
+    load0 = os.getloadavg()[0]
+    maps = build_maps()
+    shipped = ENC_PATH.is_file()
+    encoder = load_encoder()[0] if shipped else MapEncoder().eval()
+    nets = {}
+    for kind in ("dvel", "dpose"):
+        nets[kind] = (load_uncertainty(kind)[0] if UNC_PATHS[kind].is_file()
+                      else UncertaintyNet(UncertaintyConfig(kind=kind)).eval())
+    est = TntEstimator(ENC_PATH) if shipped else None
+    t_load = float("nan")
+    if shipped:
+        from tnt_drake.traversability.tnt import _cached_encoder, get_encoder
+
+        _cached_encoder.cache_clear()
+        t = time.perf_counter()
+        get_encoder(ENC_PATH)
+        t_load = time.perf_counter() - t  # read + check + build, once per process
+        t = time.perf_counter()
+        get_encoder(ENC_PATH)
+        t_cached = time.perf_counter() - t
+    rows = []
+    for threads in [int(t) for t in args.threads.split(",")]:
+        torch.set_num_threads(threads)
+        for name, emap in maps.items():
+            t_enc = timeit(lambda e=emap: encoder.predict(e), args.repeats)
+            if est is not None:
+                def tnt(e=emap):
+                    est._last = None  # no cache hit: time the whole pipeline
+                    return est.costmap(e, UnknownPolicy())
+                t_tnt = timeit(tnt, args.repeats)
+            else:
+                t_tnt = float("nan")
+            t_geo = timeit(lambda e=emap: geometric_costmap(e), max(3, args.repeats // 3))
+            t_qs = timeit(lambda e=emap: quasi_static_costmap(e), max(3, args.repeats // 3))
+            rows.append((threads, name, t_enc, t_tnt, t_geo, t_qs))
+            sys.stderr.write(f"threads {threads} {name}: encoder {1e3 * t_enc:.1f} ms, tnt {1e3 * t_tnt:.1f} ms, "
+                             f"geometric {1e3 * t_geo:.1f} ms, quasi-static {1e3 * t_qs:.1f} ms\n")
+    torch.set_num_threads(1)  # the `tnt-drake label` default
+    emap = maps["320x260 @ 8 mm"]
+    t_label = timeit(lambda: label_map(emap, nets["dvel"], nets["dpose"], stride=4), 1)
+    patches = torch.randn(16384, nets["dvel"].config.patch_rows, nets["dvel"].config.patch_cols) * 0.03
+    t_net = timeit(lambda: nets["dvel"].predict(patches), 3)
+    load1 = os.getloadavg()[0]
+    lines = [
+        "# TNT inference cost", "",
+        f"- date: {dt.datetime.now().isoformat(timespec='seconds')}",
+        "- command: `python benchmarks/bench_tnt.py" + (" " + " ".join(argv) if argv else "") + "`",
+        f"- machine: {platform.platform()}, {os.cpu_count()} CPUs shared with other jobs (load average "
+        f"{load0:.1f} at start, {load1:.1f} at end), torch {torch.__version__}",
+        f"- weights: {'shipped models/encoder.pt' if shipped else 'freshly initialised encoder (no models/encoder.pt)'}"
+        f"; uncertainty nets {'shipped' if UNC_PATHS['dvel'].is_file() else 'freshly initialised'}",
+        f"- map: 320 x 260 cells from generate('rock_testbed', seed=0, difficulty=0.5); encoder parameters "
+        f"{sum(p.numel() for p in encoder.parameters()):,}",
+        f"- loading the shipped encoder: {1e3 * t_load:.1f} ms the first time in a process, "
+        f"{1e6 * t_cached if shipped else float('nan'):.0f} us when cached (`tnt_drake.traversability.tnt.get_encoder`)",
+        "", "## Map -> 14 channels and costmaps (median wall time)", "",
+        "Target: encoder <= 10 ms for a 320 x 260 output. Ratio = peer time / tnt costmap time. The encoder column "
+        "runs at the row's thread count; the tnt costmap runs its encoder pass at `TntEstimator.threads` (1) "
+        "whatever the caller's setting, and the rest of the pipeline at the row's count.", "",
+        "| torch threads | map | encoder ms | tnt costmap ms | geometric ms (ratio) | quasi-static ms (ratio) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for threads, name, t_enc, t_tnt, t_geo, t_qs in rows:
+        lines.append(f"| {threads} | {name} | {1e3 * t_enc:.1f} | {1e3 * t_tnt:.1f} | {1e3 * t_geo:.1f} "
+                     f"({t_geo / t_tnt:.2f}) | {1e3 * t_qs:.1f} ({t_qs / t_tnt:.2f}) |")
+    lines += ["", "## Labelling (training-time cost, 1 thread)", "",
+              f"- `label_map` of the 320 x 260 @ 8 mm map at stride 4 (80 x 65 cells x 5 headings = 26,000 patches "
+              f"per net, plus roll/pitch): {t_label:.2f} s",
+              f"- one uncertainty net, {patches.shape[1]} x {patches.shape[2]} patches in batches of 16,384: "
+              f"{16384 / t_net:,.0f} patches/s", ""]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines))
+    sys.stderr.write(f"wrote {args.out}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,263 @@
+"""Validate traversability maps against the simulator's ground-truth failure map.
+
+    python scripts/validate_traversability.py [--data datasets/kino_v1] [--terrains 4] [--scans 2]
+        [--stride-m 0.32] [--runs 1] [--workers 2] [--cache runs/validate] [--out benchmarks/results/traversability_validation.md]
+
+Maps: the held-out **test** terrains of the dataset the nets were trained on (the by-terrain
+split of :func:`tnt_drake.data.dataset.split_terrains`, so no map here was seen in
+training), and the shared **real rock-bed scans** (:func:`tnt_drake.paths.rockbed_scan_files`;
+skipped with the reason when absent; unknown cells filled for the simulator, as
+``tnt-drake probe --fill-unknown``).
+
+Ground truth: :func:`tnt_drake.data.probe.probe_traversability` (Monte-Carlo drives in
+the MuJoCo sim across probe cells) at eight headings (every 45 degrees: a planner may
+cross a cell in any direction, and on the 1.3 m deep test-bed maps only the east-west
+drives fit, so the label set's -90..90 alone leaves almost no counted run there), one
+speed, ``--runs`` per (cell, heading).
+Probe results are cached in ``--cache`` (keyed by the map's hash and the probe settings).
+
+Predictors, all on the same grid with unknown cells costed from the filled heights
+(``UnknownPolicy("fill")``, so only the terrain estimate is compared): ``tnt`` (shipped
+encoder and ``traversability/default.toml``), ``quasi-static`` (roll/pitch) and
+``geometric`` (slope / roughness / step). A probe run crosses its cell and the next
+~0.25 m, so each predictor's score for a probe cell is the mean of its cost over the
+square of half-width ``--window-m`` (default 0.25 m) around the cell.
+
+Metrics: **AUROC** of the score for predicting a run's failure (each counted run is one
+sample; Mann-Whitney U with average ranks for ties; 0.5 = chance) and **Spearman** rank
+correlation between the score and the cell's failure probability (``scipy.stats``), per
+map and pooled over all maps of a group.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage, stats
+
+from tnt_drake.data.dataset import split_terrains
+from tnt_drake.data.probe import ProbeConfig, probe_traversability
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import UnknownPolicy
+from tnt_drake.traversability.registry import build_costmap
+
+PREDICTORS = ("tnt", "quasi-static", "geometric")
+HEADINGS_DEG = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
+
+
+def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve of ``scores`` for binary ``labels`` (1 = failure); NaN if one class is absent."""
+    labels = np.asarray(labels, bool)
+    n_pos, n_neg = int(labels.sum()), int((~labels).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    ranks = stats.rankdata(scores)
+    return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
+    if name == "tnt":
+        from tnt_drake.traversability.tnt import tnt_costmap
+
+        return tnt_costmap(emap, UnknownPolicy("fill")).cost
+    return build_costmap(name, emap, UnknownPolicy("fill")).cost
+
+
+def probe_cached(emap: ElevationMap, cfg: ProbeConfig, cache: Path, workers: int) -> dict[str, np.ndarray]:
+    key = hashlib.sha256(np.ascontiguousarray(emap.heights).tobytes() + json.dumps(
+        [emap.resolution_m, cfg.stride_cells, cfg.headings_deg, cfg.speeds_mps, cfg.runs, cfg.seed]).encode()
+    ).hexdigest()[:16]
+    path = cache / f"probe-{key}.npz"
+    if path.is_file():
+        with np.load(path) as d:
+            return {k: d[k] for k in d.files}
+    res = probe_traversability(emap, cfg, workers=workers, progress=True, fill_unknown=True)
+    out = {"failures": res.failures.sum(axis=1), "runs": res.runs.sum(axis=1), "rows": res.probe_rows,
+           "cols": res.probe_cols, "wall_s": np.float64(res.wall_s)}
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **out)
+    return out
+
+
+def evaluate_map(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: float) -> dict[str, object]:
+    """Per-run samples (score, failed) and per-cell (score, fail prob) for each predictor."""
+    fails, runs = probe["failures"], probe["runs"]  # [K, Hp, Wp]
+    rows, cols = probe["rows"], probe["cols"]
+    half = max(0, int(round(window_m / emap.resolution_m)))
+    out: dict[str, object] = {"runs": int(runs.sum()), "failures": int(fails.sum())}
+    cells = runs.sum(axis=0) > 0
+    p_cell = np.where(cells, fails.sum(axis=0) / np.maximum(runs.sum(axis=0), 1), np.nan)
+    costs = {name: predictor_cost(name, emap) for name in PREDICTORS}
+    from tnt_drake.traversability.labels import CHANNELS
+    from tnt_drake.traversability.tnt import get_encoder, normalise_channels
+
+    enc = get_encoder()
+    norm = normalise_channels(enc.predict(emap), enc.label_lo.numpy(), enc.label_hi.numpy())
+    costs.update({f"ch:{c}": norm[i] for i, c in enumerate(CHANNELS)})
+    for name, raw in costs.items():
+        cost = ndimage.uniform_filter(raw.astype(np.float64), 2 * half + 1, mode="nearest")
+        score = cost[np.ix_(rows, cols)]  # [Hp, Wp]
+        # one sample per counted run: each (cell, heading) contributes `runs` samples, `failures` of them failed
+        s_runs = np.repeat(np.broadcast_to(score, runs.shape).ravel(), runs.ravel())
+        f_runs = np.concatenate([np.zeros(0, bool)] + [np.r_[np.ones(f, bool), np.zeros(r - f, bool)]
+                                                       for f, r in zip(fails.ravel(), runs.ravel(), strict=True)])
+        out[name] = {"run_scores": s_runs, "run_fail": f_runs, "cell_scores": score[cells], "cell_p": p_cell[cells]}
+    return out
+
+
+def metrics(samples: list[dict[str, object]], name: str) -> dict[str, float]:
+    s = np.concatenate([m[name]["run_scores"] for m in samples])  # type: ignore[index]
+    f = np.concatenate([m[name]["run_fail"] for m in samples])  # type: ignore[index]
+    cs = np.concatenate([m[name]["cell_scores"] for m in samples])  # type: ignore[index]
+    cp = np.concatenate([m[name]["cell_p"] for m in samples])  # type: ignore[index]
+    rho = stats.spearmanr(cs, cp).statistic if cs.size > 2 and np.ptp(cp) > 0 and np.ptp(cs) > 0 else float("nan")
+    return {"auroc": auroc(s, f), "spearman": float(rho), "runs": int(f.size), "fail_rate": float(f.mean()) if f.size
+            else float("nan"), "cells": int(cs.size)}
+
+
+def bootstrap_diff(samples: list[dict[str, object]], a: str, b: str, n: int = 1000, seed: int = 0
+                   ) -> tuple[float, float]:
+    """95 % interval of AUROC(a) - AUROC(b) over runs resampled with replacement (paired: same runs)."""
+    sa = np.concatenate([m[a]["run_scores"] for m in samples])  # type: ignore[index]
+    sb = np.concatenate([m[b]["run_scores"] for m in samples])  # type: ignore[index]
+    f = np.concatenate([m[a]["run_fail"] for m in samples])  # type: ignore[index]
+    rng = np.random.default_rng(seed)
+    diffs = []
+    for _ in range(n):
+        i = rng.integers(0, f.size, f.size)
+        d = auroc(sa[i], f[i]) - auroc(sb[i], f[i])
+        if np.isfinite(d):
+            diffs.append(d)
+    if not diffs:
+        return float("nan"), float("nan")
+    lo, hi = np.percentile(diffs, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, default=Path("datasets/kino_v1"))
+    ap.add_argument("--split-seed", type=int, default=0)
+    ap.add_argument("--split", choices=("test", "val"), default="test",
+                    help="which held-out split's terrains (default test; val is for choosing channel weights)")
+    ap.add_argument("--terrains", type=int, default=4, help="held-out test terrains to probe (default 4)")
+    ap.add_argument("--scans", type=int, default=2, help="real rock-bed scans to probe (default 2)")
+    ap.add_argument("--stride-m", type=float, default=0.2, help="probe cell spacing in metres (default 0.2)")
+    ap.add_argument("--scan-stride-m", type=float, default=0.4,
+                    help="probe cell spacing on the (larger) real scans in metres (default 0.4)")
+    ap.add_argument("--max-cells", type=int, default=60,
+                    help="widen the spacing so that a map has at most about this many probe cells (default 60)")
+    ap.add_argument("--speed", type=float, default=0.6, help="probe speed m/s (default 0.6)")
+    ap.add_argument("--runs", type=int, default=1, help="runs per (cell, heading) (default 1)")
+    ap.add_argument("--window-m", type=float, default=0.25, help="score window half-width in metres (default 0.25)")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cache", type=Path, default=Path("runs/validate"))
+    ap.add_argument("--out", type=Path, default=Path("benchmarks/results/traversability_validation.md"))
+    ap.add_argument("--probe-only", action="store_true", help="only fill the probe cache (no models needed)")
+    args = ap.parse_args(argv)
+    t0 = time.monotonic()
+    gen_group = f"held-out generated terrains ({args.split} split)"
+    groups: dict[str, list[tuple[str, ElevationMap]]] = {gen_group: [], "real rock-bed scans": []}
+    notes: list[str] = []
+    terr_dir = args.data / "terrains"
+    if terr_dir.is_dir():
+        ids = sorted(p.stem for p in terr_dir.glob("*.npz"))
+        test = split_terrains(ids, args.split_seed)[args.split]
+        # spread over difficulties: sort by difficulty in the id, take evenly spaced ones
+        test = sorted(test)
+        pick = [test[int(i)] for i in np.linspace(0, len(test) - 1, min(args.terrains, len(test))).round()]
+        groups[gen_group] = [(t, ElevationMap.load(terr_dir / f"{t}.npz")) for t in
+                                                 dict.fromkeys(pick)]
+    else:
+        notes.append(f"held-out generated terrains skipped: no dataset at {args.data} (collect one with "
+                     "`tnt-drake collect`)")
+    from tnt_drake.paths import rockbed_scan_files
+
+    scans = rockbed_scan_files()
+    if not scans:
+        notes.append("real rock-bed scans skipped: tnt_drake.paths.rockbed_scan_files() found none "
+                     "(../shared/data/rockbed_scans or $TNT_DRAKE_SCANS)")
+    elif args.scans > 0:
+        from tnt_drake.terrain.scan import import_scan
+
+        for p in [scans[int(i)] for i in np.linspace(0, len(scans) - 1, min(args.scans, len(scans))).round()]:
+            groups["real rock-bed scans"].append((p.stem, import_scan(p)))
+    results: dict[str, list[tuple[str, dict[str, object]]]] = {g: [] for g in groups}
+    probe_s = 0.0
+    for group, maps in groups.items():
+        for name, emap in maps:
+            spacing = args.scan_stride_m if group == "real rock-bed scans" else args.stride_m
+            area = emap.shape[0] * emap.shape[1] * emap.resolution_m**2
+            spacing = max(spacing, float(np.sqrt(area / max(1, args.max_cells))))
+            stride = max(1, int(round(spacing / emap.resolution_m)))
+            cfg = ProbeConfig(stride_cells=stride, headings_deg=HEADINGS_DEG, speeds_mps=(args.speed,),
+                              runs=args.runs, seed=args.seed)
+            sys.stderr.write(f"validate: probing {name} ({emap.shape[0]} x {emap.shape[1]} at {emap.resolution_m} m, "
+                             f"stride {stride} cells)\n")
+            probe = probe_cached(emap, cfg, args.cache, args.workers)
+            probe_s += float(probe["wall_s"])
+            if args.probe_only:
+                continue
+            results[group].append((name, evaluate_map(emap, probe, args.window_m)))
+    if args.probe_only:
+        sys.stderr.write(f"probe cache filled in {time.monotonic() - t0:.0f} s: {args.cache}\n")
+        return 0
+    lines = ["# Traversability validation: TNT vs quasi-static vs geometric against the simulator", "",
+             f"- date: {dt.datetime.now().isoformat(timespec='seconds')}",
+             "- command: `python scripts/validate_traversability.py" + (" " + " ".join(argv) if argv else "") + "`",
+             f"- ground truth: `probe_traversability` (MuJoCo), headings {', '.join(f'{h:g}' for h in HEADINGS_DEG)} "
+             f"deg, speed {args.speed} m/s, {args.runs} run(s) per cell and heading, probe spacing ~{args.stride_m} m "
+             f"({args.scan_stride_m} m on the scans); "
+             "failure = rollover, stuck or not across in time",
+             f"- score of a probe cell: mean cost over +-{args.window_m} m around it; unknown cells costed from filled "
+             "heights for every predictor",
+             "- AUROC: per run (failure vs success), 0.5 = chance; Spearman: cell score vs cell failure probability",
+             f"- wall time {time.monotonic() - t0:.0f} s (probe simulations {probe_s:.0f} s, cached in {args.cache})",
+             "- the pooled numbers mix maps: they also reward ranking a hard map above an easy one; on the test-bed "
+             "maps most drives fail before reaching the cell (inconclusive), so few runs count there", ""]
+    lines += [f"- note: {n}" for n in notes]
+    for group, res in results.items():
+        if not res:
+            continue
+        lines += ["", f"## {group}", "", "| map | runs | failures | " + " | ".join(
+            f"{p} AUROC | {p} Spearman" for p in PREDICTORS) + " |", "|---|---|---|" + "---|---|" * len(PREDICTORS)]
+        for name, r in res:
+            ms = {p: metrics([r], p) for p in PREDICTORS}
+            lines.append(f"| {name} | {r['runs']} | {r['failures']} | " + " | ".join(
+                f"{ms[p]['auroc']:.3f} | {ms[p]['spearman']:.3f}" for p in PREDICTORS) + " |")
+        pooled = {p: metrics([r for _, r in res], p) for p in PREDICTORS}
+        lines.append("| **pooled** | " + f"{pooled['tnt']['runs']} | "
+                     f"{int(round(pooled['tnt']['fail_rate'] * pooled['tnt']['runs']))} | " + " | ".join(
+                         f"**{pooled[p]['auroc']:.3f}** | **{pooled[p]['spearman']:.3f}**" for p in PREDICTORS) + " |")
+        from tnt_drake.traversability.labels import CHANNELS
+
+        chan = {c: metrics([r for _, r in res], f"ch:{c}") for c in CHANNELS}
+        lines += ["", "Each TNT channel alone (normalised as in the costmap), pooled over this group's maps:", "",
+                  "| channel | " + " | ".join(CHANNELS) + " |", "|---|" + "---|" * len(CHANNELS),
+                  "| AUROC | " + " | ".join(f"{chan[c]['auroc']:.2f}" for c in CHANNELS) + " |",
+                  "| Spearman | " + " | ".join(f"{chan[c]['spearman']:.2f}" for c in CHANNELS) + " |"]
+        verdict = pooled["tnt"]["auroc"] > pooled["geometric"]["auroc"]
+        maps_ = [r for _, r in res]
+        g_lo, g_hi = bootstrap_diff(maps_, "tnt", "geometric", seed=args.seed)
+        q_lo, q_hi = bootstrap_diff(maps_, "tnt", "quasi-static", seed=args.seed)
+        lines += ["", f"TNT {'beats' if verdict else 'does NOT beat'} the geometric baseline on pooled AUROC here "
+                      f"({pooled['tnt']['auroc']:.3f} vs {pooled['geometric']['auroc']:.3f}; quasi-static "
+                      f"{pooled['quasi-static']['auroc']:.3f}). Bootstrap 95 % interval (1000 resamples of the runs) "
+                      f"of AUROC(tnt) - AUROC(geometric): [{g_lo:+.3f}, {g_hi:+.3f}]; of AUROC(tnt) - "
+                      f"AUROC(quasi-static): [{q_lo:+.3f}, {q_hi:+.3f}]."]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    sys.stderr.write(f"wrote {args.out}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,261 @@
+"""Map encoder e(E) (shapes, invariances, overfitting one map, files) and the `tnt` costmap."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.models.checkpoints import ModelFileError, save_model_file
+from tnt_drake.models.encoder import (
+    EncoderConfig,
+    LabelledMap,
+    MapEncoder,
+    evaluate_encoder,
+    load_encoder,
+    train_encoder_on_labels,
+)
+from tnt_drake.models.training import TrainConfig, seeded
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import UnknownPolicy
+from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS
+from tnt_drake.traversability.tnt import (
+    WEIGHTS_DIR,
+    ChannelWeights,
+    TntEstimator,
+    load_weights,
+    normalise_channels,
+    speed_scaled_weights,
+    weight_presets,
+)
+
+SMALL = EncoderConfig(channels=(8, 8, 16, 16))
+
+
+def _map(shape=(40, 56), res=0.016, seed=0, nan_fraction=0.0) -> ElevationMap:
+    rng = np.random.default_rng(seed)
+    h = (rng.random(shape) * 0.1).astype(np.float32)
+    if nan_fraction:
+        h[rng.random(shape) < nan_fraction] = np.nan
+    return ElevationMap(h, res)
+
+
+@pytest.mark.parametrize("shape,res", [((17, 23), 0.008), ((64, 64), 0.016), ((100, 37), 0.03), ((5, 9), 0.016)])
+def test_output_follows_the_input_map(shape, res):
+    net = MapEncoder(SMALL)
+    out = net.predict(_map(shape, res))
+    assert out.shape == (N_CHANNELS, *shape) and out.dtype == np.float32 and np.isfinite(out).all()
+
+
+def test_output_size_from_argument_or_config():
+    emap = _map((30, 50))
+    assert MapEncoder(SMALL).predict(emap, out_size=(13, 21)).shape == (14, 13, 21)
+    cfg = EncoderConfig(channels=(8, 8, 16, 16), out_size=(320, 260))
+    assert MapEncoder(cfg).predict(emap).shape == (14, 320, 260)
+
+
+def test_invariant_to_height_datum_and_handles_unknown_cells():
+    net = MapEncoder(SMALL)
+    emap = _map(seed=3)
+    a = net.predict(emap)
+    b = net.predict(emap.with_heights(emap.heights + 2.5))
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    holes = net.predict(_map(seed=3, nan_fraction=0.3))
+    assert np.isfinite(holes).all()
+    with pytest.raises(InvalidInputError, match="no known cell"):
+        net.predict_normalised(np.full((8, 8), np.nan, np.float32), 0.016)
+
+
+def test_config_errors():
+    with pytest.raises(ConfigError, match="4 conv"):
+        EncoderConfig(channels=(8, 8, 8))
+    with pytest.raises(ConfigError, match="cell_m"):
+        EncoderConfig(cell_m=0.0)
+    with pytest.raises(ConfigError, match="out_size"):
+        EncoderConfig(out_size=(0, 4))
+
+
+def _synthetic_labels(emap: ElevationMap, stride: int) -> torch.Tensor:
+    """Smooth functions of the terrain (local mean height and slope), one per channel, on the label grid."""
+    from scipy import ndimage
+
+    h = emap.heights.astype(np.float64)
+    smooth = ndimage.uniform_filter(h, 7, mode="nearest")
+    gy, gx = np.gradient(smooth)
+    slope = np.hypot(gx, gy)
+    chans = [(k + 1) * 0.1 * smooth + (N_CHANNELS - k) * slope for k in range(N_CHANNELS)]
+    return torch.from_numpy(np.stack(chans)[:, ::stride, ::stride].astype(np.float32))
+
+
+def test_encoder_overfits_one_map():
+    rng = np.random.default_rng(0)
+    from scipy import ndimage
+
+    h = ndimage.gaussian_filter(rng.random((48, 64)), 3).astype(np.float32) * 0.5
+    emap = ElevationMap(h, 0.016)
+    ex = LabelledMap(emap.heights, emap.resolution_m, _synthetic_labels(emap, 2), 2, "one")
+    with seeded(0):
+        untrained = MapEncoder(SMALL)
+    untrained.set_label_stats(ex.labels.reshape(N_CHANNELS, -1))
+    before = evaluate_encoder(untrained, [ex])["normalised_mse"]
+    net, result = train_encoder_on_labels(SMALL, [ex], [ex], TrainConfig(epochs=250, lr=1e-2, patience=400,
+                                                                         threads=1, seed=0),
+                                          crop=None, crops_per_map=1, stream=io.StringIO())
+    after = evaluate_encoder(net, [ex])
+    assert before > 0.5
+    assert after["normalised_mse"] < 0.05 * before, (before, after["normalised_mse"])
+    assert after["mean_r2"] > 0.9
+
+
+def test_label_stats_and_model_file(tmp_path):
+    net = MapEncoder(SMALL)
+    vals = torch.arange(1000, dtype=torch.float32).expand(N_CHANNELS, 1000) * torch.arange(1, 15)[:, None]
+    net.set_label_stats(vals)
+    np.testing.assert_allclose(net.label_lo.numpy(), 49.95 * np.arange(1, 15), rtol=1e-3)
+    np.testing.assert_allclose(net.label_hi.numpy(), 949.05 * np.arange(1, 15), rtol=1e-3)
+    path = save_model_file(tmp_path / "encoder.pt", "encoder", SMALL.to_dict(), net.state_dict())
+    loaded, _ = load_encoder(path)
+    emap = _map()
+    np.testing.assert_allclose(loaded.predict(emap), net.predict(emap), rtol=1e-6)
+    other = save_model_file(tmp_path / "dvel.pt", "dvel", SMALL.to_dict(), net.state_dict())
+    with pytest.raises(ModelFileError, match="expected 'encoder'"):
+        load_encoder(other)
+    wrong = save_model_file(tmp_path / "wrong.pt", "encoder", EncoderConfig().to_dict(), net.state_dict())
+    with pytest.raises(ModelFileError, match="do not fit"):
+        load_encoder(wrong)
+    with pytest.raises(ModelFileError, match="not found"):
+        load_encoder(tmp_path / "nope.pt")
+
+
+# ---- the tnt costmap -----------------------------------------------------------------------------
+@pytest.fixture()
+def encoder_file(tmp_path):
+    with seeded(1):
+        net = MapEncoder(SMALL)
+    gen = torch.Generator().manual_seed(0)
+    net.set_label_stats(torch.rand(N_CHANNELS, 500, generator=gen))
+    return save_model_file(tmp_path / "encoder.pt", "encoder", SMALL.to_dict(), net.state_dict())
+
+
+def test_tnt_costmap_in_unit_interval_and_policy(encoder_file):
+    est = TntEstimator(encoder_file, "default")
+    emap = _map((30, 40), nan_fraction=0.2, seed=4)
+    cm = est.costmap(emap)
+    assert cm.shape == emap.shape and cm.name == "tnt"
+    assert float(cm.cost.min()) >= 0.0 and float(cm.cost.max()) <= 1.0
+    assert (cm.cost[emap.unknown] >= 0.8 - 1e-6).all()  # default policy: high_cost floor 0.8
+    lethal = est.costmap(emap, UnknownPolicy("lethal"))
+    assert (lethal.lethal == emap.unknown).all()
+    # The weighted sum by hand.
+    ch = est.channels(emap)
+    enc = est.encoder
+    norm = normalise_channels(ch, enc.label_lo.numpy(), enc.label_hi.numpy())
+    w = load_weights("default").array
+    expect = np.tensordot(w / w.sum(), norm, axes=1)
+    fill = est.costmap(emap, UnknownPolicy("fill"))
+    np.testing.assert_allclose(fill.cost, expect, atol=1e-6)
+    assert est.channels(emap) is ch  # cached for the same map
+
+
+def test_single_channel_weight_selects_that_channel(encoder_file):
+    emap = _map((20, 24), seed=5)
+    est = TntEstimator(encoder_file, ChannelWeights.from_mapping({"pitch": 2.0}))
+    cm = est.costmap(emap, UnknownPolicy("fill"))
+    enc = est.encoder
+    norm = normalise_channels(est.channels(emap), enc.label_lo.numpy(), enc.label_hi.numpy())
+    np.testing.assert_allclose(cm.cost, norm[CHANNELS.index("pitch")], atol=1e-6)
+
+
+def test_normalise_channels_clips():
+    ch = np.array([[[-1.0, 0.5, 2.0]]] * N_CHANNELS, np.float32)
+    n = normalise_channels(ch, np.zeros(N_CHANNELS), np.ones(N_CHANNELS))
+    np.testing.assert_allclose(n[0, 0], [0.0, 0.5, 1.0])
+
+
+def test_shipped_weight_files_are_valid():
+    names = weight_presets()
+    assert "default" in names
+    for name in names:
+        w = load_weights(name)
+        assert w.array.sum() > 0 and w.description
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[weights]\nroll = 1.0\nbogus = 2.0\n", "unknown channel"),
+    ("colour = 'red'\n[weights]\nroll = 1.0\n", "unknown key"),
+    ("[weights]\nroll = -1.0\n", ">= 0"),
+    ("[weights]\nroll = 0.0\n", "all zero"),
+    ("[weights]\nroll = 'big'\n", "must be a number"),
+    ("description = 'x'\n", r"\[weights\] table"),
+    ("[weights\nroll = 1\n", "cannot read"),
+])
+def test_weight_file_errors(tmp_path, text, match):
+    path = tmp_path / "w.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=match):
+        load_weights(path)
+
+
+def test_weight_lookup_errors(tmp_path):
+    with pytest.raises(ConfigError, match="unknown channel-weights preset"):
+        load_weights("no_such_scenario")
+    with pytest.raises(ConfigError, match="not found"):
+        load_weights(tmp_path / "missing.toml")
+    with pytest.raises(ConfigError, match="14 values"):
+        ChannelWeights((1.0, 2.0))
+    assert WEIGHTS_DIR.name == "traversability"
+
+
+def test_state_hook(encoder_file):
+    base = load_weights("cautious")  # has uncertainty (sigma) weights for the hook to scale
+    assert speed_scaled_weights(base, None) is base
+    fast = speed_scaled_weights(base, np.r_[np.zeros(6), 2.0, np.zeros(5)])
+    slow = speed_scaled_weights(base, np.r_[np.zeros(6), 0.1, np.zeros(5)])
+    i_sig, i_roll = CHANNELS.index("dv_sigma"), CHANNELS.index("roll")
+    assert fast.values[i_sig] == pytest.approx(2.0 * base.values[i_sig])
+    assert slow.values[i_sig] == pytest.approx(base.values[i_sig] / 3.0)  # clipped at 1 / max_gain
+    assert fast.values[i_roll] == base.values[i_roll]
+    with pytest.raises(InvalidInputError, match="12-vector"):
+        speed_scaled_weights(base, [1.0, 2.0])
+    est = TntEstimator(encoder_file, "cautious", state_hook=speed_scaled_weights)
+    assert est.weights_for_state(None) is est.weights
+    emap = _map((20, 24), seed=6)
+    still = est.costmap(emap, state=np.r_[np.zeros(6), 0.1, np.zeros(5)])
+    moving = est.costmap(emap, state=np.r_[np.zeros(6), 2.0, np.zeros(5)])
+    assert not np.allclose(still.cost, moving.cost)
+    assert float(moving.cost.max()) <= 1.0
+
+
+@pytest.mark.slow
+def test_pipeline_collect_train_label_encode_cost(tmp_path):
+    """The whole TNT chain on a tiny simulated dataset: collect -> dvel/dpose -> labels -> encoder -> costmap."""
+    import argparse
+
+    from tnt_drake.cli import tnt_cmd
+    from tnt_drake.cli.main import main as cli_main
+    from tnt_drake.traversability.labels import label_folder, load_labels
+
+    ds, out = tmp_path / "ds", tmp_path / "models"
+    assert cli_main(["collect", "--minutes", "0.4", "--shard-minutes", "0.1", "--seed", "5", "--terrain", "flat",
+                     "rock_testbed:0.3", "rock_testbed:0.5", "outdoor:0.5", "--map-cells", "64", "--quiet",
+                     "--out", str(ds)]) == 0
+    p = argparse.ArgumentParser()
+    tnt_cmd.add_uncertainty_args(p)
+    common = ["--data", str(ds), "--out", str(out), "--epochs", "1", "--work-dir", str(tmp_path / "runs")]
+    assert tnt_cmd.train_uncertainty(p.parse_args([*common, "--dynamics", "quasi-static"])) == 0
+    for kind in ("dvel", "dpose"):
+        assert (out / f"{kind}.pt").is_file() and "Held-out test metrics" in (out / f"{kind}.md").read_text()
+    summary = label_folder(ds, stride=8, dvel_path=out / "dvel.pt", dpose_path=out / "dpose.pt",
+                           stream=io.StringIO())
+    assert summary["labelled"] == summary["maps"] >= 3
+    first = sorted((ds / "labels").glob("*.npz"))[0]
+    assert np.isfinite(load_labels(first).labels).all()
+    q = argparse.ArgumentParser()
+    tnt_cmd.add_encoder_args(q)
+    assert tnt_cmd.train_encoder(q.parse_args([*common, "--epochs", "2", "--crop", "16"])) == 0
+    emap = ElevationMap.load(ds / "terrains" / f"{first.stem}.npz")
+    cm = TntEstimator(out / "encoder.pt").costmap(emap)
+    assert cm.shape == emap.shape and 0.0 <= float(cm.cost.min()) <= float(cm.cost.max()) <= 1.0

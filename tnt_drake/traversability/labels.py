@@ -1,0 +1,267 @@
+"""Patch-wise traversability labels: 14 channels per cell of an elevation map (TNT, eq. labels).
+
+For every (strided) cell (m, n) of a map and every heading psi in :data:`LABEL_HEADINGS`
+(the paper's {-pi/2, -pi/4, 0, pi/4, pi/2}), the patch ``g(E, m, n, psi)`` under the
+footprint gives
+
+* the quasi-static roll and pitch **magnitudes** (:func:`roll_pitch_map` with
+  ``magnitude=True``; signed angles of mirrored headings would cancel in the average);
+* ``mu`` and ``sigma`` of the velocity gap (dv, domega) from ``dvel(p)`` and of the pose
+  gap (dx, dy, droll, dpitch) from ``dpose(p)`` (:mod:`tnt_drake.models.uncertainty`).
+
+Each channel is averaged over the headings into one map ``[14, H', W']`` (H' = ceil(H /
+stride), W' = ceil(W / stride); entry [c, i, j] describes cell (i * stride, j * stride)).
+The ``mu`` channels average ``|mu|``: a gap's sign flips between mirrored headings (a
+lateral slip to the left facing north-east is one to the right facing south-east), and
+for a cost only its size matters. Sigma channels average sigma.
+
+Channel order is :data:`CHANNELS`.
+
+Files (one per labelled map). For a dataset folder ``DIR`` (``tnt-drake collect``), the
+maps are ``DIR/terrains/<id>.npz`` and the labels ``DIR/labels/<id>.npz``; for a plain
+folder of maps ``DIR/<name>.npz`` they are ``DIR/labels/<name>.npz``. A label file holds
+
+    format "tnt-drake-labels", version 1
+    labels     float32 [14, H', W']
+    channels   str [14]              (:data:`CHANNELS`)
+    stride     int                   cell stride of the label grid
+    headings   float64 [K]           radians
+    map_shape  int [2]               (H, W) of the labelled map
+    resolution float, origin [2]     the labelled map's grid
+    map_sha256, dvel_sha256, dpose_sha256   content hashes: a label is reused (resume)
+                                     only if the map, the stride, the headings and both
+                                     nets are the same.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import sys
+import time
+import zipfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import torch
+
+from tnt_drake.data.progress import Progress
+from tnt_drake.data.shards import atomic_savez
+from tnt_drake.data.terrains import map_sha256
+from tnt_drake.errors import InvalidInputError, MapFormatError
+from tnt_drake.models.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.traversability.patches import HeightGrid, check_stride, iter_cell_patches
+from tnt_drake.traversability.quasi_static import DEFAULT_HEADINGS, roll_pitch_map
+from tnt_drake.vehicle.params import V4W, VehicleParams
+
+LABEL_FORMAT = "tnt-drake-labels"
+LABEL_VERSION = 1
+LABEL_HEADINGS: tuple[float, ...] = DEFAULT_HEADINGS
+CHANNELS: tuple[str, ...] = ("roll", "pitch",
+                             *(f"{name}_{stat}" for name in OUTPUTS["dvel"] for stat in ("mu", "sigma")),
+                             *(f"{name}_{stat}" for name in OUTPUTS["dpose"] for stat in ("mu", "sigma")))
+N_CHANNELS = len(CHANNELS)
+assert N_CHANNELS == 14
+LABELS_DIR = "labels"
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def label_grid_shape(map_shape: tuple[int, int], stride: int) -> tuple[int, int]:
+    """(H', W') of the label grid of a map ``(H, W)`` at ``stride``."""
+    h, w = map_shape
+    return math.ceil(h / stride), math.ceil(w / stride)
+
+
+def _uncertainty_channels(grid: HeightGrid, net: UncertaintyNet, headings: torch.Tensor, stride: int,
+                          batch: int, max_chunk_samples: int) -> torch.Tensor:
+    """``[2 n, H', W']``: heading-mean |mu| then mean sigma, interleaved per output (mu_0, sigma_0, ...)."""
+    hp, wp = label_grid_shape(grid.shape, stride)
+    n = net.n_out
+    acc = torch.zeros((2 * n, hp, wp), dtype=torch.float32)
+    spec = net.config.patch_spec
+    for _k, rows, patches in iter_cell_patches(grid, headings, spec, stride, max_chunk_samples, with_known=False):
+        rb, wq = patches.heights.shape[:2]
+        mu, sigma = net.predict(patches.heights.reshape(rb * wq, *patches.heights.shape[2:]), batch=batch)
+        li = torch.as_tensor(rows // stride)
+        acc[0::2, li] += mu.abs().T.reshape(n, rb, wq)
+        acc[1::2, li] += sigma.T.reshape(n, rb, wq)
+    return acc / headings.numel()
+
+
+def label_map(emap: ElevationMap | HeightGrid, dvel: UncertaintyNet, dpose: UncertaintyNet, stride: int = 1,
+              headings: Sequence[float] = LABEL_HEADINGS, params: VehicleParams = V4W, batch: int = 16384,
+              max_chunk_samples: int = 4_000_000) -> np.ndarray:
+    """The 14-channel label map of ``emap`` (module docstring): float32 ``[14, H', W']``.
+
+    Args:
+        emap: the map (NaN cells filled by the project's rule, as for every patch).
+        dvel, dpose: the uncertainty nets (their configs fix the patch geometry).
+        stride: label every ``stride``-th row and column (cells ``0, stride, ...``).
+        headings: [K] yaw angles averaged over (radians).
+        batch: patches per network call; ``max_chunk_samples`` bounds patch memory.
+    """
+    stride = check_stride(stride)
+    if dvel.config.kind != "dvel" or dpose.config.kind != "dpose":
+        raise InvalidInputError(f"label_map needs a dvel and a dpose net, got {dvel.config.kind!r} and "
+                                f"{dpose.config.kind!r}")
+    grid = emap if isinstance(emap, HeightGrid) else HeightGrid.from_map(emap)
+    heads = torch.as_tensor(headings, dtype=grid.dtype).reshape(-1)
+    if heads.numel() == 0 or not bool(torch.isfinite(heads).all()):
+        raise InvalidInputError("headings must hold at least one finite yaw angle (radians)")
+    rp = roll_pitch_map(grid, heads, stride, params, magnitude=True)
+    out = [rp.roll.mean(0)[None].to(torch.float32), rp.pitch.mean(0)[None].to(torch.float32)]
+    out.append(_uncertainty_channels(grid, dvel, heads, stride, batch, max_chunk_samples))
+    out.append(_uncertainty_channels(grid, dpose, heads, stride, batch, max_chunk_samples))
+    labels = torch.cat(out).numpy()
+    if labels.shape[0] != N_CHANNELS:  # guards the channel bookkeeping against a changed OUTPUTS table
+        raise AssertionError(f"label map has {labels.shape[0]} channels, expected {N_CHANNELS}")
+    return labels
+
+
+# ---- files -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LabelFile:
+    """A read label file (fields as in the module docstring)."""
+
+    labels: np.ndarray
+    stride: int
+    headings: np.ndarray
+    map_shape: tuple[int, int]
+    resolution_m: float
+    origin_xy: tuple[float, float]
+    fingerprint: dict[str, str]
+    path: Path
+
+    def sample_grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows [H'], cols [W']): the map cells the label grid's entries describe."""
+        return np.arange(0, self.map_shape[0], self.stride), np.arange(0, self.map_shape[1], self.stride)
+
+
+def _fingerprint(map_sha: str, stride: int, headings: Sequence[float], dvel_sha: str, dpose_sha: str) -> dict[str, str]:
+    return {"map_sha256": map_sha, "dvel_sha256": dvel_sha, "dpose_sha256": dpose_sha, "stride": str(int(stride)),
+            "headings": ",".join(f"{float(h):.9f}" for h in headings)}
+
+
+def save_labels(path: str | os.PathLike[str], labels: np.ndarray, emap: ElevationMap, stride: int,
+                headings: Sequence[float], dvel_sha: str, dpose_sha: str) -> Path:
+    path = Path(path)
+    expect = (N_CHANNELS, *label_grid_shape(emap.shape, stride))
+    if labels.shape != expect:
+        raise InvalidInputError(f"labels have shape {labels.shape}, expected {expect} for this map and stride")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_savez(path, {
+        "format": np.asarray(LABEL_FORMAT), "version": np.asarray(LABEL_VERSION),
+        "labels": labels.astype(np.float32), "channels": np.asarray(CHANNELS), "stride": np.asarray(int(stride)),
+        "headings": np.asarray(headings, dtype=np.float64), "map_shape": np.asarray(emap.shape, dtype=np.int64),
+        "resolution": np.asarray(emap.resolution_m), "origin": np.asarray(emap.origin_xy, dtype=np.float64),
+        "map_sha256": np.asarray(map_sha256(emap)), "dvel_sha256": np.asarray(dvel_sha),
+        "dpose_sha256": np.asarray(dpose_sha),
+    })
+    return path
+
+
+def load_labels(path: str | os.PathLike[str]) -> LabelFile:
+    """Read a label file; :class:`MapFormatError` saying what is wrong on any problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise MapFormatError(f"label file not found: {path} (make it with `tnt-drake label --data DIR`)")
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            if "format" not in d.files or str(d["format"]) != LABEL_FORMAT:
+                raise MapFormatError(f"{path} is not a tnt-drake label file")
+            if int(d["version"]) != LABEL_VERSION:
+                raise MapFormatError(f"{path} has label version {int(d['version'])}, this tnt-drake reads "
+                                     f"{LABEL_VERSION}; re-run `tnt-drake label`")
+            channels = tuple(str(c) for c in d["channels"])
+            if channels != CHANNELS:
+                raise MapFormatError(f"{path} has channels {channels}, expected {CHANNELS}; re-run `tnt-drake label`")
+            out = LabelFile(
+                labels=np.asarray(d["labels"], dtype=np.float32), stride=int(d["stride"]),
+                headings=np.asarray(d["headings"], dtype=np.float64),
+                map_shape=tuple(int(v) for v in d["map_shape"]),  # type: ignore[arg-type]
+                resolution_m=float(d["resolution"]), origin_xy=tuple(float(v) for v in d["origin"]),  # type: ignore[arg-type]
+                fingerprint=_fingerprint(str(d["map_sha256"]), int(d["stride"]), d["headings"].tolist(),
+                                         str(d["dvel_sha256"]), str(d["dpose_sha256"])),
+                path=path)
+    except MapFormatError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise MapFormatError(f"cannot read label file {path}: {exc}; delete it and re-run `tnt-drake label`") from exc
+    if out.labels.shape != (N_CHANNELS, *label_grid_shape(out.map_shape, out.stride)):
+        raise MapFormatError(f"{path}: labels of shape {out.labels.shape} do not fit map {out.map_shape} at stride "
+                             f"{out.stride}; the file is damaged")
+    return out
+
+
+def map_files(root: str | os.PathLike[str]) -> list[Path]:
+    """The maps a folder holds: ``root/terrains/*.npz`` (a dataset) or else ``root/*.npz``."""
+    root = Path(root)
+    if not root.is_dir():
+        raise InvalidInputError(f"--data must be a dataset folder or a folder of .npz maps, got {root}")
+    terrains = root / "terrains"
+    files = sorted((terrains if terrains.is_dir() else root).glob("*.npz"))
+    if not files:
+        raise InvalidInputError(f"{root} holds no elevation maps (.npz in {root}/terrains or {root})")
+    return files
+
+
+def label_path(root: str | os.PathLike[str], map_file: Path) -> Path:
+    return Path(root) / LABELS_DIR / map_file.name
+
+
+def label_folder(root: str | os.PathLike[str], stride: int = 2, dvel_path: str | Path | None = None,
+                 dpose_path: str | Path | None = None, headings: Sequence[float] = LABEL_HEADINGS,
+                 only: Iterable[str] | None = None, threads: int = 1, stream: TextIO | None = None,
+                 force: bool = False) -> dict[str, Any]:
+    """Label every map of a folder (:func:`map_files`) into ``root/labels/`` with progress.
+
+    Resumable: a map whose label file exists with the same fingerprint (map, stride,
+    headings, both nets) is skipped, so an interrupted run continues where it stopped.
+    ``only``: restrict to these map stems. ``force``: relabel everything.
+
+    Returns counts ``{"maps", "labelled", "skipped", "seconds"}``.
+    """
+    stride = check_stride(stride)
+    torch.set_num_threads(max(1, int(threads)))
+    dvel, _ = load_uncertainty("dvel", dvel_path)
+    dpose, _ = load_uncertainty("dpose", dpose_path)
+    dvel_sha = file_sha256(Path(dvel_path) if dvel_path else DEFAULT_WEIGHTS["dvel"])
+    dpose_sha = file_sha256(Path(dpose_path) if dpose_path else DEFAULT_WEIGHTS["dpose"])
+    files = map_files(root)
+    if only is not None:
+        keep = set(only)
+        files = [f for f in files if f.stem in keep]
+    out = stream if stream is not None else sys.stderr
+    prog = Progress(len(files), "maps", "label", stream=out)
+    t0 = time.monotonic()
+    labelled = skipped = 0
+    for f in files:
+        emap = ElevationMap.load(f)
+        dest = label_path(root, f)
+        want = _fingerprint(map_sha256(emap), stride, headings, dvel_sha, dpose_sha)
+        if dest.is_file() and not force:
+            try:
+                if load_labels(dest).fingerprint == want:
+                    skipped += 1
+                    prog.update(1)
+                    continue
+            except MapFormatError:
+                pass  # damaged or outdated: label again
+        labels = label_map(emap, dvel, dpose, stride, headings)
+        save_labels(dest, labels, emap, stride, headings, dvel_sha, dpose_sha)
+        labelled += 1
+        prog.update(1)
+    prog.close()
+    return {"maps": len(files), "labelled": labelled, "skipped": skipped, "seconds": time.monotonic() - t0}

@@ -1,0 +1,275 @@
+"""The ``tnt`` costmap: map encoder -> 14 channels -> weighted sum -> cost in [0, 1].
+
+Pipeline for an elevation map E (the TNT paper's traversability map):
+
+1. ``channels = e(E)``: the trained map encoder (:mod:`tnt_drake.models.encoder`, shipped
+   weights ``models/encoder.pt``) predicts the 14 label channels
+   (:data:`~tnt_drake.traversability.labels.CHANNELS`) on the map's own grid.
+2. Each channel is scaled to [0, 1] by the encoder's stored training-set 5th and 95th
+   percentiles: ``n_c = clip((c - lo_c) / (hi_c - lo_c), 0, 1)``. So 0 is as easy as the
+   easiest 5 % of training terrain, 1 as hard as the hardest 5 %, per channel.
+3. ``cost = sum_c w_c n_c / sum_c w_c`` with non-negative channel weights ``w``: in
+   [0, 1] by construction.
+4. Unknown (NaN) cells: the :class:`~tnt_drake.terrain.unknown.UnknownPolicy`.
+
+Channel weights are per scenario, one TOML file each in the top-level ``traversability/``
+folder (``traversability/default.toml``)::
+
+    description = "what the scenario favours"
+    [weights]
+    roll = 1.0          # any of the 14 channel names; channels not listed weigh 0
+    dv_sigma = 0.5
+
+Unknown keys, unknown channel names, negative or non-finite weights and all-zero weights
+raise :class:`~tnt_drake.errors.ConfigError`.
+
+Robot-state dependence (hook). :meth:`TntEstimator.weights_for_state` is called with the
+robot state passed to :meth:`TntEstimator.costmap` (None when planning offline) and
+returns the weights to use. By default it returns the scenario weights unchanged; pass a
+``state_hook(weights, state) -> ChannelWeights`` to make them depend on the state, e.g.
+:func:`speed_scaled_weights` (uncertainty matters more at speed). The hook runs once per
+costmap, after the encoder, so changing the weights never re-runs the network
+(:meth:`TntEstimator.costmap_from_channels`).
+
+Loading is cached: the encoder file is read once per (path, modification time) and the
+last map's channels are kept, so re-costing the same map with other weights is cheap.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.paths import REPO_ROOT
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import UnknownPolicy
+from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS
+
+WEIGHTS_DIR = REPO_ROOT / "traversability"
+DEFAULT_WEIGHTS_NAME = "default"
+_TOP_KEYS = ("description", "weights")
+
+
+@dataclass(frozen=True)
+class ChannelWeights:
+    """Non-negative weights of the 14 channels (order :data:`CHANNELS`), not all zero."""
+
+    values: tuple[float, ...]
+    name: str = "custom"
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        vals = tuple(float(v) for v in self.values)
+        if len(vals) != N_CHANNELS:
+            raise ConfigError(f"channel weights need {N_CHANNELS} values (one per channel {', '.join(CHANNELS)}), "
+                              f"got {len(vals)}")
+        bad = [f"{c}={v}" for c, v in zip(CHANNELS, vals, strict=True) if not (math.isfinite(v) and v >= 0)]
+        if bad:
+            raise ConfigError(f"channel weights must be finite and >= 0: {', '.join(bad)}")
+        if sum(vals) <= 0:
+            raise ConfigError("channel weights are all zero: give at least one channel a positive weight")
+        object.__setattr__(self, "values", vals)
+
+    @property
+    def array(self) -> np.ndarray:
+        return np.asarray(self.values, dtype=np.float32)
+
+    def as_dict(self) -> dict[str, float]:
+        return dict(zip(CHANNELS, self.values, strict=True))
+
+    @classmethod
+    def from_mapping(cls, weights: Mapping[str, Any], name: str = "custom", description: str = "") -> ChannelWeights:
+        """Weights by channel name (unlisted channels weigh 0); ConfigError on an unknown name or a non-number."""
+        unknown = sorted(set(weights) - set(CHANNELS))
+        if unknown:
+            raise ConfigError(f"{name}: unknown channel(s) {', '.join(unknown)}; channels are {', '.join(CHANNELS)}")
+        vals = []
+        for c in CHANNELS:
+            v = weights.get(c, 0.0)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise ConfigError(f"{name}: weight of {c} must be a number, got {v!r}")
+            vals.append(float(v))
+        return cls(tuple(vals), name, description)
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ChannelWeights:
+        """Read a scenario file (module docstring)."""
+        path = Path(path)
+        if not path.is_file():
+            raise ConfigError(f"channel-weights file not found: {path}")
+        try:
+            data = tomllib.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+            raise ConfigError(f"cannot read channel-weights file {path}: {exc}") from exc
+        unknown = sorted(set(data) - set(_TOP_KEYS))
+        if unknown:
+            raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(_TOP_KEYS)}")
+        weights = data.get("weights")
+        if not isinstance(weights, dict):
+            raise ConfigError(f"{path}: needs a [weights] table mapping channel names to weights")
+        desc = data.get("description", "")
+        if not isinstance(desc, str):
+            raise ConfigError(f"{path}: description must be a string")
+        return cls.from_mapping(weights, name=path.stem if path.parent == WEIGHTS_DIR else str(path), description=desc)
+
+
+def weight_presets() -> list[str]:
+    """Names of the shipped scenario files in ``traversability/``."""
+    return sorted(p.stem for p in WEIGHTS_DIR.glob("*.toml"))
+
+
+def load_weights(spec: str | Path | ChannelWeights | Mapping[str, Any] = DEFAULT_WEIGHTS_NAME) -> ChannelWeights:
+    """Weights from a preset name (``traversability/<name>.toml``), a ``.toml`` path, a mapping or as is."""
+    if isinstance(spec, ChannelWeights):
+        return spec
+    if isinstance(spec, Mapping):
+        return ChannelWeights.from_mapping(spec)
+    path = Path(spec)
+    if path.suffix == ".toml" or path.is_file():
+        return ChannelWeights.from_toml(path)
+    preset = WEIGHTS_DIR / f"{spec}.toml"
+    if not preset.is_file():
+        raise ConfigError(f"unknown channel-weights preset {str(spec)!r}; choose one of "
+                          f"{', '.join(weight_presets()) or '(none shipped)'} or give a .toml file")
+    return ChannelWeights.from_toml(preset)
+
+
+# ---- robot-state hook --------------------------------------------------------------------------
+StateHook = Callable[[ChannelWeights, Any], ChannelWeights]
+SIGMA_CHANNELS = tuple(c for c in CHANNELS if c.endswith("_sigma"))
+
+
+def speed_scaled_weights(weights: ChannelWeights, state: Any, reference_speed_mps: float = 1.0,
+                         max_gain: float = 3.0) -> ChannelWeights:
+    """An example state hook: scale the uncertainty (``*_sigma``) weights by ``|v| / reference_speed``.
+
+    ``state``: None (unchanged weights) or a 12-vector in the dynamics layout
+    (:mod:`tnt_drake.vehicle.dynamics`; body ``vx`` at index 6). The gain is clipped to
+    ``[1 / max_gain, max_gain]``, so creeping halves the weight of uncertainty and
+    driving fast raises it: an uncertain patch is riskier at speed.
+    """
+    if state is None:
+        return weights
+    s = np.asarray(state, dtype=np.float64).reshape(-1)
+    if s.size < 7 or not np.isfinite(s[6]):
+        raise InvalidInputError(f"state must be a 12-vector (x, y, z, roll, pitch, yaw, vx, ...), got {s.size} values")
+    gain = float(np.clip(abs(s[6]) / reference_speed_mps, 1.0 / max_gain, max_gain))
+    vals = [v * gain if c in SIGMA_CHANNELS else v for c, v in zip(CHANNELS, weights.values, strict=True)]
+    return ChannelWeights(tuple(vals), f"{weights.name}@|v|={abs(s[6]):.2f}", weights.description)
+
+
+# ---- the estimator ------------------------------------------------------------------------------
+@lru_cache(maxsize=4)
+def _cached_encoder(path: str, mtime_ns: int) -> Any:
+    from tnt_drake.models.encoder import load_encoder
+
+    return load_encoder(path)[0]
+
+
+def get_encoder(path: str | Path | None = None) -> Any:
+    """The encoder at ``path`` (default the shipped ``models/encoder.pt``), loaded once per file version."""
+    from tnt_drake.models.checkpoints import load_model_file
+    from tnt_drake.models.encoder import DEFAULT_WEIGHTS
+
+    p = Path(path) if path is not None else DEFAULT_WEIGHTS
+    if not p.is_file():
+        load_model_file(p, "encoder")  # raises ModelFileError with the message saying what to do
+    return _cached_encoder(str(p.resolve()), p.stat().st_mtime_ns)
+
+
+def normalise_channels(channels: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """``clip((c - lo) / (hi - lo), 0, 1)`` per channel: ``channels [C, H, W]``, ``lo, hi [C]`` -> float32."""
+    x = torch.as_tensor(np.asarray(channels, dtype=np.float32))
+    lo_t = torch.as_tensor(np.asarray(lo, dtype=np.float32))[:, None, None]
+    span = (torch.as_tensor(np.asarray(hi, dtype=np.float32))[:, None, None] - lo_t).clamp_min(1e-6)
+    return ((x - lo_t) / span).clamp_(0.0, 1.0).numpy()
+
+
+@dataclass
+class TntEstimator:
+    """The ``tnt`` costmap with a fixed encoder, scenario weights and optional state hook (module docstring)."""
+
+    encoder_path: str | Path | None = None
+    weights: ChannelWeights | str | Path = DEFAULT_WEIGHTS_NAME
+    state_hook: StateHook | None = None
+    # The encoder pass runs with this many torch threads (restored after). 1 by default: on
+    # the shared 2-core machine a 320 x 260 map took 11-15 ms with 1 thread and 24-420 ms with
+    # 2 while another job held a core (benchmarks/results/tnt.md).
+    threads: int = 1
+    _last: tuple[np.ndarray, float, np.ndarray] | None = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.weights = load_weights(self.weights)
+
+    @property
+    def encoder(self) -> Any:
+        return get_encoder(self.encoder_path)
+
+    def weights_for_state(self, state: Any = None) -> ChannelWeights:
+        """The hook for robot-state dependence: the weights to use when the robot is in ``state``."""
+        assert isinstance(self.weights, ChannelWeights)
+        return self.state_hook(self.weights, state) if self.state_hook is not None else self.weights
+
+    def channels(self, emap: ElevationMap) -> np.ndarray:
+        """The encoder's 14 channels ``[14, H, W]`` (physical units) of ``emap``; the last map's are cached."""
+        if not isinstance(emap, ElevationMap):
+            raise InvalidInputError(f"the tnt costmap needs an ElevationMap, got {type(emap).__name__}")
+        # Heights are read-only arrays, and the cache holds a reference to the last one, so
+        # identity (plus the resolution) pins the content: no stale hit from a recycled id.
+        last = self._last
+        if last is not None and last[0] is emap.heights and last[1] == emap.resolution_m:
+            return last[2]
+        before = torch.get_num_threads()
+        try:
+            torch.set_num_threads(self.threads)
+            ch = self.encoder.predict(emap)
+        finally:
+            torch.set_num_threads(before)
+        self._last = (emap.heights, emap.resolution_m, ch)
+        return ch
+
+    def costmap_from_channels(self, emap: ElevationMap, channels: np.ndarray, policy: UnknownPolicy | None = None,
+                              state: Any = None) -> Costmap:
+        """Steps 2-4 of the module docstring on already computed channels."""
+        if channels.shape != (N_CHANNELS, *emap.shape):
+            raise InvalidInputError(f"channels must be [{N_CHANNELS}, {emap.shape[0]}, {emap.shape[1]}], got "
+                                    f"{channels.shape}")
+        enc = self.encoder
+        w = self.weights_for_state(state)
+        wa = w.array / w.array.sum()
+        used = np.flatnonzero(wa)  # channels of weight 0 are not even normalised
+        norm = normalise_channels(channels[used], enc.label_lo.numpy()[used], enc.label_hi.numpy()[used])
+        cost = torch.einsum("c,chw->hw", torch.from_numpy(wa[used]), torch.from_numpy(norm))
+        cost = cost.clamp_(0.0, 1.0).numpy()  # rounding only: a convex combination of values in [0, 1]
+        policy = policy or UnknownPolicy()
+        cost, lethal = policy.apply(cost, emap.unknown)
+        return Costmap.on_grid_of(emap, cost, lethal, name="tnt", weights=w.name, weights_values=w.as_dict(),
+                                  encoder=str(self.encoder_path or "models/encoder.pt"), unknown_policy=policy.mode)
+
+    def costmap(self, emap: ElevationMap, policy: UnknownPolicy | None = None, state: Any = None) -> Costmap:
+        """The ``tnt`` costmap of ``emap`` (cost in [0, 1]) for the robot ``state`` (None offline)."""
+        return self.costmap_from_channels(emap, self.channels(emap), policy, state)
+
+
+@lru_cache(maxsize=8)
+def _default_estimator(weights: str) -> TntEstimator:
+    return TntEstimator(weights=weights)
+
+
+def tnt_costmap(emap: ElevationMap, policy: UnknownPolicy | None = None, weights: str = DEFAULT_WEIGHTS_NAME,
+                state: Any = None) -> Costmap:
+    """The registry entry for ``tnt``: shipped encoder, scenario ``weights``, unknown-cell ``policy``.
+
+    The estimator (and through it the encoder) is built once per weights preset and reused.
+    """
+    return _default_estimator(str(weights)).costmap(emap, policy, state)
