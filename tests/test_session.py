@@ -101,8 +101,7 @@ def test_bad_input() -> None:
         PlannerSession("astar", (math.nan, 0.0))
     with pytest.raises(InvalidInputError):
         PlannerSession("astar", (1.0, 0.0), step_budget_s=0.0)
-    with pytest.raises(InvalidInputError, match="offline only"):
-        PlannerSession("tnt_mppi_drake", (1.0, 0.0))
+
     session = PlannerSession("astar_fine", (2.5, 0.6))
     session.update_map(flat(), state(0.4, 0.6)[:6])
     with pytest.raises(InvalidInputError):
@@ -111,3 +110,21 @@ def test_bad_input() -> None:
         session.step(np.zeros(5))
     with pytest.raises(InvalidInputError):
         session.update_map(flat(), (math.inf, 0.0))
+
+
+@pytest.mark.parametrize("preset", ["tnt_mppi_drake", "tnt_mppi_casadi"])
+def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
+    """On a flat map the refined plan to the goal is a straight line; it becomes MPPI's
+    nominal, so the first command already drives toward the goal without steering much."""
+    import dataclasses as dc
+
+    from tnt_drake.api.presets import load_preset
+
+    p = load_preset(preset)
+    p = dc.replace(p, costmap="quasi-static")  # keep the test independent of the learned map
+    session = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0)
+    session.update_map(flat(), state(0.4, 0.6)[:6])
+    assert session.last_refine is not None and session.last_refine.status == "ok", session.last_error
+    assert np.abs(session.last_refine.states[:, 1] - 0.6).max() < 0.02
+    cmd = session.step(state(0.4, 0.6))
+    assert cmd.status == "ok" and cmd.throttle > 0.3 and abs(cmd.steering) < 0.3

@@ -15,6 +15,7 @@ the goal along the straight line from the robot, pulled inside the map by a marg
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -77,18 +78,18 @@ class PlannerSession:
         step_budget_s: wall-time budget of one :meth:`step` (the robot's control period, or
             less); the MPPI answer found by then is returned.
         goal_radius_m: within this distance :meth:`step` commands a stop (status ``goal_reached``).
+        refine_budget_s: presets with a ``[refine]`` stage refine once per map update (see
+            :meth:`update_map`) within this wall time (the preset's ``max_time_s`` if smaller).
         params: the vehicle.
         seed: sampler seed (the same seed and inputs give the same commands, budget permitting).
     """
 
     def __init__(self, planner: str | PlannerPreset, goal_xy: Sequence[float], step_budget_s: float = 0.05,
-                 goal_radius_m: float = 0.2, params: VehicleParams = V4W, seed: int = 0):
+                 goal_radius_m: float = 0.2, refine_budget_s: float = 1.0, params: VehicleParams = V4W,
+                 seed: int = 0):
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
-        if self.preset.refine is not None:
-            # Not implemented yet: refining at 2 Hz inside a 50 ms control budget needs an
-            # asynchronous refiner whose result warm-starts MPPI; until then say so.
-            raise ConfigError(f"preset {self.preset.name} has a [refine] stage, which runs offline only "
-                              "(tnt-drake plan); closed loop supports A* and MPPI presets (e.g. tnt_mppi)")
+        if self.preset.refine is not None and self.preset.mppi is None:
+            raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
         g = tuple(float(v) for v in goal_xy)
         if len(g) != 2 or not all(math.isfinite(v) for v in g):
             raise InvalidInputError(f"goal must be two finite numbers, got {goal_xy!r}")
@@ -97,6 +98,8 @@ class PlannerSession:
         self.goal_xy = g
         self.step_budget_s = float(step_budget_s)
         self.goal_radius_m = float(goal_radius_m)
+        self.refine_budget_s = float(refine_budget_s)
+        self.last_refine = None  # the RefineResult of the last map update (refinement presets)
         self.params = params
         self.seed = int(seed)
         self.emap: ElevationMap | None = None
@@ -135,14 +138,49 @@ class PlannerSession:
 
                 self.stack = build_mppi_stack(self.preset, emap, self.costmap, self.params, seed=self.seed)
                 state = self._state12(pose)
+                refined = self._refine(state) if self.preset.refine is not None else None
+                guide_xy = refined.states[:, :2] if refined is not None else self.path_xy
                 self.stack.planner.reset(state, self.active_goal,
-                                         path_xy=self.path_xy if self.stack.planner.guided else None)
-                if previous_u is not None and not self.stack.planner.guided:
+                                         path_xy=guide_xy if self.stack.planner.guided else None)
+                if refined is not None:
+                    self.stack.planner.mppi.set_nominal(self._controls_at_mppi_rate(refined))
+                elif previous_u is not None and not self.stack.planner.guided:
                     self.stack.planner.mppi.set_nominal(previous_u)
         except TntError as exc:  # no path on this map, start in a lethal cell, ...
             self.stack = None
             self.last_error = str(exc)
         self.last_update_s = time.perf_counter() - t0
+
+    def _refine(self, state: np.ndarray):
+        """Refinement presets in closed loop: once per map update, refine a pure-pursuit
+        rollout along the A* path to the (sub-)goal over the 6-DoF model (Drake or CasADi,
+        as the preset says, within ``refine_budget_s``). An accepted result becomes MPPI's
+        guide path and nominal controls; a fallback leaves MPPI on the A* guide. The time it
+        takes is part of the map update, so a slow refiner delays the map it plans on."""
+        from tnt_drake.api.refine_stage import refine_config_of
+        from tnt_drake.planners.refine import RefineProblem, refine, warm_start_from_path
+        from tnt_drake.vehicle.model import QuasiStatic6DoF
+
+        cfg = refine_config_of(self.preset)
+        cfg = dataclasses.replace(cfg, max_time_s=min(cfg.max_time_s, self.refine_budget_s))
+        model = QuasiStatic6DoF.from_map(self.emap, params=self.params)
+        start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
+        try:
+            warm = warm_start_from_path(model, self.path_xy, start, self.active_goal)
+            result = refine(RefineProblem.from_costmap(model, self.costmap, start, self.active_goal, cfg), warm)
+        except TntError as exc:
+            self.last_refine = None
+            self.last_error = f"refinement skipped: {exc}"
+            return None
+        self.last_refine = result
+        return result if result.ok and len(result.t) >= 2 else None
+
+    def _controls_at_mppi_rate(self, result) -> np.ndarray:
+        """The refined controls (held over each knot interval) sampled every MPPI step."""
+        mppi = self.stack.planner.mppi
+        times = np.arange(mppi.cfg.horizon) * self.stack.dynamics.dt
+        idx = np.clip(np.searchsorted(result.t, times, side="right") - 1, 0, len(result.controls) - 1)
+        return np.asarray(result.controls, dtype=float)[idx]
 
     def _plan_guide(self, pose: np.ndarray) -> None:
         from tnt_drake.planners.astar import plan_astar
