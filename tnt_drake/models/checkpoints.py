@@ -30,7 +30,7 @@ import torch
 from torch import nn
 
 from tnt_drake.atomic import atomic_write
-from tnt_drake.errors import InvalidInputError
+from tnt_drake.errors import ConfigError, InvalidInputError
 
 FORMAT_NAME = "tnt-drake-model"
 FORMAT_VERSION = 1
@@ -129,3 +129,22 @@ def load_state_checked(module: nn.Module, state_dict: Mapping[str, torch.Tensor]
 
 def file_size_bytes(path: str | os.PathLike[str]) -> int:
     return Path(path).stat().st_size
+
+
+def load_frozen_net(path: str | Path, kind: str, config_cls: Any, net_cls: Any, what: str) -> tuple[Any, dict[str, Any]]:
+    """The one loader of every shipped net: read the ``kind`` file at ``path``, rebuild its
+    config (``config_cls.from_dict``) and net (``net_cls(config)``), load the checked state
+    dict, and return ``(net in eval mode with frozen parameters, the file's meta)``.
+
+    Raises :class:`ModelFileError` (what the net is called in messages: ``what``).
+    """
+    payload = load_model_file(path, kind)
+    try:
+        cfg = config_cls.from_dict(payload["config"])
+    except (TypeError, ConfigError) as exc:
+        raise ModelFileError(f"{path}: invalid {what} config ({exc}); the file is damaged or from another "
+                             "version") from exc
+    net = net_cls(cfg)
+    load_state_checked(net, payload["state_dict"], path)
+    net.eval().requires_grad_(False)
+    return net, payload["meta"]

@@ -47,7 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked
+from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
@@ -206,16 +206,7 @@ class MapEncoder(nn.Module):
 
 def load_encoder(path: str | Path = DEFAULT_WEIGHTS) -> tuple[MapEncoder, dict[str, Any]]:
     """A trained :class:`MapEncoder` (eval mode, frozen) and its ``meta``; ModelFileError on a bad file."""
-    payload = load_model_file(path, KIND)
-    try:
-        cfg = EncoderConfig.from_dict(payload["config"])
-    except (TypeError, ConfigError) as exc:
-        raise ModelFileError(f"{path}: invalid encoder config ({exc}); the file is damaged or from another "
-                             "version") from exc
-    net = MapEncoder(cfg)
-    load_state_checked(net, payload["state_dict"], path)
-    net.eval().requires_grad_(False)
-    return net, payload["meta"]
+    return load_frozen_net(path, KIND, EncoderConfig, MapEncoder, "encoder")
 
 
 # ---- training --------------------------------------------------------------------------------------

@@ -36,7 +36,7 @@ import torch
 from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked
+from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kino_common import Normalizer, apply_increment, check_step_inputs, mlp, wrap_angle
 from tnt_drake.models.terrain_encoder import INPUT_HEIGHT_SCALE_M, FeatureAtlas, MapEncoder, map_heights_tensor
 from tnt_drake.paths import MODELS_DIR
@@ -215,16 +215,7 @@ class TALNet(nn.Module):
 
 def load_tal(path: str | Path = DEFAULT_WEIGHTS) -> tuple[TALNet, dict[str, Any]]:
     """A trained :class:`TALNet` (eval mode, frozen) and its file's ``meta``; ModelFileError on a bad file."""
-    payload = load_model_file(path, KIND)
-    try:
-        cfg = TALConfig.from_dict(payload["config"])
-    except (TypeError, ConfigError) as exc:
-        raise ModelFileError(f"{path}: invalid TAL config ({exc}); the file is damaged or from another version") \
-            from exc
-    net = TALNet(cfg)
-    load_state_checked(net, payload["state_dict"], path)
-    net.eval().requires_grad_(False)
-    return net, payload["meta"]
+    return load_frozen_net(path, KIND, TALConfig, TALNet, "TAL")
 
 
 class TALDynamics:

@@ -51,7 +51,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked
+from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kino_common import wrap_angle
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
@@ -295,18 +295,10 @@ def load_uncertainty(kind: str, path: str | Path | None = None) -> tuple[Uncerta
     if kind not in OUTPUTS:
         raise ConfigError(f"uncertainty net kind must be one of {', '.join(OUTPUTS)}, got {kind!r}")
     path = Path(path) if path is not None else DEFAULT_WEIGHTS[kind]
-    payload = load_model_file(path, kind)
-    try:
-        cfg = UncertaintyConfig.from_dict(payload["config"])
-    except (TypeError, ConfigError) as exc:
-        raise ModelFileError(f"{path}: invalid {kind} config ({exc}); the file is damaged or from another version") \
-            from exc
-    if cfg.kind != kind:
-        raise ModelFileError(f"{path}: config says kind {cfg.kind!r} but the file is a {kind!r} model")
-    net = UncertaintyNet(cfg)
-    load_state_checked(net, payload["state_dict"], path)
-    net.eval().requires_grad_(False)
-    return net, payload["meta"]
+    net, meta = load_frozen_net(path, kind, UncertaintyConfig, UncertaintyNet, kind)
+    if net.config.kind != kind:
+        raise ModelFileError(f"{path}: config says kind {net.config.kind!r} but the file is a {kind!r} model")
+    return net, meta
 
 
 # ---- training samples from a collected dataset ------------------------------------------------

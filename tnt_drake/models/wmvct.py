@@ -27,7 +27,7 @@ import torch
 from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked
+from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kino_common import Normalizer, check_step_inputs, mlp
 from tnt_drake.models.terrain_encoder import INPUT_HEIGHT_SCALE_M
 from tnt_drake.paths import MODELS_DIR
@@ -121,16 +121,7 @@ class WMVCTNet(nn.Module):
 
 def load_wmvct(path: str | Path = DEFAULT_WEIGHTS) -> tuple[WMVCTNet, dict[str, Any]]:
     """A trained :class:`WMVCTNet` (eval mode, frozen) and its file's ``meta``; ModelFileError on a bad file."""
-    payload = load_model_file(path, KIND)
-    try:
-        cfg = WMVCTConfig.from_dict(payload["config"])
-    except (TypeError, ConfigError) as exc:
-        raise ModelFileError(f"{path}: invalid WM-VCT config ({exc}); the file is damaged or from another "
-                             "version") from exc
-    net = WMVCTNet(cfg)
-    load_state_checked(net, payload["state_dict"], path)
-    net.eval().requires_grad_(False)
-    return net, payload["meta"]
+    return load_frozen_net(path, KIND, WMVCTConfig, WMVCTNet, "WM-VCT")
 
 
 def terrain_patches(grid: HeightGrid, x: torch.Tensor, y: torch.Tensor, yaw: torch.Tensor, spec: PatchSpec
