@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.registry import build_costmap
@@ -90,9 +91,7 @@ class PlannerSession:
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
         if self.preset.refine is not None and self.preset.mppi is None:
             raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
-        g = tuple(float(v) for v in goal_xy)
-        if len(g) != 2 or not all(math.isfinite(v) for v in g):
-            raise InvalidInputError(f"goal must be two finite numbers, got {goal_xy!r}")
+        g = finite_pair(goal_xy, "goal")
         if not (math.isfinite(step_budget_s) and step_budget_s > 0):
             raise InvalidInputError(f"step_budget_s must be > 0, got {step_budget_s}")
         self.goal_xy = g

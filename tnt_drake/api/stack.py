@@ -90,8 +90,6 @@ def split_mppi_table(table: dict[str, Any], where: str) -> tuple[MPPIStage, Any]
     stage_names = {f.name for f in dataclasses.fields(MPPIStage)}
     stage = build_dataclass(MPPIStage, {k: v for k, v in table.items() if k in stage_names}, where)
     rest = {k: v for k, v in table.items() if k not in stage_names}
-    if "sigma" in rest and isinstance(rest["sigma"], list):
-        rest["sigma"] = tuple(rest["sigma"])
     config = build_dataclass(MPPIConfig, rest, where)
     return stage, config
 

@@ -101,17 +101,22 @@ class Trajectory:
 
     @classmethod
     def load_json(cls, path: str | os.PathLike[str]) -> Trajectory:
+        """Read a ``trajectory.json`` written by :meth:`save_json` (null numbers are NaN)."""
         try:
             data = json.loads(Path(path).read_text())
         except (OSError, json.JSONDecodeError) as exc:
             raise InvalidInputError(f"cannot read trajectory {path}: {exc}") from exc
-        kwargs = {k: data.get(k) for k in PER_SAMPLE_REQUIRED + PER_SAMPLE_OPTIONAL}
-        missing = [k for k in ("planner", "status", "cost", "solve_time_s", *PER_SAMPLE_REQUIRED) if data.get(k) is None]
+        missing = [k for k in ("planner", "status", "cost", "solve_time_s", *PER_SAMPLE_REQUIRED) if k not in data]
         if missing:
             raise InvalidInputError(f"{path}: missing field(s) {', '.join(missing)}")
-        kwargs = {k: (np.asarray(v, dtype=float) if v is not None else None) for k, v in kwargs.items()}
-        return cls(data["planner"], data["status"], float(data["cost"] if data["cost"] is not None else math.nan),
-                   float(data["solve_time_s"]), info=data.get("info", {}), **kwargs)
+
+        def num(v: Any) -> float:
+            return math.nan if v is None else float(v)
+
+        arrays = {k: np.array([num(v) for v in data[k]]) for k in PER_SAMPLE_REQUIRED + PER_SAMPLE_OPTIONAL
+                  if data.get(k) is not None}
+        return cls(data["planner"], data["status"], num(data["cost"]), num(data["solve_time_s"]),
+                   info=data.get("info", {}), **arrays)
 
 
 def _json_float(v: float) -> float | None:

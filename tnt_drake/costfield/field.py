@@ -306,6 +306,24 @@ class GridField:
         self._torch_cache: dict[tuple[torch.device, torch.dtype], tuple[torch.Tensor, ...]] = {}
 
     # ---- construction from map types ------------------------------------------------------
+    # Maps and costmaps are immutable (read-only arrays), and one plan or map update asks for
+    # the same field several times (the 6-DoF model, the attitude along a path, MPPI, the
+    # refiner): the spline solve (~0.1 s for 360 x 360) is done once per (map, settings).
+    # Fields are keyed by the source object's identity; the last few are kept.
+    _MEMO: list[tuple[Any, tuple, GridField]] = []
+    _MEMO_KEPT = 6
+
+    @classmethod
+    def _memoised(cls, source: Any, key: tuple, build: Any) -> GridField:
+        for i, (src, k, fld) in enumerate(cls._MEMO):
+            if src is source and k == key:
+                cls._MEMO.append(cls._MEMO.pop(i))
+                return fld
+        fld = build()
+        cls._MEMO.append((source, key, fld))
+        del cls._MEMO[: -cls._MEMO_KEPT]
+        return fld
+
     @classmethod
     def from_costmap(
         cls,
@@ -321,11 +339,14 @@ class GridField:
         cost) since a continuous field cannot forbid a region; planners still check the
         lethal mask themselves.
         """
-        values = np.array(costmap.cost, dtype=np.float64)
-        if lethal_value is not None:
-            values[np.asarray(costmap.lethal, dtype=bool)] = float(lethal_value)
-        return cls(values, costmap.resolution_m, costmap.origin_xy, interp=interp,
-                   out_of_map_weight=out_of_map_weight, name=getattr(costmap, "name", "") or "cost")
+        def build() -> GridField:
+            values = np.array(costmap.cost, dtype=np.float64)
+            if lethal_value is not None:
+                values[np.asarray(costmap.lethal, dtype=bool)] = float(lethal_value)
+            return cls(values, costmap.resolution_m, costmap.origin_xy, interp=interp,
+                       out_of_map_weight=out_of_map_weight, name=getattr(costmap, "name", "") or "cost")
+
+        return cls._memoised(costmap, ("cost", interp, lethal_value, out_of_map_weight), build)
 
     @classmethod
     def from_elevation(
@@ -338,8 +359,9 @@ class GridField:
         """
         from tnt_drake.terrain.unknown import fill_unknown
 
-        return cls(fill_unknown(emap.heights), emap.resolution_m, emap.origin_xy, interp=interp,
-                   out_of_map_weight=out_of_map_weight, name="elevation")
+        return cls._memoised(emap, ("elevation", interp, out_of_map_weight), lambda: cls(
+            fill_unknown(emap.heights), emap.resolution_m, emap.origin_xy, interp=interp,
+            out_of_map_weight=out_of_map_weight, name="elevation"))
 
     def with_interp(self, interp: Interp) -> GridField:
         """The same grid with another interpolation mode (coefficients recomputed)."""

@@ -35,6 +35,7 @@ from typing import Any, Protocol
 import numpy as np
 import torch
 
+from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.vehicle.dynamics import S
 from tnt_drake.vehicle.params import V4W, VehicleParams
@@ -111,13 +112,7 @@ def step_length(prev: torch.Tensor, cur: torch.Tensor) -> torch.Tensor:
 
 def as_goal_xy(goal_xy: Any) -> tuple[float, float]:
     """A finite (x, y) goal; :class:`InvalidInputError` otherwise."""
-    try:
-        arr = np.asarray(goal_xy, dtype=float).ravel()
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"goal must be a pair of numbers (x, y), got {goal_xy!r}") from exc
-    if arr.size != 2 or not np.isfinite(arr).all():
-        raise InvalidInputError(f"goal must be a finite pair (x, y), got {goal_xy!r}")
-    return float(arr[0]), float(arr[1])
+    return finite_pair(goal_xy, "goal")
 
 
 class CellMask:

@@ -535,24 +535,13 @@ class CheckReport:
         return "; ".join(f"{k} off by {v:.3g}" for k, v in self.violations.items())
 
 
-_FIELDS: list[tuple[Any, float, Any]] = []  # (costmap, lethal_cost, field), most recent last
-_FIELDS_KEPT = 4
-
-
 def cost_field_of(costmap: Any, lethal_cost: float) -> Any:
-    """The bicubic cost field of ``costmap`` (lethal cells at ``lethal_cost``), memoised by
-    the costmap's identity: repeated refinements on one costmap then share one field object,
-    which is what lets the CasADi backend reuse its compiled problem."""
+    """The bicubic cost field of ``costmap`` (lethal cells at ``lethal_cost``). GridField
+    memoises fields by the costmap's identity, so repeated refinements on one costmap share
+    one field object, which is what lets the CasADi backend reuse its compiled problem."""
     from tnt_drake.costfield.field import GridField
 
-    for i, (cm, lc, fld) in enumerate(_FIELDS):
-        if cm is costmap and lc == lethal_cost:
-            _FIELDS.append(_FIELDS.pop(i))
-            return fld
-    fld = GridField.from_costmap(costmap, interp="bicubic", lethal_value=lethal_cost)
-    _FIELDS.append((costmap, lethal_cost, fld))
-    del _FIELDS[:-_FIELDS_KEPT]
-    return fld
+    return GridField.from_costmap(costmap, interp="bicubic", lethal_value=lethal_cost)
 
 
 class RefineProblem:

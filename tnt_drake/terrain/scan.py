@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.checks import finite_pair
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.terrain.elevation_map import ElevationMap
 
@@ -71,7 +72,7 @@ def import_scan(
 
     full_scale = _positive_finite(full_scale_m, "full_scale_m (height of pixel value 255)")
     res = _positive_finite(resolution_m, "resolution_m (metres per pixel)")
-    origin = _finite_pair(origin_xy, "origin_xy")
+    origin = finite_pair(origin_xy, "origin_xy")
     path = Path(path)
     if not path.exists():
         raise MapFormatError(f"scan file not found: {path}")
@@ -186,11 +187,3 @@ def _positive_finite(value: Any, what: str) -> float:
     return out
 
 
-def _finite_pair(value: Any, what: str) -> tuple[float, float]:
-    try:
-        arr = np.asarray(value, dtype=float).ravel()
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{what} must be two numbers (x, y), got {value!r}") from exc
-    if arr.size != 2 or not np.isfinite(arr).all():
-        raise InvalidInputError(f"{what} must be two finite numbers (x, y), got {value!r}")
-    return float(arr[0]), float(arr[1])
