@@ -110,6 +110,8 @@ def test_bad_input() -> None:
         session.step(np.zeros(5))
     with pytest.raises(InvalidInputError):
         session.update_map(flat(), (math.inf, 0.0))
+    with pytest.raises(InvalidInputError, match="12 entries"):
+        session.update_map(flat(), (0.4, 0.6, 0.0, 0.0))  # neither (x, y, yaw), a pose nor a state
 
 
 @pytest.mark.parametrize("preset", ["tnt_mppi_drake", "tnt_mppi_casadi"])

@@ -113,7 +113,8 @@ class PlannerSession:
     # ---- map updates ---------------------------------------------------------------------------
     def update_map(self, emap: ElevationMap, pose: Sequence[float]) -> None:
         """Take a new elevation map (global or robot-centred) and the robot's pose
-        ``(x, y, ...)``: rebuild the costmap, the A* guide and the planner on it.
+        (``x, y[, yaw]``, a 6-DoF pose or a 12-dim state): rebuild the costmap, the A* guide and
+        the planner on it.
 
         Raises nothing for an unplannable map: the next :meth:`step` answers ``no_path``
         (and stops) until a later map allows a plan. Bad arguments raise InvalidInputError.
@@ -122,6 +123,7 @@ class PlannerSession:
         pose = np.asarray(pose, dtype=float).reshape(-1)
         if pose.size < 2 or not np.isfinite(pose[:2]).all():
             raise InvalidInputError(f"pose must start with finite x, y, got {pose.tolist()}")
+        state = self._state12(pose) if pose.size != 2 else self._state12([*pose, 0.0])
         self.emap = emap
         self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown)
         self.active_goal = sub_goal(emap, pose[:2], self.goal_xy)
@@ -136,7 +138,6 @@ class PlannerSession:
                 from tnt_drake.api.stack import build_mppi_stack
 
                 self.stack = build_mppi_stack(self.preset, emap, self.costmap, self.params, seed=self.seed)
-                state = self._state12(pose)
                 refined = self._refine(state) if self.preset.refine is not None else None
                 guide_xy = refined.states[:, :2] if refined is not None else self.path_xy
                 self.stack.planner.reset(state, self.active_goal,
