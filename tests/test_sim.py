@@ -11,6 +11,7 @@ import pytest
 
 from tnt_drake.errors import ConfigError, InvalidInputError, MapFormatError, OutOfMapError
 from tnt_drake.sim import EpisodeEvent, SimConfig, SimObservation, VehicleSim, ackermann_split, state_vector
+from tnt_drake.sim import proving_ground
 from tnt_drake.sim.events import StuckDetector, out_of_map_cause, rollover_cause
 from tnt_drake.sim.frames import matrix_to_rpy, quat_to_matrix, rpy_to_matrix, rpy_to_quat
 from tnt_drake.sim.sensing import sample_grid, sample_heights
@@ -19,11 +20,6 @@ from tnt_drake.terrain.generate import generate
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.params import V4W
 
-# Tip-over tests must see the vehicle tip, not the planners' 40 deg rollover threshold fire.
-TIP_PARAMS = dataclasses.replace(V4W, max_roll_rad=math.radians(85.0), max_pitch_rad=math.radians(85.0))
-# Friction high enough that a parked vehicle tips before it slides: pyramidal cones hold at
-# least friction / sqrt(2) = 1.06 in every direction, i.e. up to a 46.7 deg slope.
-TIP_CONFIG = SimConfig(friction=1.5)
 
 
 def flat_map(size_m: float = 3.0, res: float = 0.02, height: float = 0.0) -> ElevationMap:
@@ -58,18 +54,11 @@ def run(sim: VehicleSim, throttle: float, steering: float, seconds: float) -> li
     return out
 
 
-def measured_com_height(config: SimConfig = TIP_CONFIG) -> float:
+def measured_com_height() -> float:
     """The model's real centre-of-mass height above flat ground, parked."""
-    sim = VehicleSim(flat_map(1.2), TIP_PARAMS, config)
+    sim = VehicleSim(flat_map(1.2))
     sim.reset(0.6, 0.6, 0.0, seed=0)
     return float(sim.com_position()[2])
-
-
-def tips_over(slope_deg: float, hold_s: float = 2.0) -> tuple[bool, SimObservation]:
-    sim = VehicleSim(side_slope(slope_deg), TIP_PARAMS, TIP_CONFIG)
-    obs = sim.reset(1.0, 1.0, 0.0, seed=0)
-    obs = (run(sim, 0.0, 0.0, hold_s) or [obs])[-1]
-    return (sim.event is not None and sim.event.kind == "rollover"), obs
 
 
 # ---- geometry and frames ------------------------------------------------------------------
@@ -203,24 +192,26 @@ def test_model_com_matches_params():
 
 
 def test_parked_on_side_slope_stands_below_and_tips_above_the_static_limit():
-    limit = math.degrees(math.atan2(V4W.track_m / 2, measured_com_height()))
-    assert limit == pytest.approx(math.degrees(V4W.static_roll_limit_rad), abs=0.5)
-    tipped, obs = tips_over(limit - 8.0)
-    assert not tipped and obs.event is None
-    assert obs.pose[3] == pytest.approx(math.radians(limit - 8.0), abs=math.radians(4.0))
-    tipped, obs = tips_over(limit + 8.0)
-    assert tipped and obs.event.kind == "rollover"
+    limit = math.atan2(V4W.track_m / 2, measured_com_height())
+    assert limit == pytest.approx(V4W.static_roll_limit_rad, abs=math.radians(0.5))
+    assert not proving_ground.tips_over(limit - math.radians(8.0), "roll")
+    assert proving_ground.tips_over(limit + math.radians(8.0), "roll")
 
 
-def test_slope_sweep_tip_over_angle_within_15_percent_of_formula():
-    limit = math.degrees(math.atan2(V4W.track_m / 2, measured_com_height()))
-    lo, hi = limit - 14.0, limit + 10.0
-    assert not tips_over(lo)[0] and tips_over(hi)[0]
-    while hi - lo > 1.0:  # bisection on the slope angle
-        mid = 0.5 * (lo + hi)
-        lo, hi = (lo, mid) if tips_over(mid)[0] else (mid, hi)
-    measured = 0.5 * (lo + hi)
-    assert measured == pytest.approx(limit, rel=0.15)
+@pytest.mark.parametrize("axis", ["roll", "pitch"])
+def test_tip_over_angle_within_5_percent_of_the_formula(axis):
+    formula = V4W.static_roll_limit_rad if axis == "roll" else V4W.static_pitch_limit_rad
+    assert proving_ground.tip_angle(axis) == pytest.approx(formula, rel=0.05)
+
+
+def test_rollover_event_fires_past_the_static_tip_angle_not_the_planner_margin():
+    between = 0.5 * (V4W.max_roll_rad + V4W.static_roll_limit_rad)
+    assert rollover_cause(between, 0.0, 1.0, V4W) is None  # past the planners' margin, still standing
+    assert "static tip angle" in rollover_cause(V4W.static_roll_limit_rad + 0.01, 0.0, 1.0, V4W)
+    assert rollover_cause(0.0, V4W.static_pitch_limit_rad - 0.01, 1.0, V4W) is None
+    assert "pitch-over" in rollover_cause(0.0, V4W.static_pitch_limit_rad + 0.01, 1.0, V4W)
+    assert rollover_cause(2.0, 0.0, 1.0, V4W, attitude_limits=False) is None
+    assert "upside down" in rollover_cause(0.0, 0.0, -0.5, V4W, attitude_limits=False)
 
 
 def _drive_boulders(seed: int, starts: int, seconds: float) -> int:
@@ -329,7 +320,7 @@ def test_bad_starts_and_commands_raise_typed_errors():
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"timestep_s": 0.01}, "timestep_s"), ({"control_period_s": 0.051}, "multiple"), ({"cone": "round"}, "cone"),
-     ({"friction": -1.0}, "friction"), ({"contact_solref": (0.002, 1.0)}, "time constant"),
+     ({"torsional_friction": -1.0}, "torsional_friction"), ({"contact_solref": (0.002, 1.0)}, "time constant"),
      ({"wheel_hfield_max_cell_m": 0.0}, "wheel_hfield_max_cell_m")],
 )
 def test_sim_config_rejects_bad_values(kwargs, match):
@@ -385,8 +376,8 @@ def test_stuck_detector_counts_reach_not_net_displacement():
 
 def test_rollover_and_out_of_map_causes():
     assert rollover_cause(0.1, 0.1, 0.9, V4W) is None
-    assert "roll" in rollover_cause(math.radians(41), 0.0, 0.7, V4W)
-    assert "pitch" in rollover_cause(0.0, math.radians(-46), 0.7, V4W)
+    assert "roll" in rollover_cause(V4W.static_roll_limit_rad + 0.02, 0.0, 0.7, V4W)
+    assert "pitch" in rollover_cause(0.0, -V4W.static_pitch_limit_rad - 0.02, 0.7, V4W)
     assert "upside down" in rollover_cause(0.0, 0.0, -0.2, V4W)
     assert out_of_map_cause(1.0, 1.0, 0.0, (0.0, 2.0, 0.0, 2.0), 0.05, V4W) is None
     assert "north" in out_of_map_cause(1.0, 1.9, 0.0, (0.0, 2.0, 0.0, 2.0), 0.05, V4W)
@@ -405,7 +396,8 @@ def test_numerical_blow_up_flags_the_observation_invalid(tmp_path, monkeypatch):
 
 
 def test_start_on_a_face_too_steep_reports_rollover_at_reset():
-    obs = VehicleSim(side_slope(60.0), TIP_PARAMS, TIP_CONFIG).reset(1.0, 1.0, 0.0, seed=0)
+    grippy = dataclasses.replace(V4W, tyre_friction=3.0)  # tips rather than slides
+    obs = VehicleSim(side_slope(60.0), grippy).reset(1.0, 1.0, 0.0, seed=0)
     assert obs.event is not None and obs.event.kind == "rollover" and obs.event.t == 0.0
     assert "settling" in obs.event.detail
 

@@ -1,10 +1,9 @@
 """Configuration of the MuJoCo world: physics, the drive train values VehicleParams lacks,
 episode-ending events, and the onboard mapper rate.
 
-Values that describe the vehicle but are not in :class:`~tnt_drake.vehicle.params.VehicleParams`
-(wheel mass, motor torque, suspension spring, servo gains, tyre friction) live here, each
-with the reason for its default. They are candidates to move into VehicleParams once
-another part of the project needs them.
+Everything physical about the vehicle (geometry, masses, suspension, tyre friction, motor
+torque, servo gains) lives in :class:`~tnt_drake.vehicle.params.VehicleParams`, so that the
+planners and the simulator read the same values; this holds only the world's numerics.
 """
 
 from __future__ import annotations
@@ -29,10 +28,10 @@ class SimConfig:
             ``timestep_s``.
         integrator: ``implicitfast`` treats the wheel servos' and joints' damping implicitly,
             which is what keeps stiff velocity servos stable at 2 ms.
-        cone: friction cone. ``pyramidal`` (MuJoCo's default) is ~30 % faster on rock fields
-            than ``elliptic``, but its friction limit is direction-dependent: between
-            ``friction / sqrt(2)`` and ``friction``; ``elliptic`` is exact Coulomb friction.
-        friction: sliding friction of tyre (rubber) on rock; ~1.0 for dry rock.
+        cone: friction cone. ``elliptic`` is exact Coulomb friction (the default: the tyre
+            friction in VehicleParams then means what it says); ``pyramidal`` (MuJoCo's
+            default) is ~30 % faster on rock fields, but its friction limit depends on the
+            direction: between ``friction / sqrt(2)`` and ``friction``.
         torsional_friction: spin friction of the tyre contact patch (m); > 0 switches contacts
             to condim 4 (resists steering at rest, like a real tyre), at extra solver cost.
         contact_solref: (time constant s, damping ratio) of every contact. 10 ms = 5 steps,
@@ -50,29 +49,6 @@ class SimConfig:
         settle_time_s: how long :meth:`VehicleSim.reset` lets the dropped vehicle settle.
         spawn_clearance_m: gap between the wheels and the terrain when the vehicle is dropped.
 
-    Drive train (not in VehicleParams)
-        wheel_mass_kg, upright_mass_kg: per corner; the chassis gets the rest of
-            ``VehicleParams.mass_kg``. 1/10 crawler wheels with brass weights ~0.15 kg.
-        chassis_height_m: height of the chassis collision box above the ground clearance.
-        wheel_max_torque_nm: torque limit of each wheel's motor (after gearing). 1.5 N m per
-            wheel gives ~100 N of traction potential, more than the 34 N weight: a crawler is
-            friction-limited, not torque-limited.
-        wheel_servo_gain_nms: velocity-servo gain (N m per rad/s) of each wheel motor (the ESC's
-            speed controller); at zero command it holds the wheels (a drag brake).
-        spin_armature_kgm2: reflected motor/gearbox inertia on each wheel axle.
-        steer_kp_nm_per_rad, steer_kv_nms, steer_max_torque_nm: steering servo (a 15 kg cm
-            servo gives ~1.5 N m); ``steer_armature_kgm2`` is its reflected inertia.
-        suspension_stiffness_npm: spring rate per corner; ``None`` sets it so that the static
-            load compresses the spring by ``suspension_sag_fraction`` of
-            ``VehicleParams.suspension_travel_m``. The static ride height is the middle of the
-            travel either way.
-        suspension_sag_fraction: 0.2 gives ~6.5 Hz corners (RC crawlers: 3-7 Hz) and keeps the
-            body lean on a 35 deg side slope to ~2.5 deg. Lean moves the COM downhill, so the
-            parked vehicle tips ~5 deg (~11 %) before the rigid formula's angle; half-travel
-            sag (0.5) made that ~16 %.
-        suspension_damping_ratio: damping of each corner (sprung corner mass); 0.8 settles a
-            drop without bouncing.
-
     Events
         out_of_map_margin_m: the episode ends when a footprint corner comes closer than
             this to the map edge (the height field only spans the cell centres, half a
@@ -83,6 +59,11 @@ class SimConfig:
         max_speed_mps, max_qacc: a chassis speed or a generalised acceleration beyond these
             is a numerical blow-up (the vehicle cannot do 20 m/s).
 
+        attitude_events: True (the default): |roll| or |pitch| past the static tip angles
+            ends the episode as ``rollover``. False: only an upside-down body does; a
+            measuring instrument for where the vehicle physically tips
+            (:mod:`tnt_drake.sim.proving_ground`), never for data or evaluation.
+
     Sensing
         map_update_hz: rate of the onboard elevation mapper (:attr:`VehicleSim.map_due`).
     """
@@ -91,8 +72,7 @@ class SimConfig:
     timestep_s: float = 0.002
     control_period_s: float = 0.05
     integrator: str = "implicitfast"
-    cone: str = "pyramidal"
-    friction: float = 1.0
+    cone: str = "elliptic"
     torsional_friction: float = 0.0
     contact_solref: tuple[float, float] = (0.01, 1.0)
     contact_solimp: tuple[float, float, float, float, float] = (0.95, 0.99, 0.001, 0.5, 2.0)
@@ -101,20 +81,6 @@ class SimConfig:
     chassis_hfield_max_cell_m: float | None = 0.04
     settle_time_s: float = 1.0
     spawn_clearance_m: float = 0.005
-    # drive train
-    wheel_mass_kg: float = 0.15
-    upright_mass_kg: float = 0.05
-    chassis_height_m: float = 0.10
-    wheel_max_torque_nm: float = 1.5
-    wheel_servo_gain_nms: float = 0.5
-    spin_armature_kgm2: float = 1e-4
-    steer_kp_nm_per_rad: float = 10.0
-    steer_kv_nms: float = 0.2
-    steer_max_torque_nm: float = 1.5
-    steer_armature_kgm2: float = 1e-3
-    suspension_stiffness_npm: float | None = None
-    suspension_sag_fraction: float = 0.2
-    suspension_damping_ratio: float = 0.8
     # events
     out_of_map_margin_m: float = 0.05
     stuck_window_s: float = 3.0
@@ -122,6 +88,7 @@ class SimConfig:
     stuck_min_throttle: float = 0.1
     max_speed_mps: float = 20.0
     max_qacc: float = 1e6
+    attitude_events: bool = True
     # sensing
     map_update_hz: float = 2.0
 
@@ -131,13 +98,11 @@ class SimConfig:
         if self.cone not in CONES:
             raise ConfigError(f"cone must be one of {', '.join(CONES)}, got {self.cone!r}")
         positive = (
-            "timestep_s control_period_s friction settle_time_s wheel_mass_kg upright_mass_kg chassis_height_m "
-            "wheel_max_torque_nm wheel_servo_gain_nms suspension_sag_fraction steer_kp_nm_per_rad steer_max_torque_nm stuck_window_s "
-            "max_speed_mps max_qacc map_update_hz"
+            "timestep_s control_period_s settle_time_s stuck_window_s max_speed_mps max_qacc map_update_hz"
         ).split()
         non_negative = (
-            "torsional_friction noslip_iterations spawn_clearance_m spin_armature_kgm2 steer_kv_nms "
-            "steer_armature_kgm2 suspension_damping_ratio out_of_map_margin_m stuck_min_progress_m stuck_min_throttle"
+            "torsional_friction noslip_iterations spawn_clearance_m out_of_map_margin_m stuck_min_progress_m "
+            "stuck_min_throttle"
         ).split()
         names = {f.name for f in fields(self)}
         assert set(positive) <= names and set(non_negative) <= names  # keeps the lists in step with the fields
@@ -145,7 +110,7 @@ class SimConfig:
             _check(name, getattr(self, name), strict=True)
         for name in non_negative:
             _check(name, getattr(self, name), strict=False)
-        for name in ("suspension_stiffness_npm", "wheel_hfield_max_cell_m", "chassis_hfield_max_cell_m"):
+        for name in ("wheel_hfield_max_cell_m", "chassis_hfield_max_cell_m"):
             if getattr(self, name) is not None:
                 _check(name, getattr(self, name), strict=True)
         if self.timestep_s > 0.005:

@@ -3,8 +3,11 @@
 Every event ends the episode and is recorded as an :class:`EpisodeEvent` (kind, sim time,
 cause in words). Kinds:
 
-* ``rollover``     - |roll| > ``max_roll_rad`` or |pitch| > ``max_pitch_rad`` (VehicleParams),
-                     or the body z axis points down (upside down).
+* ``rollover``     - |roll| or |pitch| beyond the static tip angles that follow from the
+                     geometry (``VehicleParams.static_roll_limit_rad`` /
+                     ``static_pitch_limit_rad``: the centre of mass is past the wheels, the
+                     vehicle falls), or the body z axis points down (upside down). The
+                     planners' ``max_roll_rad`` / ``max_pitch_rad`` are a separate margin.
 * ``stuck``        - commanded to move (|throttle| >= threshold) for a whole window, yet the
                      chassis never got farther than a small distance from where it was at
                      the window's start (max distance, not net displacement, so driving a
@@ -41,14 +44,21 @@ class EpisodeEvent:
             raise ValueError(f"event kind must be one of {EVENT_KINDS}, got {self.kind!r}")
 
 
-def rollover_cause(roll: float, pitch: float, body_z_up: float, params: VehicleParams) -> str | None:
-    """Why the attitude counts as a rollover, or None. ``body_z_up``: z component of the body z axis."""
+def rollover_cause(roll: float, pitch: float, body_z_up: float, params: VehicleParams,
+                   attitude_limits: bool = True) -> str | None:
+    """Why the attitude counts as a rollover, or None. ``body_z_up``: z component of the body z axis.
+
+    ``attitude_limits=False`` checks only for an upside-down body (SimConfig.attitude_events).
+    """
     if body_z_up < 0.0:
         return f"upside down (body z axis points down, z component {body_z_up:.2f})"
-    if abs(roll) > params.max_roll_rad:
-        return f"|roll| {math.degrees(abs(roll)):.1f} deg > max_roll {math.degrees(params.max_roll_rad):.1f} deg"
-    if abs(pitch) > params.max_pitch_rad:
-        return f"|pitch| {math.degrees(abs(pitch)):.1f} deg > max_pitch {math.degrees(params.max_pitch_rad):.1f} deg"
+    if not attitude_limits:
+        return None
+    roll_lim, pitch_lim = params.static_roll_limit_rad, params.static_pitch_limit_rad
+    if abs(roll) > roll_lim:
+        return f"|roll| {math.degrees(abs(roll)):.1f} deg > static tip angle {math.degrees(roll_lim):.1f} deg"
+    if abs(pitch) > pitch_lim:
+        return f"|pitch| {math.degrees(abs(pitch)):.1f} deg > static pitch-over angle {math.degrees(pitch_lim):.1f} deg"
     return None
 
 

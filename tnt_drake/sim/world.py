@@ -47,13 +47,15 @@ from tnt_drake.sim.vehicle_mjcf import (
     WHEEL_TERRAIN_GROUP,
     ackermann_split,
     contact_default_xml,
+    drive_actuator_names,
     vehicle_actuator_xml,
     vehicle_body_xml,
     vehicle_layout,
+    vehicle_tendon_xml,
 )
 from tnt_drake.terrain import ElevationMap
 from tnt_drake.vehicle.attitude import roll_pitch_signed, wheel_offsets_world
-from tnt_drake.vehicle.params import V4W, WHEEL_NAMES, VehicleParams
+from tnt_drake.vehicle.params import V4W, VehicleParams
 
 ARENA_MEMORY = "16M"  # contacts + constraint rows; far above what five geoms on a height field need
 
@@ -97,7 +99,7 @@ def world_xml(wheel_field: HeightField, chassis_field: HeightField, params: Vehi
   <option timestep="{config.timestep_s:.9g}" integrator="{config.integrator}" cone="{config.cone}"
           noslip_iterations="{config.noslip_iterations}" gravity="0 0 -9.81"/>
   <size memory="{ARENA_MEMORY}"/>
-  <default>{contact_default_xml(config)}
+  <default>{contact_default_xml(params, config)}
   </default>
   <asset>
     {wheel_field.hfield_xml()}
@@ -109,6 +111,9 @@ def world_xml(wheel_field: HeightField, chassis_field: HeightField, params: Vehi
     {chassis_field.geom_xml("terrain_chassis", CHASSIS_TERRAIN_GROUP)}
     {vehicle_body_xml(params, config)}
   </worldbody>
+  <tendon>
+      {vehicle_tendon_xml(params)}
+  </tendon>
   <actuator>
       {vehicle_actuator_xml(params, config)}
   </actuator>
@@ -144,7 +149,7 @@ class VehicleSim:
         self._terrain_geom = name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "terrain")
         self._free_qpos = m.jnt_qposadr[name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "chassis")]
         self._free_qvel = m.jnt_dofadr[name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "chassis")]
-        self._drive_act = np.array([name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"drive_{n}") for n in WHEEL_NAMES])
+        self._drive_act = np.array([name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in drive_actuator_names(params)])
         self._steer_act = np.array([name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"steer_{n}") for n in FRONT_WHEELS])
         self._terrain_only = np.zeros(6, dtype=np.uint8)
         self._terrain_only[WHEEL_TERRAIN_GROUP] = 1
@@ -423,7 +428,7 @@ class VehicleSim:
 
     def _event_from_state(self, t: float, pose: np.ndarray, rot: np.ndarray, throttle: float) -> EpisodeEvent | None:
         x, y, _, roll, pitch, yaw = pose
-        cause = rollover_cause(roll, pitch, float(rot[2, 2]), self.params)
+        cause = rollover_cause(roll, pitch, float(rot[2, 2]), self.params, self.config.attitude_events)
         if cause is not None:
             return EpisodeEvent("rollover", t, cause)
         cause = out_of_map_cause(x, y, yaw, self.surface_bounds, self.config.out_of_map_margin_m, self.params)
@@ -449,6 +454,10 @@ def _spawn_points(params: VehicleParams, layout) -> tuple[np.ndarray, np.ndarray
     tyre = np.stack([r * np.cos(vv) * np.cos(uu), hw * np.sin(vv), r * np.cos(vv) * np.sin(uu)], -1).reshape(-1, 3)
     pts = [tyre + np.array([bx, by, layout.wheel_center_z_m]) for bx, by in params.wheel_positions_body]
     lx, ly, lz = layout.box_half_size_m
-    gx, gy = np.meshgrid(np.linspace(-lx, lx, 13), np.linspace(-ly, ly, 7))
-    floor = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, layout.box_center_z_m - lz)], -1)
-    return np.concatenate(pts), floor
+    gx, gy = np.meshgrid(np.linspace(-lx, lx, 9), np.linspace(-ly, ly, 7))
+    floor = [np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, layout.box_center_z_m - lz)], -1)]
+    (bcx, bcz), (bhx, bhy, bhz) = layout.bumper_center_m, layout.bumper_half_size_m
+    bx, by = np.meshgrid(np.linspace(-bhx, bhx, 3), np.linspace(-bhy, bhy, 7))
+    for sign in (1.0, -1.0):
+        floor.append(np.stack([sign * bcx + bx.ravel(), by.ravel(), np.full(bx.size, bcz - bhz)], -1))
+    return np.concatenate(pts), np.concatenate(floor)
