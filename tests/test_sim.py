@@ -10,8 +10,15 @@ import numpy as np
 import pytest
 
 from tnt_drake.errors import ConfigError, InvalidInputError, MapFormatError, OutOfMapError
-from tnt_drake.sim import EpisodeEvent, SimConfig, SimObservation, VehicleSim, ackermann_split, state_vector
-from tnt_drake.sim import proving_ground
+from tnt_drake.sim import (
+    EpisodeEvent,
+    SimConfig,
+    SimObservation,
+    VehicleSim,
+    ackermann_split,
+    proving_ground,
+    state_vector,
+)
 from tnt_drake.sim.events import StuckDetector, out_of_map_cause, rollover_cause
 from tnt_drake.sim.frames import matrix_to_rpy, quat_to_matrix, rpy_to_matrix, rpy_to_quat
 from tnt_drake.sim.sensing import sample_grid, sample_heights
@@ -19,7 +26,6 @@ from tnt_drake.terrain import ElevationMap, fill_unknown
 from tnt_drake.terrain.generate import generate
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.params import V4W
-
 
 
 def flat_map(size_m: float = 3.0, res: float = 0.02, height: float = 0.0) -> ElevationMap:
