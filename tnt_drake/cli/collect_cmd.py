@@ -7,7 +7,9 @@ import argparse
 import sys
 from typing import Any
 
-DEFAULT_TERRAINS = ("rock_testbed:0.2", "rock_testbed:0.4", "rock_testbed:0.6", "outdoor:0.5")
+# Rock beds of two difficulties, rocky outdoor ground, and a 24 deg plane: the mix that gives
+# the teleoperator climbable rocks and sustained side slopes (docs/dataset.md has its figures).
+DEFAULT_TERRAINS = ("rock_testbed:0.35", "rock_testbed:0.5", "outdoor:0.6", "outdoor:0.8", "tilted_plane:0.8")
 
 
 def register(subparsers: Any) -> None:
@@ -31,7 +33,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--map-resolution", type=float, default=0.008, help="local map cell size, m (default 0.008)")
     p.add_argument("--map-noise", type=float, default=0.002, help="local map height noise std, m (default 0.002)")
     p.add_argument("--map-missing", type=float, default=0.0, help="fraction of local map cells dropped (default 0)")
-    p.add_argument("--max-episode-s", type=float, default=60.0, help="longest episode before a reset (default 60)")
+    p.add_argument("--max-episode-s", type=float, default=30.0, help="longest episode before a reset (default 30)")
+    p.add_argument("--map-hz", type=float, default=None,
+                   help="rate of the stored local maps, Hz (default: the simulator's mapper, 2 Hz)")
     p.add_argument("--fill-unknown", action="store_true",
                    help="accept maps with NaN cells, filled with the nearest known height")
     p.add_argument("--on-corrupt", choices=("error", "quarantine"), default="error",
@@ -72,6 +76,7 @@ def run_collect(args: argparse.Namespace) -> int:
         shard_minutes=args.shard_minutes, local_map_cells=args.map_cells,
         local_map_resolution_m=args.map_resolution, map_noise_std_m=args.map_noise,
         map_missing_fraction=args.map_missing, max_episode_s=args.max_episode_s, fill_unknown=args.fill_unknown,
+        sim={} if args.map_hz is None else {"map_update_hz": args.map_hz},
     )
     manifest = collect(cfg, args.out, workers=args.workers, on_corrupt=args.on_corrupt, stop_after=args.stop_after,
                        progress=not args.quiet)

@@ -57,7 +57,8 @@ class CollectConfig:
         local_map_cells, local_map_resolution_m: size of each stored robot-centred map.
         map_noise_std_m, map_missing_fraction: sensor effects of the simulated mapper.
         max_episode_s: an episode also ends (event ``time_limit``) after this long, so that
-            long calm drives do not dominate and starts stay varied.
+            long calm drives do not dominate and starts stay varied (30 s: many settled
+            starts, and repeats of a start at other speeds, per driving minute).
         fill_unknown: accept maps with NaN cells, filled by the project's rule.
         sim: overrides of :class:`tnt_drake.sim.SimConfig` fields (name -> value).
         teleop: overrides of :class:`tnt_drake.data.teleop.TeleopConfig` fields.
@@ -71,7 +72,7 @@ class CollectConfig:
     local_map_resolution_m: float = 0.008
     map_noise_std_m: float = 0.002
     map_missing_fraction: float = 0.0
-    max_episode_s: float = 60.0
+    max_episode_s: float = 30.0
     fill_unknown: bool = False
     sim: dict[str, Any] = field(default_factory=dict)
     teleop: dict[str, Any] = field(default_factory=dict)

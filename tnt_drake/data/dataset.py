@@ -374,3 +374,37 @@ def dataset_summary(data: CollectedData) -> dict[str, Any]:
             "dt_s": data.dt_s, "events": events,
             "max_abs_roll_deg": float(math.degrees(np.abs(data.pose[:, 3]).max())),
             "max_abs_pitch_deg": float(math.degrees(np.abs(data.pose[:, 4]).max()))}
+
+
+# Driving-quality figures of a dataset (what a model can learn from). A row is "driving"
+# when its commanded speed is at least DRIVING_MIN_SPEED_MPS, and "stalled" when it is
+# driving yet the chassis moves forward or back slower than STALL_SPEED_MPS.
+DRIVING_MIN_SPEED_MPS = 0.1
+STALL_SPEED_MPS = 0.05
+
+
+def driving_quality(data: CollectedData) -> dict[str, Any]:
+    """The teleoperator's targets, measured on a dataset.
+
+    * ``stalled_frac``: stalled rows over all rows (not ``last`` rows);
+    * ``rollover_stuck_frac``: episodes that ended in ``rollover`` or ``stuck``, over all episodes;
+    * ``speed_ratio``: mean |vx| over mean |commanded speed|, on driving rows;
+    * ``p90_abs_roll_deg`` / ``p90_abs_pitch_deg``: 90th percentiles over all rows.
+    """
+    rows = ~data.last
+    v_cmd = np.abs(data.cmd_twist[rows, 0])
+    vx = np.abs(data.twist[rows, 0])
+    driving = v_cmd >= DRIVING_MIN_SPEED_MPS
+    stalled = driving & (vx < STALL_SPEED_MPS)
+    ev = data.episode_event
+    bad = np.isin(ev, [sh.EVENT_CODES["rollover"], sh.EVENT_CODES["stuck"]])
+    roll, pitch = np.abs(data.pose[rows, 3]), np.abs(data.pose[rows, 4])
+    return {
+        "rows": int(rows.sum()),
+        "stalled_frac": float(stalled.mean()) if rows.any() else float("nan"),
+        "episodes": int(ev.shape[0]),
+        "rollover_stuck_frac": float(bad.mean()) if ev.size else float("nan"),
+        "speed_ratio": float(vx[driving].mean() / v_cmd[driving].mean()) if driving.any() else float("nan"),
+        "p90_abs_roll_deg": float(np.degrees(np.quantile(roll, 0.9))) if rows.any() else float("nan"),
+        "p90_abs_pitch_deg": float(np.degrees(np.quantile(pitch, 0.9))) if rows.any() else float("nan"),
+    }

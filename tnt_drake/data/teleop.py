@@ -6,19 +6,29 @@ provoke large roll and pitch, and the same rock configuration at several speeds.
 module reproduces that recipe with seeded randomness:
 
 * Driving is a sequence of **segments** (1-4 s), each a mode: ``cruise`` (steady speed
-  and steering), ``sweep`` (sinusoidal steering), ``climb`` (pure pursuit onto a high spot
-  of the map), ``aggressive`` (full throttle, steering slammed from lock to lock, sudden
-  reversals), ``reverse`` (backing off) and ``pause``.
+  and steering), ``sweep`` (sinusoidal steering), ``climb`` (pure pursuit onto a feature the
+  car can plausibly climb), ``traverse`` (across a side slope near the roll limit: the
+  maximum-roll part of the paper's recipe), ``aggressive`` (full throttle, steering slammed
+  from lock to lock, sudden reversals), ``reverse`` (backing off) and ``pause``.
+* **Features** are chosen for what the car can learn from, not for height: *climbable
+  rises* (a local rise of ``min_rise_m`` to ``max_rise_diameters`` wheel diameters, about
+  1.5 D, over the lowest ground within ``rise_window_m``, with no taller rise right next
+  to it) and *side slopes* (smoothed slope between ``side_slope_deg``), which are
+  traversed across the fall line, where roll peaks. The tallest boulders are not aimed at.
 * Commands are **smooth like a human's**: each segment sets targets and the output moves
   towards them at a limited rate (faster in aggressive segments).
 * A person keeps the car on the testbed: near the map edge the steering turns back towards
   the centre, and when too close to turn the car backs away (``edge_escape``, a multi-point
-  turn); a car that does not move under throttle is backed off (``backoff``) and driven
-  away at another angle; one that got nowhere for ``give_up_s`` sets :attr:`gave_up`
-  (the collector then ends the episode as ``stuck`` and resets, as a person would).
-* Each episode starts from a **plan**: usually in front of a high spot, facing it, so that
-  the first segment climbs it; with probability ``p_repeat`` a previous episode's start and
-  target are reused at a *different speed*, giving the same rocks at several speeds.
+  turn). The guard's distances are multiples of the vehicle's length, not of the bed, so
+  a large bed is driven almost to its edges. A car that does not move under throttle is
+  backed off (``backoff``) **along the way it came** (reverse pure pursuit through its own
+  track, ``backoff_m`` back), where the ground is known to be passable, then driven away at
+  another angle; one that got nowhere for ``give_up_s`` sets :attr:`gave_up` (the collector
+  then ends the episode as ``stuck`` and resets, as a person would).
+* Each episode starts from a **plan**: usually in front of a feature, facing it (or, for a
+  side slope, facing along it), so that the first segment drives it; with probability
+  ``p_repeat`` a previous episode's start and target are reused at a *different speed*,
+  giving the same rocks at several speeds.
 
 Everything random comes from the ``numpy.random.Generator`` passed in.
 """
@@ -30,13 +40,14 @@ from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
-MODES: tuple[str, ...] = ("cruise", "sweep", "climb", "aggressive", "reverse", "pause")
+MODES: tuple[str, ...] = ("cruise", "sweep", "climb", "traverse", "aggressive", "reverse", "pause")
 
 
 @dataclass(frozen=True)
@@ -44,21 +55,35 @@ class TeleopConfig:
     """Knobs of the scripted driver (throttle and steering are normalised to [-1, 1])."""
 
     segment_s: tuple[float, float] = (1.0, 4.0)  # segment duration range
-    mode_weights: tuple[float, ...] = (0.22, 0.18, 0.30, 0.14, 0.11, 0.05)  # in MODES order
-    speed_levels: tuple[float, ...] = (0.25, 0.4, 0.55, 0.7, 0.85, 1.0)  # forward throttle levels
+    # In MODES order: mostly climbing features and traversing side slopes (where roll and
+    # pitch are large), little flat cruising, and a few aggressive moves.
+    mode_weights: tuple[float, ...] = (0.08, 0.06, 0.44, 0.24, 0.03, 0.10, 0.05)
+    # Forward throttle levels: crawling speeds (0.24-0.9 m/s); a person does not take rocks at
+    # full speed (with levels up to 1.0, rollovers were ~4x as frequent).
+    speed_levels: tuple[float, ...] = (0.2, 0.3, 0.4, 0.5, 0.6, 0.75)
     throttle_rate_per_s: float = 1.5  # how fast a person moves the trigger
     steering_rate_per_s: float = 3.0  # and the wheel
     aggressive_rate_scale: float = 4.0  # rate limits are this much higher in aggressive segments
-    edge_margin_m: float = 0.45  # turn back when the car is this close (along its travel) to the edge keep-out
-    edge_escape_m: float = 0.12  # closer than this: back away (three-point turn) instead
-    start_margin_m: float = 0.42  # starts keep the body centre this far from the map edge
-    high_spot_quantile: float = 0.9  # "high spots": cells above this height quantile
-    p_aimed_start: float = 0.7  # a new episode starts in front of a high spot, facing it
-    aimed_start_distance_m: tuple[float, float] = (0.5, 1.3)
+    # Edge guard, in vehicle lengths (footprint_length_m) beyond the keep-out (the footprint's
+    # half diagonal plus the sim's margin): turn back when this close along the travel ...
+    edge_margin_lengths: float = 0.5
+    edge_escape_lengths: float = 0.2  # ... and back away (three-point turn) when this close
+    start_margin_lengths: float = 0.3  # starts keep the footprint this far inside the keep-out
+    min_rise_m: float = 0.04  # climbable features: local rise from this ...
+    max_rise_diameters: float = 1.5  # ... to this many wheel diameters (the car climbs ~1.2 D)
+    rise_window_m: float = 0.5  # the rise is over the lowest ground within this window
+    side_slope_deg: tuple[float, float] = (18.0, 42.0)  # side slopes worth traversing
+    p_aimed_start: float = 0.8  # a new episode starts in front of a feature, facing it
+    aimed_start_distance_m: tuple[float, float] = (0.35, 0.9)
+    backoff_m: float = 0.4  # back off this far along the track the car came by
+    # A person eases off when the car leans this far towards its static tip angles (fraction
+    # of VehicleParams.static_roll_limit_rad / static_pitch_limit_rad): back off the way it came.
+    caution_tip_fraction: float = 0.6
+    climb_max_throttle: float = 0.45  # rocks are climbed slowly (speeds above are for cruising)
     p_repeat: float = 0.3  # reuse a previous episode's start and target at another speed
     stuck_backoff_s: float = 0.8  # back off after this long under throttle without moving
     stuck_speed_mps: float = 0.05
-    give_up_s: float = 6.0  # a person resets the car when it got nowhere for this long ...
+    give_up_s: float = 8.0  # a person resets the car when it got nowhere for this long ...
     give_up_progress_m: float = 0.15  # ... i.e. never left a circle of this radius
 
     def __post_init__(self) -> None:
@@ -69,7 +94,15 @@ class TeleopConfig:
             raise ConfigError(f"segment_s must be (min, max) with 0 < min <= max, got {self.segment_s}")
         if not self.speed_levels or min(self.speed_levels) <= 0 or max(self.speed_levels) > 1:
             raise ConfigError("speed_levels must be throttle values in (0, 1]")
-        for name in ("p_aimed_start", "p_repeat", "high_spot_quantile"):
+        for name in ("edge_margin_lengths", "edge_escape_lengths", "start_margin_lengths", "min_rise_m",
+                     "max_rise_diameters", "rise_window_m", "backoff_m", "caution_tip_fraction", "climb_max_throttle"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"TeleopConfig.{name} must be a non-negative number, got {v!r}")
+        lo_s, hi_s = self.side_slope_deg
+        if not 0.0 <= lo_s < hi_s < 90.0:
+            raise ConfigError(f"TeleopConfig.side_slope_deg must be (low, high) degrees in [0, 90), got {self.side_slope_deg}")
+        for name in ("p_aimed_start", "p_repeat"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"TeleopConfig.{name} must lie in [0, 1]")
 
@@ -81,9 +114,10 @@ class EpisodePlan:
     x: float
     y: float
     yaw: float
-    target_xy: tuple[float, float] | None  # high spot the first (climb) segment drives onto
+    target_xy: tuple[float, float] | None  # feature the first segment drives onto (climb) or across (traverse)
     throttle: float  # speed level of the first segment
     repeat_of: int | None = None  # index of the plan this one repeats (same start, new speed)
+    mode: str = "climb"  # the first segment's mode when target_xy is set: "climb" or "traverse"
 
 
 @dataclass
@@ -142,15 +176,23 @@ class Teleoperator:
         self.params = params
         self.config = config or TeleopConfig()
         self.dt_s = float(dt_s)
+        # The footprint's half diagonal plus the sim's out-of-map margin (and half a cell of
+        # height-field border): how close the body centre may come to the map edge. The
+        # guard's distances scale with the vehicle's length, not with the map.
+        half_diag = 0.5 * math.hypot(params.footprint_length_m, params.footprint_width_m)
+        self._edge_keepout_m = half_diag + 0.05 + 0.5 * emap.resolution_m
+        length = params.footprint_length_m
+        self._edge_margin_m = self.config.edge_margin_lengths * length
+        self._edge_escape_m = self.config.edge_escape_lengths * length
         x0, x1, y0, y1 = emap.bounds
-        m = self.config.start_margin_m
+        m = self._edge_keepout_m + self.config.start_margin_lengths * length
         if x1 - x0 <= 2 * m or y1 - y0 <= 2 * m:
             raise InvalidInputError(
                 f"map {x1 - x0:.2f} x {y1 - y0:.2f} m is too small to drive on: it needs more than "
                 f"{2 * m:.2f} m in each direction (the start margin on both sides)"
             )
         self._start_box = (x0 + m, x1 - m, y0 + m, y1 - m)
-        self._high_spots = self._find_high_spots()
+        self._features, self._feature_yaw = self._find_features()
         self._history = _History()
         self._seg: _Segment | None = None
         self._throttle = 0.0
@@ -159,27 +201,43 @@ class Teleoperator:
         self._track: deque[tuple[float, float, float]] = deque()
         self._t = 0.0
         self.gave_up = False
-        self._modes_used: dict[str, int] = {m: 0 for m in (*MODES, "edge_escape", "backoff")}
-        # The footprint's half diagonal plus the sim's out-of-map margin (and half a cell of
-        # height-field border): how close the body centre may come to the map edge.
-        half_diag = 0.5 * math.hypot(params.footprint_length_m, params.footprint_width_m)
-        self._edge_keepout_m = half_diag + 0.05 + 0.5 * emap.resolution_m
+        self._modes_used: dict[str, int] = {m: 0 for m in (*MODES, "edge_escape", "backoff", "ease")}
+        self._path: deque[tuple[float, float]] = deque(maxlen=400)  # where the car came by (20 s)
 
     # ---- episode planning ------------------------------------------------------------
-    def _find_high_spots(self) -> np.ndarray:
-        """[K, 2] world (x, y) of cells above the height quantile, inside the start box."""
-        h = fill_unknown(self.emap.heights)
+    def _find_features(self) -> tuple[np.ndarray, np.ndarray]:
+        """Features worth driving, inside the start box: ([K, 2] world (x, y), [K] yaw).
+
+        Climbable rises get yaw NaN (approach from any side); side slopes get the heading
+        along the contour (the car then rolls by about the slope angle).
+        """
+        cfg, emap = self.config, self.emap
+        h = fill_unknown(emap.heights).astype(np.float64)
+        res = emap.resolution_m
+        win = max(3, int(round(cfg.rise_window_m / res)) | 1)
+        rise = h - ndimage.minimum_filter(h, size=win, mode="nearest")
+        max_rise = cfg.max_rise_diameters * 2.0 * self.params.wheel_radius_m
+        # A climbable rise must not sit on the flank of a taller one (that is a boulder).
+        near = max(3, int(round(0.25 / res)) | 1)
+        climbable = (rise >= cfg.min_rise_m) & (ndimage.maximum_filter(rise, size=near, mode="nearest") <= max_rise)
+        smooth = ndimage.gaussian_filter(h, sigma=max(1.0, 0.5 * self.params.track_m / res), mode="nearest")
+        gy, gx = np.gradient(smooth, res)
+        slope = np.degrees(np.arctan(np.hypot(gx, gy)))
+        lo, hi = cfg.side_slope_deg
+        side = (slope >= lo) & (slope <= hi) & ~climbable
         rows, cols = np.indices(h.shape)
-        x, y = self.emap.cell_center(rows.ravel(), cols.ravel())
+        x, y = emap.cell_center(rows.ravel(), cols.ravel())
         x0, x1, y0, y1 = self._start_box
         inside = (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
-        hv = h.ravel()
-        if not inside.any():
-            return np.zeros((0, 2))
-        thresh = np.quantile(hv[inside], self.config.high_spot_quantile)
-        # Only spots that stand out: a flat map has no high spots worth aiming at.
-        sel = inside & (hv >= thresh) & (hv > np.median(hv[inside]) + 0.01)
-        return np.stack([x[sel], y[sel]], axis=1)
+        pts, yaws = [], []
+        for mask, is_side in ((climbable.ravel() & inside, False), (side.ravel() & inside, True)):
+            idx = np.flatnonzero(mask)
+            if len(idx) > 4000:  # keep the choice cheap: a random-free even thinning
+                idx = idx[:: len(idx) // 4000]
+            pts.append(np.stack([x[idx], y[idx]], axis=1))
+            yaw = np.arctan2(gy.ravel()[idx], gx.ravel()[idx]) + math.pi / 2 if is_side else np.full(len(idx), np.nan)
+            yaws.append(yaw)
+        return np.concatenate(pts), np.concatenate(yaws)
 
     def _random_start(self) -> tuple[float, float, float]:
         x0, x1, y0, y1 = self._start_box
@@ -197,21 +255,29 @@ class Teleoperator:
             unused = [s for s in cfg.speed_levels if s not in hist.speeds[base]]
             speed = float(rng.choice(unused if unused else cfg.speed_levels))
             hist.speeds[base].add(speed)
-            plan = EpisodePlan(prev.x, prev.y, prev.yaw, prev.target_xy, speed, repeat_of=base)
+            plan = EpisodePlan(prev.x, prev.y, prev.yaw, prev.target_xy, speed, repeat_of=base, mode=prev.mode)
             hist.plans.append(plan)
             hist.speeds.append(hist.speeds[base])
             return plan
         speed = float(rng.choice(cfg.speed_levels))
         plan = None
-        if len(self._high_spots) and rng.random() < cfg.p_aimed_start:
+        if len(self._features) and rng.random() < cfg.p_aimed_start:
             for _ in range(20):
-                tx, ty = self._high_spots[int(rng.integers(len(self._high_spots)))]
+                k = int(rng.integers(len(self._features)))
+                tx, ty = self._features[k]
                 d = rng.uniform(*cfg.aimed_start_distance_m)
-                bearing = rng.uniform(-math.pi, math.pi)
+                side = not math.isnan(self._feature_yaw[k])
+                if side:  # along the contour, either way
+                    bearing = float(self._feature_yaw[k]) + (math.pi if rng.random() < 0.5 else 0.0)
+                    target = (float(tx + 0.6 * math.cos(bearing)), float(ty + 0.6 * math.sin(bearing)))
+                else:
+                    bearing = rng.uniform(-math.pi, math.pi)
+                    target = (float(tx), float(ty))
                 sx, sy = tx - d * math.cos(bearing), ty - d * math.sin(bearing)
                 if self._in_start_box(sx, sy):
                     yaw = float(wrap_angle(bearing + rng.normal(0.0, math.radians(8.0))))
-                    plan = EpisodePlan(float(sx), float(sy), yaw, (float(tx), float(ty)), speed)
+                    plan = EpisodePlan(float(sx), float(sy), yaw, target, speed,
+                                       mode="traverse" if side else "climb")
                     break
         if plan is None:
             x, y, yaw = self._random_start()
@@ -235,10 +301,12 @@ class Teleoperator:
         self._steering = 0.0
         self._no_progress_s = 0.0
         self._track.clear()
+        self._path.clear()
         self._t = 0.0
         self.gave_up = False
         if plan.target_xy is not None:
-            self._seg = _Segment("climb", float(self.rng.uniform(2.0, 4.0)), plan.throttle, target_xy=plan.target_xy)
+            self._seg = _Segment(plan.mode, float(self.rng.uniform(2.5, 4.5)),
+                                 min(plan.throttle, self.config.climb_max_throttle), target_xy=plan.target_xy)
         else:
             self._seg = _Segment("cruise", float(self.rng.uniform(*self.config.segment_s)), plan.throttle)
         self._modes_used[self._seg.mode] += 1
@@ -263,9 +331,9 @@ class Teleoperator:
             seg = _Segment(mode, dur, min(speed, 0.8), sweep_amp=float(rng.uniform(0.5, 1.0)),
                            sweep_period_s=float(rng.uniform(1.2, 3.5)),
                            sweep_phase=float(rng.uniform(0, 2 * math.pi)))
-        elif mode == "climb":
-            target = self._pick_target(x, y, yaw)
-            seg = _Segment(mode, dur + 1.0, speed, target_xy=target)
+        elif mode in ("climb", "traverse"):
+            target = self._pick_target(x, y, yaw, side_slope=mode == "traverse")
+            seg = _Segment(mode, dur + 1.0, min(speed, cfg.climb_max_throttle), target_xy=target)
         elif mode == "aggressive":
             seg = _Segment(mode, float(rng.uniform(0.8, 2.5)), float(rng.uniform(0.85, 1.0)),
                            steering=float(rng.choice([-1.0, 1.0])), flip_period_s=float(rng.uniform(0.3, 0.9)))
@@ -279,18 +347,28 @@ class Teleoperator:
         self._modes_used[seg.mode] += 1
         return seg
 
-    def _pick_target(self, x: float, y: float, yaw: float) -> tuple[float, float] | None:
-        """A high spot 0.4-2 m ahead within +-70 degrees, or None (then drive straight on)."""
-        if not len(self._high_spots):
+    def _pick_target(self, x: float, y: float, yaw: float, side_slope: bool = False) -> tuple[float, float] | None:
+        """A feature 0.4-2 m ahead within +-70 degrees, or None (then drive straight on).
+
+        ``side_slope``: a side-slope feature, and the target is 0.6 m past it along the
+        contour (the way nearer the current heading), so the car drives across the slope.
+        """
+        if not len(self._features):
             return None
-        d = self._high_spots - np.array([x, y])
+        is_side = ~np.isnan(self._feature_yaw)
+        d = self._features - np.array([x, y])
         dist = np.hypot(d[:, 0], d[:, 1])
         bearing = np.abs(wrap_angle(np.arctan2(d[:, 1], d[:, 0]) - yaw))
-        ok = (dist > 0.4) & (dist < 2.0) & (bearing < math.radians(70.0))
+        ok = (dist > 0.4) & (dist < 2.0) & (bearing < math.radians(70.0)) & (is_side if side_slope else ~is_side)
         if not ok.any():
             return None
-        idx = np.flatnonzero(ok)
-        tx, ty = self._high_spots[int(self.rng.choice(idx))]
+        k = int(self.rng.choice(np.flatnonzero(ok)))
+        tx, ty = self._features[k]
+        if side_slope:
+            along = float(self._feature_yaw[k])
+            if abs(float(wrap_angle(along - yaw))) > math.pi / 2:
+                along += math.pi
+            tx, ty = tx + 0.6 * math.cos(along), ty + 0.6 * math.sin(along)
         return (float(tx), float(ty))
 
     def _edge_distance(self, x: float, y: float, heading: float) -> float:
@@ -318,17 +396,26 @@ class Teleoperator:
         heading = yaw + (math.pi if reversing else 0.0)
         dist = self._edge_distance(x, y, heading)
         stop = speed * speed / (2.0 * self.params.max_accel_mps2)
-        if dist > self.config.edge_margin_m + stop:
+        if dist > self._edge_margin_m + stop:
             return None
         x0, x1, y0, y1 = self.emap.bounds
         bearing = math.atan2(0.5 * (y0 + y1) - y, 0.5 * (x0 + x1) - x)  # towards the map centre
         # Yaw rate has the sign of (speed x steering), so reversing flips what steering does.
-        if dist < self.config.edge_escape_m + stop:
+        if dist < self._edge_escape_m + stop:
             # Travel the other way, steered so that the car's facing turns towards the centre.
             face = 1.0 if float(wrap_angle(bearing - yaw)) > 0 else -1.0
             return ("escape", face * (1.0 if reversing else -1.0))
         travel = 1.0 if float(wrap_angle(bearing - heading)) > 0 else -1.0
         return ("turn", -travel if reversing else travel)  # turn the direction of travel inwards
+
+    def _came_from(self, x: float, y: float) -> tuple[float, float] | None:
+        """The latest point of the car's own track at least ``backoff_m`` from (x, y), or None."""
+        for px, py in reversed(self._path):
+            if math.hypot(px - x, py - y) >= self.config.backoff_m:
+                return (px, py)
+        if self._path and math.hypot(self._path[0][0] - x, self._path[0][1] - y) >= 0.5 * self.config.backoff_m:
+            return self._path[0]
+        return None  # no track to retrace (it never moved): back off straight
 
     def _watch_progress(self, x: float, y: float) -> None:
         """Set :attr:`gave_up` when the car stayed within ``give_up_progress_m`` for ``give_up_s``.
@@ -356,10 +443,11 @@ class Teleoperator:
         vx = float(twist_body[0])
         cfg, dt = self.config, self.dt_s
         seg = self._seg
-        if seg.elapsed_s >= seg.duration_s:
+        if seg.elapsed_s >= seg.duration_s and seg.mode != "ease":
             if seg.mode == "backoff":  # after backing off, drive away at a different angle
                 seg = self._seg = self._new_segment(x, y, yaw, mode="cruise")
-                seg.steering = float(self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.6, 1.0))
+                seg.steering = float(self.rng.choice([-1.0, 1.0]) * self.rng.uniform(0.8, 1.0))
+                seg.throttle = min(seg.throttle, self.config.climb_max_throttle)
             else:
                 seg = self._seg = self._new_segment(x, y, yaw)
         # A person backs off, with more throttle, when the car does not move under throttle.
@@ -367,23 +455,46 @@ class Teleoperator:
             self._no_progress_s += dt
         else:
             self._no_progress_s = 0.0
+        p = self.params
+        leaning = (abs(float(pose[3])) > cfg.caution_tip_fraction * p.static_roll_limit_rad
+                   or abs(float(pose[4])) > cfg.caution_tip_fraction * p.static_pitch_limit_rad)
+        if leaning and seg.mode not in ("backoff", "ease"):
+            # Ease off: brake (zero throttle holds the wheels), then creep back the way it came.
+            seg = self._seg = _Segment("ease", 0.5, 0.0, steering=self._steering)
+            self._modes_used["ease"] += 1
+            self._no_progress_s = 0.0
+        if seg.mode == "ease" and seg.elapsed_s >= seg.duration_s:
+            away = -1.0 if self._throttle >= 0 else 1.0
+            seg = self._seg = _Segment("backoff", float(self.rng.uniform(1.0, 2.0)), away * 0.25,
+                                       target_xy=self._came_from(x, y))
+            self._modes_used["backoff"] += 1
         if self._no_progress_s > cfg.stuck_backoff_s:
             away = -1.0 if self._throttle > 0 else 1.0
-            seg = self._seg = _Segment("backoff", float(self.rng.uniform(0.8, 1.6)),
-                                       away * float(self.rng.uniform(0.5, 0.9)),
-                                       steering=float(self.rng.uniform(-1.0, 1.0)))
+            seg = self._seg = _Segment("backoff", float(self.rng.uniform(1.0, 2.0)),
+                                       away * float(self.rng.uniform(0.4, 0.7)),
+                                       steering=float(self.rng.uniform(-0.5, 0.5)), target_xy=self._came_from(x, y))
             self._modes_used["backoff"] += 1
             self._no_progress_s = 0.0
+        if not self._path or math.hypot(x - self._path[-1][0], y - self._path[-1][1]) > 0.01:
+            self._path.append((x, y))
 
         throttle_t, steer_t = seg.throttle, seg.steering
         if seg.mode == "sweep":
             steer_t = seg.sweep_amp * math.sin(2 * math.pi * seg.elapsed_s / seg.sweep_period_s + seg.sweep_phase)
-        elif seg.mode == "climb":
+        elif seg.mode in ("climb", "traverse"):
             if seg.target_xy is not None:
                 if math.hypot(seg.target_xy[0] - x, seg.target_xy[1] - y) < 0.15:
-                    seg.target_xy = None  # on top: carry on straight, over and down the far side
+                    seg.target_xy = None  # on top (or across): carry on straight
                 else:
                     steer_t = pure_pursuit_steering(x, y, yaw, seg.target_xy, self.params)
+        elif seg.mode == "backoff" and seg.target_xy is not None:
+            if math.hypot(seg.target_xy[0] - x, seg.target_xy[1] - y) < 0.08:
+                seg.target_xy, seg.elapsed_s = None, seg.duration_s  # back where it came from
+                throttle_t = 0.0
+            else:  # retrace the track: pure pursuit for the direction of travel, sign flipped
+                travel_yaw = yaw + (math.pi if seg.throttle < 0 else 0.0)
+                steer_t = pure_pursuit_steering(x, y, travel_yaw, seg.target_xy, self.params)
+                steer_t = -steer_t if seg.throttle < 0 else steer_t
         elif seg.mode == "aggressive":
             flips = int(seg.elapsed_s / seg.flip_period_s)
             steer_t = seg.steering * (1.0 if flips % 2 == 0 else -1.0)
@@ -403,6 +514,8 @@ class Teleoperator:
 
         self._watch_progress(x, y)
         scale = cfg.aggressive_rate_scale if seg.mode in ("aggressive", "edge_escape") else 1.0
+        if seg.mode == "ease":
+            scale = 20.0  # the trigger is let go at once
         self._throttle = _rate_limit(self._throttle, throttle_t, cfg.throttle_rate_per_s * scale * dt)
         self._steering = _rate_limit(self._steering, steer_t, cfg.steering_rate_per_s * scale * dt)
         seg.elapsed_s += dt
