@@ -55,3 +55,16 @@ def test_physically_impossible_overrides_are_refused_with_the_range(override, na
 def test_open_differentials_build_and_drive():
     open_diffs = VehicleParams(locked_differentials=False)
     assert pg.flat_speed(0.5, open_diffs) == pytest.approx(0.6, rel=0.05)
+
+
+def test_probe_does_not_count_a_pitch_the_car_survives_as_failure():
+    """A 44 deg ramp: past the old 45 deg-ish pitch event (nose-up pitch ~46 deg with the
+    suspension), below the static pitch-over angle; the new car climbs it, so the probe says 0."""
+    from tnt_drake.data.probe import ProbeConfig, probe_traversability
+
+    ramp = pg.slope_map(math.radians(44.0), size_x_m=2.4, size_y_m=1.2)
+    cfg = ProbeConfig(stride_cells=60, headings_deg=(0.0,), speeds_mps=(0.4,), runs=1, past_m=0.2)
+    res = probe_traversability(ramp, cfg, workers=1, progress=False)
+    counted = res.runs.sum()
+    assert counted >= 1
+    assert res.failures.sum() == 0, res.fail_prob
