@@ -203,6 +203,8 @@ class Teleoperator:
         self.gave_up = False
         self._modes_used: dict[str, int] = {m: 0 for m in (*MODES, "edge_escape", "backoff", "ease")}
         self._path: deque[tuple[float, float]] = deque(maxlen=400)  # where the car came by (20 s)
+        self._stuck_at: tuple[float, float] | None = None  # where the current run of backoffs began
+        self._stuck_tries = 0
 
     # ---- episode planning ------------------------------------------------------------
     def _find_features(self) -> tuple[np.ndarray, np.ndarray]:
@@ -302,6 +304,7 @@ class Teleoperator:
         self._no_progress_s = 0.0
         self._track.clear()
         self._path.clear()
+        self._stuck_at, self._stuck_tries = None, 0
         self._t = 0.0
         self.gave_up = False
         if plan.target_xy is not None:
@@ -468,10 +471,16 @@ class Teleoperator:
             seg = self._seg = _Segment("backoff", float(self.rng.uniform(1.0, 2.0)), away * 0.25,
                                        target_xy=self._came_from(x, y))
             self._modes_used["backoff"] += 1
+        if self._stuck_at is not None and math.hypot(x - self._stuck_at[0], y - self._stuck_at[1]) > 0.3:
+            self._stuck_at, self._stuck_tries = None, 0  # it got free
         if self._no_progress_s > cfg.stuck_backoff_s:
             away = -1.0 if self._throttle > 0 else 1.0
-            seg = self._seg = _Segment("backoff", float(self.rng.uniform(1.0, 2.0)),
-                                       away * float(self.rng.uniform(0.4, 0.7)),
+            if self._stuck_at is None:
+                self._stuck_at = (x, y)
+            self._stuck_tries += 1
+            # A person gives it more throttle with every try that gets nowhere.
+            push = min(0.4 + 0.2 * self._stuck_tries + float(self.rng.uniform(0.0, 0.2)), 1.0)
+            seg = self._seg = _Segment("backoff", float(self.rng.uniform(1.0, 2.0)), away * push,
                                        steering=float(self.rng.uniform(-0.5, 0.5)), target_xy=self._came_from(x, y))
             self._modes_used["backoff"] += 1
             self._no_progress_s = 0.0
