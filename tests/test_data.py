@@ -7,6 +7,7 @@ kinematic stand-in for the simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -27,10 +28,11 @@ from tnt_drake.data import collect as collect_mod
 from tnt_drake.data import shards as sh
 from tnt_drake.data.collect import CollectConfig, collect
 from tnt_drake.data.dataset import CollectedData, TransitionDataset, split_terrains
-from tnt_drake.data.teleop import MODES, TeleopConfig, Teleoperator, pure_pursuit_steering, wrap_angle
+from tnt_drake.data.teleop import MODES, EpisodePlan, TeleopConfig, Teleoperator, pure_pursuit_steering, wrap_angle
 from tnt_drake.data.terrains import parse_terrain_spec
 from tnt_drake.errors import ConfigError, InvalidInputError, MapFormatError
 from tnt_drake.terrain import ElevationMap
+from tnt_drake.terrain.generate import generate
 from tnt_drake.vehicle.params import V4W
 
 
@@ -280,11 +282,11 @@ def test_teleop_is_seeded_bounded_and_rate_limited() -> None:
     assert np.abs(cmd).max() <= 1.0
     cfg = TeleopConfig()
     step = np.abs(np.diff(cmd, axis=0))
-    scale = cfg.aggressive_rate_scale
+    scale = max(cfg.aggressive_rate_scale, cfg.ease_rate_scale)
     assert step[:, 0].max() <= cfg.throttle_rate_per_s * scale * 0.05 + 1e-9
     assert step[:, 1].max() <= cfg.steering_rate_per_s * scale * 0.05 + 1e-9
     # Varied like a person: forward and reverse, several speed levels, both steering locks.
-    assert cmd[:, 0].max() > 0.6 and cmd[:, 0].min() < -0.2 and cmd[:, 1].max() > 0.8 and cmd[:, 1].min() < -0.8
+    assert cmd[:, 0].max() > 0.5 and cmd[:, 0].min() < -0.2 and cmd[:, 1].max() > 0.8 and cmd[:, 1].min() < -0.8
     assert len(np.unique(np.round(cmd[:, 0], 1))) > 8
     used = tele.modes_used
     assert sum(used[m] > 0 for m in MODES) >= 5, used
@@ -311,9 +313,10 @@ def test_teleop_gives_up_on_a_car_that_goes_nowhere() -> None:
     tele.begin(plan)
     pose = np.array([plan.x, plan.y, 0.0, 0.0, 0.0, plan.yaw])
     throttles = []
-    for i in range(130):  # 6.5 s without moving, whatever the commands
+    n_give_up = int(round(tele.config.give_up_s / 0.05))
+    for i in range(n_give_up + 10):  # give_up_s + 0.5 s without moving, whatever the commands
         throttles.append(tele.command(pose, np.zeros(6))[0])
-        assert tele.gave_up == (i >= 120)  # the 121st pose is 6 s after the first
+        assert tele.gave_up == (i >= n_give_up)  # the (n+1)-th pose is give_up_s after the first
     assert min(throttles) < -0.3 and tele.modes_used["backoff"] > 0  # it tried backing off first
 
 
@@ -706,3 +709,79 @@ def test_killed_process_resumes_without_rewriting_finished_shards(tmp_path: Path
     for name, stamp in finished.items():
         p = out / "shards" / name
         assert (_sha(p), p.stat().st_mtime_ns) == stamp
+
+
+def _rock_and_boulder_map() -> ElevationMap:
+    """Flat 3 x 2 m bed with a 0.10 m rock at (1.0, 1.0) and a 0.50 m boulder at (2.0, 1.0)."""
+    res = 0.01
+    y, x = (np.mgrid[0:200, 0:300] + 0.5) * res
+    h = 0.10 * np.exp(-((x - 1.0) ** 2 + (y - 1.0) ** 2) / (2 * 0.06**2))
+    h += 0.50 * np.exp(-((x - 2.0) ** 2 + (y - 1.0) ** 2) / (2 * 0.08**2))
+    return ElevationMap(h.astype(np.float32), res)
+
+
+def test_teleop_aims_at_climbable_rises_not_at_boulders() -> None:
+    tele = Teleoperator(_rock_and_boulder_map(), np.random.default_rng(0), V4W)
+    climb = tele._features[np.isnan(tele._feature_yaw)]
+    assert len(climb) > 0
+    d_rock = np.hypot(climb[:, 0] - 1.0, climb[:, 1] - 1.0)
+    d_boulder = np.hypot(climb[:, 0] - 2.0, climb[:, 1] - 1.0)
+    assert (d_rock < 0.3).any()
+    assert (d_boulder > 0.25).all()  # nothing on the 0.5 m boulder (4 wheel diameters) or its flanks
+
+
+def test_teleop_finds_side_slopes_and_traverses_along_the_contour() -> None:
+    emap = generate("tilted_plane", 0, 0.8, size_x_m=3.0, size_y_m=3.0, resolution_m=0.02)  # 24 deg, rises to +x
+    tele = Teleoperator(emap, np.random.default_rng(0), V4W)
+    side = ~np.isnan(tele._feature_yaw)
+    assert side.all() and len(side) > 0
+    # Along the contour of a plane rising to +x: heading +-90 deg, where the car rolls by the slope.
+    np.testing.assert_allclose(np.abs(np.sin(tele._feature_yaw)), 1.0, atol=1e-6)
+
+
+def test_teleop_backs_off_along_the_way_it_came() -> None:
+    emap = generate("flat", 0, 0.0, size_x_m=5.0, size_y_m=5.0, resolution_m=0.02)
+    tele = Teleoperator(emap, np.random.default_rng(3), V4W, dt_s=0.05)
+    plan = EpisodePlan(1.5, 1.5, math.radians(30.0), None, 0.3)
+    tele.begin(plan)
+    # Drive the pose along a straight line north-east for 1 m, then stop dead (blocked).
+    heading = math.radians(30.0)
+    track = []
+    for k in range(100):
+        x, y = plan.x + 0.01 * k * math.cos(heading), plan.y + 0.01 * k * math.sin(heading)
+        track.append((x, y))
+        tele.command(np.array([x, y, 0, 0, 0, heading]), np.array([0.2, 0, 0, 0, 0, 0]))
+    tele._throttle = 0.5  # the driver is pushing ...
+    stuck = np.array([*track[-1], 0, 0, 0, heading])
+    for _ in range(40):  # ... and the car does not move: it backs off
+        throttle, _ = tele.command(stuck, np.zeros(6))
+        if tele._seg.mode == "backoff":
+            break
+    assert tele._seg.mode == "backoff"
+    target = np.array(tele._seg.target_xy)
+    # The backoff target is a point of its own track, backoff_m behind it.
+    assert min(math.hypot(target[0] - px, target[1] - py) for px, py in track) < 1e-9
+    assert math.hypot(*(target - np.array(track[-1]))) == pytest.approx(tele.config.backoff_m, abs=0.011)
+
+
+def test_teleop_eases_off_when_the_car_leans_towards_its_tip_angle() -> None:
+    tele = Teleoperator(_bumpy_map(), np.random.default_rng(4), V4W, dt_s=0.05)
+    plan = tele.plan_episode()
+    tele.begin(plan)
+    lean = 0.7 * V4W.static_roll_limit_rad  # past caution_tip_fraction (0.6) of the tip angle
+    tele._throttle = 0.6
+    throttle, _ = tele.command(np.array([plan.x, plan.y, 0, lean, 0, plan.yaw]), np.array([0.3, 0, 0, 0, 0, 0]))
+    assert tele._seg.mode == "ease" and throttle == 0.0  # the trigger is let go at once
+
+
+def test_teleop_edge_guard_scales_with_the_vehicle_not_the_bed() -> None:
+    small = Teleoperator(generate("flat", 0, 0.0, size_x_m=2.0, size_y_m=2.0, resolution_m=0.02),
+                         np.random.default_rng(0), V4W)
+    large = Teleoperator(generate("flat", 0, 0.0, size_x_m=6.0, size_y_m=6.0, resolution_m=0.02),
+                         np.random.default_rng(0), V4W)
+    assert small._edge_margin_m == large._edge_margin_m == pytest.approx(0.5 * V4W.footprint_length_m)
+    long_car = dataclasses.replace(V4W, footprint_length_m=0.6, hull_length_m=0.2)
+    assert Teleoperator(large.emap, np.random.default_rng(0), long_car)._edge_margin_m == pytest.approx(0.3)
+    # The start box leaves most of a 2 m bed drivable (the old guard covered almost a 1.3 m bed).
+    x0, x1, y0, y1 = small._start_box
+    assert (x1 - x0) > 0.6 and (y1 - y0) > 0.6

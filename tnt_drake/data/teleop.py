@@ -64,6 +64,7 @@ class TeleopConfig:
     throttle_rate_per_s: float = 1.5  # how fast a person moves the trigger
     steering_rate_per_s: float = 3.0  # and the wheel
     aggressive_rate_scale: float = 4.0  # rate limits are this much higher in aggressive segments
+    ease_rate_scale: float = 20.0  # ... and when easing off near the tip angle (the trigger let go)
     # Edge guard, in vehicle lengths (footprint_length_m) beyond the keep-out (the footprint's
     # half diagonal plus the sim's margin): turn back when this close along the travel ...
     edge_margin_lengths: float = 0.5
@@ -219,9 +220,12 @@ class Teleoperator:
         win = max(3, int(round(cfg.rise_window_m / res)) | 1)
         rise = h - ndimage.minimum_filter(h, size=win, mode="nearest")
         max_rise = cfg.max_rise_diameters * 2.0 * self.params.wheel_radius_m
-        # A climbable rise must not sit on the flank of a taller one (that is a boulder).
+        # A climbable rise must not sit on the flank of a taller one (that is a boulder) ...
         near = max(3, int(round(0.25 / res)) | 1)
-        climbable = (rise >= cfg.min_rise_m) & (ndimage.maximum_filter(rise, size=near, mode="nearest") <= max_rise)
+        # ... and it is the top of a rock (a local summit), not a point on a plane or hillside.
+        summit = h >= ndimage.maximum_filter(h, size=max(3, int(round(0.15 / res)) | 1), mode="nearest") - 1e-6
+        climbable = (summit & (rise >= cfg.min_rise_m)
+                     & (ndimage.maximum_filter(rise, size=near, mode="nearest") <= max_rise))
         smooth = ndimage.gaussian_filter(h, sigma=max(1.0, 0.5 * self.params.track_m / res), mode="nearest")
         gy, gx = np.gradient(smooth, res)
         slope = np.degrees(np.arctan(np.hypot(gx, gy)))
@@ -524,7 +528,7 @@ class Teleoperator:
         self._watch_progress(x, y)
         scale = cfg.aggressive_rate_scale if seg.mode in ("aggressive", "edge_escape") else 1.0
         if seg.mode == "ease":
-            scale = 20.0  # the trigger is let go at once
+            scale = cfg.ease_rate_scale  # the trigger is let go at once
         self._throttle = _rate_limit(self._throttle, throttle_t, cfg.throttle_rate_per_s * scale * dt)
         self._steering = _rate_limit(self._steering, steer_t, cfg.steering_rate_per_s * scale * dt)
         seg.elapsed_s += dt
