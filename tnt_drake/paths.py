@@ -1,9 +1,13 @@
 """Where the project's shipped files and the shared real scans live.
 
-The package is installed editable from the repository (README), so shipped data sits
-next to the package: ``terrain/``, ``models/``, ``planners/``. The real rock-bed scans are
-*not* shipped: they are read from ``../shared/data/rockbed_scans`` beside the repository,
-or from ``$TNT_DRAKE_SCANS`` if set.
+Shipped data (``terrain/``, ``models/``, ``planners/``, ``traversability/``) has one home,
+:data:`DATA_ROOT`: inside an installed wheel it is ``tnt_drake/_shipped/`` (setup.py copies
+the repository's folders there at build time); in a source checkout or an editable install
+(README) it is the repository root, where those folders live. The package copy wins when it
+exists, so an installed wheel never reads a stray ``terrain/`` beside ``site-packages``.
+
+The real rock-bed scans are *not* shipped: they are read from
+``../shared/data/rockbed_scans`` beside the repository, or from ``$TNT_DRAKE_SCANS`` if set.
 """
 
 from __future__ import annotations
@@ -12,9 +16,19 @@ import os
 from pathlib import Path
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
-TERRAIN_DIR = REPO_ROOT / "terrain"
-MODELS_DIR = REPO_ROOT / "models"
-PLANNERS_DIR = REPO_ROOT / "planners"
+SHIPPED_IN_PACKAGE = Path(__file__).resolve().parent / "_shipped"  # name fixed in setup.py
+
+
+def _data_root() -> Path:
+    """Where the shipped folders are: the wheel's package copy if present, else the repository."""
+    return SHIPPED_IN_PACKAGE if SHIPPED_IN_PACKAGE.is_dir() else REPO_ROOT
+
+
+DATA_ROOT = _data_root()
+TERRAIN_DIR = DATA_ROOT / "terrain"
+MODELS_DIR = DATA_ROOT / "models"
+PLANNERS_DIR = DATA_ROOT / "planners"
+TRAVERSABILITY_DIR = DATA_ROOT / "traversability"
 DEFAULT_MAP = TERRAIN_DIR / "testbed_medium.npz"
 
 

@@ -49,13 +49,13 @@ import numpy as np
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.paths import REPO_ROOT
+from tnt_drake.paths import TRAVERSABILITY_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS
 
-WEIGHTS_DIR = REPO_ROOT / "traversability"
+WEIGHTS_DIR = TRAVERSABILITY_DIR
 DEFAULT_WEIGHTS_NAME = "default"
 _TOP_KEYS = ("description", "weights")
 

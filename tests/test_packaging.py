@@ -1,0 +1,97 @@
+"""The wheel ships presets, weights and maps, and an installed wheel finds them from anywhere."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import sysconfig
+import tomllib
+import zipfile
+from pathlib import Path
+
+import pytest
+
+import tnt_drake
+from tnt_drake.paths import REPO_ROOT
+
+SHIPPED_FOLDERS = {"models": ("*.pt", "*.md"), "planners": ("*.toml",), "terrain": ("*.npz", "INDEX.md"),
+                   "traversability": ("*.toml",)}
+
+
+def _build_wheel(out: Path) -> Path:
+    # --no-build-isolation: build with this environment's setuptools (the dev extra pins it), no network.
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q",
+                           "-w", str(out), str(REPO_ROOT)], capture_output=True, text=True, timeout=180)
+    assert proc.returncode == 0, proc.stderr
+    wheels = sorted(out.glob("tnt_drake-*.whl"))
+    assert len(wheels) == 1, wheels
+    return wheels[0]
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _build_wheel(tmp_path_factory.mktemp("wheel"))
+
+
+def test_wheel_carries_presets_weights_maps_and_py_typed(wheel: Path) -> None:
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for folder, patterns in SHIPPED_FOLDERS.items():
+        expected = sorted({p.name for pat in patterns for p in (REPO_ROOT / folder).glob(pat)})
+        assert expected, folder
+        for name in expected:
+            assert f"tnt_drake/_shipped/{folder}/{name}" in names, (folder, name)
+    assert "tnt_drake/_shipped/planners/tnt_mppi_drake.toml" in names  # the CLI's default preset
+    assert "tnt_drake/_shipped/terrain/testbed_medium.npz" in names  # the CLI's default map
+    assert "tnt_drake/_shipped/models/encoder.pt" in names
+    assert "tnt_drake/py.typed" in names
+    assert not any(n.endswith("make_courses.py") for n in names)  # the course script is not data
+    # The wheel's version is the package's, the one place it is set.
+    assert wheel.name.startswith(f"tnt_drake-{tnt_drake.__version__}-")
+
+
+def test_version_is_set_in_one_place() -> None:
+    project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]
+    assert "version" not in project and "version" in project["dynamic"]
+    assert (REPO_ROOT / "CHANGELOG.md").read_text().count(f"## {tnt_drake.__version__}") == 1
+
+
+def test_unpacked_wheel_reads_its_own_copy_from_another_folder(wheel: Path, tmp_path: Path) -> None:
+    site = tmp_path / "site"
+    zipfile.ZipFile(wheel).extractall(site)
+    code = ("import tnt_drake.paths as p, tnt_drake.api.presets as pr, tnt_drake.traversability.tnt as t; "
+            "print(p.DATA_ROOT); print(','.join(pr.available_presets())); print(p.DEFAULT_MAP.is_file()); "
+            "print(t.WEIGHTS_DIR)")
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    root, presets, has_map, weights = proc.stdout.strip().splitlines()
+    assert Path(root) == site / "tnt_drake" / "_shipped"
+    assert "tnt_mppi_drake" in presets.split(",") and "astar" in presets.split(",")
+    assert has_map == "True"
+    assert Path(weights) == site / "tnt_drake" / "_shipped" / "traversability"
+
+
+@pytest.mark.slow
+def test_installed_wheel_plans_from_a_temp_dir(wheel: Path, tmp_path: Path) -> None:
+    """Install the wheel into a clean venv (dependencies from this one, via a .pth) and plan."""
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    vpy = venv / "bin" / "python"
+    vsite = subprocess.run([str(vpy), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                           capture_output=True, text=True, check=True).stdout.strip()
+    (Path(vsite) / "_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    # Without PYTHONPATH: a source tree on it (with its egg-info) would look like an installed tnt-drake.
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(vpy), "install", "-q", str(wheel)],
+                   check=True, timeout=300, env=env)
+    work = tmp_path / "elsewhere"
+    work.mkdir()
+    proc = subprocess.run([str(venv / "bin" / "tnt-drake"), "plan", "--planner", "astar", "--out", "o", "--quiet"],
+                          cwd=work, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert (work / "o" / "trajectory.json").stat().st_size > 0
+    where = subprocess.run([str(vpy), "-c", "import tnt_drake; print(tnt_drake.__file__)"], cwd=work, env=env,
+                           capture_output=True, text=True, check=True).stdout
+    assert where.startswith(vsite)
