@@ -19,7 +19,10 @@ from tnt_drake.errors import TntError
 # importing drake or mujoco.
 COMMAND_MODULES: dict[str, str] = {
     "plan": "tnt_drake.cli.plan_cmd",
-    "import-scan": "tnt_drake.cli.terrain_cmd",
+    "import": "tnt_drake.cli.map_io_cmd",
+    "import-scan": "tnt_drake.cli.map_io_cmd",  # alias of `import`
+    "export": "tnt_drake.cli.map_io_cmd",
+    "export-costmap": "tnt_drake.cli.map_io_cmd",
     "generate": "tnt_drake.cli.terrain_cmd",
     "collect": "tnt_drake.cli.collect_cmd",
     "probe": "tnt_drake.cli.collect_cmd",

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from tnt_drake.cli.map_io_cmd import add_map_input_options, load_map_input
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.paths import DEFAULT_MAP
 
@@ -25,7 +26,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="plan a path on an elevation map (default: the shipped testbed course)",
         description="Plan from start to goal on a saved elevation map. Writes DIR/trajectory.json and DIR/plan.png.",
     )
-    p.add_argument("map", nargs="?", default=str(DEFAULT_MAP), help=f"elevation map .npz (default {DEFAULT_MAP.name})")
+    p.add_argument("map", nargs="?", default=str(DEFAULT_MAP),
+                   help=f"elevation map: .npz (default {DEFAULT_MAP.name}), or any input of `tnt-drake import` "
+                   "(heightmap image, GeoTIFF, point cloud, ROS 2 bag with --topic)")
     p.add_argument("--start", type=_xy_list, help="X,Y[,YAW] in metres/radians (default: west end, mid-height)")
     p.add_argument("--goal", type=_xy_list, help="X,Y in metres (default: east end, mid-height)")
     p.add_argument("--planner", default=DEFAULT_PLANNER, help=f"planner preset in planners/ (default {DEFAULT_PLANNER})")
@@ -36,12 +39,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--color-by", choices=("traversability", "elevation"), default="traversability",
                    help="initial terrain colouring of the HTML scene (both layers are in it)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.add_argument("--bag-out", default=None, metavar="BAGDIR",
+                   help="also write a new ROS 2 bag (MCAP): /plan (nav_msgs/Path), /costmap (OccupancyGrid), "
+                   "/elevation_map (grid_map_msgs/GridMap); needs tnt-drake[ros]")
+    add_map_input_options(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from tnt_drake.api.planning import plan
-    from tnt_drake.terrain.elevation_map import ElevationMap
     from tnt_drake.viz.plot import plot_plan
 
     def say(msg: str) -> None:
@@ -51,7 +57,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InvalidInputError(f"--out {out} exists and is not a folder")
-    emap = ElevationMap.load(args.map)
+    if args.bag_out is not None and Path(args.bag_out).exists():
+        raise InvalidInputError(f"--bag-out {args.bag_out} exists already; a bag is written into a new folder")
+    emap = load_map_input(args.map, args)
     say(f"map {args.map}: {emap.shape[0]} x {emap.shape[1]} cells at {emap.resolution_m} m")
     result = plan(emap, args.start, args.goal, planner=args.planner, costmap=args.costmap, seed=args.seed,
                   progress=say)
@@ -76,6 +84,15 @@ def run(args: argparse.Namespace) -> int:
                                rollouts_xy=result.rollouts_xy, color_by=args.color_by,
                                start_xy=start_xy, goal_xy=goal_xy)
         say(f"wrote {html}")
+    if args.bag_out is not None:
+        from tnt_drake.cli.map_io_cmd import map_messages
+        from tnt_drake.ros import convert
+        from tnt_drake.ros.bags import write_bag
+
+        store = convert.typestore()
+        records = [*map_messages(store, emap, result.costmap),
+                   ("/plan", convert.PATH, 0, convert.trajectory_to_path(store, traj))]
+        say(f"wrote {write_bag(args.bag_out, records)}")
     print(f"{traj.planner}: status {traj.status}, cost {traj.cost:.3f}, {len(traj)} samples, "
           f"{traj.path_length_m:.2f} m, solved in {traj.solve_time_s:.2f} s")
     print(f"wrote {js} and {png}")

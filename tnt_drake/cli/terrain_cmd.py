@@ -1,6 +1,6 @@
-"""``tnt-drake import-scan`` and ``tnt-drake generate``: make elevation-map files.
+"""``tnt-drake generate``: make elevation-map files (``import`` / ``import-scan`` live in
+:mod:`tnt_drake.cli.map_io_cmd`).
 
-    tnt-drake import-scan FILE --out MAP.npz [--full-scale-m 0.6] [--resolution-m 0.008]
     tnt-drake generate --seed S --difficulty D --out MAP.npz [--kind rock_testbed|outdoor|...]
 
 Both print one summary line on success. Bad input raises the typed errors of
@@ -25,23 +25,7 @@ from tnt_drake.terrain.elevation_map import ElevationMap
 def register(subparsers: Any) -> None:
     from tnt_drake.terrain.generate import KINDS
 
-    p = subparsers.add_parser(
-        "import-scan",
-        help="import an 8-bit greyscale elevation image (BMP/PNG) as a map .npz",
-        description="Import an 8-bit greyscale elevation image: pixel 0 = unknown, v in 1..255 -> "
-        "v / 255 * full scale. The image's top row becomes the map's north edge.",
-    )
-    p.add_argument("file", metavar="FILE", help="the image (8-bit greyscale BMP or PNG)")
-    p.add_argument("--out", required=True, metavar="MAP.npz", help="where to write the map")
-    p.add_argument("--full-scale-m", type=float, default=0.6, help="height of pixel value 255, metres (0.6)")
-    p.add_argument("--resolution-m", type=float, default=0.008, help="metres per pixel (0.008)")
-    p.add_argument("--origin", type=float, nargs=2, default=(0.0, 0.0), metavar=("X", "Y"),
-                   help="map-frame position of the south-west corner, metres (0 0)")
-    p.add_argument("--convert-colour", action="store_true",
-                   help="accept a colour image by converting it to luminance (refused otherwise)")
-    p.add_argument("--licence", default=None, help="licence note to record (default: from a LICENSE file beside FILE)")
-    p.set_defaults(func=run_import_scan)
-
+    # `import-scan` is registered by tnt_drake.cli.map_io_cmd as an alias of `import`.
     g = subparsers.add_parser(
         "generate",
         help="generate a seeded terrain (rock testbed, outdoor, analytic test shapes) as a map .npz",
@@ -59,16 +43,6 @@ def register(subparsers: Any) -> None:
     g.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="set any config field of the kind; VALUE is JSON (0.3, [0.1, 0.4]); repeatable")
     g.set_defaults(func=run_generate)
-
-
-def run_import_scan(args: argparse.Namespace) -> int:
-    from tnt_drake.terrain.scan import import_scan
-
-    out = _out_path(args.out)
-    emap = import_scan(args.file, full_scale_m=args.full_scale_m, resolution_m=args.resolution_m,
-                       origin_xy=tuple(args.origin), convert_colour=args.convert_colour, licence=args.licence)
-    _save(emap, out)
-    return 0
 
 
 def run_generate(args: argparse.Namespace) -> int:
