@@ -275,7 +275,7 @@ def test_export_cli_heights_and_costmap(tmp_path: Path, capsys) -> None:
     np.testing.assert_array_equal(read_elevation(tmp_path / "h.tif").heights, emap.heights)
     code, out, err = run(capsys, "export", src, "--out", tmp_path / "c.png", "--costmap", "quasi-static")
     assert code == 0, err
-    assert "quasi-static costmap" in out
+    assert "quasi_static costmap" in out
     code, _, err = run(capsys, "export", src, "--out", tmp_path / "c.jpg")
     clean_error(code, err)
     code, _, err = run(capsys, "export", src, "--out", tmp_path / "c.png", "--costmap", "nope")
