@@ -5,9 +5,10 @@ stand-in cuts a robot-centred elevation map, the session replans on it
 (``session.update_map``), and every control period (20 Hz) the session answers the
 robot's state with a command (``session.step``).
 
-    python scripts/drive_sim.py [--map terrain/testbed_easy.npz] [--planner tnt_mppi] [--out out/drive]
+    python scripts/drive_sim.py [--map terrain/testbed_easy.npz] [--planner tnt_mppi] [--out out/drive] [--record]
 
-Writes ``DIR/drive.json`` (the driven trajectory and outcome) and ``DIR/drive.png``.
+Writes ``DIR/drive.json`` (the driven trajectory and outcome) and ``DIR/drive.png``; with
+``--record`` also ``DIR/drive.mcap`` (see :mod:`tnt_drake.eval.recording`; opens in Foxglove).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ from tnt_drake.terrain.elevation_map import ElevationMap
 
 
 def drive(map_path: Path, planner: str, out: Path, timeout_s: float = 40.0, local_maps: bool = True,
-          seed: int = 0, quiet: bool = False) -> dict:
+          seed: int = 0, quiet: bool = False, recorder=None) -> dict:
     emap = ElevationMap.load(map_path)
     (sx, sy, syaw), goal = default_start_goal(emap)
     config = SimConfig()
@@ -39,6 +40,8 @@ def drive(map_path: Path, planner: str, out: Path, timeout_s: float = 40.0, loca
     obs = sim.reset(sx, sy, syaw, seed=seed)
     sim.set_goal(goal[0], goal[1], 0.2)
     session = PlannerSession(planner, goal, step_budget_s=config.control_period_s, seed=seed)
+    if recorder is not None:
+        recorder.start(emap, {"planner": planner, "map": str(map_path), "seed": seed})
     poses, cmds, compute = [obs.pose.copy()], [], []
     next_map_t = 0.0
     t_wall = time.perf_counter()
@@ -46,16 +49,25 @@ def drive(map_path: Path, planner: str, out: Path, timeout_s: float = 40.0, loca
         if obs.t >= next_map_t - 1e-9:
             view = sim.local_elevation_map() if local_maps else emap
             session.update_map(view, obs.pose)
+            if recorder is not None:
+                recorder.map_update(obs.t, session)
             next_map_t += 1.0 / config.map_update_hz
         cmd = session.step(state_vector(obs))
         compute.append(cmd.compute_time_s)
+        if recorder is not None:
+            recorder.planned(obs.t, session)
         obs = sim.step(cmd.throttle, cmd.steering)
         poses.append(obs.pose.copy())
         cmds.append((cmd.throttle, cmd.steering))
+        if recorder is not None:
+            recorder.tick(obs.t, obs.pose, (cmd.throttle, cmd.steering), cmd.status)
         if not quiet and len(cmds) % 20 == 0:
             d = float(np.hypot(obs.pose[0] - goal[0], obs.pose[1] - goal[1]))
             sys.stderr.write(f"[drive] t={obs.t:5.1f} s  {d:4.2f} m to goal  last plan {cmd.status}\n")
     event = sim.event
+    if recorder is not None:
+        recorder.event(obs.t, event.kind if event else "timeout", event.detail if event else "", 20 if event and
+                       event.kind == "goal_reached" else 40)
     poses_a = np.asarray(poses)
     result = {
         "map": str(map_path), "planner": planner, "start": [sx, sy, syaw], "goal": list(goal),
@@ -100,10 +112,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout-s", type=float, default=40.0)
     ap.add_argument("--global-map", action="store_true", help="plan on the whole map instead of local maps")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--record", action="store_true", help="also write DIR/drive.mcap (needs tnt-drake[ros])")
     args = ap.parse_args(argv)
     configure_threads()
     try:
-        res = drive(Path(args.map), args.planner, Path(args.out), args.timeout_s, not args.global_map, args.seed)
+        if args.record:
+            from tnt_drake.eval.recording import McapEpisodeRecorder
+
+            with McapEpisodeRecorder(Path(args.out) / "drive.mcap") as rec:
+                res = drive(Path(args.map), args.planner, Path(args.out), args.timeout_s, not args.global_map,
+                            args.seed, recorder=rec)
+            sys.stderr.write(f"[drive] wrote {Path(args.out) / 'drive.mcap'}\n")
+        else:
+            res = drive(Path(args.map), args.planner, Path(args.out), args.timeout_s, not args.global_map, args.seed)
     except TntError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return exc.exit_code

@@ -38,6 +38,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--global-map", action="store_true", help="plan on the whole world map, not local maps")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
+    p.add_argument("--record", action="store_true",
+                   help="also write one MCAP log per episode run to OUT/recordings/ (ROS 2 schemas: maps, costmap, "
+                        "pose, plans, commands, events; opens in Foxglove; needs tnt-drake[ros])")
     p.set_defaults(func=run_evaluate)
 
 
@@ -77,7 +80,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
     (out / "courses.md").write_text(courses_table(courses))
     errors: list[dict[str, Any]] = []
     if not args.report_only:
-        res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers)
+        if args.record:
+            from tnt_drake.optional import require
+
+            require("mcap", "ros", "--record")  # fail before any episode runs
+        res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers,
+                             record_dir=out / "recordings" if args.record else None)
         errors = res["errors"]
     ids = {c.course_id for c in courses}
     episodes = [e for e in load_episodes(out) if e["planner"] in planners and e["course"]["course_id"] in ids]

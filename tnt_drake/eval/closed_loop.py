@@ -118,10 +118,13 @@ def late_ticks(compute_s: float, period_s: float) -> int:
 
 
 def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedLoopConfig(), seed: int = 0,
-                progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                progress: Callable[[str], None] | None = None, recorder: Any | None = None) -> dict[str, Any]:
     """Drive ``planner`` (a preset name) over ``course``; return the episode record (JSON-able):
     outcome, the 20 Hz trajectory (``t`` [N+1], ``pose`` [N+1, 6], ``cmd`` [N, 2] acting in
-    each period), every planning call and map update with its times, and :func:`episode_metrics`."""
+    each period), every planning call and map update with its times, and :func:`episode_metrics`.
+
+    ``recorder``: optional log hook (:class:`tnt_drake.eval.recording.McapEpisodeRecorder`),
+    told of the start, each map update, planning call and tick, and the end; it only watches."""
     from tnt_drake.api.session import PlannerSession
     from tnt_drake.sim import SimConfig, VehicleSim
     from tnt_drake.sim.world import state_vector
@@ -139,12 +142,16 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
         "config": asdict(config), "control_period_s": dt, "map_update_hz": sim_cfg.map_update_hz,
     }
     if obs.event is not None:  # the course's start is bad for this vehicle: not the planner's failure
+        if recorder is not None:
+            recorder.event(0.0, "invalid_start", obs.event.detail, 40)
         record.update(outcome="invalid_start", failure_cause="invalid_start", detail=obs.event.detail, time_s=0.0, valid=False,
                       t=[0.0], pose=[list(map(float, obs.pose))], cmd=[], calls={}, maps={},
                       wall_s=time.perf_counter() - t_start)
         record["metrics"] = episode_metrics(np.array(record["t"]), np.array(record["pose"]), np.zeros((0, 2)), [])
         return record
     sim.set_goal(gx, gy, config.goal_radius_m)
+    if recorder is not None:
+        recorder.start(emap, {"planner": planner, "course": course.course_id, "seed": seed})
     session = PlannerSession(planner, (gx, gy), step_budget_s=config.step_budget_fraction * dt,
                              goal_radius_m=config.goal_radius_m, seed=seed)
 
@@ -158,6 +165,8 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
             maps[key].append(val)
         if session.last_error:
             map_errors[session.last_error] += 1
+        if recorder is not None:
+            recorder.map_update(ready * dt, session)
         return tm.get(config.clock)
 
     calls = {k: [] for k in ("tick", "cpu_s", "wall_s", "late_ticks", "deadline_hit", "status")}
@@ -194,6 +203,8 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
                              ("deadline_hit", bool(cmd.deadline_hit)), ("status", cmd.status)):
                 calls[key].append(val)
             pending_cmd = (k + late, (float(cmd.throttle), float(cmd.steering)))
+            if recorder is not None:
+                recorder.planned(k * dt, session)
             next_call = k + late + 1
         if pending_cmd is not None and k >= pending_cmd[0]:
             acting, pending_cmd = pending_cmd[1], None
@@ -201,6 +212,8 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
         ts.append(float(obs.t))
         poses.append(np.asarray(obs.pose, float).copy())
         cmds.append(acting)
+        if recorder is not None:
+            recorder.tick(float(obs.t), obs.pose, acting, calls["status"][-1] if calls["status"] else "")
         if progress is not None and (k + 1) % 100 == 0:
             progress(f"t={obs.t:5.1f} s, {math.hypot(obs.pose[0] - gx, obs.pose[1] - gy):.2f} m to goal")
         if sim.done:
@@ -213,6 +226,8 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
         if session.last_error:
             detail += f" ({session.last_error})"
         cause = f"timeout_{calls['status'][-1]}"  # stopped: it found no plan, rather than drove too slowly
+    if recorder is not None:
+        recorder.event(float(ts[-1]), outcome, detail, 20 if outcome == "goal_reached" else 40)
     pose_a = np.asarray(poses)
     if outcome == "numerical":  # the last pose is NaN: keep the trajectory up to the blow-up
         pose_a, ts, cmds = pose_a[:-1], ts[:-1], cmds[:-1]
@@ -247,6 +262,13 @@ def _episode_task(task: dict[str, Any]) -> dict[str, Any]:
     configure_threads(1)
     course = Course.from_dict(task["course"])
     try:
+        if task.get("record_dir"):
+            from tnt_drake.eval.recording import McapEpisodeRecorder
+
+            path = Path(task["record_dir"]) / f"{episode_key(task['planner'], course)}.mcap"
+            with McapEpisodeRecorder(path) as rec:
+                return run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]), task["seed"],
+                                   recorder=rec)
         return run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]), task["seed"])
     except Exception as exc:  # noqa: BLE001 - report and go on with the other episodes
         return {"planner": task["planner"], "course": task["course"], "outcome": "error",
@@ -272,11 +294,12 @@ def load_episodes(out: Path) -> list[dict[str, Any]]:
 
 def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path,
                    config: ClosedLoopConfig = ClosedLoopConfig(), course_seed: int = 0, workers: int = 1,
-                   log: Callable[[str], None] | None = None) -> dict[str, Any]:
+                   log: Callable[[str], None] | None = None, record_dir: Path | None = None) -> dict[str, Any]:
     """Run every planner on every course (resumable); return ``{"ran", "skipped", "errors"}``.
 
     ``out/run.json`` fixes the run's settings: a rerun into the same folder must use the
     same closed-loop config and course seed (more planners or courses are fine).
+    ``record_dir``: also write one MCAP log per episode run there (``PLANNER__COURSE.mcap``).
     """
     from tnt_drake.api.presets import load_preset
     from tnt_drake.data.workers import run_tasks
@@ -309,7 +332,8 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
                 skipped += 1
                 continue
             tasks.append({"planner": planner, "course": course.to_dict(), "config": asdict(config),
-                          "seed": episode_seed(index_of[course.course_id], course_seed)})
+                          "seed": episode_seed(index_of[course.course_id], course_seed),
+                          "record_dir": str(record_dir) if record_dir is not None else None})
     total = len(tasks)
     say(f"[evaluate] {len(planners)} planner(s) x {len(courses)} course(s): {total} to run, "
         f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
