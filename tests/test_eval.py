@@ -306,3 +306,33 @@ def test_evaluate_bad_input_exits_2(tmp_path, capsys, extra, message):
     assert cli_main(["evaluate", *extra, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and message in err and "Traceback" not in err
+
+
+# ---- statistics from scipy.stats, checked against the hand-written formulas they replaced ----------
+
+
+def _wilson_formula(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _mcnemar_formula(b: int, c: int) -> float:
+    n = b + c
+    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0**n)
+
+
+def test_scipy_wilson_and_mcnemar_equal_the_old_formulas():
+    for n in (1, 2, 3, 5, 10, 36, 70, 80, 200):  # every k of these n; 36, 70, 80: the README's tables
+        for k in range(n + 1):
+            assert wilson_interval(k, n) == pytest.approx(_wilson_formula(k, n), rel=1e-12, abs=1e-15), (k, n)
+    assert wilson_interval(7, 20, z=2.5758293035489) == pytest.approx(_wilson_formula(7, 20, 2.5758293035489),
+                                                                       rel=1e-9)
+    for b in range(25):
+        for c in range(25):
+            if b + c:
+                assert mcnemar_exact(b, c) == pytest.approx(_mcnemar_formula(b, c), rel=1e-12), (b, c)
+    assert mcnemar_exact(10, 2) == pytest.approx(_mcnemar_formula(10, 2), rel=1e-12)  # README: p = 0.04
+    assert mcnemar_exact(90, 110) == pytest.approx(_mcnemar_formula(90, 110), rel=1e-12)

@@ -20,12 +20,12 @@ of the valid episodes, and the invalid ones by kind.
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
+from scipy import stats
 
 from tnt_drake.errors import InvalidInputError
 
@@ -35,28 +35,33 @@ STABILITY_KEYS = ("mean_abs_roll_rad", "mean_abs_pitch_rad", "mean_abs_droll_rad
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion (95 % by default); (0, 1) for n = 0."""
+    """Wilson score interval of a binomial proportion (95 % by default); (0, 1) for n = 0.
+
+    ``scipy.stats.binomtest(...).proportion_ci(method="wilson")`` at the confidence level of
+    ``z`` (``2 Phi(z) - 1``); equal to the textbook formula to ~1e-16 (tests compare them).
+    """
     if n < 0 or successes < 0 or successes > n:
         raise InvalidInputError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
     if n == 0:
         return 0.0, 1.0
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    level = 0.95 if z == Z95 else float(2.0 * stats.norm.cdf(z) - 1.0)
+    ci = stats.binomtest(int(successes), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return max(0.0, float(ci.low)), min(1.0, float(ci.high))
 
 
 def mcnemar_exact(b: int, c: int) -> float:
     """Two-sided exact McNemar p-value for paired outcomes: ``b`` courses where only A
-    succeeded, ``c`` where only B did (ties carry no information); 1.0 when b = c = 0."""
+    succeeded, ``c`` where only B did (ties carry no information); 1.0 when b = c = 0.
+
+    The exact test is a two-sided binomial test of ``b`` successes in ``b + c`` trials at
+    p = 0.5: ``scipy.stats.binomtest``.
+    """
     if b < 0 or c < 0:
         raise InvalidInputError(f"discordant counts must be >= 0, got {b}, {c}")
     n = b + c
     if n == 0:
         return 1.0
-    tail = sum(math.comb(n, i) for i in range(min(b, c) + 1)) / 2.0**n
-    return min(1.0, 2.0 * tail)
+    return min(1.0, float(stats.binomtest(int(min(b, c)), int(n), 0.5, alternative="two-sided").pvalue))
 
 
 def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
