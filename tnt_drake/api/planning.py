@@ -86,7 +86,9 @@ def plan(
     """Plan from ``start`` (x, y[, yaw]) to ``goal`` (x, y) on ``emap``.
 
     ``planner`` is a preset name (``planners/NAME.toml``) or a loaded preset; ``costmap``
-    overrides the preset's costmap. Raises InvalidInputError subclasses for bad input and
+    overrides the preset's costmap. The default here is ``astar`` (fast, deterministic, no
+    learned model: the cheap call for scripts and tests); ``tnt-drake plan``'s default is
+    ``tnt_mppi_drake``, the whole pipeline (README, "Python API"). Raises InvalidInputError subclasses for bad input and
     NoPathError when nothing traversable connects start and goal.
     """
     say = progress or (lambda _msg: None)
@@ -121,7 +123,7 @@ def plan(
         traj = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
         traj = dataclasses.replace(traj, planner=preset.name, cost=float(astar.cost),
                                    solve_time_s=time.perf_counter() - t0)
-        traj.info.update(stages)
+        traj.info.update(stages, **cost_basis("astar", cmap))
         return PlanResult(traj, cmap, preset, astar_xy, None, stages, tuple(start[:2]), tuple(goal))
 
     from tnt_drake.api.stack import build_mppi_stack
@@ -148,7 +150,7 @@ def plan(
         traj = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
         traj = dataclasses.replace(traj, planner=preset.name, status="fallback", cost=float(astar.cost),
                                    solve_time_s=time.perf_counter() - t0)
-        traj.info.update(stages, fallback_reason=reason)
+        traj.info.update(stages, fallback_reason=reason, **cost_basis("astar", cmap))
         return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal))
 
     traj = mppi_traj
@@ -160,8 +162,21 @@ def plan(
         traj = run_refinement(preset, emap, cmap, mppi_traj, goal, params, progress=say)
         stages["refine_s"] = time.perf_counter() - t3
     traj = dataclasses.replace(traj, solve_time_s=time.perf_counter() - t0)
-    traj.info.update(stages)
+    traj.info.update(stages, **cost_basis("refine" if preset.refine is not None and traj.status == "ok" else "mppi",
+                                          cmap))
     return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal))
+
+
+COST_OBJECTIVES = {
+    "astar": "A* path cost (sum of step length x (1 + w_trav x cell cost), m)",
+    "mppi": "MPPI rollout cost (the preset's running + terminal cost)",
+    "refine": "refinement objective J (time + cost-field and attitude integrals + smoothness)",
+}
+
+
+def cost_basis(stage: str, cmap: Costmap) -> dict[str, str]:
+    """What a trajectory's ``cost`` measures: two costs are comparable only when both match."""
+    return {"cost_objective": COST_OBJECTIVES[stage], "cost_costmap": cmap.name}
 
 
 def start_state(emap: ElevationMap, x: float, y: float, yaw: float, params: VehicleParams = V4W) -> np.ndarray:

@@ -23,6 +23,17 @@ from tnt_drake.errors import InvalidInputError
 PER_SAMPLE_REQUIRED = ("t", "x", "y", "yaw")
 PER_SAMPLE_OPTIONAL = ("z", "roll", "pitch", "v", "steer")
 STATUSES = ("ok", "fallback", "no_path", "failed")
+# Written into trajectory.json as "units". The vehicle's commands are normalised (throttle,
+# steering in [-1, 1]); v and steer are their physical values: v = throttle x max_speed_mps,
+# steer = steering x max_steer_rad (VehicleParams.throttle_to_speed / steering_to_angle).
+UNITS = {
+    "t": "s", "x": "m", "y": "m", "z": "m", "yaw": "rad", "roll": "rad", "pitch": "rad",
+    "v": "m/s (commanded wheel speed = throttle x max_speed_mps; throttle in [-1, 1])",
+    "steer": "rad (bicycle-model steer angle = steering x max_steer_rad; steering in [-1, 1], + turns left)",
+    "solve_time_s": "s", "path_length_m": "m",
+    "cost": "dimensionless; comparable only between trajectories with the same info.cost_objective and "
+            "info.cost_costmap",
+}
 
 
 @dataclass
@@ -85,6 +96,7 @@ class Trajectory:
             "solve_time_s": _json_float(self.solve_time_s),
             "n_samples": len(self),
             "path_length_m": self.path_length_m,
+            "units": UNITS,
         }
         for name in PER_SAMPLE_REQUIRED + PER_SAMPLE_OPTIONAL:
             arr = getattr(self, name)

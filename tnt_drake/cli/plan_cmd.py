@@ -72,7 +72,8 @@ def run(args: argparse.Namespace) -> int:
     paths = [("A* guide", result.astar_xy, "deepskyblue")]
     if result.preset.mppi is not None or result.preset.refine is not None:
         paths.append((f"{traj.planner} ({traj.status})", traj.xy, "red"))
-    title = (f"{Path(args.map).name}: {traj.planner}, cost {traj.cost:.2f}, length {traj.path_length_m:.2f} m, "
+    basis = f"{traj.info.get('cost_objective', 'planner cost').split(' (')[0]} on the {result.costmap.name} costmap"
+    title = (f"{Path(args.map).name}: {traj.planner}, cost {traj.cost:.2f} ({basis}), length {traj.path_length_m:.2f} m, "
              f"max |roll| {abs(traj.roll).max():.2f} rad, max |pitch| {abs(traj.pitch).max():.2f} rad"
              if traj.roll is not None else f"{Path(args.map).name}: {traj.planner}")
     png = plot_plan(emap, result.costmap, paths, start_xy, goal_xy, out / "plan.png", title=title)
@@ -93,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
         records = [*map_messages(store, emap, result.costmap),
                    ("/plan", convert.PATH, 0, convert.trajectory_to_path(store, traj))]
         say(f"wrote {write_bag(args.bag_out, records)}")
-    print(f"{traj.planner}: status {traj.status}, cost {traj.cost:.3f}, {len(traj)} samples, "
+    print(f"{traj.planner}: status {traj.status}, cost {traj.cost:.3f} ({basis}; comparable only with the same "
+          f"objective and costmap), {len(traj)} samples, "
           f"{traj.path_length_m:.2f} m, solved in {traj.solve_time_s:.2f} s")
     print(f"wrote {js} and {png}")
     return 0
