@@ -328,8 +328,21 @@ def map_server_raw_load(pgm: np.ndarray) -> np.ndarray:
     return data
 
 
+def static_layer_interpret(occupancy: np.ndarray) -> np.ndarray:
+    """nav2_costmap_2d StaticLayer::interpretValue on the int8 value read as unsigned char."""
+    v = occupancy.astype(np.int16) % 256
+    out = np.floor(v / 100.0 * 254).astype(np.int16)
+    out[v >= 100] = 254
+    out[v == 255] = 255
+    return out
+
+
 def test_export_costmap_nav2_loads_as_the_occupancy_grid(tmp_path: Path, capsys) -> None:
-    emap, cmap = small_costmap()
+    i, j = np.mgrid[0:30, 0:40]
+    heights = (0.002 * i + 0.001 * j).astype(np.float32)  # gentle and asymmetric
+    heights[20:25, 30:35] += 0.25  # a block the geometric costmap calls impassable
+    heights[0, 39] = np.nan  # the south-east cell is unknown
+    emap = ElevationMap(heights, 0.02, (1.5, -2.0), {})
     src = emap.save(tmp_path / "course.npz")
     code, out, err = run(capsys, "export-costmap", src, "--format", "nav2", "--out", tmp_path / "nav2",
                          "--costmap", "geometric")
@@ -338,7 +351,7 @@ def test_export_costmap_nav2_loads_as_the_occupancy_grid(tmp_path: Path, capsys)
     fields = dict(ln.split(": ", 1) for ln in text.splitlines() if ln and not ln.startswith("#"))
     assert set(fields) == {"image", "mode", "resolution", "origin", "negate", "occupied_thresh", "free_thresh"}
     assert fields["image"] == "course.pgm" and fields["mode"] == "raw" and fields["negate"] == "0"
-    assert float(fields["resolution"]) == 0.05 and fields["origin"] == "[1.5, -2.0, 0.0]"
+    assert float(fields["resolution"]) == 0.02 and fields["origin"] == "[1.5, -2.0, 0.0]"
     pgm = read_pgm(tmp_path / "nav2" / "course.pgm")
     assert pgm.shape == emap.shape
     assert pgm[-1, -1] == 255  # the unknown south-east cell is the image's bottom-right pixel
@@ -347,9 +360,19 @@ def test_export_costmap_nav2_loads_as_the_occupancy_grid(tmp_path: Path, capsys)
     geo = build_costmap("geometric", emap)
     expected = codes.encode(geo, codes.OCCUPANCY, emap.unknown).ravel()
     np.testing.assert_array_equal(map_server_raw_load(pgm), expected)
+    # ... and Nav2's static layer (lethal_cost_threshold 100, track_unknown_space, not trinary) keeps the classes
+    nav2 = static_layer_interpret(map_server_raw_load(pgm))
+    cost, imp, unk = codes.cost_classes(geo, emap.unknown)
+    assert np.all(nav2[unk.ravel()] == 255) and np.all(nav2[imp.ravel()] == 254)
+    passable = ~(imp | unk).ravel()
+    assert nav2[passable].max() <= 248
+    order = np.argsort(cost.ravel()[passable], kind="stable")
+    assert np.all(np.diff(nav2[passable][order].astype(int)) >= 0)  # monotone in cost
+    assert len(np.unique(expected)) > 5 and (expected == 100).any() and (expected == -1).sum() == 1
     # direct API with the hand-made costmap: the impassable north-west cell is the top-left pixel
     from tnt_drake.cli.map_io_cmd import write_nav2
 
+    emap, cmap = small_costmap()
     _, pgm_path = write_nav2(cmap, tmp_path / "direct", "c", emap.unknown)
     direct = read_pgm(pgm_path)
     assert direct[0, 0] == 100 and direct[-1, -1] == 255 and direct[-1, 0] == 0
