@@ -292,10 +292,13 @@ def test_import_cli_every_format_then_plan_on_a_geotiff(tmp_path: Path, capsys) 
                          "--resolution-m", "0.1", "--reduce", "mean")
     assert code == 0, err
     np.testing.assert_allclose(ElevationMap.load(tmp_path / "c.npz").heights[0, 0], 2.0)
-    code, out, err = run(capsys, "plan", dem, "--planner", "astar", "--out", tmp_path / "plan", "--quiet")
-    assert code == 0, err
-    traj = json.loads((tmp_path / "plan" / "trajectory.json").read_text())
-    assert traj["status"] == "ok" and traj["x"][-1] > traj["x"][0]
+    png16 = write_heights(ElevationMap.load(tmp_path / "dem.npz"), tmp_path / "dem16.png")
+    for source in (dem, png16):  # plan reads a GeoTIFF and a 16-bit PNG directly
+        code, out, err = run(capsys, "plan", source, "--planner", "astar", "--out", tmp_path / source.stem, "--quiet")
+        assert code == 0, err
+        traj = json.loads((tmp_path / source.stem / "trajectory.json").read_text())
+        assert traj["status"] == "ok" and traj["x"][-1] > traj["x"][0]
+        assert max(traj["x"]) < 1.2 and min(traj["y"]) > 0.0  # on the DEM's extent
 
 
 # ---- Nav2 --------------------------------------------------------------------------------

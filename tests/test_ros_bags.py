@@ -219,3 +219,13 @@ def test_cli_bag_errors_exit_2(tmp_path: Path, capsys) -> None:
                        tmp_path / "nav2", "--name", "c")
     assert code == 0, err
     assert (tmp_path / "nav2" / "c.pgm").is_file() and (tmp_path / "nav2" / "c.yaml").is_file()
+
+
+def test_missing_rosbags_says_which_extra(tmp_path: Path, capsys, monkeypatch) -> None:
+    import sys
+
+    bag = bags.write_bag(tmp_path / "b", [("/em", convert.GRID_MAP, 1, handmade_gridmap())])
+    monkeypatch.setitem(sys.modules, "rosbags", None)
+    code, _, err = run(capsys, "import", bag, "--topic", "/em", "--out", tmp_path / "m.npz")
+    assert code == 2 and "pip install 'tnt-drake[ros]'" in err and "Traceback" not in err
+    assert not (tmp_path / "m.npz").exists()
