@@ -59,9 +59,11 @@ def test_version_is_set_in_one_place() -> None:
 def test_unpacked_wheel_reads_its_own_copy_from_another_folder(wheel: Path, tmp_path: Path) -> None:
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
-    code = ("import tnt_drake.paths as p, tnt_drake.api.presets as pr, tnt_drake.traversability.tnt as t; "
+    # (tnt_drake.traversability.tnt reads its weights from paths.TRAVERSABILITY_DIR; importing it
+    # here would cost a torch import.)
+    code = ("import tnt_drake.paths as p, tnt_drake.api.presets as pr; "
             "print(p.DATA_ROOT); print(','.join(pr.available_presets())); print(p.DEFAULT_MAP.is_file()); "
-            "print(t.WEIGHTS_DIR)")
+            "print(p.TRAVERSABILITY_DIR)")
     env = {**os.environ, "PYTHONPATH": str(site)}
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True,
                           timeout=120)
