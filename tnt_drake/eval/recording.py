@@ -141,18 +141,18 @@ class McapEpisodeRecorder:
         c = self._convert
         ns = self._ns(t_s)
         p = np.asarray(pose, dtype=float)
-        pose_msg = c._pose(self.store, p[0], p[1], p[2], rpy=(p[3], p[4], p[5]))
-        ps = self.store.types["geometry_msgs/msg/PoseStamped"](header=c._header(self.store, self.frame_id, ns),
+        pose_msg = c.pose_msg(self.store, p[0], p[1], p[2], rpy=(p[3], p[4], p[5]))
+        ps = self.store.types["geometry_msgs/msg/PoseStamped"](header=c.header_msg(self.store, self.frame_id, ns),
                                                                pose=pose_msg)
         self.write("/pose", "geometry_msgs/msg/PoseStamped", t_s, ps)
         thr, steer = float(command[0]), float(command[1])
-        cmd = self.store.types[COMMAND_MSG](stamp=c._time(self.store, ns), throttle=thr, steering=steer,
+        cmd = self.store.types[COMMAND_MSG](stamp=c.time_msg(self.store, ns), throttle=thr, steering=steer,
                                             speed_mps=float(self.params.throttle_to_speed(thr)),
                                             steer_rad=float(self.params.steering_to_angle(steer)), status=status)
         self.write("/cmd", COMMAND_MSG, t_s, cmd)
 
     def event(self, t_s: float, kind: str, detail: str = "", level: int = LOG_INFO) -> None:
-        log = self.store.types[LOG_MSG](stamp=self._convert._time(self.store, self._ns(t_s)), level=level,
+        log = self.store.types[LOG_MSG](stamp=self._convert.time_msg(self.store, self._ns(t_s)), level=level,
                                         name="tnt_drake.eval", msg=f"{kind}: {detail}" if detail else kind,
                                         file="", function="", line=0)
         self.write("/events", LOG_MSG, t_s, log)

@@ -125,7 +125,7 @@ def write_bag(path: str | os.PathLike[str], messages: Iterable[tuple[str, str, i
         raise InvalidInputError(f"bag storage must be one of {', '.join(plugins)}, got {storage!r}")
     store = convert.typestore()
     try:
-        with Writer(path, version=9, storage_plugin=plugins[storage]) as writer:
+        with Writer(path, version=8, storage_plugin=plugins[storage]) as writer:  # 8: Jazzy's format
             conns: dict[str, Any] = {}
             for topic, msgtype, stamp_ns, msg in messages:
                 if topic not in conns:

@@ -171,8 +171,8 @@ def elevation_to_gridmap(store: Any, layers: dict[str, np.ndarray], grid: Any, f
         buffer = np.roll(g, shift=(s0, s1), axis=(0, 1))
         arrays.append(_multiarray(store, buffer))
     info = info_t(resolution=res, length_x=rows * res, length_y=cols * res,
-                  pose=_pose(store, ox + rows * res / 2.0, oy + cols * res / 2.0))
-    return msg_t(header=_header(store, frame_id, stamp_ns), info=info, layers=list(layers), basic_layers=[],
+                  pose=pose_msg(store, ox + rows * res / 2.0, oy + cols * res / 2.0))
+    return msg_t(header=header_msg(store, frame_id, stamp_ns), info=info, layers=list(layers), basic_layers=[],
                  data=arrays, outer_start_index=s0, inner_start_index=s1)
 
 
@@ -195,9 +195,9 @@ def costmap_to_occupancy(store: Any, costmap: Costmap, unknown: np.ndarray | Non
     h, w = costmap.shape
     values = encode(costmap, OCCUPANCY, unknown)
     meta_t = store.types["nav_msgs/msg/MapMetaData"]
-    info = meta_t(map_load_time=_time(store, stamp_ns), resolution=float(costmap.resolution_m), width=w, height=h,
-                  origin=_pose(store, *costmap.origin_xy))
-    return store.types[OCCUPANCY_GRID](header=_header(store, frame_id, stamp_ns), info=info,
+    info = meta_t(map_load_time=time_msg(store, stamp_ns), resolution=float(costmap.resolution_m), width=w, height=h,
+                  origin=pose_msg(store, *costmap.origin_xy))
+    return store.types[OCCUPANCY_GRID](header=header_msg(store, frame_id, stamp_ns), info=info,
                                        data=np.ascontiguousarray(values.ravel(), dtype=np.int8))
 
 
@@ -228,9 +228,9 @@ def trajectory_to_path(store: Any, traj: Trajectory, frame_id: str = "map", stam
     poses = []
     for k in range(len(traj)):
         t_ns = stamp_ns + int(round(float(traj.t[k] - traj.t[0]) * 1e9))
-        poses.append(ps_t(header=_header(store, frame_id, t_ns),
-                          pose=_pose(store, traj.x[k], traj.y[k], z[k], rpy=(roll[k], pitch[k], traj.yaw[k]))))
-    return store.types[PATH](header=_header(store, frame_id, stamp_ns), poses=poses)
+        poses.append(ps_t(header=header_msg(store, frame_id, t_ns),
+                          pose=pose_msg(store, traj.x[k], traj.y[k], z[k], rpy=(roll[k], pitch[k], traj.yaw[k]))))
+    return store.types[PATH](header=header_msg(store, frame_id, stamp_ns), poses=poses)
 
 
 def path_to_trajectory(msg: Any, planner: str = "ros_path") -> Trajectory:
@@ -248,22 +248,22 @@ def path_to_trajectory(msg: Any, planner: str = "ros_path") -> Trajectory:
     return Trajectory(planner, "ok", math.nan, 0.0, **{k: np.asarray(v) for k, v in cols.items()})
 
 
-# ---- small message pieces ----------------------------------------------------------------
+# ---- message pieces (also used by tnt_drake.eval.recording) ------------------------------
 
 
 def _stamp_ns(stamp: Any) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def _time(store: Any, ns: int) -> Any:
+def time_msg(store: Any, ns: int) -> Any:
     return store.types["builtin_interfaces/msg/Time"](sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
-def _header(store: Any, frame_id: str, ns: int) -> Any:
-    return store.types["std_msgs/msg/Header"](stamp=_time(store, ns), frame_id=frame_id)
+def header_msg(store: Any, frame_id: str, ns: int) -> Any:
+    return store.types["std_msgs/msg/Header"](stamp=time_msg(store, ns), frame_id=frame_id)
 
 
-def _pose(store: Any, x: float, y: float, z: float = 0.0, rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Any:
+def pose_msg(store: Any, x: float, y: float, z: float = 0.0, rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Any:
     w, qx, qy, qz = _rpy_to_quat(*rpy)
     point = store.types["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=float(z))
     quat = store.types["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=w)
