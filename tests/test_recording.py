@@ -88,3 +88,18 @@ def test_record_needs_the_ros_extra(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert code == 2 and "pip install 'tnt-drake[ros]'" in err and "Traceback" not in err
     assert not list((tmp_path / "ev").glob("episodes/*.json"))
+
+
+def test_recording_only_watches(tmp_path):
+    """The same episode with and without a recorder: identical poses and commands."""
+    from tnt_drake.eval import closed_loop as cl
+    from tnt_drake.eval.recording import McapEpisodeRecorder
+
+    course = Course("flat", "testbed_easy", None, None, (0.4, 0.652, 0.0), (2.7, 0.652))
+    config = cl.ClosedLoopConfig(timeout_s=1.0, latency=False)  # no timing in the loop: deterministic
+    plain = cl.run_episode("astar", course, config, seed=3)
+    with McapEpisodeRecorder(tmp_path / "e.mcap") as rec:
+        recorded = cl.run_episode("astar", course, config, seed=3, recorder=rec)
+    assert recorded["pose"] == plain["pose"] and recorded["cmd"] == plain["cmd"]
+    _, _, msgs = read_mcap(tmp_path / "e.mcap")
+    assert len(msgs["/pose"]) == len(plain["pose"]) - 1
