@@ -400,3 +400,22 @@ def test_pcd_binary_struct_layout_matches_spec(tmp_path: Path) -> None:
     path = write_pcd(tmp_path / "b.pcd", POINTS[:1], binary=True)
     payload = path.read_bytes().split(b"DATA binary\n", 1)[1]
     assert struct.unpack("<4f", payload) == pytest.approx((0.01, 0.01, 1.0, 0.0))
+
+
+def test_geotiff_export_keeps_the_crs_and_geotransform(tmp_path: Path) -> None:
+    band = np.arange(12, dtype=float).reshape(3, 4)
+    src = write_tif(tmp_path / "dem.tif", band, from_origin(500_000.0, 4_100_000.0, 0.5, 0.5))
+    back = write_heights(read_elevation(src), tmp_path / "out.tif")
+    with rasterio.open(src) as a, rasterio.open(back) as b:
+        assert b.crs == a.crs and b.transform == a.transform
+        np.testing.assert_array_equal(b.read(1), a.read(1))
+
+
+def test_pcd_compressed_and_fieldless_are_refused(tmp_path: Path) -> None:
+    head = "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\n"
+    (tmp_path / "c.pcd").write_bytes((head + "DATA binary_compressed\n").encode() + b"\0" * 16)
+    with pytest.raises(MapFormatError, match="binary_compressed"):
+        read_elevation(tmp_path / "c.pcd")
+    (tmp_path / "d.pcd").write_text(head.replace("x y z", "x y w") + "DATA ascii\n1 2 3\n")
+    with pytest.raises(MapFormatError, match="lack x, y, z"):
+        read_elevation(tmp_path / "d.pcd")
