@@ -2,6 +2,12 @@
 workers, and the projected wall time of the paper-sized 139-minute dataset.
 
     python benchmarks/bench_collect.py [--minutes 2] [--shard-minutes 0.25] [--out benchmarks/results/collect.md]
+    python benchmarks/bench_collect.py --quality-minutes 10   # the driver's figures on a 10-minute set
+
+``--quality-minutes M`` instead drives one M-minute set with 2 workers and the command's
+defaults (1-minute shards) and writes the teleoperator's driving figures
+(:func:`tnt_drake.data.dataset.driving_quality`) against the crawler issue's targets to
+``benchmarks/results/collect_quality.md`` and ``collect_quality.json``.
 
 Each setting collects ``--minutes`` of driving on the default terrain mix of the command
 into a fresh temporary folder (the same seed, so both settings drive the same shards),
@@ -46,6 +52,60 @@ def _run(minutes: float, shard_minutes: float, workers: int, seed: int) -> dict:
         shutil.rmtree(out, ignore_errors=True)
 
 
+QUALITY_TARGETS = (
+    ("stalled_frac", "stalled rows", "<", 0.15),
+    ("rollover_stuck_frac", "episodes ending in rollover or stuck", "<", 0.30),
+    ("speed_ratio", "mean abs(vx) / commanded speed while driving", ">=", 0.6),
+    ("p90_abs_roll_deg", "p90 abs(roll), deg", ">=", 20.0),
+    ("p90_abs_pitch_deg", "p90 abs(pitch), deg", ">=", 20.0),
+)
+
+
+def _quality(minutes: float, seed: int, results_dir: Path) -> None:
+    from tnt_drake.cli.collect_cmd import DEFAULT_TERRAINS
+    from tnt_drake.data.collect import CollectConfig, collect
+    from tnt_drake.data.dataset import CollectedData, dataset_summary, driving_quality
+
+    load0 = os.getloadavg()
+    out = Path(tempfile.mkdtemp(prefix="bench-collect-quality-"))
+    try:
+        cfg = CollectConfig(minutes=minutes, seed=seed, terrains=DEFAULT_TERRAINS)
+        t0 = time.perf_counter()
+        collect(cfg, out / "ds", workers=2, progress=False)
+        wall = time.perf_counter() - t0
+        data = CollectedData.open(out / "ds")
+        q, summary = driving_quality(data), dataset_summary(data)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    load1 = os.getloadavg()
+    met = {key: (q[key] < lim if op == "<" else q[key] >= lim) for key, _, op, lim in QUALITY_TARGETS}
+    payload = {"minutes": minutes, "seed": seed, "terrains": list(DEFAULT_TERRAINS), "wall_s": round(wall, 1),
+               "loadavg_before": [round(x, 2) for x in load0], "loadavg_after": [round(x, 2) for x in load1],
+               **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in q.items()},
+               "events": summary["events"], "targets_met": met}
+    results_dir.mkdir(parents=True, exist_ok=True)
+    (results_dir / "collect_quality.json").write_text(json.dumps(payload, indent=2) + "\n")
+    lines = [
+        "# The teleoperator's driving figures",
+        "",
+        f"Command: `python benchmarks/bench_collect.py --quality-minutes {minutes:g} --seed {seed}`  ",
+        f"{minutes:g} driving-minutes with 2 workers on the default terrain mix ({', '.join(DEFAULT_TERRAINS)}), "
+        f"1-minute shards, 30 s episodes; {wall:.0f} s wall at load average {load0[0]:.1f} before, "
+        f"{load1[0]:.1f} after. Definitions: `tnt_drake/data/dataset.py` (`driving_quality`).",
+        "",
+        "| figure | measured | target | met |",
+        "|---|--:|--:|---|",
+        *[f"| {label} | {q[key]:.3f} | {op} {lim:g} | {'yes' if met[key] else '**no**'} |"
+          for key, label, op, lim in QUALITY_TARGETS],
+        "",
+        f"{q['episodes']} episodes; end reasons: {json.dumps(summary['events'], sort_keys=True)} "
+        "(`none`: the shard's time ran out; `stuck` includes the driver giving up on a car that got nowhere).",
+        "",
+    ]
+    (results_dir / "collect_quality.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
 def _cpu_s() -> float:
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
@@ -57,7 +117,12 @@ def main() -> None:
     ap.add_argument("--shard-minutes", type=float, default=0.25)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "collect.md"))
+    ap.add_argument("--quality-minutes", type=float, default=None,
+                    help="instead of the rate runs: the driver's figures on one set of this many minutes")
     args = ap.parse_args()
+    if args.quality_minutes is not None:
+        _quality(args.quality_minutes, args.seed, Path(__file__).parent / "results")
+        return
     load_before = os.getloadavg()
     results = [_run(args.minutes, args.shard_minutes, w, args.seed) for w in (1, 2)]
     load_after = os.getloadavg()
