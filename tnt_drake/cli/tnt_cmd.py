@@ -181,6 +181,9 @@ def add_encoder_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--crop", type=int, default=96,
                    help="training crop edge in label cells (random crops per map per epoch; default 96)")
     p.add_argument("--crops-per-map", type=int, default=4, help="random crops of each map per epoch (default 4)")
+    p.add_argument("--arch", choices=("v1", "v2"), default="v1",
+                   help="v1: the shipped transposed-conv U-Net; v2: no lattice, local normalisation, exact roll/pitch "
+                        "(tnt_drake.models.encoder.MapEncoderV2)")
 
 
 def train_encoder(args: argparse.Namespace) -> int:

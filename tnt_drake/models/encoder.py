@@ -56,6 +56,7 @@ from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS, LabelFile
 
 KIND = "encoder"
 DEFAULT_WEIGHTS = MODELS_DIR / "encoder.pt"
+ARCHS = ("v1", "v2")  # v1: the transposed-conv U-Net below; v2: MapEncoderV2 (no lattice, local, analytic roll/pitch)
 
 
 @dataclass(frozen=True)
@@ -74,14 +75,25 @@ class EncoderConfig:
     channels: tuple[int, ...] = (16, 24, 32, 32)
     height_scale_m: float = 0.1
     out_size: tuple[int, int] | None = None
+    arch: str = "v1"
+    local_sigma_m: float = 0.15
+    dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
+        if self.arch not in ARCHS:
+            raise ConfigError(f"encoder arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        if self.arch == "v2":
+            if len(self.channels) != 1 or self.channels[0] < 1 or not self.dilations or min(self.dilations) < 1:
+                raise ConfigError("encoder v2 takes one width (channels=(C,)) and dilations >= 1")
+            if not (math.isfinite(self.local_sigma_m) and self.local_sigma_m > 0):
+                raise ConfigError(f"encoder local_sigma_m must be > 0, got {self.local_sigma_m!r}")
         if self.out_size is not None:
             object.__setattr__(self, "out_size", tuple(int(v) for v in self.out_size))
             if len(self.out_size) != 2 or min(self.out_size) < 1:
                 raise ConfigError(f"encoder out_size must be (H, W) >= 1, got {self.out_size!r}")
-        if len(self.channels) != 4 or min(self.channels) < 1:
+        if self.arch == "v1" and (len(self.channels) != 4 or min(self.channels) < 1):
             raise ConfigError(f"the encoder has 4 conv layers: give 4 widths >= 1, got {self.channels!r}")
         for name in ("cell_m", "height_scale_m"):
             v = getattr(self, name)
@@ -204,9 +216,158 @@ class MapEncoder(nn.Module):
             self.train(was)
 
 
-def load_encoder(path: str | Path = DEFAULT_WEIGHTS) -> tuple[MapEncoder, dict[str, Any]]:
-    """A trained :class:`MapEncoder` (eval mode, frozen) and its ``meta``; ModelFileError on a bad file."""
-    return load_frozen_net(path, KIND, EncoderConfig, MapEncoder, "encoder")
+# ---- v2: no lattice, local, the exact channels computed -------------------------------------------
+ANALYTIC_CHANNELS: tuple[str, ...] = ("roll", "pitch")  # computed exactly by the quasi-static formula
+LEARNED_INDEX: tuple[int, ...] = tuple(i for i, c in enumerate(CHANNELS) if c not in ANALYTIC_CHANNELS)
+ANALYTIC_INDEX: tuple[int, ...] = tuple(CHANNELS.index(c) for c in ANALYTIC_CHANNELS)
+ANGLE_INPUT_SCALE_RAD = 0.5  # roll / pitch inputs are divided by this
+
+
+def _gaussian_blur(x: torch.Tensor, sigma_cells: float) -> torch.Tensor:
+    """Separable Gaussian blur of ``x [B, C, h, w]`` (truncated at 2.5 sigma, edges replicated)."""
+    radius = max(1, int(math.ceil(2.5 * sigma_cells)))
+    t = torch.arange(-radius, radius + 1, dtype=x.dtype)
+    k = torch.exp(-0.5 * (t / sigma_cells) ** 2)
+    k = k / k.sum()
+    c = x.shape[1]
+    x = F.pad(x, (radius, radius, 0, 0), mode="replicate")
+    x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
+    x = F.pad(x, (0, 0, radius, radius), mode="replicate")
+    return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+
+
+class MapEncoderV2(nn.Module):
+    """``e(E)``, version 2: what the TNT issue asks of an encoder without artefacts.
+
+    * **Anti-aliased resampling**: the working grid is the map's stride-s grid (s map cells
+      nearest ``cell_m``: the labeller's own label cells), taken after a Gaussian low-pass.
+    * **Local, translation-equivariant height normalisation**: heights minus their Gaussian
+      blur (``local_sigma_m``), so a plane's interior reads 0 and nothing depends on the
+      rest of the map (v1 subtracted the whole map's median).
+    * **The exact channels computed, not learned**: quasi-static roll and pitch
+      (:func:`~tnt_drake.traversability.quasi_static.roll_pitch_map`, heading-averaged
+      magnitudes, exactly as the labeller computes them) are both inputs to the net and
+      its roll / pitch outputs.
+    * **No transposed convolutions, no striding**: a stride-1 stack of dilated residual 3x3
+      convolutions (replicate padding) at the working grid, receptive field
+      ``1 + 2 sum(dilations)`` cells; the learned channels leave it at the working grid and
+      are upsampled bilinearly. So nothing draws a lattice, and a shift of the map shifts
+      the output (up to the resampling of a sub-cell shift).
+
+    ``forward(x [B, 4, h, w]) -> [B, 12, h, w]``: the normalised learned channels
+    (:data:`LEARNED_INDEX`); :meth:`predict` is the whole map -> 14 physical channels pipeline.
+    """
+
+    def __init__(self, config: EncoderConfig | None = None) -> None:
+        super().__init__()
+        cfg = config or EncoderConfig(arch="v2", cell_m=0.032, channels=(24,))
+        if cfg.arch != "v2":
+            raise ConfigError(f"MapEncoderV2 needs an arch='v2' config, got {cfg.arch!r}")
+        self.config = cfg
+        c = cfg.channels[0]
+        self.inp = nn.Conv2d(4, c, 3, padding=1, padding_mode="replicate")
+        self.blocks = nn.ModuleList(nn.Conv2d(c, c, 3, padding=d, dilation=d, padding_mode="replicate")
+                                    for d in cfg.dilations)
+        self.head = nn.Conv2d(c, len(LEARNED_INDEX), 1)
+        for name, value in (("label_mean", 0.0), ("label_std", 1.0), ("label_lo", 0.0), ("label_hi", 1.0)):
+            self.register_buffer(name, torch.full((N_CHANNELS,), value))
+
+    set_label_stats = MapEncoder.set_label_stats
+    denormalise = MapEncoder.denormalise
+    predict = MapEncoder.predict
+
+    @property
+    def receptive_field_m(self) -> float:
+        """Reach of one output cell: the conv stack plus the local normalisation's 2.5 sigma, both sides."""
+        cells = 1 + 2 * (1 + sum(self.config.dilations))
+        return cells * self.config.cell_m + 2 * 2.5 * self.config.local_sigma_m
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        f = F.relu(self.inp(x))
+        for conv in self.blocks:
+            f = F.relu(conv(f) + f)
+        return self.head(f)
+
+    def working_stride(self, resolution_m: float) -> int:
+        """Map cells per working cell: the working grid is every ``s``-th map cell (rows and
+        columns 0, s, 2s, ...), exactly the labeller's stride grid. Raises for a map whose
+        resolution is outside 0.5x-2x of what the net works at."""
+        s = max(1, round(self.config.cell_m / resolution_m))
+        ratio = s * resolution_m / self.config.cell_m
+        if not 0.5 <= ratio <= 2.0:
+            raise InvalidInputError(
+                f"map resolution {resolution_m:g} m is too far from the encoder's {self.config.cell_m:g} m working cell "
+                f"(it would work at {s * resolution_m:g} m, {ratio:.2f}x; allowed 0.5x-2x): resample the map")
+        return s
+
+    def input_tensor(self, heights: np.ndarray, resolution_m: float) -> tuple[torch.Tensor, torch.Tensor, int]:
+        """Map heights ``[H, W]`` -> (net input ``[1, 4, h', w']``, exact roll/pitch ``[2, h', w']`` (rad), stride s).
+
+        The working grid is the map's stride-s grid; heights are low-passed (Gaussian, sigma
+        s / 2 cells: anti-aliasing) before they are taken there.
+        """
+        from tnt_drake.traversability.labels import LABEL_HEADINGS
+        from tnt_drake.traversability.quasi_static import roll_pitch_map
+
+        known = ~np.isnan(heights)
+        if not known.any():
+            raise InvalidInputError("the map has no known cell; the encoder needs heights")
+        cfg = self.config
+        s = self.working_stride(resolution_m)
+        filled = fill_unknown(heights).astype(np.float32)
+        x = torch.from_numpy(np.stack([filled, known.astype(np.float32)]))[None].to(torch.float64)
+        if s > 1:
+            x = _gaussian_blur(x, 0.5 * s)
+        x = x[:, :, ::s, ::s]
+        hgt, mask = x[:, :1], x[:, 1:]
+        local = hgt - _gaussian_blur(hgt, cfg.local_sigma_m / (s * resolution_m))
+        rp = roll_pitch_map(ElevationMap(filled, resolution_m), LABEL_HEADINGS, stride=s, magnitude=True)
+        angles = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)]).to(torch.float64)[None]
+        net_in = torch.cat([local / cfg.height_scale_m, angles / ANGLE_INPUT_SCALE_RAD, mask], 1).to(torch.float32)
+        return net_in, angles[0].to(torch.float32), s
+
+    def predict_normalised(self, heights: np.ndarray, resolution_m: float,
+                           out_size: tuple[int, int] | None = None) -> torch.Tensor:
+        """``[14, Ho, Wo]`` normalised channels on the output grid (default the map's (H, W)):
+        the learned ones from the net, roll and pitch exact (equal to the labeller's at the
+        stride-s cells). Differentiable w.r.t. the weights."""
+        x, angles, s = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
+        learned = self(x)[0]
+        a_idx = list(ANALYTIC_INDEX)
+        exact = (angles - self.label_mean[a_idx, None, None]) / self.label_std[a_idx, None, None]
+        full = torch.empty((N_CHANNELS, *learned.shape[-2:]), dtype=learned.dtype)
+        full = full.index_copy(0, torch.tensor(LEARNED_INDEX), learned).index_copy(0, torch.tensor(a_idx), exact)
+        h, w = np.shape(heights)
+        out = stride_grid_to_map(full, s, (h, w))
+        size = out_size or self.config.out_size
+        if size is not None and tuple(size) != (h, w):
+            out = F.interpolate(out[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
+        return out
+
+
+def stride_grid_to_map(values: torch.Tensor, stride: int, shape: tuple[int, int]) -> torch.Tensor:
+    """Values ``[C, h', w']`` at map cells ``(i s, j s)`` -> ``[C, H, W]`` on every cell: bilinear
+    between the stride-grid cells (exact at them), the last value held past the last one."""
+    c, hp, wp = values.shape
+    if stride == 1:
+        return values[:, : shape[0], : shape[1]]
+    size = ((hp - 1) * stride + 1, (wp - 1) * stride + 1)
+    up = F.interpolate(values[None], size=size, mode="bilinear", align_corners=True)[0] if min(hp, wp) > 1 else \
+        values.repeat_interleave(stride, 1).repeat_interleave(stride, 2)[:, : size[0], : size[1]]
+    ph, pw = max(0, shape[0] - up.shape[1]), max(0, shape[1] - up.shape[2])
+    if ph or pw:
+        up = F.pad(up[None], (0, pw, 0, ph), mode="replicate")[0]
+    return up[:, : shape[0], : shape[1]]
+
+
+def build_encoder(config: EncoderConfig) -> MapEncoder | MapEncoderV2:
+    """The encoder of ``config.arch``."""
+    return MapEncoderV2(config) if config.arch == "v2" else MapEncoder(config)
+
+
+def load_encoder(path: str | Path = DEFAULT_WEIGHTS) -> tuple[MapEncoder | MapEncoderV2, dict[str, Any]]:
+    """A trained encoder (v1 or v2, eval mode, frozen) and its ``meta``; ModelFileError on a bad file."""
+    return load_frozen_net(path, KIND, EncoderConfig, build_encoder, "encoder")
 
 
 # ---- training --------------------------------------------------------------------------------------
@@ -253,6 +414,9 @@ def reconstruction_loss(net: MapEncoder, heights: np.ndarray, resolution_m: floa
     if pred.shape != target.shape:
         raise InvalidInputError(f"prediction {tuple(pred.shape)} and labels {tuple(target.shape)} do not match; "
                                 "the labels were made for another map")
+    if isinstance(net, MapEncoderV2):  # roll and pitch are exact: only the learned channels train
+        idx = list(LEARNED_INDEX)
+        return F.mse_loss(pred[idx], target[idx])
     return F.mse_loss(pred, target)
 
 
@@ -284,8 +448,13 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
     if not train or not val:
         raise InvalidInputError(f"need training and validation maps, got {len(train)} and {len(val)}")
     with seeded(train_cfg.seed):
-        net = MapEncoder(config)
+        net = build_encoder(config)
     net.set_label_stats(torch.cat([ex.labels.reshape(N_CHANNELS, -1) for ex in train], 1))
+    # v2 trains with shift (random crops) and mirror augmentation: mirroring the map's rows
+    # (y -> -y) maps the label headings {0, +-45, +-90 deg} onto themselves and turns each
+    # left slip into a right one, so the heading-averaged magnitudes are unchanged. Rotations
+    # would need heading-resolved labels (the labels average east-facing headings only).
+    mirror = config.arch == "v2"
 
     def batches(gen: torch.Generator) -> list[tuple[np.ndarray, float, torch.Tensor, int]]:
         order = torch.randperm(len(train) * max(1, crops_per_map), generator=gen) % len(train)
@@ -293,6 +462,11 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
         for i in order.tolist():
             ex = train[i]
             h, lab = _crop(ex, crop, gen)
+            if mirror and bool(torch.rand((), generator=gen) < 0.5):
+                n_r = lab.shape[1]
+                # Label row i sits on map row i * stride: mirror the crop so that stays true.
+                h = np.ascontiguousarray(h[: (n_r - 1) * ex.stride + 1][::-1])
+                lab = lab.flip(1)
             out.append((h, ex.resolution_m, lab, ex.stride))
         return out
 
@@ -344,7 +518,8 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     strides = sorted({ex.stride for v in maps.values() for ex in v})
     sys.stderr.write(f"train encoder: {', '.join(f'{k} {len(v)}' for k, v in maps.items())} maps, label stride "
                      f"{strides}\n")
-    config = EncoderConfig()
+    arch = getattr(args, "arch", "v1")
+    config = EncoderConfig(arch="v2", cell_m=0.032, channels=(24,)) if arch == "v2" else EncoderConfig()
     net, result = train_encoder_on_labels(config, maps["train"], maps["val"], train_cfg, args.crop,
                                           args.crops_per_map, args.work_dir / "encoder-last.pt", args.resume)
     test = maps["test"] or maps["val"]
@@ -352,7 +527,7 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     command = (f"tnt-drake train encoder --data {args.data} --out {args.out} --epochs {args.epochs} --max-minutes "
                f"{args.max_minutes:g} --seed {args.seed} --split-seed {args.split_seed} --lr {args.lr:g} "
                f"--patience {args.patience} --crop {args.crop} --crops-per-map {args.crops_per_map} "
-               f"--threads {args.threads}")
+               f"--threads {args.threads}" + (f" --arch {arch}" if arch != "v1" else ""))
     meta = {"dataset": str(args.data), "command": command, "date": date, "test_metrics": metrics,
             "label_strides": strides, "maps": {k: len(v) for k, v in maps.items()},
             "best_epoch": result.best_epoch, "epochs_run": result.epochs_run, "stopped": result.stopped}

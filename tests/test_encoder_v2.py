@@ -1,0 +1,119 @@
+"""The v2 map encoder's structural guarantees (the TNT issue's known answers), which hold
+for any weights: a flat map and a uniform slope give a uniform output, a shifted map gives
+the shifted output, a change far away changes nothing, and roll / pitch are the exact
+quasi-static values. Tested with seeded random weights, so no trained file is needed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.models.checkpoints import save_model_file
+from tnt_drake.models.encoder import ANALYTIC_INDEX, EncoderConfig, MapEncoderV2, load_encoder
+from tnt_drake.terrain import ElevationMap
+from tnt_drake.traversability.labels import CHANNELS, LABEL_HEADINGS
+from tnt_drake.traversability.quasi_static import roll_pitch_map
+
+RES = 0.008
+
+
+@pytest.fixture(scope="module")
+def net() -> MapEncoderV2:
+    torch.manual_seed(0)
+    enc = MapEncoderV2(EncoderConfig(arch="v2", cell_m=0.032, channels=(16,)))
+    with torch.no_grad():  # non-trivial normalisation, as after training
+        enc.label_std.uniform_(0.5, 2.0)
+        enc.label_mean.uniform_(-1.0, 1.0)
+    return enc.eval()
+
+
+def rocks(shape=(200, 260), seed=0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:shape[0], 0:shape[1]] * RES
+    h = np.zeros(shape)
+    for cx, cy, a, s in zip(*rng.uniform([0, 0, 0.03, 0.04], [x.max(), y.max(), 0.2, 0.1], (25, 4)).T, strict=True):
+        h += a * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s * s))
+    return h.astype(np.float32)
+
+
+def interior(a: np.ndarray, margin: int) -> np.ndarray:
+    return a[..., margin:-margin, margin:-margin]
+
+
+def test_flat_map_gives_a_uniform_map(net):
+    out = net.predict(ElevationMap(np.full((160, 200), 3.7, np.float32), RES))
+    assert np.ptp(out, axis=(1, 2)).max() < 1e-4
+
+
+def test_uniform_10_degree_slope_gives_a_uniform_interior(net):
+    y, x = np.mgrid[0:300, 0:340] * RES
+    plane = (math.tan(math.radians(10.0)) * (0.6 * x + 0.8 * y)).astype(np.float32)
+    out = net.predict(ElevationMap(plane, RES))
+    # Beyond the receptive field's reach from the border (where replicate padding bends the
+    # plane), every channel is flat.
+    margin = int(math.ceil(net.receptive_field_m / 2 / RES)) + 4
+    assert np.ptp(interior(out, margin), axis=(1, 2)).max() < 1e-4
+
+
+@pytest.mark.parametrize("shift_px, bound", [(4, 0.02), (8, 0.02), (16, 0.02), (1, 0.12), (3, 0.12)])
+def test_a_shifted_map_gives_the_shifted_output(net, shift_px, bound):
+    """Whole working cells (4 map cells) shift exactly but for the border; a sub-cell shift
+    moves the stride-4 sample points, and bilinear interpolation between them then errs by up
+    to ~10 % of a channel's spread at the worst cell (measured 2-10 %): the issue's 2 % target
+    holds for shifts of whole working cells only."""
+    big = rocks((300, 420))
+    a = net.predict(ElevationMap(big[:, :400], RES))
+    b = net.predict(ElevationMap(big[:, shift_px:400 + shift_px], RES))
+    # Re-align: column j of b is column j + shift of a.
+    diff = np.abs(a[:, :, shift_px:] - b[:, :, :-shift_px])
+    margin = int(math.ceil(net.receptive_field_m / 2 / RES)) + 4  # beyond the border's reach
+    spread = np.ptp(interior(a, margin), axis=(1, 2))[:, None, None] + 1e-9
+    assert (interior(diff, margin) / spread).max() < bound
+
+
+def test_a_plateau_a_metre_away_changes_nothing(net):
+    base = rocks((200, 420))
+    changed = base.copy()
+    changed[:, 330:] += 1.0  # a 1 m plateau from x = 2.64 m on
+    a = net.predict(ElevationMap(base, RES))
+    b = net.predict(ElevationMap(changed, RES))
+    reach_cells = int(math.ceil(net.receptive_field_m / 2 / RES))
+    assert net.receptive_field_m / 2 < 1.0  # the net cannot see 1 m away
+    far = slice(0, 330 - reach_cells)
+    assert np.abs(a[:, :, far] - b[:, :, far]).max() < 1e-5
+
+
+def test_roll_and_pitch_are_the_exact_quasi_static_values(net):
+    h = rocks()
+    emap = ElevationMap(h, RES)
+    out = net.predict(emap)
+    rp = roll_pitch_map(emap, LABEL_HEADINGS, stride=4, magnitude=True)
+    exact = np.stack([rp.roll.mean(0).numpy(), rp.pitch.mean(0).numpy()])
+    got = out[list(ANALYTIC_INDEX)][:, ::4, ::4]  # the label cells
+    assert CHANNELS[ANALYTIC_INDEX[0]] == "roll"
+    np.testing.assert_allclose(got, exact, atol=1e-5)
+
+
+def test_v2_file_round_trip_and_v1_files_still_load(net, tmp_path):
+    path = save_model_file(tmp_path / "encoder.pt", "encoder", net.config.to_dict(), net.state_dict(), {})
+    loaded, _ = load_encoder(path)
+    assert isinstance(loaded, MapEncoderV2)
+    emap = ElevationMap(rocks(), RES)
+    np.testing.assert_allclose(loaded.predict(emap), net.predict(emap), atol=1e-6)
+    shipped, _ = load_encoder()  # the shipped v1 file has no arch key: it loads as v1
+    assert shipped.config.arch == "v1"
+
+
+def test_bad_inputs(net):
+    with pytest.raises(InvalidInputError, match="no known cell"):
+        net.predict(ElevationMap(np.full((40, 40), np.nan, np.float32), RES))
+    with pytest.raises(ConfigError, match="arch"):
+        EncoderConfig(arch="v3")
+    with pytest.raises(ConfigError, match="v2"):
+        EncoderConfig(arch="v2", channels=(16, 16))
+    with pytest.raises(InvalidInputError, match="too far"):
+        net.predict(ElevationMap(np.zeros((40, 40), np.float32), 0.1))  # 10 cm cells: 3x the working cell
