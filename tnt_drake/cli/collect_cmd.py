@@ -7,6 +7,8 @@ import argparse
 import sys
 from typing import Any
 
+from tnt_drake import shutdown
+
 DEFAULT_TERRAINS = ("rock_testbed:0.2", "rock_testbed:0.4", "rock_testbed:0.6", "outdoor:0.5")
 
 
@@ -40,6 +42,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="collect at most N new shards in this run (the rest on a rerun)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    shutdown.add_arguments(p)
     p.set_defaults(func=run_collect)
 
     q = subparsers.add_parser(
@@ -61,6 +64,7 @@ def register(subparsers: Any) -> None:
     q.add_argument("--fill-unknown", action="store_true",
                    help="accept maps with NaN cells, filled with the nearest known height")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
+    shutdown.add_arguments(q)
     q.set_defaults(func=run_probe)
 
 
@@ -84,7 +88,7 @@ def run_collect(args: argparse.Namespace) -> int:
 
 
 def run_probe(args: argparse.Namespace) -> int:
-    from tnt_drake.data.probe import ProbeConfig, check_out_path, probe_traversability, save_probe
+    from tnt_drake.data.probe import ProbeConfig, check_out_path, partial_path, probe_traversability, save_probe
     from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
 
     kwargs: dict[str, Any] = {"stride_cells": args.stride_cells, "runs": args.runs, "seed": args.seed}
@@ -93,11 +97,13 @@ def run_probe(args: argparse.Namespace) -> int:
     if args.speeds:
         kwargs["speeds_mps"] = tuple(args.speeds)
     cfg = ProbeConfig(**kwargs)
-    check_out_path(args.out)
+    out = check_out_path(args.out)
     spec = parse_terrain_spec(args.map)
     terrain_id, emap = build_terrain(spec, args.seed, fill=args.fill_unknown)
-    result = probe_traversability(emap, cfg, workers=args.workers, progress=not args.quiet)
+    result = probe_traversability(emap, cfg, workers=args.workers, progress=not args.quiet,
+                                  checkpoint=partial_path(out))
     path = save_probe(result, args.out, source=f"{args.map} ({terrain_id})")
+    partial_path(out).unlink(missing_ok=True)  # the finished result replaces the rows kept for a resume
     counted = int(result.runs.sum())
     fails = int(result.failures.sum())
     sys.stdout.write(f"{path}: {counted} counted runs ({int(result.inconclusive.sum())} inconclusive), "

@@ -8,6 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tnt_drake import shutdown
+
 DEFAULT_PLANNERS = "astar,tnt_mppi,mppi_geometric"
 
 
@@ -38,6 +40,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--global-map", action="store_true", help="plan on the whole world map, not local maps")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
+    shutdown.add_arguments(p)
     p.set_defaults(func=run_evaluate)
 
 

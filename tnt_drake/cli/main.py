@@ -3,7 +3,8 @@
 Every subcommand module in :data:`COMMAND_MODULES` exposes ``register(subparsers)``,
 which adds its parsers and sets ``func`` on them; ``func(args) -> int`` returns the exit
 status. Exit codes (DESIGN.md): 0 success, 2 invalid input (one ``error: ...`` line on
-stderr, no traceback), 3 valid input but no traversable path.
+stderr, no traceback), 3 valid input but no traversable path; a long command stopped by
+SIGTERM / SIGINT / ``--max-wall-s`` exits 143 / 130 / 124 (:mod:`tnt_drake.shutdown`).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import sys
 
 from tnt_drake import __version__
 from tnt_drake.errors import TntError
+from tnt_drake.shutdown import Interrupted, guard
 
 # Modules are imported lazily per command so that `tnt-drake generate` does not pay for
 # importing drake or mujoco.
@@ -71,7 +73,11 @@ def main(argv: list[str] | None = None) -> int:
 
     configure_threads()
     try:
-        return int(args.func(args) or 0)
+        with guard(args, argv):  # SIGTERM / SIGINT / --max-wall-s for the long commands
+            return int(args.func(args) or 0)
+    except Interrupted as exc:  # what was finished is saved; the last line says how to resume
+        sys.stderr.write(exc.summary + "\n")
+        return exc.exit_code
     except TntError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return exc.exit_code

@@ -22,6 +22,7 @@ from typing import Any
 
 import torch
 
+from tnt_drake import shutdown
 from tnt_drake.errors import ConfigError
 from tnt_drake.paths import MODELS_DIR
 
@@ -213,4 +214,5 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dpose", type=Path, default=None, help="dpose model file (default models/dpose.pt)")
     p.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     p.add_argument("--force", action="store_true", help="relabel maps that are already labelled")
-    p.set_defaults(func=_label)
+    shutdown.add_arguments(p)
+    p.set_defaults(func=_label, resume_drop=("--force",))  # a resume keeps the maps labelled before the stop

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from tnt_drake import shutdown
 from tnt_drake.errors import ConfigError
 
 TRAIN_KINDS: dict[str, str | None] = {
@@ -50,7 +51,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         add = getattr(mod, f"add_{kind}_args", None) or mod.add_train_arguments
         run = getattr(mod, f"train_{kind}", None) or mod.run_train
         add(p)
-        p.set_defaults(func=run)
+        shutdown.add_arguments(p)
+        p.set_defaults(func=run, resume_extra=("--resume",))  # a stop leaves a checkpoint: the rerun resumes it
     parser.set_defaults(func=lambda args: _no_kind(parser))
 
 

@@ -31,6 +31,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from tnt_drake import shutdown
 from tnt_drake.data import shards as sh
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.teleop import TeleopConfig, Teleoperator
@@ -440,11 +441,7 @@ def _scan_finished(root: Path, cfg: CollectConfig, manifest: dict[str, Any], on_
         if meta.get("fingerprint") != fp or int(meta.get("index", -1)) != k:
             corrupt.append((path, "it belongs to another dataset (fingerprint or index differ)"))
             continue
-        entry = {key: meta[key] for key in ("index", "terrain_id", "terrain", "terrain_seed", "steps",
-                                             "transitions", "minutes", "episodes", "maps", "events", "dropped")}
-        entry.update(file=f"{sh.SHARDS_DIR}/{path.name}", sha256=sh.file_sha256(path), bytes=path.stat().st_size,
-                     terrain_file=f"{sh.TERRAINS_DIR}/{meta['terrain_id']}.npz", wall_s=None)
-        finished[k] = entry
+        finished[k] = _entry_from_meta(path, meta)
     if corrupt and on_corrupt == "error":
         lines = "; ".join(f"{p.relative_to(root)}: {why}" for p, why in corrupt)
         raise sh.DatasetFormatError(
@@ -454,6 +451,40 @@ def _scan_finished(root: Path, cfg: CollectConfig, manifest: dict[str, Any], on_
     for path, why in corrupt:
         _quarantine(root, path, why, manifest, log)
     return {k: v for k, v in finished.items() if k < cfg.n_shards}
+
+
+def _entry_from_meta(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """The manifest entry of a shard file found on disk (its meta holds everything but the hash)."""
+    entry = {key: meta[key] for key in ("index", "terrain_id", "terrain", "terrain_seed", "steps",
+                                         "transitions", "minutes", "episodes", "maps", "events", "dropped")}
+    entry.update(file=f"{sh.SHARDS_DIR}/{path.name}", sha256=sh.file_sha256(path), bytes=path.stat().st_size,
+                 terrain_file=f"{sh.TERRAINS_DIR}/{meta['terrain_id']}.npz", wall_s=None)
+    return entry
+
+
+def _adopt_written(root: Path, cfg: CollectConfig, finished: dict[int, dict[str, Any]]) -> int:
+    """List shards a worker wrote but could not report (it was killed on a stop); return how many.
+
+    Only files that read back valid with this dataset's fingerprint and index count; anything
+    else is left for the next run's checks (:func:`_scan_finished`).
+    """
+    fp = cfg.fingerprint()
+    n = 0
+    for path in sorted((root / sh.SHARDS_DIR).glob("shard-*.npz")):
+        try:
+            k = int(path.stem.split("-")[1])
+        except (IndexError, ValueError):
+            continue
+        if k in finished or k >= cfg.n_shards:
+            continue
+        try:
+            meta = sh.read_shard(path, steps_only=True).meta
+        except sh.DatasetFormatError:
+            continue
+        if meta.get("fingerprint") == fp and int(meta.get("index", -1)) == k:
+            finished[k] = _entry_from_meta(path, meta)
+            n += 1
+    return n
 
 
 def _totals(entries: list[dict[str, Any]]) -> dict[str, Any]:
@@ -528,6 +559,8 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
         sh.write_manifest(root, manifest)
 
     save()
+    shutdown.describe(lambda: f"{len(finished)}/{cfg.n_shards} shards ({sum(float(e['minutes']) for e in finished.values()):.2f}"
+                              f"/{cfg.minutes:g} driving-min) finished, all listed in {root / sh.MANIFEST_NAME}")
     shard_progress: dict[int, float] = {}
 
     def on_progress(key: int, amount: float) -> None:
@@ -548,7 +581,10 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
     try:
         run_tasks(collect_shard, tasks, int(workers), on_result, on_progress)
     finally:
-        save()
-        bar.close()
+        with shutdown.critical():
+            if len(finished) < cfg.n_shards:
+                _adopt_written(root, cfg, finished)  # a worker killed between writing a shard and reporting it
+            save()
+            bar.close()
     return manifest
 

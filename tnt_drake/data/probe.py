@@ -31,16 +31,20 @@ cell takes the value of its nearest probe cell).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
+import sys
 import time
+import zipfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tnt_drake import shutdown
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.teleop import pure_pursuit_steering
@@ -262,9 +266,40 @@ def _one_run(sim: Any, rng: np.random.Generator, cfg: ProbeConfig, cell: tuple[f
     return True if reach + front >= 0.0 else None  # did not get across in time
 
 
+def partial_path(out: str | Path) -> Path:
+    """Where a probe into ``out`` keeps its finished rows until it completes (``NAME.partial.npz``)."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.partial.npz")
+
+
+def _partial_fingerprint(emap: ElevationMap, cfg: ProbeConfig) -> str:
+    payload = json.dumps({"version": PROBE_VERSION, "config": asdict(cfg), "map": map_sha256(emap)}, sort_keys=True,
+                         default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+def _load_partial(path: Path, fingerprint: str, shape: tuple[int, ...]) -> dict[str, np.ndarray] | None:
+    """The rows a stopped probe finished, if ``path`` holds them for this map and config."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["fingerprint"]) != fingerprint or tuple(z["failures"].shape) != shape:
+                return None
+            return {k: np.array(z[k]) for k in ("failures", "runs", "inconclusive", "done_rows")}
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+        return None
+
+
 def probe_traversability(emap: ElevationMap, config: ProbeConfig | None = None, workers: int = 1,
-                         progress: bool = False, fill_unknown: bool = False) -> ProbeResult:
-    """Monte-Carlo failure probabilities over ``emap`` (see the module docstring)."""
+                         progress: bool = False, fill_unknown: bool = False,
+                         checkpoint: str | Path | None = None) -> ProbeResult:
+    """Monte-Carlo failure probabilities over ``emap`` (see the module docstring).
+
+    ``checkpoint``: a ``.npz`` that keeps every finished row of probe cells (rewritten as
+    each finishes), so a stopped or killed probe resumes from it when run again with the
+    same map and config (a file for another map or config is replaced). The caller deletes
+    it once the result is saved. Rows are independent and seeded per run, so the resumed
+    result equals an uninterrupted one.
+    """
     cfg = config or ProbeConfig()
     if not isinstance(emap, ElevationMap):
         raise InvalidInputError(f"probe needs an ElevationMap, got {type(emap).__name__}")
@@ -286,18 +321,35 @@ def probe_traversability(emap: ElevationMap, config: ProbeConfig | None = None, 
     failures = np.zeros(shape, dtype=np.int32)
     counted = np.zeros(shape, dtype=np.int32)
     inconclusive = np.zeros(shape, dtype=np.int32)
+    done_rows = np.zeros(rows.size, dtype=bool)
+    ckpt = Path(checkpoint) if checkpoint is not None else None
+    fingerprint = _partial_fingerprint(emap, cfg)
+    if ckpt is not None and ckpt.exists():
+        kept = _load_partial(ckpt, fingerprint, shape)
+        if kept is None:
+            sys.stderr.write(f"probe: {ckpt} holds rows of another map or config; starting over\n")
+        else:
+            failures, counted, inconclusive = kept["failures"], kept["runs"], kept["inconclusive"]
+            done_rows = kept["done_rows"].astype(bool)
+            sys.stderr.write(f"probe: resuming: {int(done_rows.sum())}/{rows.size} probe rows finished in {ckpt}\n")
     cfg_json = asdict(cfg)
     tasks = [{"config": cfg_json, "heights": emap.heights, "resolution": emap.resolution_m, "origin": emap.origin_xy,
-              "row": int(r), "row_index": i, "cols": cols.tolist()} for i, r in enumerate(rows)]
-    total = rows.size * cols.size * n_k * n_s * cfg.runs
-    bar = Progress(total, "runs", "probe", enabled=progress)
+              "row": int(r), "row_index": i, "cols": cols.tolist()} for i, r in enumerate(rows) if not done_rows[i]]
+    per_row = cols.size * n_k * n_s * cfg.runs
+    bar = Progress(rows.size * per_row, "runs", "probe", done=float(done_rows.sum() * per_row), enabled=progress)
 
     def on_result(_i: int, res: dict[str, Any]) -> None:
         i = res["row_index"]
         failures[:, :, i, :] = np.transpose(res["failures"], (1, 2, 0))
         counted[:, :, i, :] = np.transpose(res["runs"], (1, 2, 0))
         inconclusive[:, :, i, :] = np.transpose(res["inconclusive"], (1, 2, 0))
+        done_rows[i] = True
+        if ckpt is not None:
+            atomic_savez(ckpt, {"failures": failures, "runs": counted, "inconclusive": inconclusive,
+                                "done_rows": done_rows, "fingerprint": np.asarray(fingerprint)})
 
+    shutdown.describe(lambda: f"{int(done_rows.sum())}/{rows.size} probe rows finished"
+                              + (f", kept in {ckpt}" if ckpt is not None else " (not kept: no checkpoint)"))
     try:
         run_tasks(probe_row_task, tasks, int(workers), on_result, lambda _k, amount: bar.update(amount))
     finally:

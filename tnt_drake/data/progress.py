@@ -66,15 +66,22 @@ class Progress:
             self.stream.write("\n")
             self.stream.flush()
 
+    def eta_s(self) -> float:
+        """Seconds left at this run's rate (inf before anything was done)."""
+        rate = self.rate_per_min()
+        return (self.total - self.done) / rate * 60.0 if rate > 0 else float("inf")
+
+    def stats(self) -> str:
+        """``RATE UNIT/min | ELAPSED elapsed, ETA LEFT`` (for commands that log their own lines)."""
+        elapsed = time.monotonic() - self._t0
+        return (f"{self.rate_per_min():.2f} {self.unit}/min | {_fmt_duration(elapsed)} elapsed, "
+                f"ETA {_fmt_duration(self.eta_s())}")
+
     def line(self) -> str:
         frac = self.done / self.total
         filled = int(round(frac * self.width))
         bar = "#" * filled + "-" * (self.width - filled)
-        rate = self.rate_per_min()
-        eta = (self.total - self.done) / rate * 60.0 if rate > 0 else float("inf")
-        elapsed = time.monotonic() - self._t0
-        return (f"{self.label}: {self.done:.2f}/{self.total:.2f} {self.unit} [{bar}] {100 * frac:3.0f}% "
-                f"| {rate:.2f} {self.unit}/min | {_fmt_duration(elapsed)} elapsed, ETA {_fmt_duration(eta)}")
+        return f"{self.label}: {self.done:.2f}/{self.total:.2f} {self.unit} [{bar}] {100 * frac:3.0f}% | {self.stats()}"
 
     def _draw(self, force: bool) -> None:
         if not self.enabled:

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake import shutdown
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.eval.courses import Course
 from tnt_drake.eval.metrics import episode_metrics
@@ -279,6 +280,7 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
     same closed-loop config and course seed (more planners or courses are fine).
     """
     from tnt_drake.api.presets import load_preset
+    from tnt_drake.data.progress import Progress
     from tnt_drake.data.workers import run_tasks
 
     say = log or (lambda msg: sys.stderr.write(msg + "\n"))
@@ -315,20 +317,23 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
         f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
     errors: list[dict[str, Any]] = []
     done = [0]
-    t0 = time.perf_counter()
+    bar = Progress(max(total, 1), "episodes", "evaluate", enabled=False)  # rate and ETA for the lines below
 
     def on_result(_i: int, rec: dict[str, Any]) -> None:
         done[0] += 1
+        bar.update(1)
         cid = rec["course"]["course_id"]
         if rec["outcome"] == "error":
             errors.append(rec)
-            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: ERROR {rec['detail']}")
+            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: ERROR {rec['detail']} | {bar.stats()}")
             return
         _atomic_write_json(out / "episodes" / f"{rec['planner']}__{cid}.json", rec)
         m = rec["metrics"]
         say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: {rec['outcome']} at {rec['time_s']:.1f} s "
-            f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall; "
-            f"{time.perf_counter() - t0:.0f} s elapsed)")
+            f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall) | "
+            f"{bar.stats()}")
 
+    shutdown.describe(lambda: f"{done[0] - len(errors)}/{total} episodes finished in this run ({skipped} before it), "
+                              f"each saved in {out / 'episodes'}")
     run_tasks(_episode_task, tasks, workers, on_result)
     return {"ran": total - len(errors), "skipped": skipped, "errors": errors}

@@ -11,6 +11,11 @@ a batch, the validation metric). What it guarantees:
   weights so far and the history are written atomically to ``checkpoint`` (the model file
   format of :mod:`~tnt_drake.models.checkpoints`, with a ``training`` entry). ``resume=True``
   continues from it (the kind and config must match).
+* **Stops.** Under the command line's stop controller (:mod:`tnt_drake.shutdown`), a
+  SIGTERM / SIGINT / ``--max-wall-s`` ends training at the next batch boundary: the
+  checkpoint is written mid-epoch (``batch``: batches done in the epoch, and its running
+  loss) and :class:`~tnt_drake.shutdown.Interrupted` is raised. A resume replays that
+  epoch's shuffle and skips the batches done, so its weights equal an uninterrupted run's.
 * **Stopping.** After ``epochs`` epochs; early when the validation metric has not improved
   by ``min_delta`` (relative) for ``patience`` epochs; or before starting an epoch that
   would end past ``max_minutes`` of wall time. The best weights (by validation) are the
@@ -34,8 +39,10 @@ from typing import Any, TextIO
 import torch
 from torch import nn
 
+from tnt_drake import shutdown
 from tnt_drake.errors import ConfigError
 from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked, save_model_file
+from tnt_drake.shutdown import Interrupted
 
 
 @dataclass(frozen=True)
@@ -154,6 +161,7 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
                             weight_decay=cfg.weight_decay)
     history: list[dict[str, float]] = []
     start_epoch, best_val, best_epoch, bad_epochs, step = 0, math.inf, -1, 0, 0
+    resume_batch, resume_loss = 0, (0.0, 0)  # a checkpoint written mid-epoch (a stop) resumes inside it
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     steps_per_epoch = 0
     ckpt = Path(checkpoint) if checkpoint is not None else None
@@ -174,7 +182,11 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
         steps_per_epoch = int(tr.get("steps_per_epoch", 0))
         best_state = dict(tr["best_state"])
         history = [dict(h) for h in tr["history"]]
-        out.write(f"{name}: resumed from {ckpt} after epoch {start_epoch} (best val {best_val:.4g} at epoch "
+        resume_batch = int(tr.get("batch", 0))
+        resume_loss = tuple(tr.get("epoch_loss", (0.0, 0)))
+        where = f"epoch {start_epoch}" if not resume_batch else \
+            f"batch {resume_batch}/{steps_per_epoch} of epoch {start_epoch + 1}"
+        out.write(f"{name}: resumed from {ckpt} after {where} (best val {best_val:.4g} at epoch "
                   f"{best_epoch + 1})\n")
         if bad_epochs >= cfg.patience:
             out.write(f"{name}: that run had already stopped early; nothing left to do\n")
@@ -182,13 +194,26 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
         out.write(f"{name}: no checkpoint at {ckpt} to resume from; starting from scratch\n")
     resumed_from = start_epoch
 
-    def save(epoch_done: int) -> None:
+    def save(epoch_done: int, batch: int = 0, epoch_loss: tuple[float, int] = (0.0, 0)) -> None:
+        """The checkpoint after ``epoch_done`` epochs (and ``batch`` batches of the next one)."""
         if ckpt is None:
             return
         training = {"optimizer": opt.state_dict(), "epoch": epoch_done, "step": step, "best_val": best_val,
                     "best_epoch": best_epoch, "bad_epochs": bad_epochs, "best_state": best_state,
-                    "history": history, "steps_per_epoch": steps_per_epoch, "train_config": asdict(cfg)}
-        save_model_file(ckpt, kind, model_config, model.state_dict(), {"name": name}, training)
+                    "history": history, "steps_per_epoch": steps_per_epoch, "train_config": asdict(cfg),
+                    "batch": int(batch), "epoch_loss": [float(epoch_loss[0]), int(epoch_loss[1])]}
+        with shutdown.critical():
+            save_model_file(ckpt, kind, model_config, model.state_dict(), {"name": name}, training)
+
+    position = {"epoch": start_epoch, "batch": resume_batch}
+    shutdown.describe(lambda: f"{name} stopped in epoch {position['epoch'] + 1}/{cfg.epochs} after batch "
+                              f"{position['batch']}/{steps_per_epoch or '?'}"
+                              + (f"; checkpoint {ckpt}" if ckpt is not None else " (no checkpoint)"))
+
+    def stop_here(epoch_now: int, batch: int, epoch_loss: tuple[float, int]) -> Interrupted:
+        save(epoch_now, batch, epoch_loss)
+        position.update(epoch=epoch_now, batch=batch)
+        return shutdown.interrupted()
 
     stopped = "epochs"
     last_epoch_s = 0.0
@@ -206,13 +231,23 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
             out.write(f"{name}: stopping before epoch {epoch + 1}: the next epoch would pass the "
                       f"{cfg.max_minutes:g}-minute budget\n")
             break
+        if shutdown.stopping():
+            raise stop_here(epoch, 0, (0.0, 0))
         t_epoch = time.monotonic()
         gen = torch.Generator().manual_seed(epoch_seed(cfg.seed, epoch))
         model.train()
         total, count, t_log = 0.0, 0, time.monotonic()
         batch_list = list(batches(gen))
         steps_per_epoch = len(batch_list)
+        skip = 0
+        if epoch == start_epoch and resume_batch:
+            skip, (total, count) = resume_batch, (float(resume_loss[0]), int(resume_loss[1]))
+        lr = _lr_at(cfg, step, steps_per_epoch)
         for i, batch in enumerate(batch_list):
+            if i < skip:
+                continue  # done before the stop this run resumes from
+            if shutdown.stopping():
+                raise stop_here(epoch, i, (total, count))
             lr = _lr_at(cfg, step, steps_per_epoch)
             for group in opt.param_groups:
                 group["lr"] = lr
@@ -229,10 +264,14 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
             total += float(loss.detach())
             count += 1
             if time.monotonic() - t_log >= cfg.log_every_s:
+                rate = (i + 1 - skip) / max(time.monotonic() - t_epoch, 1e-9)
                 out.write(f"{name}: epoch {epoch + 1}/{cfg.epochs} batch {i + 1}/{steps_per_epoch} "
-                          f"loss {total / count:.4g} | {_fmt(time.monotonic() - t_start)} elapsed\n")
+                          f"loss {total / count:.4g} | {rate:.2f} batches/s, {_fmt(time.monotonic() - t_start)} "
+                          f"elapsed, epoch ETA {_fmt((steps_per_epoch - i - 1) / rate)}\n")
                 out.flush()
                 t_log = time.monotonic()
+        if shutdown.stopping():  # every batch is done: keep them, validate on the resume
+            raise stop_here(epoch, steps_per_epoch, (total, count))
         model.eval()
         with torch.no_grad():
             val = float(validate(model))
@@ -247,9 +286,14 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
                         "seconds": last_epoch_s})
         epoch += 1
         save(epoch)
+        position.update(epoch=epoch, batch=0)
+        elapsed = time.monotonic() - t_start
+        eta = (cfg.epochs - epoch) * sum(h["seconds"] for h in history) / len(history)
+        if cfg.max_minutes is not None:
+            eta = min(eta, max(0.0, 60.0 * cfg.max_minutes - elapsed))
         out.write(f"{name}: epoch {epoch}/{cfg.epochs} train loss {total / max(count, 1):.4g} val {val:.4g}"
                   f"{' (best)' if improved else ''} | {last_epoch_s:.0f} s/epoch, "
-                  f"{_fmt(time.monotonic() - t_start)} elapsed\n")
+                  f"{_fmt(elapsed)} elapsed, ETA {_fmt(eta)} (at most: early stopping may end sooner)\n")
         out.flush()
     else:
         stopped = "epochs"

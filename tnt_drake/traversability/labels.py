@@ -49,6 +49,7 @@ from typing import Any, TextIO
 import numpy as np
 import torch
 
+from tnt_drake import shutdown
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.terrains import map_sha256
@@ -247,7 +248,10 @@ def label_folder(root: str | os.PathLike[str], stride: int = 2, dvel_path: str |
     prog = Progress(len(files), "maps", "label", stream=out)
     t0 = time.monotonic()
     labelled = skipped = 0
+    shutdown.describe(lambda: f"{labelled + skipped}/{len(files)} maps labelled ({skipped} before this run), each in "
+                              f"{Path(root) / 'labels'}")
     for f in files:
+        shutdown.check()  # a stop starts no new map; the one being labelled may finish within the grace
         emap = ElevationMap.load(f)
         dest = label_path(root, f)
         want = _fingerprint(map_sha256(emap), stride, headings, dvel_sha, dpose_sha)
@@ -260,8 +264,9 @@ def label_folder(root: str | os.PathLike[str], stride: int = 2, dvel_path: str |
             except MapFormatError:
                 pass  # damaged or outdated: label again
         labels = label_map(emap, dvel, dpose, stride, headings)
-        save_labels(dest, labels, emap, stride, headings, dvel_sha, dpose_sha)
-        labelled += 1
+        with shutdown.critical():
+            save_labels(dest, labels, emap, stride, headings, dvel_sha, dpose_sha)
+            labelled += 1
         prog.update(1)
     prog.close()
     return {"maps": len(files), "labelled": labelled, "skipped": skipped, "seconds": time.monotonic() - t0}
