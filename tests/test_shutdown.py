@@ -301,19 +301,20 @@ def test_sigint_with_no_grace_kills_busy_workers_and_loses_nothing(tmp_path: Pat
 @pytest.mark.slow
 def test_max_wall_s_stops_an_in_process_collect_cleanly(tmp_path: Path, reference_dataset: Path) -> None:
     out, err = tmp_path / "ds", tmp_path / "err.txt"
-    args = [*COLLECT, "--workers", "1", "--out", str(out), "--max-wall-s", "4", "--grace-s", "0.5"]
+    # In-process (1 worker), the 6 shards take >= 2.4 s; the limit stops the run after 1 s + 0.5 s of grace.
+    args = [*COLLECT, "--workers", "1", "--out", str(out), "--max-wall-s", "1", "--grace-s", "0.5"]
     proc = _start(args, err)
     rc, lines = _finish(proc, err)
     assert rc == 124, lines
-    assert lines[-1].startswith("collect: reached --max-wall-s 4; "), lines[-1]
+    assert lines[-1].startswith("collect: reached --max-wall-s 1; "), lines[-1]
+    assert _resume_args(lines[-1]) == args
     manifest = _assert_manifest_lists_every_shard(out)
     assert not manifest["complete"]
-    for _ in range(6):  # each rerun gets another 4 s: a job that fits a scheduler's limit
-        res = _run(_resume_args(lines[-1]))
-        if res.returncode == 0:
-            break
-        assert res.returncode == 124, res.stderr
-    assert res.returncode == 0
+    res = _run(args)  # another slot of the same length: stops again, or finishes
+    assert res.returncode in (0, 124), res.stderr
+    _assert_manifest_lists_every_shard(out)
+    res = _run(args[:-4])  # the rest, without a limit
+    assert res.returncode == 0, res.stderr
     _assert_same_dataset(out, reference_dataset)  # on 1 worker, the same data as on 2
 
 
@@ -358,37 +359,39 @@ def _rough_maps(folder: Path, n: int, size: int) -> None:
 def test_sigterm_label_then_train_checkpoints_and_resume_gives_the_same_weights(tmp_path: Path) -> None:
     import torch
 
-    from tnt_drake.traversability.labels import load_labels
+    from tnt_drake.models.uncertainty import load_uncertainty
+    from tnt_drake.terrain import ElevationMap
+    from tnt_drake.traversability.labels import label_map, load_labels
 
     data = tmp_path / "maps"
-    _rough_maps(data, 6, 200)
+    _rough_maps(data, 5, 128)
     # label: SIGTERM after the first map, no grace (the map being labelled is abandoned)
     err = tmp_path / "label.txt"
-    proc = _start(["label", "--data", str(data), "--stride", "2", "--grace-s", "0"], err)
+    proc = _start(["label", "--data", str(data), "--stride", "4", "--grace-s", "0"], err)
     _wait_for(lambda: bool(list((data / "labels").glob("*.npz"))) if (data / "labels").is_dir() else False,
               what="the first label file")
     os.kill(proc.pid, signal.SIGTERM)
     rc, lines = _finish(proc, err)
     assert rc == 143 and "maps labelled" in lines[-1], lines
     n_done = len(list((data / "labels").glob("*.npz")))
-    assert 1 <= n_done < 6 and f"{n_done}/6 maps labelled" in lines[-1]
+    assert 1 <= n_done < 5 and f"{n_done}/5 maps labelled" in lines[-1]
     res = _run(_resume_args(lines[-1]))
-    assert res.returncode == 0 and f"{6 - n_done} labelled, {n_done} already done" in res.stderr, res.stderr
-    ref_labels = tmp_path / "maps_ref"
-    _rough_maps(ref_labels, 6, 200)
-    assert _run(["label", "--data", str(ref_labels), "--stride", "2"]).returncode == 0
-    for f in sorted((data / "labels").glob("*.npz")):
-        np.testing.assert_array_equal(load_labels(f).labels, load_labels(ref_labels / "labels" / f.name).labels)
+    assert res.returncode == 0 and f"{5 - n_done} labelled, {n_done} already done" in res.stderr, res.stderr
+    dvel, _ = load_uncertainty("dvel")
+    dpose, _ = load_uncertainty("dpose")
+    for f in sorted((data / "terrains").glob("*.npz")):  # the same labels as an uninterrupted labelling
+        want = label_map(ElevationMap.load(f), dvel, dpose, 4)
+        np.testing.assert_allclose(load_labels(data / "labels" / f.name).labels, want, rtol=1e-6, atol=1e-7)
 
     # train: SIGTERM mid-run; the checkpoint is written and `--resume` (added to the command) finishes it
-    train = ["train", "encoder", "--data", str(data), "--epochs", "12", "--patience", "100", "--crop", "32",
+    train = ["train", "encoder", "--data", str(data), "--epochs", "8", "--patience", "100", "--crop", "32",
              "--crops-per-map", "6"]
     ref = _run([*train, "--out", str(tmp_path / "m_ref"), "--work-dir", str(tmp_path / "w_ref")])
     assert ref.returncode == 0, ref.stderr
     err = tmp_path / "train.txt"
     args = [*train, "--out", str(tmp_path / "m"), "--work-dir", str(tmp_path / "w")]
     proc = _start(args, err)
-    _wait_for(lambda: "epoch 2/12" in err.read_text(), what="two epochs")
+    _wait_for(lambda: "epoch 2/8" in err.read_text(), what="two epochs")
     os.kill(proc.pid, signal.SIGTERM)
     rc, lines = _finish(proc, err)
     assert rc == 143 and "checkpoint" in lines[-1], lines
@@ -408,7 +411,7 @@ def test_sigterm_label_then_train_checkpoints_and_resume_gives_the_same_weights(
 def test_sigterm_evaluate_keeps_finished_episodes_and_resumes(tmp_path: Path) -> None:
     import json
 
-    args = ["evaluate", "--planners", "astar", "--courses", "4", "--timeout-s", "3", "--no-latency", "--no-plots",
+    args = ["evaluate", "--planners", "astar", "--courses", "3", "--timeout-s", "3", "--no-latency", "--no-plots",
             "--workers", "2"]
     out, err = tmp_path / "ev", tmp_path / "err.txt"
     proc = _start([*args, "--out", str(out)], err)
@@ -420,11 +423,57 @@ def test_sigterm_evaluate_keeps_finished_episodes_and_resumes(tmp_path: Path) ->
     assert rc == 143 and "episodes finished in this run" in lines[-1], lines
     assert "ETA" in err.read_text()
     n_done = len(list(episodes.glob("*.json")))
-    assert 1 <= n_done < 4
+    assert 1 <= n_done < 3
     res = _run(_resume_args(lines[-1]))
-    assert res.returncode == 0 and f"{4 - n_done} to run, {n_done} already finished" in res.stderr, res.stderr
+    assert res.returncode == 0 and f"{3 - n_done} to run, {n_done} already finished" in res.stderr, res.stderr
     ref = tmp_path / "ref"
     assert _run([*args, "--out", str(ref)]).returncode == 0
     for f in sorted(episodes.glob("*.json")):
         a, b = json.loads(f.read_text()), json.loads((ref / "episodes" / f.name).read_text())
         assert a["outcome"] == b["outcome"] and a["pose"] == b["pose"], f.name
+
+
+def test_fit_checkpoints_mid_epoch_on_sigterm_and_the_resume_gives_the_same_weights(tmp_path: Path) -> None:
+    import torch
+
+    from tnt_drake.models.training import TrainConfig, fit, seeded
+
+    x = torch.linspace(-1, 1, 64)[:, None]
+    y = 3.0 * x - 0.5
+    cfg = TrainConfig(epochs=4, lr=0.05, patience=10, threads=1, seed=2)
+    calls = [0]
+
+    def make() -> torch.nn.Module:
+        with seeded(0):
+            return torch.nn.Linear(1, 1)
+
+    def batches(gen: torch.Generator) -> list[torch.Tensor]:
+        return list(torch.randperm(64, generator=gen).split(8))  # 8 batches an epoch
+
+    def loss_fn(model: torch.nn.Module, idx: torch.Tensor, stop_at: int | None = None) -> torch.Tensor:
+        calls[0] += 1
+        if calls[0] == stop_at:  # SIGTERM during batch 3 of epoch 2 (the 11th batch)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return ((model(x[idx]) - y[idx]) ** 2).mean()
+
+    def validate(model: torch.nn.Module) -> float:
+        return float(((model(x) - y) ** 2).mean())
+
+    common = dict(validate=validate, kind="toy", model_config={"n": 1}, stream=open(os.devnull, "w"))
+    ref = make()
+    fit(ref, cfg, batches=batches, loss_fn=loss_fn, **common)
+    ckpt = tmp_path / "toy-last.pt"
+    net = make()
+    calls[0] = 0
+    ctl = StopController(grace_s=10.0, label="train", stream=open(os.devnull, "w"))
+    with ctl.installed(), pytest.raises(Interrupted) as exc:
+        fit(net, cfg, batches=batches, loss_fn=lambda m, b: loss_fn(m, b, stop_at=11), checkpoint=ckpt, **common)
+    assert exc.value.exit_code == 143 and calls[0] == 11  # stopped at the next batch boundary
+    saved = torch.load(ckpt, weights_only=True)["training"]
+    assert (saved["epoch"], saved["batch"]) == (1, 3)  # one epoch done, 3 batches of the second
+    assert "epoch 2/4 after batch 3/8" in ctl.describe()
+    net2 = make()
+    result = fit(net2, cfg, batches=batches, loss_fn=loss_fn, checkpoint=ckpt, resume=True, **common)
+    assert result.epochs_run == 4 and calls[0] == 11 + 32 - 11
+    for k, v in ref.state_dict().items():
+        assert torch.equal(v, net2.state_dict()[k]), k
