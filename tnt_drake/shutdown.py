@@ -254,6 +254,12 @@ class StopController:
                 for sig, old in self._old_handlers.items():
                     signal.signal(sig, old)
 
+    def reinstall(self) -> None:
+        """Put this controller's handlers back (after a library, such as ``ray.init``, replaced them)."""
+        if self._installed:
+            for sig in _HANDLED:
+                signal.signal(sig, self._on_signal)
+
     def final_line(self, exc: Interrupted) -> str:
         """The last stderr line: why it stopped, what is done, how to resume."""
         why = f"reached --max-wall-s {self.max_wall_s:g}" if exc.reason == "max-wall" and self.max_wall_s \

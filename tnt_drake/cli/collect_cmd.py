@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from tnt_drake import shutdown
+from tnt_drake.data.workers import add_backend_arguments, check_backend
 
 DEFAULT_TERRAINS = ("rock_testbed:0.2", "rock_testbed:0.4", "rock_testbed:0.6", "outdoor:0.5")
 
@@ -43,6 +44,7 @@ def register(subparsers: Any) -> None:
                    help="collect at most N new shards in this run (the rest on a rerun)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     shutdown.add_arguments(p)
+    add_backend_arguments(p)
     p.set_defaults(func=run_collect)
 
     q = subparsers.add_parser(
@@ -65,6 +67,7 @@ def register(subparsers: Any) -> None:
                    help="accept maps with NaN cells, filled with the nearest known height")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
     shutdown.add_arguments(q)
+    add_backend_arguments(q)
     q.set_defaults(func=run_probe)
 
 
@@ -78,7 +81,7 @@ def run_collect(args: argparse.Namespace) -> int:
         map_missing_fraction=args.map_missing, max_episode_s=args.max_episode_s, fill_unknown=args.fill_unknown,
     )
     manifest = collect(cfg, args.out, workers=args.workers, on_corrupt=args.on_corrupt, stop_after=args.stop_after,
-                       progress=not args.quiet)
+                       progress=not args.quiet, backend=args.backend, address=args.address)
     tot = manifest["totals"]
     state = "complete" if manifest["complete"] else f"{tot['shards']}/{manifest['planned_shards']} shards"
     print(f"{args.out}: {tot['minutes']:.2f} driving-min, {tot['steps']} steps, {tot['maps']} local maps, "
@@ -97,11 +100,12 @@ def run_probe(args: argparse.Namespace) -> int:
     if args.speeds:
         kwargs["speeds_mps"] = tuple(args.speeds)
     cfg = ProbeConfig(**kwargs)
+    check_backend(args.backend, args.address)
     out = check_out_path(args.out)
     spec = parse_terrain_spec(args.map)
     terrain_id, emap = build_terrain(spec, args.seed, fill=args.fill_unknown)
     result = probe_traversability(emap, cfg, workers=args.workers, progress=not args.quiet,
-                                  checkpoint=partial_path(out))
+                                  checkpoint=partial_path(out), backend=args.backend, address=args.address)
     path = save_probe(result, args.out, source=f"{args.map} ({terrain_id})")
     partial_path(out).unlink(missing_ok=True)  # the finished result replaces the rows kept for a resume
     counted = int(result.runs.sum())

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from tnt_drake import shutdown
+from tnt_drake.data.workers import add_backend_arguments, check_backend
 
 DEFAULT_PLANNERS = "astar,tnt_mppi,mppi_geometric"
 
@@ -41,6 +42,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
     shutdown.add_arguments(p)
+    add_backend_arguments(p)
     p.set_defaults(func=run_evaluate)
 
 
@@ -66,6 +68,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from tnt_drake.eval.courses import check_held_out, courses_table, make_courses, training_terrains
     from tnt_drake.eval.report import write_report
 
+    check_backend(args.backend, args.address)
     planners = parse_planners(args.planners)
     if args.courses <= 0:
         raise InvalidInputError(f"--courses must be >= 1, got {args.courses}")
@@ -80,7 +83,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     (out / "courses.md").write_text(courses_table(courses))
     errors: list[dict[str, Any]] = []
     if not args.report_only:
-        res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers)
+        res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers,
+                             backend=args.backend, address=args.address)
         errors = res["errors"]
     ids = {c.course_id for c in courses}
     episodes = [e for e in load_episodes(out) if e["planner"] in planners and e["course"]["course_id"] in ids]

@@ -23,6 +23,7 @@ from typing import Any
 import torch
 
 from tnt_drake import shutdown
+from tnt_drake.data.workers import add_backend_arguments
 from tnt_drake.errors import ConfigError
 from tnt_drake.paths import MODELS_DIR
 
@@ -196,7 +197,8 @@ def _label(args: argparse.Namespace) -> int:
     from tnt_drake.traversability.labels import label_folder
 
     summary = label_folder(args.data, stride=args.stride, dvel_path=args.dvel, dpose_path=args.dpose,
-                           threads=args.threads, force=args.force)
+                           threads=args.threads, force=args.force, workers=args.workers, backend=args.backend,
+                           address=args.address)
     sys.stderr.write(f"label: {summary['labelled']} labelled, {summary['skipped']} already done (of "
                      f"{summary['maps']} maps) in {summary['seconds']:.0f} s -> {Path(args.data) / 'labels'}\n")
     return 0
@@ -214,5 +216,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dpose", type=Path, default=None, help="dpose model file (default models/dpose.pt)")
     p.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
     p.add_argument("--force", action="store_true", help="relabel maps that are already labelled")
+    p.add_argument("--workers", type=int, default=1, help="maps labelled in parallel (processes; default 1)")
     shutdown.add_arguments(p)
+    add_backend_arguments(p)
     p.set_defaults(func=_label, resume_drop=("--force",))  # a resume keeps the maps labelled before the stop

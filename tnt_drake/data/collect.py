@@ -36,7 +36,7 @@ from tnt_drake.data import shards as sh
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.teleop import TeleopConfig, Teleoperator
 from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
-from tnt_drake.data.workers import limit_torch_threads, report, run_tasks
+from tnt_drake.data.workers import check_backend, limit_torch_threads, report, run_tasks
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
@@ -502,7 +502,8 @@ def _totals(entries: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, on_corrupt: str = "error",
-            stop_after: int | None = None, progress: bool = True, stream: TextIO | None = None) -> dict[str, Any]:
+            stop_after: int | None = None, progress: bool = True, stream: TextIO | None = None,
+            backend: str = "local", address: str | None = None) -> dict[str, Any]:
     """Collect (or resume collecting) the dataset ``cfg`` into folder ``out``; return the manifest.
 
     Resume rules: an existing manifest must have been written with the same arguments
@@ -516,6 +517,9 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
         workers: worker processes (1 runs in this process).
         stop_after: collect at most this many new shards in this run (the rest on a rerun).
         progress: draw the progress bar (driving-minutes) on ``stream`` (stderr).
+        backend, address: ``"local"`` worker processes or ``"ray"`` (the cluster at
+            ``address``; the out folder must be on a filesystem every node mounts), see
+            :func:`tnt_drake.data.workers.run_tasks`. The data do not depend on either.
     """
     if on_corrupt not in ON_CORRUPT:
         raise ConfigError(f"--on-corrupt must be one of {', '.join(ON_CORRUPT)}, got {on_corrupt!r}")
@@ -523,6 +527,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
         raise ConfigError(f"--workers must be a positive integer, got {workers!r}")
     if stop_after is not None and stop_after < 0:
         raise ConfigError(f"stop_after must be >= 0, got {stop_after}")
+    check_backend(backend, address)
     t0 = time.monotonic()
     _validate_terrains(cfg)
     root = prepare_out_dir(Path(out))
@@ -569,6 +574,9 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
 
     def on_result(i: int, entry: dict[str, Any]) -> bool:
         k = int(entry["index"])
+        if not (root / entry["file"]).is_file():  # a Ray worker on another node wrote it to its own disk
+            raise InvalidInputError(f"shard {k} was written by a worker but {root / entry['file']} is not visible "
+                                    "here: with --backend ray, --out must be on a filesystem every node mounts")
         finished[k] = entry
         run_info["new_shards"] += 1
         for d in entry["dropped"]:
@@ -579,7 +587,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
 
     tasks = [{"config": cfg.to_json(), "index": k, "out": str(root)} for k in todo]
     try:
-        run_tasks(collect_shard, tasks, int(workers), on_result, on_progress)
+        run_tasks(collect_shard, tasks, int(workers), on_result, on_progress, backend=backend, address=address)
     finally:
         with shutdown.critical():
             if len(finished) < cfg.n_shards:

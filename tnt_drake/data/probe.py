@@ -49,7 +49,7 @@ from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.teleop import pure_pursuit_steering
 from tnt_drake.data.terrains import check_simulable, map_sha256
-from tnt_drake.data.workers import limit_torch_threads, report, run_tasks
+from tnt_drake.data.workers import check_backend, limit_torch_threads, report, run_tasks
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
@@ -291,20 +291,23 @@ def _load_partial(path: Path, fingerprint: str, shape: tuple[int, ...]) -> dict[
 
 def probe_traversability(emap: ElevationMap, config: ProbeConfig | None = None, workers: int = 1,
                          progress: bool = False, fill_unknown: bool = False,
-                         checkpoint: str | Path | None = None) -> ProbeResult:
+                         checkpoint: str | Path | None = None, backend: str = "local",
+                         address: str | None = None) -> ProbeResult:
     """Monte-Carlo failure probabilities over ``emap`` (see the module docstring).
 
     ``checkpoint``: a ``.npz`` that keeps every finished row of probe cells (rewritten as
     each finishes), so a stopped or killed probe resumes from it when run again with the
     same map and config (a file for another map or config is replaced). The caller deletes
     it once the result is saved. Rows are independent and seeded per run, so the resumed
-    result equals an uninterrupted one.
+    result equals an uninterrupted one, on any number of workers and either ``backend``
+    (``"local"`` or ``"ray"``, see :func:`tnt_drake.data.workers.run_tasks`).
     """
     cfg = config or ProbeConfig()
     if not isinstance(emap, ElevationMap):
         raise InvalidInputError(f"probe needs an ElevationMap, got {type(emap).__name__}")
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ConfigError(f"--workers must be a positive integer, got {workers!r}")
+    check_backend(backend, address)
     from tnt_drake.sim import SimConfig
 
     names = {f.name for f in fields(SimConfig)}
@@ -351,7 +354,8 @@ def probe_traversability(emap: ElevationMap, config: ProbeConfig | None = None, 
     shutdown.describe(lambda: f"{int(done_rows.sum())}/{rows.size} probe rows finished"
                               + (f", kept in {ckpt}" if ckpt is not None else " (not kept: no checkpoint)"))
     try:
-        run_tasks(probe_row_task, tasks, int(workers), on_result, lambda _k, amount: bar.update(amount))
+        run_tasks(probe_row_task, tasks, int(workers), on_result, lambda _k, amount: bar.update(amount),
+                  backend=backend, address=address)
     finally:
         bar.close()
     return ProbeResult(failures, counted, inconclusive, rows, cols, emap, cfg, time.monotonic() - t0)

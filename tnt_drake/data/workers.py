@@ -34,9 +34,11 @@ from multiprocessing.connection import wait as wait_connections
 from typing import Any
 
 from tnt_drake import shutdown
+from tnt_drake.errors import ConfigError
 
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
                    "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS")
+BACKENDS = ("local", "ray")
 PARENT_CHECK_S = 0.5  # how often a worker's watchdog checks that its parent is alive
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
@@ -139,10 +141,36 @@ def _worker_main(conn: Any, parent_pid: int) -> None:
 
 
 # ---- the parent side -----------------------------------------------------------------------------
+def add_backend_arguments(parser: Any) -> None:
+    """``--backend`` and ``--address`` (for the commands that run tasks on workers)."""
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="where the tasks run: local worker processes (default) or Ray, on a local instance "
+                             "of --workers CPUs or on the cluster at --address (needs pip install 'tnt-drake[ray]')")
+    parser.add_argument("--address", default=None, metavar="ADDR",
+                        help="with --backend ray: the Ray cluster to join (e.g. auto, or ray://HEAD:10001); "
+                             "--workers tasks run at a time")
+
+
+def check_backend(backend: str, address: str | None = None) -> None:
+    """:class:`ConfigError` for an unknown backend, ``--address`` without Ray, or Ray not installed."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"--backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ConfigError("--address joins a Ray cluster: use it with --backend ray")
+    if backend == "ray":
+        from tnt_drake.data.ray_backend import import_ray  # Ray is optional: only for this backend
+
+        import_ray()
+
+
 def run_tasks(func: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
               on_result: Callable[[int, Any], None],
-              on_progress: Callable[[Any, float], None] | None = None) -> None:
+              on_progress: Callable[[Any, float], None] | None = None,
+              backend: str = "local", address: str | None = None) -> None:
     """Run ``func(task)`` for every task, on ``workers`` spawned processes (or in-process for 1).
+
+    ``backend="ray"`` runs the same tasks on Ray instead (:mod:`tnt_drake.data.ray_backend`;
+    ``address``: the cluster to join), with the same results, progress and stops.
 
     ``on_result(i, result)`` is called in the parent, in completion order, as each task
     finishes. ``on_progress(key, amount)`` receives what tasks :func:`report`. The first
@@ -156,7 +184,12 @@ def run_tasks(func: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
     rest and raises :class:`~tnt_drake.shutdown.Interrupted`; ``on_result`` runs as a
     critical section (an abort never cuts it).
     """
-    if workers <= 1 or len(tasks) <= 1:
+    check_backend(backend, address)
+    if backend == "ray":
+        from tnt_drake.data.ray_backend import run_tasks_ray
+
+        run_tasks_ray(func, tasks, workers, on_result, on_progress, address)
+    elif workers <= 1 or len(tasks) <= 1:
         _run_inline(func, tasks, on_result, on_progress)
     else:
         _run_pool(func, tasks, min(int(workers), len(tasks)), on_result, on_progress)

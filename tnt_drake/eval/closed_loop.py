@@ -273,15 +273,17 @@ def load_episodes(out: Path) -> list[dict[str, Any]]:
 
 def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path,
                    config: ClosedLoopConfig = ClosedLoopConfig(), course_seed: int = 0, workers: int = 1,
-                   log: Callable[[str], None] | None = None) -> dict[str, Any]:
+                   log: Callable[[str], None] | None = None, backend: str = "local",
+                   address: str | None = None) -> dict[str, Any]:
     """Run every planner on every course (resumable); return ``{"ran", "skipped", "errors"}``.
 
     ``out/run.json`` fixes the run's settings: a rerun into the same folder must use the
     same closed-loop config and course seed (more planners or courses are fine).
+    ``backend``, ``address``: where episodes run (:func:`tnt_drake.data.workers.run_tasks`).
     """
     from tnt_drake.api.presets import load_preset
     from tnt_drake.data.progress import Progress
-    from tnt_drake.data.workers import run_tasks
+    from tnt_drake.data.workers import check_backend, run_tasks
 
     say = log or (lambda msg: sys.stderr.write(msg + "\n"))
     if not planners:
@@ -292,6 +294,7 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
         load_preset(name)  # unknown preset -> ConfigError before any work starts
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise InvalidInputError(f"workers must be a positive integer, got {workers!r}")
+    check_backend(backend, address)
     out = Path(out)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     settings = {"version": RECORD_VERSION, "config": asdict(config), "course_seed": int(course_seed)}
@@ -335,5 +338,5 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
 
     shutdown.describe(lambda: f"{done[0] - len(errors)}/{total} episodes finished in this run ({skipped} before it), "
                               f"each saved in {out / 'episodes'}")
-    run_tasks(_episode_task, tasks, workers, on_result)
+    run_tasks(_episode_task, tasks, workers, on_result, backend=backend, address=address)
     return {"ran": total - len(errors), "skipped": skipped, "errors": errors}

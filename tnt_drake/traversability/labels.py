@@ -53,6 +53,7 @@ from tnt_drake import shutdown
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.terrains import map_sha256
+from tnt_drake.data.workers import check_backend, run_tasks
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.models.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
 from tnt_drake.terrain.elevation_map import ElevationMap
@@ -222,24 +223,52 @@ def label_path(root: str | os.PathLike[str], map_file: Path) -> Path:
     return Path(root) / LABELS_DIR / map_file.name
 
 
+_NETS: dict[tuple[str, str, str], UncertaintyNet] = {}  # nets a worker process has loaded (kind, path, sha256)
+
+
+def _cached_net(kind: str, path: str, sha: str) -> UncertaintyNet:
+    key = (kind, path, sha)
+    if key not in _NETS:
+        _NETS[key] = load_uncertainty(kind, path)[0]
+    return _NETS[key]
+
+
+def label_map_task(task: dict[str, Any]) -> str:
+    """Label one map file and write its label file (a worker task: plain data in); return the file."""
+    dvel = _cached_net("dvel", task["dvel"], task["dvel_sha"])
+    dpose = _cached_net("dpose", task["dpose"], task["dpose_sha"])
+    emap = ElevationMap.load(task["map"])
+    labels = label_map(emap, dvel, dpose, task["stride"], task["headings"])
+    return str(save_labels(task["dest"], labels, emap, task["stride"], task["headings"], task["dvel_sha"],
+                           task["dpose_sha"]))
+
+
 def label_folder(root: str | os.PathLike[str], stride: int = 2, dvel_path: str | Path | None = None,
                  dpose_path: str | Path | None = None, headings: Sequence[float] = LABEL_HEADINGS,
                  only: Iterable[str] | None = None, threads: int = 1, stream: TextIO | None = None,
-                 force: bool = False) -> dict[str, Any]:
+                 force: bool = False, workers: int = 1, backend: str = "local",
+                 address: str | None = None) -> dict[str, Any]:
     """Label every map of a folder (:func:`map_files`) into ``root/labels/`` with progress.
 
     Resumable: a map whose label file exists with the same fingerprint (map, stride,
     headings, both nets) is skipped, so an interrupted run continues where it stopped.
-    ``only``: restrict to these map stems. ``force``: relabel everything.
+    ``only``: restrict to these map stems. ``force``: relabel everything. ``workers``,
+    ``backend``, ``address``: one map per task on worker processes or Ray
+    (:func:`tnt_drake.data.workers.run_tasks`; workers use one torch thread each and
+    write the label files themselves). ``threads``: torch threads when labelling in-process.
 
     Returns counts ``{"maps", "labelled", "skipped", "seconds"}``.
     """
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
+        raise InvalidInputError(f"--workers must be a positive integer, got {workers!r}")
+    check_backend(backend, address)
     stride = check_stride(stride)
     torch.set_num_threads(max(1, int(threads)))
-    dvel, _ = load_uncertainty("dvel", dvel_path)
-    dpose, _ = load_uncertainty("dpose", dpose_path)
-    dvel_sha = file_sha256(Path(dvel_path) if dvel_path else DEFAULT_WEIGHTS["dvel"])
-    dpose_sha = file_sha256(Path(dpose_path) if dpose_path else DEFAULT_WEIGHTS["dpose"])
+    dvel_file = Path(dvel_path) if dvel_path else DEFAULT_WEIGHTS["dvel"]
+    dpose_file = Path(dpose_path) if dpose_path else DEFAULT_WEIGHTS["dpose"]
+    load_uncertainty("dvel", dvel_file)  # a bad model file fails here, before any work
+    load_uncertainty("dpose", dpose_file)
+    dvel_sha, dpose_sha = file_sha256(dvel_file), file_sha256(dpose_file)
     files = map_files(root)
     if only is not None:
         keep = set(only)
@@ -247,26 +276,34 @@ def label_folder(root: str | os.PathLike[str], stride: int = 2, dvel_path: str |
     out = stream if stream is not None else sys.stderr
     prog = Progress(len(files), "maps", "label", stream=out)
     t0 = time.monotonic()
-    labelled = skipped = 0
-    shutdown.describe(lambda: f"{labelled + skipped}/{len(files)} maps labelled ({skipped} before this run), each in "
-                              f"{Path(root) / 'labels'}")
+    counts = {"labelled": 0, "skipped": 0}
+    tasks = []
     for f in files:
-        shutdown.check()  # a stop starts no new map; the one being labelled may finish within the grace
         emap = ElevationMap.load(f)
         dest = label_path(root, f)
         want = _fingerprint(map_sha256(emap), stride, headings, dvel_sha, dpose_sha)
         if dest.is_file() and not force:
             try:
                 if load_labels(dest).fingerprint == want:
-                    skipped += 1
+                    counts["skipped"] += 1
                     prog.update(1)
                     continue
             except MapFormatError:
                 pass  # damaged or outdated: label again
-        labels = label_map(emap, dvel, dpose, stride, headings)
-        with shutdown.critical():
-            save_labels(dest, labels, emap, stride, headings, dvel_sha, dpose_sha)
-            labelled += 1
+        tasks.append({"map": str(f), "dest": str(dest), "stride": int(stride), "headings": [float(h) for h in headings],
+                      "dvel": str(dvel_file), "dpose": str(dpose_file), "dvel_sha": dvel_sha, "dpose_sha": dpose_sha})
+    shutdown.describe(lambda: f"{counts['labelled'] + counts['skipped']}/{len(files)} maps labelled "
+                              f"({counts['skipped']} before this run), each in {Path(root) / LABELS_DIR}")
+
+    def on_result(_i: int, path: str) -> None:
+        if not Path(path).is_file():  # a Ray worker on another node wrote it to its own disk
+            raise InvalidInputError(f"{path} was written by a worker but is not visible here: with --backend ray, "
+                                    "--data must be on a filesystem every node mounts")
+        counts["labelled"] += 1
         prog.update(1)
-    prog.close()
-    return {"maps": len(files), "labelled": labelled, "skipped": skipped, "seconds": time.monotonic() - t0}
+
+    try:
+        run_tasks(label_map_task, tasks, int(workers), on_result, backend=backend, address=address)
+    finally:
+        prog.close()
+    return {"maps": len(files), **counts, "seconds": time.monotonic() - t0}
