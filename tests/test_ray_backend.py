@@ -54,7 +54,7 @@ def _same_shards(a: Path, b: Path) -> None:
 
 
 @pytest.mark.slow  # ~10 s to start Ray, ~10 s of work
-def test_collect_and_probe_on_ray_equal_the_local_pool(tmp_path: Path, ray_instance) -> None:
+def test_collect_probe_label_evaluate_on_ray_equal_the_local_pool(tmp_path: Path, ray_instance) -> None:
     local = collect(CFG, tmp_path / "local", workers=2, progress=False)
     stream = io.StringIO()
     on_ray = collect(CFG, tmp_path / "ray", workers=2, progress=True, stream=stream, backend="ray")
@@ -73,6 +73,31 @@ def test_collect_and_probe_on_ray_equal_the_local_pool(tmp_path: Path, ray_insta
     np.testing.assert_array_equal(serial.runs, ray_res.runs)
     np.testing.assert_array_equal(serial.inconclusive, ray_res.inconclusive)
     assert int(serial.runs.sum()) > 0 and serial.probe_rows.size == 3  # three row tasks
+
+    from tnt_drake.eval.closed_loop import ClosedLoopConfig, load_episodes, run_evaluation
+    from tnt_drake.eval.courses import make_courses
+    from tnt_drake.traversability.labels import label_folder, load_labels
+
+    for name in ("a", "b"):  # label: one map per task, the label files written by the Ray workers
+        for k in range(2):
+            rng = np.random.default_rng(k)
+            h = np.cumsum(rng.normal(0, 0.004, (48, 48)), 0).astype(np.float32)
+            ElevationMap(h, 0.016).save(tmp_path / name / f"m{k}.npz")
+    quiet = io.StringIO()
+    assert label_folder(tmp_path / "a", stride=8, stream=quiet)["labelled"] == 2
+    assert label_folder(tmp_path / "b", stride=8, stream=quiet, workers=2, backend="ray")["labelled"] == 2
+    for k in range(2):
+        np.testing.assert_array_equal(load_labels(tmp_path / "a" / "labels" / f"m{k}.npz").labels,
+                                      load_labels(tmp_path / "b" / "labels" / f"m{k}.npz").labels)
+
+    courses = make_courses(2, 0)  # evaluate: without latency an episode depends only on its seeds
+    cl = ClosedLoopConfig(timeout_s=2.0, latency=False)
+    for name, kw in (("ev_local", {}), ("ev_ray", {"backend": "ray", "workers": 2})):
+        res = run_evaluation(["astar"], courses, tmp_path / name, cl, log=lambda _m: None, **kw)
+        assert res["ran"] == 2 and not res["errors"]
+    a, b = load_episodes(tmp_path / "ev_local"), load_episodes(tmp_path / "ev_ray")
+    assert [(e["course"]["course_id"], e["outcome"], e["pose"]) for e in a] == \
+        [(e["course"]["course_id"], e["outcome"], e["pose"]) for e in b]
 
 
 @pytest.mark.slow
