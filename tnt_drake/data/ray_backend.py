@@ -124,7 +124,13 @@ def run_tasks_ray(func: Callable[[Any], Any], tasks: Sequence[Any], workers: int
                 _drain(queue, on_progress)
                 for ref in ready:
                     index = in_flight.pop(ref)
-                    on_result(index, _get(ray, ref, index))
+                    try:
+                        result = _get(ray, ref, index)
+                    except BrokenProcessPool:
+                        if ctl is not None and ctl.stopping:
+                            continue  # a Ctrl-C to the whole process group also reached Ray's processes
+                        raise
+                    on_result(index, result)
                     delivered += 1
         finally:
             for ref in in_flight:
