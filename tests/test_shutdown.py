@@ -477,3 +477,17 @@ def test_fit_checkpoints_mid_epoch_on_sigterm_and_the_resume_gives_the_same_weig
     assert result.epochs_run == 4 and calls[0] == 11 + 32 - 11
     for k, v in ref.state_dict().items():
         assert torch.equal(v, net2.state_dict()[k]), k
+
+
+def test_pool_task_errors_keep_their_type_and_a_dead_worker_is_reported() -> None:
+    import math
+    import multiprocessing as mp
+    from concurrent.futures.process import BrokenProcessPool
+
+    got: dict[int, float] = {}
+    with pytest.raises(ValueError, match="math domain error"):
+        run_tasks(math.sqrt, [4.0, -1.0, 9.0, 16.0], 2, got.__setitem__)
+    assert set(got) <= {0, 2, 3} and got.get(0, 2.0) == 2.0  # results before the error were delivered
+    with pytest.raises(BrokenProcessPool, match="exit code 3"):
+        run_tasks(os._exit, [3, 3], 2, lambda i, r: None)
+    assert mp.active_children() == []  # every worker was reaped

@@ -252,7 +252,11 @@ def _run_pool(func: Callable[[Any], Any], tasks: Sequence[Any], n_workers: int,
                 else:
                     while idle and next_task < len(tasks):
                         w = idle.pop()
-                        conns[w].send((next_task, func, tasks[next_task]))
+                        try:
+                            conns[w].send((next_task, func, tasks[next_task]))
+                        except (BrokenPipeError, ConnectionResetError) as exc:  # it died while idle
+                            raise BrokenProcessPool(f"a worker process died (exit code {procs[w].exitcode}) "
+                                                    "while waiting for a task") from exc
                         busy[w] = next_task
                         next_task += 1
                 if next_task >= len(tasks) or stopping:
