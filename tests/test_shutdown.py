@@ -299,6 +299,27 @@ def test_sigint_with_no_grace_kills_busy_workers_and_loses_nothing(tmp_path: Pat
 
 @needs_linux
 @pytest.mark.slow
+def test_a_second_signal_ends_the_grace_period_at_once(tmp_path: Path) -> None:
+    out, err = tmp_path / "ds", tmp_path / "err.txt"
+    # 1-driving-minute shards: the running ones would need many seconds; the grace is 60 s
+    args = ["collect", "--minutes", "3", "--shard-minutes", "1", "--seed", "4", "--terrain", "flat", "--map-cells",
+            "32", "--quiet", "--workers", "2", "--out", str(out), "--grace-s", "60"]
+    proc = _start(args, err)
+    _wait_for(lambda: len(_group(proc.pid)) >= 4, what="the workers")
+    time.sleep(2.0)
+    os.kill(proc.pid, signal.SIGTERM)
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    os.kill(proc.pid, signal.SIGINT)
+    rc, lines = _finish(proc, err)
+    assert time.monotonic() - t0 < 10.0  # not the 60 s grace
+    assert rc == 143 and "second signal (SIGINT): stopping now" in err.read_text(), lines
+    assert lines[-1].startswith("collect: stopped by SIGTERM; 0/3 shards"), lines[-1]
+    _assert_manifest_lists_every_shard(out)
+
+
+@needs_linux
+@pytest.mark.slow
 def test_max_wall_s_stops_an_in_process_collect_cleanly(tmp_path: Path, reference_dataset: Path) -> None:
     out, err = tmp_path / "ds", tmp_path / "err.txt"
     # In-process (1 worker), the 6 shards take >= 2.4 s; the limit stops the run after 1 s + 0.5 s of grace.
