@@ -7,6 +7,9 @@ import argparse
 import sys
 from typing import Any
 
+from tnt_drake import shutdown
+from tnt_drake.data.workers import add_backend_arguments, check_backend
+
 # Rock beds of two difficulties, rocky outdoor ground, and a 24 deg plane: the mix that gives
 # the teleoperator climbable rocks and sustained side slopes (docs/dataset.md has its figures).
 DEFAULT_TERRAINS = ("rock_testbed:0.35", "rock_testbed:0.5", "outdoor:0.6", "outdoor:0.8", "tilted_plane:0.8")
@@ -44,6 +47,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="collect at most N new shards in this run (the rest on a rerun)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    shutdown.add_arguments(p)
+    add_backend_arguments(p)
     p.set_defaults(func=run_collect)
 
     q = subparsers.add_parser(
@@ -65,6 +70,8 @@ def register(subparsers: Any) -> None:
     q.add_argument("--fill-unknown", action="store_true",
                    help="accept maps with NaN cells, filled with the nearest known height")
     q.add_argument("--quiet", action="store_true", help="no progress bar")
+    shutdown.add_arguments(q)
+    add_backend_arguments(q)
     q.set_defaults(func=run_probe)
 
 
@@ -79,7 +86,7 @@ def run_collect(args: argparse.Namespace) -> int:
         sim={} if args.map_hz is None else {"map_update_hz": args.map_hz},
     )
     manifest = collect(cfg, args.out, workers=args.workers, on_corrupt=args.on_corrupt, stop_after=args.stop_after,
-                       progress=not args.quiet)
+                       progress=not args.quiet, backend=args.backend, address=args.address)
     tot = manifest["totals"]
     state = "complete" if manifest["complete"] else f"{tot['shards']}/{manifest['planned_shards']} shards"
     print(f"{args.out}: {tot['minutes']:.2f} driving-min, {tot['steps']} steps, {tot['maps']} local maps, "
@@ -89,7 +96,7 @@ def run_collect(args: argparse.Namespace) -> int:
 
 
 def run_probe(args: argparse.Namespace) -> int:
-    from tnt_drake.data.probe import ProbeConfig, check_out_path, probe_traversability, save_probe
+    from tnt_drake.data.probe import ProbeConfig, check_out_path, partial_path, probe_traversability, save_probe
     from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
 
     kwargs: dict[str, Any] = {"stride_cells": args.stride_cells, "runs": args.runs, "seed": args.seed}
@@ -98,11 +105,14 @@ def run_probe(args: argparse.Namespace) -> int:
     if args.speeds:
         kwargs["speeds_mps"] = tuple(args.speeds)
     cfg = ProbeConfig(**kwargs)
-    check_out_path(args.out)
+    check_backend(args.backend, args.address)
+    out = check_out_path(args.out)
     spec = parse_terrain_spec(args.map)
     terrain_id, emap = build_terrain(spec, args.seed, fill=args.fill_unknown)
-    result = probe_traversability(emap, cfg, workers=args.workers, progress=not args.quiet)
+    result = probe_traversability(emap, cfg, workers=args.workers, progress=not args.quiet,
+                                  checkpoint=partial_path(out), backend=args.backend, address=args.address)
     path = save_probe(result, args.out, source=f"{args.map} ({terrain_id})")
+    partial_path(out).unlink(missing_ok=True)  # the finished result replaces the rows kept for a resume
     counted = int(result.runs.sum())
     fails = int(result.failures.sum())
     sys.stdout.write(f"{path}: {counted} counted runs ({int(result.inconclusive.sum())} inconclusive), "

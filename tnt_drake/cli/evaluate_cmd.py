@@ -8,6 +8,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tnt_drake import shutdown
+from tnt_drake.data.workers import add_backend_arguments, check_backend
+
 DEFAULT_PLANNERS = "astar,tnt_mppi,mppi_geometric"
 
 
@@ -41,6 +44,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--record", action="store_true",
                    help="also write one MCAP log per episode run to OUT/recordings/ (ROS 2 schemas: maps, costmap, "
                         "pose, plans, commands, events; opens in Foxglove; needs tnt-drake[ros])")
+    shutdown.add_arguments(p)
+    add_backend_arguments(p)
     p.set_defaults(func=run_evaluate)
 
 
@@ -66,6 +71,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from tnt_drake.eval.courses import check_held_out, courses_table, make_courses, training_terrains
     from tnt_drake.eval.report import write_report
 
+    check_backend(args.backend, args.address)
     planners = parse_planners(args.planners)
     if args.courses <= 0:
         raise InvalidInputError(f"--courses must be >= 1, got {args.courses}")
@@ -85,7 +91,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
             require("mcap", "ros", "--record")  # fail before any episode runs
         res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers,
-                             record_dir=out / "recordings" if args.record else None)
+                             record_dir=out / "recordings" if args.record else None, backend=args.backend,
+                             address=args.address)
         errors = res["errors"]
     ids = {c.course_id for c in courses}
     episodes = [e for e in load_episodes(out) if e["planner"] in planners and e["course"]["course_id"] in ids]

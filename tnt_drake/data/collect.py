@@ -31,11 +31,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from tnt_drake import shutdown
 from tnt_drake.data import shards as sh
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.teleop import TeleopConfig, Teleoperator
 from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
-from tnt_drake.data.workers import limit_torch_threads, report, run_tasks
+from tnt_drake.data.workers import check_backend, limit_torch_threads, report, run_tasks
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
@@ -441,11 +442,7 @@ def _scan_finished(root: Path, cfg: CollectConfig, manifest: dict[str, Any], on_
         if meta.get("fingerprint") != fp or int(meta.get("index", -1)) != k:
             corrupt.append((path, "it belongs to another dataset (fingerprint or index differ)"))
             continue
-        entry = {key: meta[key] for key in ("index", "terrain_id", "terrain", "terrain_seed", "steps",
-                                             "transitions", "minutes", "episodes", "maps", "events", "dropped")}
-        entry.update(file=f"{sh.SHARDS_DIR}/{path.name}", sha256=sh.file_sha256(path), bytes=path.stat().st_size,
-                     terrain_file=f"{sh.TERRAINS_DIR}/{meta['terrain_id']}.npz", wall_s=None)
-        finished[k] = entry
+        finished[k] = _entry_from_meta(path, meta)
     if corrupt and on_corrupt == "error":
         lines = "; ".join(f"{p.relative_to(root)}: {why}" for p, why in corrupt)
         raise sh.DatasetFormatError(
@@ -455,6 +452,40 @@ def _scan_finished(root: Path, cfg: CollectConfig, manifest: dict[str, Any], on_
     for path, why in corrupt:
         _quarantine(root, path, why, manifest, log)
     return {k: v for k, v in finished.items() if k < cfg.n_shards}
+
+
+def _entry_from_meta(path: Path, meta: dict[str, Any]) -> dict[str, Any]:
+    """The manifest entry of a shard file found on disk (its meta holds everything but the hash)."""
+    entry = {key: meta[key] for key in ("index", "terrain_id", "terrain", "terrain_seed", "steps",
+                                         "transitions", "minutes", "episodes", "maps", "events", "dropped")}
+    entry.update(file=f"{sh.SHARDS_DIR}/{path.name}", sha256=sh.file_sha256(path), bytes=path.stat().st_size,
+                 terrain_file=f"{sh.TERRAINS_DIR}/{meta['terrain_id']}.npz", wall_s=None)
+    return entry
+
+
+def _adopt_written(root: Path, cfg: CollectConfig, finished: dict[int, dict[str, Any]]) -> int:
+    """List shards a worker wrote but could not report (it was killed on a stop); return how many.
+
+    Only files that read back valid with this dataset's fingerprint and index count; anything
+    else is left for the next run's checks (:func:`_scan_finished`).
+    """
+    fp = cfg.fingerprint()
+    n = 0
+    for path in sorted((root / sh.SHARDS_DIR).glob("shard-*.npz")):
+        try:
+            k = int(path.stem.split("-")[1])
+        except (IndexError, ValueError):
+            continue
+        if k in finished or k >= cfg.n_shards:
+            continue
+        try:
+            meta = sh.read_shard(path, steps_only=True).meta
+        except sh.DatasetFormatError:
+            continue
+        if meta.get("fingerprint") == fp and int(meta.get("index", -1)) == k:
+            finished[k] = _entry_from_meta(path, meta)
+            n += 1
+    return n
 
 
 def _totals(entries: list[dict[str, Any]]) -> dict[str, Any]:
@@ -472,7 +503,8 @@ def _totals(entries: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, on_corrupt: str = "error",
-            stop_after: int | None = None, progress: bool = True, stream: TextIO | None = None) -> dict[str, Any]:
+            stop_after: int | None = None, progress: bool = True, stream: TextIO | None = None,
+            backend: str = "local", address: str | None = None) -> dict[str, Any]:
     """Collect (or resume collecting) the dataset ``cfg`` into folder ``out``; return the manifest.
 
     Resume rules: an existing manifest must have been written with the same arguments
@@ -486,6 +518,9 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
         workers: worker processes (1 runs in this process).
         stop_after: collect at most this many new shards in this run (the rest on a rerun).
         progress: draw the progress bar (driving-minutes) on ``stream`` (stderr).
+        backend, address: ``"local"`` worker processes or ``"ray"`` (the cluster at
+            ``address``; the out folder must be on a filesystem every node mounts), see
+            :func:`tnt_drake.data.workers.run_tasks`. The data do not depend on either.
     """
     if on_corrupt not in ON_CORRUPT:
         raise ConfigError(f"--on-corrupt must be one of {', '.join(ON_CORRUPT)}, got {on_corrupt!r}")
@@ -493,6 +528,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
         raise ConfigError(f"--workers must be a positive integer, got {workers!r}")
     if stop_after is not None and stop_after < 0:
         raise ConfigError(f"stop_after must be >= 0, got {stop_after}")
+    check_backend(backend, address)
     t0 = time.monotonic()
     _validate_terrains(cfg)
     root = prepare_out_dir(Path(out))
@@ -529,6 +565,8 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
         sh.write_manifest(root, manifest)
 
     save()
+    shutdown.describe(lambda: f"{len(finished)}/{cfg.n_shards} shards ({sum(float(e['minutes']) for e in finished.values()):.2f}"
+                              f"/{cfg.minutes:g} driving-min) finished, all listed in {root / sh.MANIFEST_NAME}")
     shard_progress: dict[int, float] = {}
 
     def on_progress(key: int, amount: float) -> None:
@@ -537,6 +575,9 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
 
     def on_result(i: int, entry: dict[str, Any]) -> bool:
         k = int(entry["index"])
+        if not (root / entry["file"]).is_file():  # a Ray worker on another node wrote it to its own disk
+            raise InvalidInputError(f"shard {k} was written by a worker but {root / entry['file']} is not visible "
+                                    "here: with --backend ray, --out must be on a filesystem every node mounts")
         finished[k] = entry
         run_info["new_shards"] += 1
         for d in entry["dropped"]:
@@ -547,9 +588,12 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
 
     tasks = [{"config": cfg.to_json(), "index": k, "out": str(root)} for k in todo]
     try:
-        run_tasks(collect_shard, tasks, int(workers), on_result, on_progress)
+        run_tasks(collect_shard, tasks, int(workers), on_result, on_progress, backend=backend, address=address)
     finally:
-        save()
-        bar.close()
+        with shutdown.critical():
+            if len(finished) < cfg.n_shards:
+                _adopt_written(root, cfg, finished)  # a worker killed between writing a shard and reporting it
+            save()
+            bar.close()
     return manifest
 

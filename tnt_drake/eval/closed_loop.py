@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake import shutdown
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.eval.courses import Course
 from tnt_drake.eval.metrics import episode_metrics
@@ -294,15 +295,18 @@ def load_episodes(out: Path) -> list[dict[str, Any]]:
 
 def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path,
                    config: ClosedLoopConfig = ClosedLoopConfig(), course_seed: int = 0, workers: int = 1,
-                   log: Callable[[str], None] | None = None, record_dir: Path | None = None) -> dict[str, Any]:
+                   log: Callable[[str], None] | None = None, record_dir: Path | None = None,
+                   backend: str = "local", address: str | None = None) -> dict[str, Any]:
     """Run every planner on every course (resumable); return ``{"ran", "skipped", "errors"}``.
 
     ``out/run.json`` fixes the run's settings: a rerun into the same folder must use the
     same closed-loop config and course seed (more planners or courses are fine).
     ``record_dir``: also write one MCAP log per episode run there (``PLANNER__COURSE.mcap``).
+    ``backend``, ``address``: where episodes run (:func:`tnt_drake.data.workers.run_tasks`).
     """
     from tnt_drake.api.presets import load_preset
-    from tnt_drake.data.workers import run_tasks
+    from tnt_drake.data.progress import Progress
+    from tnt_drake.data.workers import check_backend, run_tasks
 
     say = log or (lambda msg: sys.stderr.write(msg + "\n"))
     if not planners:
@@ -313,6 +317,7 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
         load_preset(name)  # unknown preset -> ConfigError before any work starts
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise InvalidInputError(f"workers must be a positive integer, got {workers!r}")
+    check_backend(backend, address)
     out = Path(out)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     settings = {"version": RECORD_VERSION, "config": asdict(config), "course_seed": int(course_seed)}
@@ -339,20 +344,23 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
         f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
     errors: list[dict[str, Any]] = []
     done = [0]
-    t0 = time.perf_counter()
+    bar = Progress(max(total, 1), "episodes", "evaluate", enabled=False)  # rate and ETA for the lines below
 
     def on_result(_i: int, rec: dict[str, Any]) -> None:
         done[0] += 1
+        bar.update(1)
         cid = rec["course"]["course_id"]
         if rec["outcome"] == "error":
             errors.append(rec)
-            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: ERROR {rec['detail']}")
+            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: ERROR {rec['detail']} | {bar.stats()}")
             return
         _atomic_write_json(out / "episodes" / f"{rec['planner']}__{cid}.json", rec)
         m = rec["metrics"]
         say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: {rec['outcome']} at {rec['time_s']:.1f} s "
-            f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall; "
-            f"{time.perf_counter() - t0:.0f} s elapsed)")
+            f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall) | "
+            f"{bar.stats()}")
 
-    run_tasks(_episode_task, tasks, workers, on_result)
+    shutdown.describe(lambda: f"{done[0] - len(errors)}/{total} episodes finished in this run ({skipped} before it), "
+                              f"each saved in {out / 'episodes'}")
+    run_tasks(_episode_task, tasks, workers, on_result, backend=backend, address=address)
     return {"ran": total - len(errors), "skipped": skipped, "errors": errors}
