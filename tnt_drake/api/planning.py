@@ -64,13 +64,41 @@ def default_start_goal(emap: ElevationMap) -> tuple[tuple[float, float, float], 
 
 
 def check_endpoints(emap: ElevationMap, costmap: Costmap, preset: PlannerPreset,
-                    start: Sequence[float], goal: Sequence[float]) -> None:
+                    start: Sequence[float], goal: Sequence[float]) -> list[str]:
     """Start and goal must lie on the map, in known cells unless the policy allows unknown
-    ones, and not in lethal cells."""
+    ones, and not in lethal cells. Returns the warnings for endpoints in unknown cells the
+    policy allows (``high_cost`` / ``fill``); under ``lethal`` such an endpoint is refused."""
+    warnings = []
     for what, p in (("start", start), ("goal", goal)):
         row, col = emap.check_point(p[0], p[1], what, allow_unknown=preset.unknown.unknown_passable)
         if costmap.lethal[row, col]:
-            raise OutOfMapError(f"{what} ({p[0]:.3f}, {p[1]:.3f}) lies in a lethal cell of the {costmap.name} costmap")
+            kind = "an impassable" if not costmap.unknown[row, col] else "a lethal (unknown)"
+            raise OutOfMapError(f"{what} ({p[0]:.3f}, {p[1]:.3f}) lies in {kind} cell of the {costmap.name} costmap")
+        if emap.unknown[row, col]:
+            warnings.append(f"{what} ({p[0]:.3f}, {p[1]:.3f}) lies in an unknown cell; the preset's unknown policy "
+                            f"({preset.unknown.mode}) lets it plan there, but the terrain under it is a guess")
+    return warnings
+
+
+def shift_map(emap: ElevationMap, dx: float, dy: float) -> ElevationMap:
+    """``emap`` with its origin moved by (dx, dy) (same heights, same grid)."""
+    ox, oy = emap.origin_xy
+    return ElevationMap(emap.heights, emap.resolution_m, (ox + dx, oy + dy), dict(emap.meta))
+
+
+def _shift_result(result: PlanResult, dx: float, dy: float) -> PlanResult:
+    """A local-frame result moved back to the map frame, in float64."""
+    traj = dataclasses.replace(result.trajectory, x=np.asarray(result.trajectory.x, np.float64) + dx,
+                               y=np.asarray(result.trajectory.y, np.float64) + dy)
+    traj.info = result.trajectory.info
+    off = np.array([dx, dy])
+    cmap = dataclasses.replace(result.costmap, origin_xy=(result.costmap.origin_xy[0] + dx,
+                                                          result.costmap.origin_xy[1] + dy))
+    rollouts = None if result.rollouts_xy is None else np.asarray(result.rollouts_xy, np.float64) + off
+    return dataclasses.replace(
+        result, trajectory=traj, costmap=cmap, astar_xy=np.asarray(result.astar_xy, np.float64).reshape(-1, 2) + off,
+        rollouts_xy=rollouts, start_xy=(result.start_xy[0] + dx, result.start_xy[1] + dy),
+        goal_xy=(result.goal_xy[0] + dx, result.goal_xy[1] + dy))
 
 
 def plan(
@@ -82,47 +110,115 @@ def plan(
     params: VehicleParams = V4W,
     seed: int = 0,
     progress: Progress | None = None,
+    limits: Any = None,
 ) -> PlanResult:
     """Plan from ``start`` (x, y[, yaw]) to ``goal`` (x, y) on ``emap``.
 
     ``planner`` is a preset name (``planners/NAME.toml``) or a loaded preset; ``costmap``
-    overrides the preset's costmap. Raises InvalidInputError subclasses for bad input and
+    overrides the preset's costmap. Raises InvalidInputError subclasses for bad input
+    (sizes over ``limits``, a :class:`~tnt_drake.api.safety.ResourceLimits`, included) and
     NoPathError when nothing traversable connects start and goal.
+
+    Planning runs in a local frame whose origin is the map's origin (subtracted once, in
+    float64), so maps in UTM-sized coordinates plan exactly as at origin 0; the result is
+    shifted back in float64. Every trajectory returned with status ``ok`` or ``fallback``
+    has passed :func:`~tnt_drake.api.safety.check_trajectory`; one that fails it on every
+    candidate comes back with status ``failed`` and the problems in ``info["check"]``.
     """
-    say = progress or (lambda _msg: None)
+    from tnt_drake.api.safety import check_resources
+
     preset = load_preset(planner) if isinstance(planner, str) else planner
     if costmap is not None:
         from tnt_drake.traversability.registry import check_costmap_name
 
         preset = dataclasses.replace(preset, costmap=check_costmap_name(costmap))
+    check_resources(preset, emap.shape, limits)
+    start = parse_pose(start, "start", allow_yaw=True)
+    goal = parse_pose(goal, "goal", allow_yaw=False)
+    ox, oy = emap.origin_xy
+    if ox == 0.0 and oy == 0.0:
+        return _plan_local(emap, start, goal, preset, params, seed, progress, limits)
+    local = shift_map(emap, -ox, -oy)
+    start_l = None if start is None else (start[0] - ox, start[1] - oy, *start[2:])
+    goal_l = None if goal is None else (goal[0] - ox, goal[1] - oy)
+    return _shift_result(_plan_local(local, start_l, goal_l, preset, params, seed, progress, limits), ox, oy)
+
+
+def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequence[float] | None,
+                preset: PlannerPreset, params: VehicleParams, seed: int, progress: Progress | None,
+                limits: Any) -> PlanResult:
+    from tnt_drake.api.safety import ResourceLimits, check_connected
+
+    say = progress or (lambda _msg: None)
+    limits = limits or ResourceLimits()
     default_start, default_goal = default_start_goal(emap)
-    start = parse_pose(start, "start", allow_yaw=True) or default_start
-    goal = parse_pose(goal, "goal", allow_yaw=False) or default_goal
+    start = start or default_start
+    goal = goal or default_goal
     start_yaw = start[2] if len(start) == 3 else math.atan2(goal[1] - start[1], goal[0] - start[0])
 
     t0 = time.perf_counter()
     say(f"costmap: {preset.costmap}")
-    cmap = build_costmap(preset.costmap, emap, preset.unknown)
-    check_endpoints(emap, cmap, preset, start, goal)
+    cmap = build_costmap(preset.costmap, emap, preset.unknown, params=params)
+    warnings = check_endpoints(emap, cmap, preset, start, goal)
+    for w in warnings:
+        say(f"warning: {w}")
     stages: dict[str, Any] = {"costmap_s": time.perf_counter() - t0}
+    if warnings:
+        stages["warnings"] = warnings
+
+    goal_radius = 0.0
+    if preset.mppi is not None:
+        goal_radius = float(preset.mppi.get("goal_radius_m", 0.15)) if isinstance(preset.mppi, dict) else 0.15
+    if math.dist(start[:2], goal[:2]) <= goal_radius + 1e-9:
+        say("start is within the goal radius: trivial trajectory")
+        traj = trajectory_from_path(emap, np.array([start[:2]]), start_yaw, preset.astar.nominal_speed_mps, params)
+        traj = dataclasses.replace(traj, planner=preset.name, cost=0.0, solve_time_s=time.perf_counter() - t0)
+        traj.info.update(stages, trivial=True)
+        return _checked(PlanResult(traj, cmap, preset, np.array([start[:2]], dtype=float), None, stages,
+                                   tuple(start[:2]), tuple(goal)), emap, cmap, params, [], say)
+
+    check_connected(cmap, emap.check_point(start[0], start[1], "start", True),
+                    emap.check_point(goal[0], goal[1], "goal", True))
 
     from tnt_drake.planners.astar import plan_astar
 
-    say(f"A* on the {preset.astar.grid} grid")
+    coarse = preset.astar.grid == "coarse"
+    if not coarse and emap.shape[0] * emap.shape[1] > limits.max_fine_astar_cells:
+        say(f"map of {emap.shape[0] * emap.shape[1]:,} cells is over the fine-A* limit of "
+            f"{limits.max_fine_astar_cells:,}: A* on the coarse grid instead")
+        stages["astar_coarsened"] = True
+        coarse = True
+    say(f"A* on the {'coarse' if coarse else 'fine'} grid")
     t1 = time.perf_counter()
-    astar = plan_astar(cmap, start[:2], goal, w_trav=preset.astar.w_trav, coarse=preset.astar.grid == "coarse",
+    astar = plan_astar(cmap, start[:2], goal, w_trav=preset.astar.w_trav, coarse=coarse,
                        coarse_cells_long_axis=preset.astar.coarse_cells_long_axis)
     stages["astar_s"] = time.perf_counter() - t1
     astar_xy = np.asarray(astar.waypoints_xy, dtype=float)
 
+    def astar_candidates() -> list[Trajectory]:
+        """The A* path as a trajectory; on the coarse grid also the fine-grid path (if small
+        enough), which follows the impassable cells exactly."""
+        out = []
+        base = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
+        out.append(dataclasses.replace(base, planner=preset.name, cost=float(astar.cost)))
+        if coarse and emap.shape[0] * emap.shape[1] <= limits.max_fine_astar_cells:
+            def fine() -> Trajectory:
+                res = plan_astar(cmap, start[:2], goal, w_trav=preset.astar.w_trav, coarse=False)
+                tr = trajectory_from_path(emap, np.asarray(res.waypoints_xy, float), start_yaw,
+                                          preset.astar.nominal_speed_mps, params)
+                return dataclasses.replace(tr, planner=preset.name, cost=float(res.cost),
+                                           info={"astar_grid": "fine"})
+            out.append(fine)  # built lazily: only when the coarse path fails the check
+        return out
+
     if preset.mppi is None:
         if preset.refine is not None:
             raise InvalidInputError(f"preset {preset.name}: a [refine] stage needs an [mppi] stage to warm-start it")
-        traj = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
-        traj = dataclasses.replace(traj, planner=preset.name, cost=float(astar.cost),
-                                   solve_time_s=time.perf_counter() - t0)
+        cands = astar_candidates()
+        traj = dataclasses.replace(cands[0], solve_time_s=time.perf_counter() - t0)
         traj.info.update(stages)
-        return PlanResult(traj, cmap, preset, astar_xy, None, stages, tuple(start[:2]), tuple(goal))
+        return _checked(PlanResult(traj, cmap, preset, astar_xy, None, stages, tuple(start[:2]), tuple(goal)),
+                        emap, cmap, params, cands[1:], say)
 
     from tnt_drake.api.stack import build_mppi_stack
 
@@ -141,17 +237,26 @@ def plan(
     rollouts = None
     if stack.planner.last_result is not None:
         rollouts = stack.planner.last_result.sampled_xy.numpy()
+
+    def fallbacks(reason: str) -> list:
+        out = []
+        for c in astar_candidates():
+            if callable(c):
+                out.append(lambda c=c: _as_fallback(c(), reason, stages, t0))
+            else:
+                out.append(_as_fallback(c, reason, stages, t0))
+        return out
+
     if not rh.reached or violated:
         reason = (f"MPPI ended {rh.final_distance_m:.2f} m from the goal after {rh.steps} steps" if not rh.reached
                   else "MPPI's trajectory breaks a hard limit (lethal cell, map edge or attitude)")
         say(f"fallback to the A* path: {reason}")
-        traj = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
-        traj = dataclasses.replace(traj, planner=preset.name, status="fallback", cost=float(astar.cost),
-                                   solve_time_s=time.perf_counter() - t0)
-        traj.info.update(stages, fallback_reason=reason)
-        return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal))
+        cands = fallbacks(reason)
+        return _checked(PlanResult(cands[0], cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal)),
+                        emap, cmap, params, cands[1:], say)
 
     traj = mppi_traj
+    extra: list = []
     if preset.refine is not None:
         from tnt_drake.api.refine_stage import run_refinement
 
@@ -159,9 +264,44 @@ def plan(
         t3 = time.perf_counter()
         traj = run_refinement(preset, emap, cmap, mppi_traj, goal, params, progress=say)
         stages["refine_s"] = time.perf_counter() - t3
+        if traj.status == "ok":  # the MPPI trajectory is the first fallback of a refined one
+            extra.append(_as_fallback(mppi_traj, "the refined trajectory failed the dense check", stages, t0))
     traj = dataclasses.replace(traj, solve_time_s=time.perf_counter() - t0)
     traj.info.update(stages)
-    return PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal))
+    return _checked(PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal)),
+                    emap, cmap, params, extra + fallbacks("the MPPI trajectory failed the dense check"), say)
+
+
+def _as_fallback(traj: Trajectory, reason: str, stages: dict, t0: float) -> Trajectory:
+    out = dataclasses.replace(traj, status="fallback", solve_time_s=time.perf_counter() - t0, info=dict(traj.info))
+    out.info.update(stages, fallback_reason=reason)
+    return out
+
+
+def _checked(result: PlanResult, emap: ElevationMap, cmap: Costmap, params: VehicleParams, alternatives: list,
+             say: Progress) -> PlanResult:
+    """Return ``result`` if its trajectory passes the dense check; else the first alternative
+    (a Trajectory, or a callable building one) that does; else ``result`` with status
+    ``failed`` and what the check found in ``info["check"]``."""
+    from tnt_drake.api.safety import check_trajectory
+
+    first = check_trajectory(result.trajectory, emap, cmap, params)
+    result.trajectory.info["check"] = first.as_dict()
+    if first.ok:
+        return result
+    say(f"dense check of the {result.trajectory.status} trajectory failed: {'; '.join(first.problems)}")
+    for alt in alternatives:
+        cand = alt() if callable(alt) else alt
+        rep = check_trajectory(cand, emap, cmap, params)
+        cand.info["check"] = rep.as_dict()
+        if rep.ok:
+            cand.info.setdefault("rejected", []).append("; ".join(first.problems))
+            say(f"returning the {cand.status} trajectory ({cand.info.get('fallback_reason', '')}) instead")
+            return dataclasses.replace(result, trajectory=cand)
+    traj = dataclasses.replace(result.trajectory, status="failed", info=dict(result.trajectory.info))
+    traj.info["failure_reason"] = "no candidate trajectory stays within the vehicle's limits: " + "; ".join(
+        first.problems)
+    return dataclasses.replace(result, trajectory=traj)
 
 
 def start_state(emap: ElevationMap, x: float, y: float, yaw: float, params: VehicleParams = V4W) -> np.ndarray:

@@ -490,6 +490,18 @@ def _attitude_rows() -> RowFn:
     return fn
 
 
+def _mid_attitude_rows() -> RowFn:
+    """Roll and pitch at the midpoint of each interval (mean of the two knots' x, y, yaw),
+    so that the attitude limit holds between knots too, not only at them."""
+
+    def fn(cols, lk):
+        x0, y0, w0, x1, y1, w1 = cols
+        roll, pitch = lk.attitude(0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * (w0 + w1))
+        return [roll, pitch]
+
+    return fn
+
+
 def _goal_rows() -> RowFn:
     """``|p - goal|^2`` at the last knot; the goal comes from the lookups (a CasADi parameter there)."""
 
@@ -832,6 +844,10 @@ class Transcription:
                 raise ConfigError(f"refine.attitude_margin_rad = {cfg.attitude_margin_rad} leaves no attitude range")
             cons.append(RowBlock("attitude", att_idx, _attitude_rows(), np.tile(-lim, (n - 1, 1)),
                                  np.tile(lim, (n - 1, 1))))
+            mid_idx = np.stack([self.ix(k_int, 0), self.ix(k_int, 1), self.ix(k_int, 2), self.ix(k_int + 1, 0),
+                                self.ix(k_int + 1, 1), self.ix(k_int + 1, 2)], 1)
+            cons.append(RowBlock("attitude_mid", mid_idx, _mid_attitude_rows(), np.tile(-lim, (m, 1)),
+                                 np.tile(lim, (m, 1))))
         goal_idx = np.array([[self.ix(n - 1, 0), self.ix(n - 1, 1)]])
         cons.append(RowBlock("goal", goal_idx, _goal_rows(), np.array([[-np.inf]]),
                              np.array([[cfg.goal_tolerance_m ** 2]])))

@@ -5,16 +5,25 @@
                   averaged over the heading set
 ``tnt``           the learned TNT map: the map encoder's 14 channels (roll, pitch, velocity
                   and pose-prediction uncertainty), weighted by ``traversability/default.toml``
+
+:func:`build_costmap` adds the impassable class (:mod:`.impassable`: tip-over at every
+heading, or a step above the climbable height) to every one of them, so that no cost,
+however it is learned or averaged, makes a wall traversable.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
+
+import numpy as np
 
 from tnt_drake.errors import ConfigError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.traversability.impassable import impassable_terms
+from tnt_drake.vehicle.params import V4W, VehicleParams
 
 
 def _geometric(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
@@ -48,7 +57,21 @@ def check_costmap_name(name: str) -> str:
     return name
 
 
-def build_costmap(name: str, emap: ElevationMap, policy: UnknownPolicy | None = None) -> Costmap:
-    """The costmap ``name`` of ``emap`` under the unknown-cell ``policy``."""
+def with_impassable(cmap: Costmap, emap: ElevationMap, params: VehicleParams = V4W) -> Costmap:
+    """``cmap`` with the impassable cells of ``emap`` (:mod:`.impassable`) made lethal (cost 1)
+    and the unknown mask set; the fractions go into ``meta``."""
+    terms = impassable_terms(emap, params)
+    mask = terms.mask
+    cost = np.where(mask, np.float32(1.0), cmap.cost)
+    meta = dict(cmap.meta, impassable_fraction=float(mask.mean()), impassable_tip_fraction=float(terms.tip.mean()),
+                impassable_step_fraction=float(terms.step.mean()), max_step_height_m=params.max_step_height_m,
+                unknown_fraction=float(emap.unknown.mean()))
+    return dataclasses.replace(cmap, cost=cost, lethal=cmap.lethal | mask, meta=meta, unknown=emap.unknown)
+
+
+def build_costmap(name: str, emap: ElevationMap, policy: UnknownPolicy | None = None,
+                  params: VehicleParams = V4W) -> Costmap:
+    """The costmap ``name`` of ``emap`` under the unknown-cell ``policy``, with the
+    impassable class added (:func:`with_impassable`)."""
     check_costmap_name(name)
-    return COSTMAPS[name](emap, policy or UnknownPolicy())
+    return with_impassable(COSTMAPS[name](emap, policy or UnknownPolicy()), emap, params)

@@ -54,6 +54,11 @@ class VehicleParams:
     # is counted as rolled over although it would still stand).
     max_roll_rad: float = math.radians(40.0)
     max_pitch_rad: float = math.radians(45.0)
+    # Highest step (a rise over about one wheel radius of run) the crawler climbs from rest.
+    # PROVISIONAL 0.14 m, source: the issue 10 target (0.14-0.16 m); to be replaced by the
+    # value measured in the re-tuned simulation. Read it only through this field: every
+    # impassable-cell rule (tnt_drake.traversability.impassable) uses it.
+    max_step_height_m: float = 0.14
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -75,6 +80,11 @@ class VehicleParams:
     def static_roll_limit_rad(self) -> float:
         """Side-slope angle at which the vehicle tips over quasi-statically."""
         return math.atan2(self.track_m / 2.0, self.com_height_m)
+
+    @property
+    def static_pitch_limit_rad(self) -> float:
+        """Slope angle (along x) at which the vehicle pitches over quasi-statically."""
+        return math.atan2(self.wheelbase_m / 2.0, self.com_height_m)
 
     def throttle_to_speed(self, throttle: np.ndarray | float) -> np.ndarray:
         """Commanded wheel speed (m/s) for throttle in [-1, 1] (linear map, clipped)."""
