@@ -7,3 +7,7 @@ The subpackages follow the data flow (see DESIGN.md): ``terrain`` -> ``sim`` / `
 """
 
 __version__ = "0.1.0"
+
+from tnt_drake.runtime import configure_numba_cache as _configure_numba_cache  # noqa: E402
+
+_configure_numba_cache()  # before any module imports numba (a read-only install still plans)

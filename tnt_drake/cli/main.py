@@ -58,6 +58,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    from tnt_drake.cli.plan_cmd import glue_negative_values
+
+    argv = glue_negative_values(argv)  # `--goal -1,0.6`: negative coordinates, not an option
     first = next((a for a in argv if not a.startswith("-")), None)
     parser = build_parser(only=first if first in COMMAND_MODULES else None)
     try:
@@ -73,7 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except TntError as exc:
-        sys.stderr.write(f"error: {exc}\n")
+        message = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        sys.stderr.write(f"error: {message}\n")
         return exc.exit_code
     except KeyboardInterrupt:
         sys.stderr.write("error: interrupted\n")

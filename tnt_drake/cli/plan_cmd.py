@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import shutil
 import sys
 from pathlib import Path
 
-from tnt_drake.errors import InvalidInputError
+from tnt_drake.errors import InvalidInputError, NoPathError
 from tnt_drake.paths import DEFAULT_MAP
 
 DEFAULT_PLANNER = "tnt_mppi_drake"  # TNT-guided MPPI + Drake refinement: the whole pipeline
@@ -17,6 +20,44 @@ def _xy_list(text: str) -> list[float]:
         return [float(v) for v in text.split(",")]
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers like 0.3,0.6, got {text!r}") from exc
+
+
+# argparse reads "-1,0.6" as an option; a value that looks like numbers is rewritten as
+# "--goal=-1,0.6" before parsing (see :func:`glue_negative_values`).
+_NUMBERS = re.compile(r"^-[0-9.][0-9eE.+\-]*(,[0-9eE.+\-]+)*$")
+POSE_FLAGS = ("--start", "--goal")
+
+
+def glue_negative_values(argv: list[str]) -> list[str]:
+    """``--goal -1,0.6`` -> ``--goal=-1,0.6`` so that negative coordinates parse."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in POSE_FLAGS and i + 1 < len(argv) and _NUMBERS.match(argv[i + 1]):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+def check_out_writable(out: Path) -> None:
+    """``--out`` must be a folder (or creatable as one) that this user can write."""
+    if out.is_symlink():
+        return  # replaced, not followed, when written (atomic writes)
+    if out.exists():
+        if not out.is_dir():
+            raise InvalidInputError(f"--out {out} exists and is not a folder")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise InvalidInputError(f"--out {out}: this user cannot write into that folder")
+        return
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise InvalidInputError(f"cannot create output folder {out}: {parent} is not a folder this user can write")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,30 +77,48 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--color-by", choices=("traversability", "elevation"), default="traversability",
                    help="initial terrain colouring of the HTML scene (both layers are in it)")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
+    p.add_argument("--models", default=None, metavar="DIR",
+                   help="folder of model weights with a MANIFEST.json (default $TNT_DRAKE_MODELS or models/)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from tnt_drake.api.planning import plan
     from tnt_drake.terrain.elevation_map import ElevationMap
-    from tnt_drake.viz.plot import plot_plan
 
     def say(msg: str) -> None:
         if not args.quiet:
             sys.stderr.write(f"[plan] {msg}\n")
 
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InvalidInputError(f"--out {out} exists and is not a folder")
+    check_out_writable(out)
+    if args.models is not None:
+        from tnt_drake.models.checkpoints import MODELS_ENV
+
+        if not Path(args.models).is_dir():
+            raise InvalidInputError(f"--models {args.models} is not a folder")
+        os.environ[MODELS_ENV] = str(Path(args.models).resolve())
     emap = ElevationMap.load(args.map)
     say(f"map {args.map}: {emap.shape[0]} x {emap.shape[1]} cells at {emap.resolution_m} m")
     result = plan(emap, args.start, args.goal, planner=args.planner, costmap=args.costmap, seed=args.seed,
                   progress=say)
     traj = result.trajectory
+    for warning in traj.info.get("warnings", []):
+        sys.stderr.write(f"warning: {warning}\n")
+    if traj.status == "failed":
+        raise NoPathError(traj.info.get("failure_reason", "no trajectory within the vehicle's limits"))
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
+        return _write_outputs(args, emap, result, traj, out, say)
     except OSError as exc:
-        raise InvalidInputError(f"cannot create output folder {out}: {exc}") from exc
+        if created:
+            shutil.rmtree(out, ignore_errors=True)
+        raise InvalidInputError(f"cannot write into output folder {out}: {exc}") from exc
+
+
+def _write_outputs(args: argparse.Namespace, emap, result, traj, out: Path, say) -> int:
+    from tnt_drake.viz.plot import plot_plan
     start_xy, goal_xy = result.start_xy, result.goal_xy
     paths = [("A* guide", result.astar_xy, "deepskyblue")]
     if result.preset.mppi is not None or result.preset.refine is not None:

@@ -11,6 +11,15 @@ A model file is a ``torch.save`` of a plain dict (no pickled classes), read back
     meta            provenance: dataset, command, metrics, date (JSON-like)
     training        optional, only in resumable checkpoints: optimizer state, epoch, ...
 
+Integrity: the folder of shipped (or a user's own) weights holds ``MANIFEST.json`` with the
+sha256 and size of every ``.pt`` file in it; :func:`load_model_file` checks a file of the
+selected models folder (:func:`models_dir`: ``$TNT_DRAKE_MODELS``, set by ``--models DIR``,
+or the shipped ``models/``) against it, and refuses NaN or inf parameters anywhere.
+:func:`save_model_file` updates the manifest of a folder that has one, so retraining into
+``models/`` keeps it current; to regenerate it by hand (after copying new weights in)::
+
+    python -m tnt_drake.models.manifest [DIR]    # default: the selected models folder
+
 Every problem a user can cause (missing file, not a model file, corrupt file, another
 format version, another kind, weights whose shapes do not fit the model) raises
 :class:`ModelFileError` (an :class:`~tnt_drake.errors.InvalidInputError`) with a message
@@ -19,6 +28,8 @@ saying what to do, never a raw torch traceback.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import pickle
 import zipfile
@@ -31,13 +42,113 @@ from torch import nn
 
 from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.paths import MODELS_DIR
 
 FORMAT_NAME = "tnt-drake-model"
 FORMAT_VERSION = 1
+MANIFEST_NAME = "MANIFEST.json"
+MODELS_ENV = "TNT_DRAKE_MODELS"
 
 
 class ModelFileError(InvalidInputError):
     """A model or checkpoint file is missing, corrupt, of another version or does not fit."""
+
+
+# ---- models folder and manifest ------------------------------------------------------------------
+def models_dir() -> Path:
+    """The selected models folder: ``$TNT_DRAKE_MODELS`` (``--models DIR``) or the shipped ``models/``."""
+    env = os.environ.get(MODELS_ENV)
+    if not env:
+        return MODELS_DIR
+    folder = Path(env)
+    if not folder.is_dir():
+        raise ModelFileError(f"models folder {folder} (from --models / ${MODELS_ENV}) is not a folder")
+    return folder
+
+
+def resolve_model_path(path: str | os.PathLike[str]) -> Path:
+    """A shipped default path (``models/NAME.pt``) moved into the selected models folder."""
+    path = Path(path)
+    folder = models_dir()
+    if folder != MODELS_DIR and path.parent.resolve() == MODELS_DIR.resolve():
+        return folder / path.name
+    return path
+
+
+def sha256_of(path: str | os.PathLike[str]) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_manifest(folder: str | os.PathLike[str] | None = None) -> Path:
+    """(Re)write ``folder/MANIFEST.json`` with the sha256 and size of every ``*.pt`` in it."""
+    folder = Path(folder) if folder is not None else models_dir()
+    files = {p.name: {"sha256": sha256_of(p), "bytes": p.stat().st_size} for p in sorted(folder.glob("*.pt"))}
+    text = json.dumps({"format": "tnt-drake-models-manifest", "files": files}, indent=2) + "\n"
+    return atomic_write(folder / MANIFEST_NAME, lambda fh: fh.write(text.encode()))
+
+
+def _read_manifest(folder: Path) -> dict[str, Any]:
+    mpath = folder / MANIFEST_NAME
+    try:
+        data = json.loads(mpath.read_text(encoding="utf-8"))
+        files = data["files"]
+        if not isinstance(files, dict):
+            raise TypeError("files is not an object")
+        return files
+    except FileNotFoundError:
+        raise ModelFileError(f"models folder {folder} has no {MANIFEST_NAME}; record the weights' checksums with "
+                             f"`python -m tnt_drake.models.manifest {folder}`") from None
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ModelFileError(f"{mpath} is unreadable or malformed ({exc}); regenerate it with "
+                             f"`python -m tnt_drake.models.manifest {folder}`") from exc
+
+
+def verify_checksum(path: str | os.PathLike[str]) -> None:
+    """For a file of the selected models folder: its sha256 must match the manifest's."""
+    path = Path(path)
+    folder = models_dir()
+    try:
+        in_folder = path.parent.resolve() == folder.resolve()
+    except OSError:
+        in_folder = False
+    if not in_folder:
+        return
+    entry = _read_manifest(folder).get(path.name)
+    if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
+        raise ModelFileError(f"{path} is not listed in {folder / MANIFEST_NAME}; regenerate it with "
+                             f"`python -m tnt_drake.models.manifest {folder}` if the file is yours")
+    digest = sha256_of(path)
+    if digest != entry["sha256"]:
+        raise ModelFileError(f"model file {path} is corrupt: sha256 {digest[:12]}... differs from "
+                             f"{entry['sha256'][:12]}... in {folder / MANIFEST_NAME}; restore it from the repository")
+
+
+def _update_manifest_entry(path: Path) -> None:
+    """Keep an existing manifest of ``path``'s folder current after a save."""
+    mpath = path.parent / MANIFEST_NAME
+    if path.suffix != ".pt" or not mpath.is_file():
+        return
+    try:
+        data = json.loads(mpath.read_text(encoding="utf-8"))
+        files = data.setdefault("files", {})
+    except (OSError, ValueError, AttributeError):
+        write_manifest(path.parent)
+        return
+    files[path.name] = {"sha256": sha256_of(path), "bytes": path.stat().st_size}
+    text = json.dumps(data, indent=2) + "\n"
+    atomic_write(mpath, lambda fh: fh.write(text.encode()))
+
+
+def check_finite_state(state_dict: Mapping[str, Any], source: str | Path) -> None:
+    """Refuse NaN or inf in any floating-point tensor of ``state_dict``."""
+    for key, value in state_dict.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise ModelFileError(f"{source}: parameter {key} holds {bad} NaN/inf value(s); the file is damaged")
 
 
 def save_model_file(path: str | os.PathLike[str], kind: str, config: Mapping[str, Any],
@@ -64,7 +175,9 @@ def save_model_file(path: str | os.PathLike[str], kind: str, config: Mapping[str
     }
     if training is not None:
         payload["training"] = dict(training)
-    return atomic_write(path, lambda fh: torch.save(payload, fh))
+    out = atomic_write(path, lambda fh: torch.save(payload, fh))
+    _update_manifest_entry(Path(out))
+    return out
 
 
 def load_model_file(path: str | os.PathLike[str], kind: str | None = None) -> dict[str, Any]:
@@ -80,6 +193,7 @@ def load_model_file(path: str | os.PathLike[str], kind: str | None = None) -> di
                              "path of a shipped model in models/)")
     if path.is_dir():
         raise ModelFileError(f"model path is a folder, not a .pt file: {path}")
+    verify_checksum(path)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError,
@@ -100,6 +214,7 @@ def load_model_file(path: str | os.PathLike[str], kind: str | None = None) -> di
         raise ModelFileError(f"{path} holds a {payload['kind']!r} model, expected {kind!r}; give the right file")
     if not all(isinstance(v, torch.Tensor) for v in payload["state_dict"].values()):
         raise ModelFileError(f"{path}: state_dict holds non-tensor entries; the file is damaged")
+    check_finite_state(payload["state_dict"], path)
     return payload
 
 
@@ -138,6 +253,7 @@ def load_frozen_net(path: str | Path, kind: str, config_cls: Any, net_cls: Any, 
 
     Raises :class:`ModelFileError` (what the net is called in messages: ``what``).
     """
+    path = resolve_model_path(path)
     payload = load_model_file(path, kind)
     try:
         cfg = config_cls.from_dict(payload["config"])
@@ -148,3 +264,4 @@ def load_frozen_net(path: str | Path, kind: str, config_cls: Any, net_cls: Any, 
     load_state_checked(net, payload["state_dict"], path)
     net.eval().requires_grad_(False)
     return net, payload["meta"]
+

@@ -178,10 +178,10 @@ def _cached_encoder(path: str, mtime_ns: int) -> Any:
 
 def get_encoder(path: str | Path | None = None) -> Any:
     """The encoder at ``path`` (default the shipped ``models/encoder.pt``), loaded once per file version."""
-    from tnt_drake.models.checkpoints import load_model_file
+    from tnt_drake.models.checkpoints import load_model_file, resolve_model_path
     from tnt_drake.models.encoder import DEFAULT_WEIGHTS
 
-    p = Path(path) if path is not None else DEFAULT_WEIGHTS
+    p = resolve_model_path(Path(path) if path is not None else DEFAULT_WEIGHTS)
     if not p.is_file():
         load_model_file(p, "encoder")  # raises ModelFileError with the message saying what to do
     return _cached_encoder(str(p.resolve()), p.stat().st_mtime_ns)
