@@ -93,7 +93,9 @@ def load_preset(name_or_path: str | Path, folder: Path = PLANNERS_DIR) -> Planne
     if not path.is_file():
         raise ConfigError(f"unknown planner preset {str(name_or_path)!r}; available: {', '.join(available_presets(folder))}")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"cannot read planner preset {path}: it is not UTF-8 text (byte {exc.start})") from exc
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise ConfigError(f"cannot read planner preset {path}: {exc}") from exc
     where = f"preset {path.name}"

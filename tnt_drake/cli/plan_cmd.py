@@ -83,6 +83,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from tnt_drake.models.checkpoints import MODELS_ENV
+
+    before = os.environ.get(MODELS_ENV)
+    try:
+        return _run(args)
+    finally:  # --models holds for this command only (main() may be called in-process again)
+        if before is None:
+            os.environ.pop(MODELS_ENV, None)
+        else:
+            os.environ[MODELS_ENV] = before
+
+
+def _run(args: argparse.Namespace) -> int:
     from tnt_drake.api.planning import plan
     from tnt_drake.terrain.elevation_map import ElevationMap
 

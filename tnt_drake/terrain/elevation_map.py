@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -128,6 +129,14 @@ class ElevationMap(GridFrame):
         if path.is_dir():
             raise MapFormatError(f"map path is a directory, not a .npz file: {path}")
         try:
+            with open(path, "rb") as fh:
+                magic = fh.read(4)
+        except OSError as exc:
+            raise MapFormatError(f"cannot read map file {path}: {exc}") from exc
+        if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+            raise MapFormatError(f"{path} is not a .npz file (a .npz is a zip archive; this file does not start "
+                                 "like one)")
+        try:
             with np.load(path, allow_pickle=False) as data:
                 missing = [k for k in REQUIRED_FIELDS if k not in data.files]
                 if missing:
@@ -141,8 +150,13 @@ class ElevationMap(GridFrame):
                 meta_raw = data["meta"] if "meta" in data.files else None
         except MapFormatError:
             raise
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        except ValueError as exc:
+            if "pickle" in str(exc):  # an object array inside the archive: never unpickled
+                raise MapFormatError(f"{path}: a field holds Python objects, not numbers; an elevation map stores "
+                                     "plain arrays (heights float32, resolution, origin)") from exc
             raise MapFormatError(f"cannot read map file {path}: {exc}") from exc
+        except (OSError, zipfile.BadZipFile, EOFError, KeyError, zlib.error) as exc:
+            raise MapFormatError(f"cannot read map file {path}: it is corrupt or truncated ({exc})") from exc
         if resolution.size != 1:
             raise MapFormatError(f"{path}: resolution must be a scalar, got shape {resolution.shape}")
         if origin.size != 2:

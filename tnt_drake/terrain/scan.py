@@ -38,6 +38,10 @@ FULL_SCALE_VALUE = 255
 LICENCE_FILE_NAMES = ("LICENSE", "LICENSE.txt", "LICENSE.md", "LICENCE", "COPYING")
 
 
+MAX_SCAN_PIXELS = 50_000_000
+"""Largest scan imported (pixels), the planner's map-cell limit; checked on the header."""
+
+
 def import_scan(
     path: str | os.PathLike[str],
     full_scale_m: float = 0.6,
@@ -80,12 +84,18 @@ def import_scan(
         raise MapFormatError(f"scan path is a directory, not an image file: {path}")
     try:
         with Image.open(path) as img:
+            w_px, h_px = img.size
+            if w_px * h_px > MAX_SCAN_PIXELS:  # before decoding: a header may claim any size
+                raise MapFormatError(f"{path}: image header claims {w_px} x {h_px} = {w_px * h_px:,} pixels, over "
+                                     f"the limit of {MAX_SCAN_PIXELS:,} pixels; crop or downsample the scan")
             img.load()
             values, note = _to_grey_u8(img, path, convert_colour)
     except MapFormatError:
         raise
     except UnidentifiedImageError as exc:
         raise MapFormatError(f"{path} is not an image Pillow can read (expected an 8-bit greyscale BMP or PNG)") from exc
+    except Image.DecompressionBombError as exc:
+        raise MapFormatError(f"{path}: too many pixels to import ({exc})") from exc
     except (OSError, SyntaxError, ValueError) as exc:
         # Pillow raises OSError for truncated data and SyntaxError/ValueError for some corrupt headers.
         raise MapFormatError(f"cannot read image {path}: {exc}") from exc
