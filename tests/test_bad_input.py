@@ -201,7 +201,24 @@ CASES = {
     "import_scan_not_image": (lambda t, out: ["import-scan", str(_preset(t, "hello", "x.bmp")),
                                               "--out", str(out / "s.npz")], 2, "image"),
     "unknown_command": (lambda t, out: ["fly"], 2, "invalid choice"),
+    "collect_folder_in_use": (lambda t, out: ["collect", "--minutes", "0.1", "--out", str(_held_folder(t)),
+                                              "--quiet"], 2, "in use by pid"),
 }
+HOLDERS: list[subprocess.Popen] = []
+
+
+def _held_folder(tmp: Path) -> Path:
+    """A dataset folder whose lock another (live) process holds, as a running collector does."""
+    folder = tmp / "ds"
+    code = ("import sys, time; from tnt_drake.data.collect import prepare_out_dir; "
+            "from tnt_drake.data.lock import acquire_folder_lock; from pathlib import Path; "
+            "root = prepare_out_dir(Path(sys.argv[1])); lock = acquire_folder_lock(root); "
+            "print('held', flush=True); time.sleep(120)")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, text=True,
+                            env=_base_env())
+    HOLDERS.append(proc)
+    assert proc.stdout.readline().strip() == "held"
+    return folder
 ENV = {"memory_limit_env_bad": {"TNT_DRAKE_MEMORY_LIMIT_GB": "lots"}}
 
 
@@ -259,9 +276,21 @@ def test_bad_input(case, tmp_path, capsys, monkeypatch):
         _deny_writes_under(monkeypatch, work / "locked")
         out = work / "locked"
     capsys.readouterr()
-    code = main(argv)
+    before = sorted(p.relative_to(work) for p in work.rglob("*"))
+    try:
+        code = main(argv)
+    finally:
+        for proc in HOLDERS:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait()
+        holders = [proc.pid for proc in HOLDERS]
+        HOLDERS.clear()
     err = capsys.readouterr().err
     _check_error(code, want, err, needle)
+    if holders:
+        assert f"pid {holders[0]}" in err, err
+    assert sorted(p.relative_to(work) for p in work.rglob("*")) == before, f"{case} wrote into its inputs"
     assert not out.exists() or not any(out.iterdir()), f"{case} wrote {sorted(out.rglob('*'))}"
 
 

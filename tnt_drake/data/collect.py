@@ -32,6 +32,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from tnt_drake.data import shards as sh
+from tnt_drake.data.lock import acquire_folder_lock
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.teleop import TeleopConfig, Teleoperator
 from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
@@ -495,6 +496,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
     t0 = time.monotonic()
     _validate_terrains(cfg)
     root = prepare_out_dir(Path(out))
+    lock = acquire_folder_lock(root, "collector")  # one collector per folder (issue 12); dropped on exit
     manifest = sh.read_manifest(root)
     if manifest is None:  # new, or killed before the first manifest write: shards found are checked below
         manifest = _new_manifest(cfg)
@@ -550,5 +552,6 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
     finally:
         save()
         bar.close()
+        lock.release()
     return manifest
 
