@@ -172,9 +172,11 @@ def test_cost_colours_keep_lethal_cells_through_decimation():
     k, m = np.argwhere(black)[0]
     assert abs(mesh.rows[k] - 5) < 4 and abs(mesh.cols[m] - 6) < 4
     cmap = matplotlib.colormaps[ms.COST_CMAP]
-    high = np.all(np.isclose(colors, _lin(cmap(np.float32(0.9))[:3])), axis=-1)
+    from tnt_drake.viz.plot import COST_CMAP_TOP
+
+    high = np.all(np.isclose(colors, _lin(cmap(np.float32(0.9) * COST_CMAP_TOP)[:3])), axis=-1)
     assert high.sum() >= 1  # the single high-cost cell shows at a nearby vertex
-    np.testing.assert_allclose(colors[0, 0], _lin(cmap(np.float32(0.2))[:3]))
+    np.testing.assert_allclose(colors[0, 0], _lin(cmap(np.float32(0.2) * COST_CMAP_TOP)[:3]))
 
 
 # ---- vehicle poses: REP 103 signs through Drake's RollPitchYaw -------------------------------

@@ -134,7 +134,8 @@ class ElevationMap(GridFrame):
         except OSError as exc:
             raise MapFormatError(f"cannot read map file {path}: {exc}") from exc
         if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
-            raise MapFormatError(f"{path} is not a .npz file (a .npz is a zip archive; this file does not start "
+            raise MapFormatError(f"cannot read map file {path}: it is not a .npz file (a .npz is a zip archive; "
+                                 "this file does not start "
                                  "like one)")
         try:
             with np.load(path, allow_pickle=False) as data:

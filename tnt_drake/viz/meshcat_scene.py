@@ -3,7 +3,8 @@
 The scene (paths in Meshcat's tree, all under ``/tnt``)::
 
     /tnt/terrain/elevation        terrain mesh coloured by height ("terrain" colormap)
-    /tnt/terrain/traversability   the same mesh coloured by cost ("magma_r", lethal black)
+    /tnt/terrain/traversability   the same mesh coloured by class: cost ("magma_r", cut so cost 1
+                                  is dark purple), impassable black, unknown grey
     /tnt/paths/astar              A* path (orange polyline)
     /tnt/paths/rollouts           a subset of MPPI rollouts (thin, translucent segments)
     /tnt/paths/trajectory         the refined trajectory (thick blue polyline)
@@ -18,9 +19,11 @@ every ``stride``-th row and column, plus the last row and column so the mesh spa
 map. ``stride`` is the smallest one that keeps the triangle count within ``max_triangles``
 (each layer costs about 32 bytes of HTML per triangle). Unknown (NaN) cells are drawn at
 their *filled* height (:func:`tnt_drake.terrain.fill_unknown`, nearest known cell) in grey in
-the elevation layer; the traversability layer colours them by their cost, which already
-reflects the costmap's unknown-cell policy. Decimated cost colours show the *worst* cost
-within each vertex's ``stride`` window, so narrow lethal cells never vanish from the picture.
+the elevation layer, and in the same grey in the traversability layer (their own class,
+whatever cost the unknown-cell policy gives them; :func:`tnt_drake.viz.plot.class_rgb`, the
+colours of ``plan.png``'s legend). Decimated cost colours show the *worst* class within each
+vertex's ``stride`` window (impassable over unknown over the highest cost), so narrow
+impassable cells never vanish from the picture.
 
 Vehicle pose. The vehicle frame's origin is the centre of the wheel-contact rectangle, on
 the ground; body axes as REP 103 (x forward, y left, z up), rotation ``RollPitchYaw(roll,
@@ -209,13 +212,19 @@ def elevation_colors(mesh: TerrainMesh, emap: ElevationMap, cmap: str = ELEVATIO
 
 
 def cost_colors(mesh: TerrainMesh, costmap: Costmap, cmap: str = COST_CMAP) -> np.ndarray:
-    """[3, N] RGB per mesh vertex: worst cost within the vertex's stride window; lethal black."""
+    """[3, N] RGB per mesh vertex: worst class within the vertex's stride window (impassable
+    black, then unknown grey, then the highest cost), as :func:`tnt_drake.viz.plot.class_rgb`."""
+    from tnt_drake.viz.plot import class_rgb
+
     size = mesh.stride
-    cost = ndimage.maximum_filter(costmap.cost, size=size, mode="nearest") if size > 1 else costmap.cost
-    lethal = ndimage.maximum_filter(costmap.lethal, size=size, mode="nearest") if size > 1 else costmap.lethal
+
+    def worst(a: np.ndarray) -> np.ndarray:
+        return ndimage.maximum_filter(a, size=size, mode="nearest") if size > 1 else a
+
+    impassable = worst(costmap.impassable)
+    unknown = worst(costmap.unknown) & ~impassable
     sel = np.ix_(mesh.rows, mesh.cols)
-    rgb = matplotlib.colormaps[cmap](np.clip(cost[sel].ravel(), 0.0, 1.0))[:, :3]
-    rgb[lethal[sel].ravel()] = LETHAL_RGB
+    rgb = class_rgb(worst(costmap.cost)[sel].ravel(), impassable[sel].ravel(), unknown[sel].ravel())
     return _to_linear(rgb)
 
 

@@ -1,5 +1,11 @@
 """Static pictures of a plan: elevation, costmap and paths side by side (``plan.png``).
 
+The costmap panel draws Nav2's three classes apart (:func:`class_rgb`, shared with the
+Meshcat scene): passable cells by cost on ``magma_r`` cut at :data:`COST_CMAP_TOP` (so the
+hardest passable cell is dark purple, never black), **impassable** cells black, **unknown**
+cells grey (the grey of the elevation panel), whatever their policy cost; the legend gives
+each class's share of the map.
+
 Images are drawn with ``origin="lower"`` and the map's world extent, so north is up and
 the axes are in metres, matching the map frame of DESIGN.md.
 """
@@ -18,6 +24,20 @@ import numpy as np  # noqa: E402
 
 from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
 from tnt_drake.traversability.costmap import Costmap  # noqa: E402
+
+COST_CMAP = "magma_r"
+COST_CMAP_TOP = 0.8  # cost 1 maps here on the colormap: dark purple, apart from impassable black
+UNKNOWN_RGB = (0.55, 0.55, 0.55)
+IMPASSABLE_RGB = (0.0, 0.0, 0.0)
+
+
+def class_rgb(cost: np.ndarray, impassable: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """[..., 3] sRGB of cost cells (``cost`` in [0, 1]), impassable black, unknown grey."""
+    rgb = matplotlib.colormaps[COST_CMAP](np.clip(np.asarray(cost, float), 0.0, 1.0) * COST_CMAP_TOP)[..., :3]
+    rgb[np.asarray(impassable, bool)] = IMPASSABLE_RGB
+    rgb[np.asarray(unknown, bool)] = UNKNOWN_RGB
+    return rgb
+
 
 # (label, xy[N, 2], matplotlib colour) for each path drawn.
 PathSpec = tuple[str, np.ndarray, str]
@@ -51,12 +71,20 @@ def plot_plan(
     fig.colorbar(im0, ax=axes[0], label="height [m] (grey: unknown)", shrink=0.85)
     axes[0].set_title("elevation")
 
-    cost = np.ma.masked_where(costmap.lethal, costmap.cost)
-    cost_cmap = plt.get_cmap("magma_r").with_extremes(bad="black")
-    im1 = axes[1].imshow(cost, origin="lower", extent=_extent(costmap), cmap=cost_cmap, vmin=0.0, vmax=1.0,
-                         interpolation="nearest")
-    fig.colorbar(im1, ax=axes[1], label="cost (0 easy, 1 hard; black: lethal)", shrink=0.85)
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    axes[1].imshow(class_rgb(costmap.cost, costmap.impassable, costmap.unknown), origin="lower",
+                   extent=_extent(costmap), interpolation="nearest")
+    cost_cmap = ListedColormap(matplotlib.colormaps[COST_CMAP](np.linspace(0.0, COST_CMAP_TOP, 256)))
+    sm = plt.cm.ScalarMappable(cmap=cost_cmap, norm=plt.Normalize(0.0, 1.0))
+    fig.colorbar(sm, ax=axes[1], label="cost of passable cells (0 easy, 1 hard)", shrink=0.85)
     axes[1].set_title(f"costmap: {costmap.name}" if costmap.name else "costmap")
+    unknown_lethal = bool((costmap.unknown & costmap.lethal).any())
+    class_handles = [
+        Patch(color=IMPASSABLE_RGB, label=f"impassable: {costmap.impassable.mean():.1%}"),
+        Patch(color=UNKNOWN_RGB, label=f"unknown{' (lethal)' if unknown_lethal else ''}: {costmap.unknown.mean():.1%}"),
+    ]
 
     for ax in axes:
         for label, xy, colour in paths:
@@ -69,7 +97,8 @@ def plot_plan(
         ax.set_aspect("equal")
         ax.set_xlim(ext[0], ext[1])
         ax.set_ylim(ext[2], ext[3])
-    axes[1].legend(loc="upper right", fontsize=8, framealpha=0.8)
+    handles, _labels = axes[1].get_legend_handles_labels()
+    axes[1].legend(handles=handles + class_handles, loc="upper right", fontsize=8, framealpha=0.8)
     if title:
         fig.suptitle(title)
     out_png = Path(out_png)
