@@ -40,9 +40,12 @@ from tnt_drake.traversability.patches import HeightGrid
 from tnt_drake.traversability.quasi_static import roll_pitch_map
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
-IMPASSABLE_HEADINGS: tuple[float, ...] = tuple(k * math.pi / 8 for k in range(8))
-"""Headings (rad) checked for the tip rule: every 22.5 deg over [0, pi)."""
+IMPASSABLE_HEADINGS: tuple[float, ...] = tuple(k * math.pi / 16 for k in range(16))
+"""Headings (rad) checked for the tip rule: every 11.25 deg over [0, pi). A finite set can
+only overstate the impassable class (a cell whose only standable headings fall between
+samples); on a plane that happens only between 56 and 57.4 deg of slope."""
 
+HEADING_CELLS_PER_BATCH = 4_000_000  # headings x cells per roll/pitch pass (~400 MB of float64 samples)
 STEP_RUN_M = 0.016
 """Half side (m) of the window the step rule measures a rise over (two cells at 8 mm)."""
 
@@ -68,9 +71,14 @@ class ImpassableTerms:
 def impassable_terms(emap: ElevationMap, params: VehicleParams = V4W) -> ImpassableTerms:
     """The tip and step rules of the module docstring on ``emap``'s grid."""
     grid = HeightGrid.from_map(emap, dtype=torch.float64)
-    roll, pitch = roll_pitch_map(grid, IMPASSABLE_HEADINGS, stride=1, params=params, magnitude=True)
-    over = (roll > params.static_roll_limit_rad) | (pitch > params.static_pitch_limit_rad)  # [K, H, W]
-    tip = over.all(dim=0).numpy()
+    tip_t = torch.ones(emap.shape, dtype=torch.bool)
+    cells = emap.shape[0] * emap.shape[1]
+    chunk = max(1, min(len(IMPASSABLE_HEADINGS), HEADING_CELLS_PER_BATCH // max(cells, 1)))
+    for k in range(0, len(IMPASSABLE_HEADINGS), chunk):  # batches of headings bound the peak memory
+        roll, pitch = roll_pitch_map(grid, IMPASSABLE_HEADINGS[k:k + chunk], stride=1, params=params,
+                                     magnitude=True)
+        tip_t &= ((roll > params.static_roll_limit_rad) | (pitch > params.static_pitch_limit_rad)).all(dim=0)
+    tip = tip_t.numpy()
     z = fill_unknown(emap.heights).astype(np.float64)
     size = 2 * max(1, int(round(STEP_RUN_M / emap.resolution_m))) + 1
     step_m = (ndimage.maximum_filter(z, size=size, mode="nearest")
