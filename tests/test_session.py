@@ -124,7 +124,7 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
 
     p = load_preset(preset)
     p = dc.replace(p, costmap="quasi-static")  # keep the test independent of the learned map
-    session = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0)
+    session = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=None)
     session.update_map(flat(), state(0.4, 0.6)[:6])
     assert session.last_refine is not None and session.last_refine.status == "ok", session.last_error
     assert np.abs(session.last_refine.states[:, 1] - 0.6).max() < 0.02

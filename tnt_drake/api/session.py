@@ -11,6 +11,21 @@ found within a per-step wall-time budget:
 Maps may be robot-centred local maps (as from an onboard elevation mapper). When the goal
 lies off the current map, the session plans to a *sub-goal*: the point of the map nearest
 the goal along the straight line from the robot, pulled inside the map by a margin.
+
+Deadlines (issue 12). :meth:`PlannerSession.step` never starts work it cannot finish in
+its budget: before the planner runs, the time left is compared with the measured cost of
+one call (per-call overhead plus one iteration, the slowest of the recent ones); if it does
+not fit, the previous command is held (``deadline_hit`` True) instead. Whatever needs
+warming (the model files, numba's A*, torch's first MPPI iteration) is warmed at
+construction and in :meth:`~PlannerSession.update_map`, which also runs one MPPI
+iteration on the new map. ``update_map`` keeps within ``map_period_s``: the refinement of
+refinement presets gets what is left of it. :attr:`~PlannerSession.stats` counts steps,
+deadline hits and late steps (compute time over the budget) honestly.
+
+Statuses of :class:`Command`: ``ok``; ``goal_reached``; ``no_map``; ``no_path`` (stop);
+``hold`` (the planner refused the state; stop); ``off_map`` (the robot is outside the
+current map: stop); ``stalled`` (no progress toward the goal for ``stall_time_s``: stop);
+``goal_unknown`` (driving, but the (sub-)goal lies in unknown cells).
 """
 
 from __future__ import annotations
@@ -40,7 +55,7 @@ class Command:
     steering: float  # [-1, 1], positive turns left
     compute_time_s: float
     deadline_hit: bool  # the planner stopped early to meet the budget
-    status: str  # "ok", "no_map", "no_path", "goal_reached", "hold"
+    status: str  # "ok", "no_map", "no_path", "goal_reached", "hold", "off_map", "stalled", "goal_unknown"
 
     @property
     def is_stop(self) -> bool:
@@ -83,11 +98,17 @@ class PlannerSession:
             :meth:`update_map`) within this wall time (the preset's ``max_time_s`` if smaller).
         params: the vehicle.
         seed: sampler seed (the same seed and inputs give the same commands, budget permitting).
+        map_period_s: the map update period; :meth:`update_map` (refinement included) keeps
+            within it. None: no cap (refinement gets ``refine_budget_s``).
+        stall_time_s: no progress of ``stall_progress_m`` toward the goal for this long
+            (clock: ``step``'s ``t_s``, else the monotonic clock) answers ``stalled``.
+        warmup: load models and compile kernels now, so the first step is not slow.
     """
 
     def __init__(self, planner: str | PlannerPreset, goal_xy: Sequence[float], step_budget_s: float = 0.05,
                  goal_radius_m: float = 0.2, refine_budget_s: float = 1.0, params: VehicleParams = V4W,
-                 seed: int = 0):
+                 seed: int = 0, map_period_s: float | None = 0.5, stall_time_s: float = 5.0,
+                 stall_progress_m: float = 0.05, warmup: bool = True):
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
         if self.preset.refine is not None and self.preset.mppi is None:
             raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
@@ -109,6 +130,56 @@ class PlannerSession:
         self.map_updates = 0
         self.last_update_s = 0.0
         self.last_error: str | None = None
+        if map_period_s is not None and not (math.isfinite(map_period_s) and map_period_s > 0):
+            raise InvalidInputError(f"map_period_s must be > 0 or None, got {map_period_s}")
+        if not (math.isfinite(stall_time_s) and stall_time_s > 0):
+            raise InvalidInputError(f"stall_time_s must be > 0, got {stall_time_s}")
+        self.map_period_s = map_period_s
+        self.stall_time_s = float(stall_time_s)
+        self.stall_progress_m = float(stall_progress_m)
+        self.goal_unknown = False
+        self.stats = {"steps": 0, "deadline_hits": 0, "late_steps": 0, "held": 0, "map_updates_over_period": 0}
+        self._iter_s: list[float] = []  # recent MPPI iteration times (s)
+        self._overhead_s: list[float] = []  # recent per-call overheads (shift, guidance, evaluation)
+        self._last_cmd = (0.0, 0.0)
+        self._best_dist = math.inf
+        self._best_t: float | None = None
+        if warmup:
+            self._warmup()
+
+    # ---- warm-up and timing estimates ----------------------------------------------------------
+    def _warmup(self) -> None:
+        """Load what the preset needs and compile what it runs (numba A*, torch kernels) on a
+        small flat map, so that the first real update and step pay none of it."""
+        from tnt_drake.api.stack import build_mppi_stack
+        from tnt_drake.planners.astar import plan_astar
+
+        flat = ElevationMap(np.zeros((24, 24), np.float32), 0.05)
+        cmap = build_costmap(self.preset.costmap, flat, self.preset.unknown, params=self.params)
+        plan_astar(cmap, (0.2, 0.6), (1.0, 0.6), coarse=self.preset.astar.grid == "coarse")
+        if self.preset.mppi is not None:
+            stack = build_mppi_stack(self.preset, flat, cmap, self.params, seed=self.seed)
+            state = np.zeros(NX)
+            state[[S.X, S.Y]] = (0.2, 0.6)
+            stack.planner.reset(state, (1.0, 0.6))
+            stack.planner.command(state)
+            stack.planner.command(state)
+        if self.preset.refine is not None:
+            from tnt_drake.planners.refine import RefineConfig  # noqa: F401  (imports Drake / CasADi now)
+
+    def _record_timing(self, total_s: float) -> None:
+        res = self.stack.planner.last_result if self.stack is not None else None
+        if res is None or not res.iteration_times_s:
+            return
+        iters = list(res.iteration_times_s)
+        self._iter_s = (self._iter_s + iters)[-20:]
+        self._overhead_s = (self._overhead_s + [max(0.0, total_s - sum(iters))])[-20:]
+
+    def _call_estimate_s(self) -> tuple[float, float]:
+        """(overhead, one iteration) of a planner call: the slowest of the recent ones."""
+        if not self._iter_s:
+            return 0.0, 0.0
+        return max(self._overhead_s), max(self._iter_s)
 
     # ---- map updates ---------------------------------------------------------------------------
     def update_map(self, emap: ElevationMap, pose: Sequence[float]) -> None:
@@ -120,13 +191,19 @@ class PlannerSession:
         (and stops) until a later map allows a plan. Bad arguments raise InvalidInputError.
         """
         t0 = time.perf_counter()
+        if not isinstance(emap, ElevationMap):
+            raise InvalidInputError(f"update_map needs an ElevationMap, got {type(emap).__name__}")
         pose = np.asarray(pose, dtype=float).reshape(-1)
-        if pose.size < 2 or not np.isfinite(pose[:2]).all():
-            raise InvalidInputError(f"pose must start with finite x, y, got {pose.tolist()}")
-        state = self._state12(pose) if pose.size != 2 else self._state12([*pose, 0.0])
+        if pose.size not in (2, 3, 6, NX) or not np.isfinite(pose).all():
+            raise InvalidInputError(f"pose must be finite x, y[, yaw], a 6-DoF pose or a state of 12 entries, got "
+                                    f"{pose.tolist()}")
+        state = self._state12(pose, allow_short=True) if pose.size != 2 else self._state12([*pose, 0.0], True)
         self.emap = emap
-        self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown)
+        self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown, params=self.params)
         self.active_goal = sub_goal(emap, pose[:2], self.goal_xy)
+        row, col = emap.world_to_cell(*self.active_goal)
+        self.goal_unknown = bool(emap.contains(*self.active_goal)) and bool(emap.unknown[int(row), int(col)])
+        self._pose_at_update = pose
         self.map_updates += 1
         previous_u = self.stack.planner.mppi.U.clone() if self.stack is not None else None
         self.stack = None
@@ -138,7 +215,8 @@ class PlannerSession:
                 from tnt_drake.api.stack import build_mppi_stack
 
                 self.stack = build_mppi_stack(self.preset, emap, self.costmap, self.params, seed=self.seed)
-                refined = self._refine(state) if self.preset.refine is not None else None
+                refined = (self._refine(state, time.perf_counter() - t0) if self.preset.refine is not None
+                           else None)
                 guide_xy = refined.states[:, :2] if refined is not None else self.path_xy
                 self.stack.planner.reset(state, self.active_goal,
                                          path_xy=guide_xy if self.stack.planner.guided else None)
@@ -146,12 +224,18 @@ class PlannerSession:
                     self.stack.planner.mppi.set_nominal(self._controls_at_mppi_rate(refined))
                 elif previous_u is not None and not self.stack.planner.guided:
                     self.stack.planner.mppi.set_nominal(previous_u)
+                # warm the new stack (its first iteration is the slow one) and measure a call
+                t_it = time.perf_counter()
+                self.stack.planner.optimize(state, iterations=1, evaluate_final=self.stack.config.evaluate_command)
+                self._record_timing(time.perf_counter() - t_it)
         except TntError as exc:  # no path on this map, start in a lethal cell, ...
             self.stack = None
             self.last_error = str(exc)
         self.last_update_s = time.perf_counter() - t0
+        if self.map_period_s is not None and self.last_update_s > self.map_period_s:
+            self.stats["map_updates_over_period"] += 1
 
-    def _refine(self, state: np.ndarray):
+    def _refine(self, state: np.ndarray, elapsed_s: float = 0.0):
         """Refinement presets in closed loop: once per map update, refine a pure-pursuit
         rollout along the A* path to the (sub-)goal over the 6-DoF model (Drake or CasADi,
         as the preset says, within ``refine_budget_s``). An accepted result becomes MPPI's
@@ -162,7 +246,14 @@ class PlannerSession:
         from tnt_drake.vehicle.model import QuasiStatic6DoF
 
         cfg = refine_config_of(self.preset)
-        cfg = dataclasses.replace(cfg, max_time_s=min(cfg.max_time_s, self.refine_budget_s))
+        budget = min(cfg.max_time_s, self.refine_budget_s)
+        if self.map_period_s is not None:  # what is left of the map period, less a margin for the rest
+            budget = min(budget, 0.8 * self.map_period_s - elapsed_s)
+        if budget <= 0.05:
+            self.last_refine = None
+            self.last_error = "refinement skipped: no time left in the map period"
+            return None
+        cfg = dataclasses.replace(cfg, max_time_s=budget)
         model = QuasiStatic6DoF.from_map(self.emap, params=self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:
@@ -190,44 +281,89 @@ class PlannerSession:
                          coarse=astar.grid == "coarse", coarse_cells_long_axis=astar.coarse_cells_long_axis)
         self.path_xy = np.asarray(res.waypoints_xy, dtype=float)
 
-    def _state12(self, state: Sequence[float]) -> np.ndarray:
-        s = np.asarray(state, dtype=float).reshape(-1)
+    def _state12(self, state: Sequence[float], allow_short: bool = False) -> np.ndarray:
+        """A 12-entry state; poses (x, y, yaw) and 6-DoF poses only where ``allow_short``
+        (``update_map``), never as a state to control from (their velocities are unknown)."""
+        try:
+            s = np.asarray(state, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"state must be numbers, got {state!r}") from exc
+        if not np.isfinite(s).all():
+            raise InvalidInputError(f"state must be finite, got {s.tolist()}")
         if s.size == NX:
             return s
-        if s.size in (3, 6):  # (x, y, yaw) or a pose
+        if allow_short and s.size in (3, 6):  # (x, y, yaw) or a pose
             out = np.zeros(NX)
             if s.size == 3:
                 out[[S.X, S.Y, S.YAW]] = s
             else:
                 out[:6] = s
             return out
-        raise InvalidInputError(f"state must have 12 entries (or a 6-DoF pose / x, y, yaw), got {s.size}")
+        raise InvalidInputError(f"state must have 12 entries{' (or a 6-DoF pose / x, y, yaw)' if allow_short else ''}, "
+                                f"got {s.size}")
 
     # ---- control -------------------------------------------------------------------------------
-    def step(self, state: Sequence[float]) -> Command:
-        """The command for this control period from the robot's ``state`` [12]."""
+    def set_goal(self, goal_xy: Sequence[float]) -> None:
+        """Change the goal; the current map (if any) is re-planned toward it at once."""
+        self.goal_xy = finite_pair(goal_xy, "goal")
+        self._best_dist, self._best_t = math.inf, None
+        if self.emap is not None:
+            self.update_map(self.emap, self._pose_at_update)
+
+    def step(self, state: Sequence[float], t_s: float | None = None) -> Command:
+        """The command for this control period from the robot's ``state`` [12] (map frame).
+
+        ``t_s``: the robot's clock (for the stall detector); default the monotonic clock.
+        """
         t0 = time.perf_counter()
         s = self._state12(state)
-        if not np.isfinite(s).all():
-            raise InvalidInputError(f"state must be finite, got {s.tolist()}")
+        cmd = self._step(s, t0, time.monotonic() if t_s is None else float(t_s))
+        self.stats["steps"] += 1
+        self.stats["deadline_hits"] += int(cmd.deadline_hit)
+        self.stats["late_steps"] += int(cmd.compute_time_s > self.step_budget_s)
+        if not cmd.is_stop:
+            self._last_cmd = (cmd.throttle, cmd.steering)
+        return cmd
+
+    def _stop(self, t0: float, status: str) -> Command:
+        return Command(**STOP, compute_time_s=time.perf_counter() - t0, status=status)
+
+    def _step(self, s: np.ndarray, t0: float, now: float) -> Command:
         if math.dist(s[:2], self.goal_xy) <= self.goal_radius_m:
-            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="goal_reached")
+            return self._stop(t0, "goal_reached")
         if self.emap is None:
-            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="no_map")
+            return self._stop(t0, "no_map")
+        if not bool(self.emap.contains(s[0], s[1])):
+            return self._stop(t0, "off_map")
         if self.path_xy is None:
-            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="no_path")
+            return self._stop(t0, "no_path")
+        dist = math.dist(s[:2], self.goal_xy)
+        if dist < self._best_dist - self.stall_progress_m or self._best_t is None:
+            self._best_dist, self._best_t = min(dist, self._best_dist), now
+        elif now - self._best_t > self.stall_time_s:
+            return self._stop(t0, "stalled")
+        status = "goal_unknown" if self.goal_unknown else "ok"
         if self.stack is None:
             thr, steer = pure_pursuit(s, self.path_xy, self.params, self.preset.astar.nominal_speed_mps)
-            return Command(thr, steer, time.perf_counter() - t0, False, "ok")
+            return Command(thr, steer, time.perf_counter() - t0, False, status)
         planner = self.stack.planner
+        overhead, per_iter = self._call_estimate_s()
         remaining = self.step_budget_s - (time.perf_counter() - t0)
+        if remaining < overhead + per_iter:  # not even one iteration fits: hold the last command
+            self.stats["held"] += 1
+            thr, steer = self._last_cmd
+            return Command(thr, steer, time.perf_counter() - t0, True, status)
+        t_call = time.perf_counter()
         try:
-            thr, steer = planner.command(s, deadline_s=max(remaining, 1e-4))
+            thr, steer = planner.command(s, deadline_s=max(remaining - overhead, 1e-4))
         except (InvalidInputError, NoPathError) as exc:
             self.last_error = str(exc)
-            return Command(**STOP, compute_time_s=time.perf_counter() - t0, status="hold")
+            return self._stop(t0, "hold")
+        self._record_timing(time.perf_counter() - t_call)
         res = planner.last_result
-        return Command(thr, steer, time.perf_counter() - t0, bool(res.deadline_hit) if res else False, "ok")
+        elapsed = time.perf_counter() - t0
+        hit = bool(res.deadline_hit) if res else False
+        return Command(thr, steer, elapsed, hit or elapsed > self.step_budget_s, status)
 
 
 def pure_pursuit(state: np.ndarray, path_xy: np.ndarray, params: VehicleParams, speed_mps: float,
