@@ -63,6 +63,7 @@ class Command:
 
 
 STOP = dict(throttle=0.0, steering=0.0, deadline_hit=False)
+TIMING_WINDOW = 8  # planner calls whose slowest overhead and iteration bound the next one
 
 
 def sub_goal(emap: ElevationMap, xy: Sequence[float], goal_xy: Sequence[float], margin_m: float = 0.15
@@ -172,11 +173,11 @@ class PlannerSession:
         if res is None or not res.iteration_times_s:
             return
         iters = list(res.iteration_times_s)
-        self._iter_s = (self._iter_s + iters)[-20:]
-        self._overhead_s = (self._overhead_s + [max(0.0, total_s - sum(iters))])[-20:]
+        self._iter_s = (self._iter_s + iters)[-TIMING_WINDOW:]
+        self._overhead_s = (self._overhead_s + [max(0.0, total_s - sum(iters))])[-TIMING_WINDOW:]
 
     def _call_estimate_s(self) -> tuple[float, float]:
-        """(overhead, one iteration) of a planner call: the slowest of the recent ones."""
+        """(overhead, one iteration) of a planner call: the slowest of the last few."""
         if not self._iter_s:
             return 0.0, 0.0
         return max(self._overhead_s), max(self._iter_s)
@@ -224,10 +225,8 @@ class PlannerSession:
                     self.stack.planner.mppi.set_nominal(self._controls_at_mppi_rate(refined))
                 elif previous_u is not None and not self.stack.planner.guided:
                     self.stack.planner.mppi.set_nominal(previous_u)
-                # warm the new stack (its first iteration is the slow one) and measure a call
-                t_it = time.perf_counter()
+                # warm the new stack: its first iteration is the slow one (not counted in the estimates)
                 self.stack.planner.optimize(state, iterations=1, evaluate_final=self.stack.config.evaluate_command)
-                self._record_timing(time.perf_counter() - t_it)
         except TntError as exc:  # no path on this map, start in a lethal cell, ...
             self.stack = None
             self.last_error = str(exc)
@@ -351,6 +350,11 @@ class PlannerSession:
         remaining = self.step_budget_s - (time.perf_counter() - t0)
         if remaining < overhead + per_iter:  # not even one iteration fits: hold the last command
             self.stats["held"] += 1
+            # forget the slowest measurement, so that one slow call (a loaded machine) cannot
+            # hold the robot forever: after at most TIMING_WINDOW holds the planner runs again
+            self._iter_s.remove(max(self._iter_s))
+            if self._overhead_s:
+                self._overhead_s.remove(max(self._overhead_s))
             thr, steer = self._last_cmd
             return Command(thr, steer, time.perf_counter() - t0, True, status)
         t_call = time.perf_counter()

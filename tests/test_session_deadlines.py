@@ -1,0 +1,99 @@
+"""PlannerSession's real deadlines and new statuses (issue 12)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tnt_drake.api.session import PlannerSession
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.vehicle.dynamics import NX, S
+
+
+def flat(h: int = 60, w: int = 150, res: float = 0.02) -> ElevationMap:
+    return ElevationMap(np.zeros((h, w), np.float32), res)
+
+
+def state(x: float, y: float, yaw: float = 0.0) -> np.ndarray:
+    s = np.zeros(NX)
+    s[[S.X, S.Y, S.YAW]] = (x, y, yaw)
+    return s
+
+
+@pytest.fixture(scope="module")
+def mppi_session() -> PlannerSession:
+    session = PlannerSession("mppi", (2.6, 0.6), step_budget_s=0.5)
+    session.update_map(flat(), state(0.4, 0.6))
+    return session
+
+
+def test_short_or_nan_states_raise():
+    session = PlannerSession("astar_fine", (2.6, 0.6), warmup=False)
+    session.update_map(flat(), (0.4, 0.6, 0.0))  # a pose is fine for a map update
+    for bad in ((0.4, 0.6, 0.0), np.zeros(6), np.zeros(13), [0.4, "x"] + [0.0] * 10):
+        with pytest.raises(InvalidInputError):
+            session.step(bad)
+    with pytest.raises(InvalidInputError, match="finite"):
+        session.update_map(flat(), (0.4, 0.6, math.nan))  # a NaN yaw is refused, not ignored
+    with pytest.raises(InvalidInputError):
+        session.update_map(np.zeros((3, 3)), (0.4, 0.6))
+
+
+def test_off_map_is_a_stop():
+    session = PlannerSession("astar_fine", (2.6, 0.6), warmup=False)
+    session.update_map(flat(), (0.4, 0.6, 0.0))
+    cmd = session.step(state(-1.0, 0.6))
+    assert cmd.status == "off_map" and cmd.is_stop
+
+
+def test_stalled_after_no_progress():
+    session = PlannerSession("astar_fine", (2.6, 0.6), stall_time_s=2.0, warmup=False)
+    session.update_map(flat(), (0.4, 0.6, 0.0))
+    assert session.step(state(0.4, 0.6), t_s=0.0).status == "ok"
+    assert session.step(state(0.41, 0.6), t_s=1.5).status == "ok"
+    cmd = session.step(state(0.42, 0.6), t_s=2.5)
+    assert cmd.status == "stalled" and cmd.is_stop
+    assert session.step(state(0.6, 0.6), t_s=3.0).status == "ok"  # progress again
+
+
+def test_goal_in_unknown_cells_is_reported():
+    h = np.zeros((60, 150), np.float32)
+    h[20:40, 120:140] = np.nan
+    session = PlannerSession("astar_fine", (2.6, 0.6), warmup=False)
+    session.update_map(ElevationMap(h, 0.02), (0.4, 0.6, 0.0))
+    cmd = session.step(state(0.4, 0.6))
+    assert cmd.status == "goal_unknown" and not cmd.is_stop
+
+
+def test_set_goal_replans():
+    session = PlannerSession("astar_fine", (2.6, 0.6), warmup=False)
+    session.update_map(flat(), (0.4, 0.6, 0.0))
+    session.set_goal((0.6, 1.0))
+    assert session.active_goal == pytest.approx((0.6, 1.0))
+    assert np.allclose(session.path_xy[-1], (0.6, 1.0), atol=0.02)
+    with pytest.raises(InvalidInputError):
+        session.set_goal((math.nan, 0.0))
+
+
+def test_budget_too_small_for_one_iteration_holds_and_says_so(mppi_session):
+    s = mppi_session
+    s.step_budget_s = 0.5
+    first = s.step(state(0.4, 0.6))
+    assert first.status == "ok" and not first.deadline_hit
+    s.step_budget_s = 1e-6  # no iteration can fit: the previous command is held, flagged
+    held = s.step(state(0.4, 0.6))
+    assert held.deadline_hit and (held.throttle, held.steering) == (first.throttle, first.steering)
+    assert held.compute_time_s < 0.01
+    assert s.stats["held"] >= 1 and s.stats["deadline_hits"] >= 1
+    s.step_budget_s = 0.5
+
+
+def test_deadline_flags_are_honest(mppi_session):
+    s = mppi_session
+    for _ in range(5):
+        cmd = s.step(state(0.4, 0.6))
+        assert cmd.deadline_hit or cmd.compute_time_s <= s.step_budget_s
+    assert s.stats["late_steps"] <= s.stats["deadline_hits"]
