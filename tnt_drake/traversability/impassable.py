@@ -37,7 +37,7 @@ from scipy import ndimage
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.traversability.patches import HeightGrid
-from tnt_drake.traversability.quasi_static import roll_pitch_map
+from tnt_drake.traversability.quasi_static import roll_pitch_at_poses, roll_pitch_map
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 IMPASSABLE_HEADINGS: tuple[float, ...] = tuple(k * math.pi / 16 for k in range(16))
@@ -71,14 +71,23 @@ class ImpassableTerms:
 def impassable_terms(emap: ElevationMap, params: VehicleParams = V4W) -> ImpassableTerms:
     """The tip and step rules of the module docstring on ``emap``'s grid."""
     grid = HeightGrid.from_map(emap, dtype=torch.float64)
-    tip_t = torch.ones(emap.shape, dtype=torch.bool)
+    lim_r, lim_p = params.static_roll_limit_rad, params.static_pitch_limit_rad
+    # Exact pre-filter: a cell over the limits at every heading is over them at the first
+    # batch of headings; the remaining headings are evaluated at those candidates only.
+    first, rest = IMPASSABLE_HEADINGS[::4], [h for i, h in enumerate(IMPASSABLE_HEADINGS) if i % 4]
+    tip = np.ones(emap.shape, dtype=bool)
     cells = emap.shape[0] * emap.shape[1]
-    chunk = max(1, min(len(IMPASSABLE_HEADINGS), HEADING_CELLS_PER_BATCH // max(cells, 1)))
-    for k in range(0, len(IMPASSABLE_HEADINGS), chunk):  # batches of headings bound the peak memory
-        roll, pitch = roll_pitch_map(grid, IMPASSABLE_HEADINGS[k:k + chunk], stride=1, params=params,
-                                     magnitude=True)
-        tip_t &= ((roll > params.static_roll_limit_rad) | (pitch > params.static_pitch_limit_rad)).all(dim=0)
-    tip = tip_t.numpy()
+    chunk = max(1, min(len(first), HEADING_CELLS_PER_BATCH // max(cells, 1)))
+    for k in range(0, len(first), chunk):  # batches of headings bound the peak memory
+        roll, pitch = roll_pitch_map(grid, first[k:k + chunk], stride=1, params=params, magnitude=True)
+        tip &= ((roll > lim_r) | (pitch > lim_p)).all(dim=0).numpy()
+    if tip.any() and rest:
+        rows, cols = np.nonzero(tip)
+        x, y = emap.cell_center(rows, cols)
+        heads = torch.tensor(rest, dtype=torch.float64)[:, None]
+        rp = roll_pitch_at_poses(grid, torch.as_tensor(np.asarray(x, np.float64))[None],
+                                 torch.as_tensor(np.asarray(y, np.float64))[None], heads, params, magnitude=True)
+        tip[rows, cols] = ((rp.roll > lim_r) | (rp.pitch > lim_p)).all(dim=0).numpy()
     z = fill_unknown(emap.heights).astype(np.float64)
     size = 2 * max(1, int(round(STEP_RUN_M / emap.resolution_m))) + 1
     step_m = (ndimage.maximum_filter(z, size=size, mode="nearest")
