@@ -98,7 +98,7 @@ def main() -> None:
     load_before = os.getloadavg()
     rows = [run_preset(p, args.steps, args.budget, args.map_every, args.map_period) for p in args.presets]
     load_after = os.getloadavg()
-    meta = {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "host": platform.node(),
+    meta = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "host": platform.node(),
             "cpus": os.cpu_count(), "torch_threads": torch.get_num_threads(),
             "loadavg_before": load_before, "loadavg_after": load_after}
     lines = [

@@ -17,8 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from tnt_drake.api.planning import plan, shift_map
-from tnt_drake.api.safety import ResourceLimits, check_resources, check_trajectory, dense_poses
 from tnt_drake.api.presets import load_preset
+from tnt_drake.api.safety import ResourceLimits, check_resources, check_trajectory, dense_poses
 from tnt_drake.api.trajectory import Trajectory
 from tnt_drake.errors import InvalidInputError, NoPathError
 from tnt_drake.paths import MODELS_DIR, TERRAIN_DIR

@@ -153,7 +153,8 @@ class ElevationMap(GridFrame):
             raise
         except ValueError as exc:
             if "pickle" in str(exc):  # an object array inside the archive: never unpickled
-                raise MapFormatError(f"{path}: a field holds Python objects, not numbers; an elevation map stores "
+                raise MapFormatError(f"cannot read map file {path}: a field holds Python objects, not numbers; an "
+                                     "elevation map stores "
                                      "plain arrays (heights float32, resolution, origin)") from exc
             raise MapFormatError(f"cannot read map file {path}: {exc}") from exc
         except (OSError, zipfile.BadZipFile, EOFError, KeyError, zlib.error) as exc:
