@@ -97,3 +97,20 @@ def test_deadline_flags_are_honest(mppi_session):
         cmd = s.step(state(0.4, 0.6))
         assert cmd.deadline_hit or cmd.compute_time_s <= s.step_budget_s
     assert s.stats["late_steps"] <= s.stats["deadline_hits"]
+
+
+@pytest.mark.parametrize("preset", ["astar_fine", "mppi"])
+def test_utm_origin_gives_the_same_commands(preset):
+    """The session plans in the map's local frame: at a UTM origin it gives the same commands."""
+    from tnt_drake.api.planning import shift_map
+
+    emap = flat()
+    utm = shift_map(emap, 5e5, 4.3e6)
+    cmds = []
+    for m, (ox, oy) in ((emap, (0.0, 0.0)), (utm, (5e5, 4.3e6))):
+        session = PlannerSession(preset, (2.6 + ox, 0.6 + oy), step_budget_s=30.0, warmup=False)
+        session.update_map(m, state(0.4 + ox, 0.6 + oy))
+        cmds.append([session.step(state(0.4 + 0.02 * k + ox, 0.6 + oy)) for k in range(3)])
+        assert session.active_goal == pytest.approx((2.6 + ox, 0.6 + oy), abs=1e-6)
+    for a, b in zip(*cmds, strict=True):
+        assert (a.throttle, a.steering, a.status) == (b.throttle, b.steering, b.status)

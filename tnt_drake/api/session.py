@@ -125,9 +125,11 @@ class PlannerSession:
         self.seed = int(seed)
         self.emap: ElevationMap | None = None
         self.costmap = None
-        self.path_xy: np.ndarray | None = None
+        self._path_l: np.ndarray | None = None  # A* guide, local frame (map origin subtracted)
         self.stack = None
-        self.active_goal: tuple[float, float] | None = None
+        self._goal_l: tuple[float, float] | None = None  # (sub-)goal, local frame
+        self._emap_l: ElevationMap | None = None  # the map in the local frame
+        self.origin_xy = (0.0, 0.0)  # the current map's origin: local = map frame - origin (float64)
         self.map_updates = 0
         self.last_update_s = 0.0
         self.last_error: str | None = None
@@ -182,6 +184,18 @@ class PlannerSession:
             return 0.0, 0.0
         return max(self._overhead_s), max(self._iter_s)
 
+    @property
+    def active_goal(self) -> tuple[float, float] | None:
+        """The (sub-)goal planned to on the current map, map frame."""
+        if self._goal_l is None:
+            return None
+        return (self._goal_l[0] + self.origin_xy[0], self._goal_l[1] + self.origin_xy[1])
+
+    @property
+    def path_xy(self) -> np.ndarray | None:
+        """[N, 2] the A* guide on the current map, map frame (float64)."""
+        return None if self._path_l is None else np.asarray(self._path_l, np.float64) + np.asarray(self.origin_xy)
+
     # ---- map updates ---------------------------------------------------------------------------
     def update_map(self, emap: ElevationMap, pose: Sequence[float]) -> None:
         """Take a new elevation map (global or robot-centred) and the robot's pose
@@ -200,15 +214,27 @@ class PlannerSession:
                                     f"{pose.tolist()}")
         state = self._state12(pose, allow_short=True) if pose.size != 2 else self._state12([*pose, 0.0], True)
         self.emap = emap
-        self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown, params=self.params)
-        self.active_goal = sub_goal(emap, pose[:2], self.goal_xy)
-        row, col = emap.world_to_cell(*self.active_goal)
-        self.goal_unknown = bool(emap.contains(*self.active_goal)) and bool(emap.unknown[int(row), int(col)])
         self._pose_at_update = pose
+        # Plan in a local frame whose origin is the map's origin (subtracted once, in float64):
+        # MPPI works in float32, which cannot resolve centimetres at UTM-sized coordinates.
+        ox, oy = emap.origin_xy
+        self.origin_xy = (float(ox), float(oy))
+        from tnt_drake.api.planning import shift_map
+
+        emap = shift_map(emap, -ox, -oy) if (ox, oy) != (0.0, 0.0) else emap
+        self._emap_l = emap
+        pose = pose.copy()
+        pose[:2] -= (ox, oy)
+        state = state.copy()
+        state[[S.X, S.Y]] -= (ox, oy)
+        self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown, params=self.params)
+        self._goal_l = sub_goal(emap, pose[:2], (self.goal_xy[0] - ox, self.goal_xy[1] - oy))
+        row, col = emap.world_to_cell(*self._goal_l)
+        self.goal_unknown = bool(emap.contains(*self._goal_l)) and bool(emap.unknown[int(row), int(col)])
         self.map_updates += 1
         previous_u = self.stack.planner.mppi.U.clone() if self.stack is not None else None
         self.stack = None
-        self.path_xy = None
+        self._path_l = None
         self.last_error = None
         try:
             self._plan_guide(pose)
@@ -218,8 +244,8 @@ class PlannerSession:
                 self.stack = build_mppi_stack(self.preset, emap, self.costmap, self.params, seed=self.seed)
                 refined = (self._refine(state, time.perf_counter() - t0) if self.preset.refine is not None
                            else None)
-                guide_xy = refined.states[:, :2] if refined is not None else self.path_xy
-                self.stack.planner.reset(state, self.active_goal,
+                guide_xy = refined.states[:, :2] if refined is not None else self._path_l
+                self.stack.planner.reset(state, self._goal_l,
                                          path_xy=guide_xy if self.stack.planner.guided else None)
                 if refined is not None:
                     self.stack.planner.mppi.set_nominal(self._controls_at_mppi_rate(refined))
@@ -253,11 +279,11 @@ class PlannerSession:
             self.last_error = "refinement skipped: no time left in the map period"
             return None
         cfg = dataclasses.replace(cfg, max_time_s=budget)
-        model = QuasiStatic6DoF.from_map(self.emap, params=self.params)
+        model = QuasiStatic6DoF.from_map(self._emap_l, params=self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:
-            warm = warm_start_from_path(model, self.path_xy, start, self.active_goal)
-            result = refine(RefineProblem.from_costmap(model, self.costmap, start, self.active_goal, cfg), warm)
+            warm = warm_start_from_path(model, self._path_l, start, self._goal_l)
+            result = refine(RefineProblem.from_costmap(model, self.costmap, start, self._goal_l, cfg), warm)
         except TntError as exc:
             self.last_refine = None
             self.last_error = f"refinement skipped: {exc}"
@@ -276,9 +302,9 @@ class PlannerSession:
         from tnt_drake.planners.astar import plan_astar
 
         astar = self.preset.astar
-        res = plan_astar(self.costmap, pose[:2], self.active_goal, w_trav=astar.w_trav,
+        res = plan_astar(self.costmap, pose[:2], self._goal_l, w_trav=astar.w_trav,
                          coarse=astar.grid == "coarse", coarse_cells_long_axis=astar.coarse_cells_long_axis)
-        self.path_xy = np.asarray(res.waypoints_xy, dtype=float)
+        self._path_l = np.asarray(res.waypoints_xy, dtype=float)
 
     def _state12(self, state: Sequence[float], allow_short: bool = False) -> np.ndarray:
         """A 12-entry state; poses (x, y, yaw) and 6-DoF poses only where ``allow_short``
@@ -332,9 +358,11 @@ class PlannerSession:
             return self._stop(t0, "goal_reached")
         if self.emap is None:
             return self._stop(t0, "no_map")
-        if not bool(self.emap.contains(s[0], s[1])):
+        sl = s.copy()  # the state in the local frame
+        sl[[S.X, S.Y]] -= self.origin_xy
+        if not bool(self._emap_l.contains(sl[0], sl[1])):
             return self._stop(t0, "off_map")
-        if self.path_xy is None:
+        if self._path_l is None:
             return self._stop(t0, "no_path")
         dist = math.dist(s[:2], self.goal_xy)
         if dist < self._best_dist - self.stall_progress_m or self._best_t is None:
@@ -343,7 +371,7 @@ class PlannerSession:
             return self._stop(t0, "stalled")
         status = "goal_unknown" if self.goal_unknown else "ok"
         if self.stack is None:
-            thr, steer = pure_pursuit(s, self.path_xy, self.params, self.preset.astar.nominal_speed_mps)
+            thr, steer = pure_pursuit(sl, self._path_l, self.params, self.preset.astar.nominal_speed_mps)
             return Command(thr, steer, time.perf_counter() - t0, False, status)
         planner = self.stack.planner
         overhead, per_iter = self._call_estimate_s()
@@ -359,7 +387,7 @@ class PlannerSession:
             return Command(thr, steer, time.perf_counter() - t0, True, status)
         t_call = time.perf_counter()
         try:
-            thr, steer = planner.command(s, deadline_s=max(remaining - overhead, 1e-4))
+            thr, steer = planner.command(sl, deadline_s=max(remaining - overhead, 1e-4))
         except (InvalidInputError, NoPathError) as exc:
             self.last_error = str(exc)
             return self._stop(t0, "hold")
