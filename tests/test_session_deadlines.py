@@ -110,7 +110,10 @@ def test_utm_origin_gives_the_same_commands(preset):
     for m, (ox, oy) in ((emap, (0.0, 0.0)), (utm, (5e5, 4.3e6))):
         session = PlannerSession(preset, (2.6 + ox, 0.6 + oy), step_budget_s=30.0, warmup=False)
         session.update_map(m, state(0.4 + ox, 0.6 + oy))
-        cmds.append([session.step(state(0.4 + 0.02 * k + ox, 0.6 + oy)) for k in range(3)])
+        # off the grid's symmetric points: a position exactly between two path points is a tie
+        # that a 1e-10 m rounding may break either way
+        cmds.append([session.step(state(0.4037 + 0.0213 * k + ox, 0.6023 + oy)) for k in range(3)])
         assert session.active_goal == pytest.approx((2.6 + ox, 0.6 + oy), abs=1e-6)
     for a, b in zip(*cmds, strict=True):
-        assert (a.throttle, a.steering, a.status) == (b.throttle, b.steering, b.status)
+        assert a.status == b.status
+        assert a.throttle == pytest.approx(b.throttle, abs=1e-6) and a.steering == pytest.approx(b.steering, abs=1e-6)
