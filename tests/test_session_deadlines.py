@@ -101,10 +101,13 @@ def test_deadline_flags_are_honest(mppi_session):
 
 @pytest.mark.parametrize("preset", ["astar_fine", "mppi"])
 def test_utm_origin_gives_the_same_commands(preset):
-    """The session plans in the map's local frame: at a UTM origin it gives the same commands."""
+    """The session plans in the map's local frame: at a UTM origin it gives the same commands.
+    (On rock terrain: on a flat map A*'s ties between equal paths may break either way when
+    the goal moves by the 1e-10 m that rounding a UTM coordinate costs.)"""
     from tnt_drake.api.planning import shift_map
+    from tnt_drake.paths import TERRAIN_DIR
 
-    emap = flat()
+    emap = ElevationMap.load(TERRAIN_DIR / "testbed_medium.npz")
     utm = shift_map(emap, 5e5, 4.3e6)
     cmds = []
     for m, (ox, oy) in ((emap, (0.0, 0.0)), (utm, (5e5, 4.3e6))):
