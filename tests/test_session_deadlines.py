@@ -102,8 +102,9 @@ def test_deadline_flags_are_honest(mppi_session):
 @pytest.mark.parametrize("preset", ["astar_fine", "mppi"])
 def test_utm_origin_gives_the_same_commands(preset):
     """The session plans in the map's local frame: at a UTM origin it gives the same commands.
-    (On rock terrain: on a flat map A*'s ties between equal paths may break either way when
-    the goal moves by the 1e-10 m that rounding a UTM coordinate costs.)"""
+    (On rock terrain, off cell boundaries: on a flat map A*'s ties between equal paths, and at
+    a cell boundary the cell itself, may go either way when a point moves by the 1e-10 m that
+    rounding a UTM coordinate costs.)"""
     from tnt_drake.api.planning import shift_map
     from tnt_drake.paths import TERRAIN_DIR
 
@@ -111,12 +112,13 @@ def test_utm_origin_gives_the_same_commands(preset):
     utm = shift_map(emap, 5e5, 4.3e6)
     cmds = []
     for m, (ox, oy) in ((emap, (0.0, 0.0)), (utm, (5e5, 4.3e6))):
-        session = PlannerSession(preset, (2.6 + ox, 0.6 + oy), step_budget_s=30.0, warmup=False)
-        session.update_map(m, state(0.4 + ox, 0.6 + oy))
+        # coordinates off cell boundaries (0.6 / 0.008 = 75 exactly: rounding picks either cell)
+        session = PlannerSession(preset, (2.6011 + ox, 0.6023 + oy), step_budget_s=30.0, warmup=False)
+        session.update_map(m, state(0.4037 + ox, 0.6023 + oy))
         # off the grid's symmetric points: a position exactly between two path points is a tie
         # that a 1e-10 m rounding may break either way
         cmds.append([session.step(state(0.4037 + 0.0213 * k + ox, 0.6023 + oy)) for k in range(3)])
-        assert session.active_goal == pytest.approx((2.6 + ox, 0.6 + oy), abs=1e-6)
+        assert session.active_goal == pytest.approx((2.6011 + ox, 0.6023 + oy), abs=1e-6)
     for a, b in zip(*cmds, strict=True):
         assert a.status == b.status
         assert a.throttle == pytest.approx(b.throttle, abs=1e-6) and a.steering == pytest.approx(b.steering, abs=1e-6)
