@@ -483,3 +483,27 @@ def test_warm_start_from_trajectory_round_trip(flat_model):
     bare = Trajectory("astar", "ok", 1.0, 0.0, straight.t, straight.states[:, 0], straight.states[:, 1],
                       straight.states[:, 2])  # no commands: derived from the samples
     np.testing.assert_allclose(WarmStart.from_trajectory(bare, V4W).controls, straight.controls, atol=1e-9)
+
+
+def test_attitude_is_constrained_between_knots_too():
+    """The refinement has an attitude row block at every interval's midpoint (issue 12: pitch
+    reached 43.4 deg between knots); its values are the model's roll/pitch there, bounded by
+    the same limits as the knots'."""
+    from tnt_drake.planners.refine import Transcription
+
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.3 * y))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(model, start, 1.0)
+    problem = RefineProblem(model, start, (float(ws.states[-1, 0]), 1.0), cfg(knots=6))
+    tr = Transcription(problem, 10.0)
+    mid = next(b for b in tr.constraints if b.name == "attitude_mid")
+    assert mid.index.shape[0] == tr.n_intervals
+    X = np.linspace([0.3, 1.0, 0.0], [1.3, 1.4, 0.6], tr.n)
+    z = tr.pack(X, np.zeros((tr.n - 1, 2)), 2.0)
+    vals = tr.constraint_values(z)["attitude_mid"]
+    m = 0.5 * (X[:-1] + X[1:])
+    roll, pitch = model.attitude_numpy(m[:, 0], m[:, 1], m[:, 2])[1:]
+    np.testing.assert_allclose(vals[:, 0], roll, atol=1e-9)
+    np.testing.assert_allclose(vals[:, 1], pitch, atol=1e-9)
+    np.testing.assert_allclose(mid.upper[0], [V4W.max_roll_rad - problem.config.attitude_margin_rad,
+                                              V4W.max_pitch_rad - problem.config.attitude_margin_rad])
