@@ -196,6 +196,7 @@ CASES = {
     "models_no_manifest": (_plan("--planner", "tnt_mppi", "--models",
                                  lambda t: str(_models_copy(t, "no_manifest"))), 2, "MANIFEST.json"),
     "memory_limit_env_bad": (_plan(), 2, "TNT_DRAKE_MEMORY_LIMIT_GB"),
+    "models_env_corrupt": (_plan("--planner", "tnt_mppi"), 2, "encoder.pt"),
     "import_scan_bmp_bomb": (lambda t, out: ["import-scan", str(_bmp_bomb(t)), "--out", str(out / "s.npz")], 2,
                              "pixels"),
     "import_scan_not_image": (lambda t, out: ["import-scan", str(_preset(t, "hello", "x.bmp")),
@@ -220,6 +221,7 @@ def _held_folder(tmp: Path) -> Path:
     assert proc.stdout.readline().strip() == "held"
     return folder
 ENV = {"memory_limit_env_bad": {"TNT_DRAKE_MEMORY_LIMIT_GB": "lots"}}
+ENV_BUILD = {"models_env_corrupt": lambda t: {"TNT_DRAKE_MODELS": str(_models_copy(t, "flip"))}}
 
 
 def _locked(tmp: Path) -> Path:
@@ -272,6 +274,8 @@ def test_bad_input(case, tmp_path, capsys, monkeypatch):
     work.mkdir()
     out = tmp_path / "out"
     argv = build(work, out)
+    for k, v in ENV_BUILD.get(case, lambda t: {})(work).items():
+        monkeypatch.setenv(k, v)
     if case.startswith("out_") and "unwritable" in case:
         _deny_writes_under(monkeypatch, work / "locked")
         out = work / "locked"
@@ -311,7 +315,7 @@ def _base_env(**extra) -> dict[str, str]:
     return env
 
 
-SUBPROCESS_CASES = ("models_env_corrupt",)
+SUBPROCESS_CASES: tuple[str, ...] = ()  # every row runs in-process (main(argv)); see the slow test below
 
 
 def _other_user_can_run() -> bool:
@@ -323,15 +327,6 @@ def _other_user_can_run() -> bool:
     except (OSError, subprocess.SubprocessError):
         return False
     return res.returncode == 0
-
-
-def test_models_env_corrupt(tmp_path):
-    """$TNT_DRAKE_MODELS selects another folder, checked the same way as --models."""
-    folder = _models_copy(tmp_path, "flip")
-    res = _run_as(None, ["plan", "--planner", "tnt_mppi", "--out", str(tmp_path / "o"), "--quiet"],
-                  _base_env(TNT_DRAKE_MODELS=str(folder)), tmp_path)
-    _check_error(res.returncode, 2, res.stderr, "encoder.pt")
-    assert not (tmp_path / "o").exists()
 
 
 def test_numba_cache_goes_to_a_writable_folder(tmp_path, monkeypatch):
@@ -379,7 +374,7 @@ def test_start_equals_goal_is_trivial_ok(tmp_path, capsys):
 
 def test_unknown_start_warned_under_high_cost(tmp_path, capsys):
     out = tmp_path / "o"
-    code = main(["plan", str(_unknown_start_map(tmp_path)), "--planner", "astar", "--out", str(out), "--quiet"])
+    code = main(["plan", str(_unknown_start_map(tmp_path)), "--planner", "astar_fine", "--out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert code == 0, err
     warns = [ln for ln in err.splitlines() if ln.startswith("warning:")]

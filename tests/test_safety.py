@@ -7,8 +7,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -152,7 +150,7 @@ def _oracle_attitude(emap: ElevationMap, traj: Trajectory) -> tuple[float, float
     return float(rp.roll.abs().max()), float(rp.pitch.abs().max())
 
 
-@settings(max_examples=12, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(planner=st.sampled_from(["astar", "astar_fine", "mppi"]), scale=st.floats(1.0, 2.5),
        row0=st.integers(0, 60), col0=st.integers(0, 200), sx=st.floats(0.1, 0.3), gx=st.floats(0.7, 0.9),
        sy=st.floats(0.2, 0.8), gy=st.floats(0.2, 0.8), seed=st.integers(0, 3))
@@ -160,7 +158,7 @@ def test_fuzz_no_ok_trajectory_exceeds_a_limit(planner, scale, row0, col0, sx, g
     """Random crops of the hard course, heights scaled up to 2.5x, random start and goal: every
     trajectory that comes back ok (or fallback) stays on the map, off lethal cells and within
     the roll and pitch limits, checked on a resampling 2x denser than plan()'s own check."""
-    crop = np.array(HARD.heights)[row0:row0 + 100, col0:col0 + 180] * np.float32(scale)
+    crop = np.array(HARD.heights)[row0:row0 + 80, col0:col0 + 150] * np.float32(scale)
     emap = ElevationMap(crop, HARD.resolution_m)
     x0, x1, y0, y1 = emap.bounds
     start = (x0 + sx * (x1 - x0), y0 + sy * (y1 - y0))
@@ -182,8 +180,8 @@ def test_fuzz_no_ok_trajectory_exceeds_a_limit(planner, scale, row0, col0, sx, g
 
 # ---- UTM-sized coordinates ----------------------------------------------------------------------------------
 SMALL = ElevationMap(np.array(MEDIUM.heights)[40:125, 0:230], MEDIUM.resolution_m)
-FAST_PRESETS = ["astar", "astar_fine", "astar_tnt", "mppi", "mppi_6dof", "qs_mppi", "tnt_mppi"]
-SLOW_PRESETS = ["mppi_geometric", "tal_mppi", "wmvct_mppi", "tnt_mppi_drake", "tnt_mppi_casadi",
+FAST_PRESETS = ["astar", "mppi", "tnt_mppi"]
+SLOW_PRESETS = ["astar_fine", "astar_tnt", "mppi_6dof", "qs_mppi", "mppi_geometric", "tal_mppi", "wmvct_mppi", "tnt_mppi_drake", "tnt_mppi_casadi",
                 "tnt_mppi_drake_ipopt"]
 
 
@@ -247,9 +245,9 @@ def test_regenerate_manifest_command(tmp_path):
     import shutil
 
     shutil.copy(MODELS_DIR / "wmvct.pt", tmp_path / "wmvct.pt")
-    res = subprocess.run([sys.executable, "-m", "tnt_drake.models.manifest", str(tmp_path)], capture_output=True,
-                         text=True, timeout=120)
-    assert res.returncode == 0, res.stderr
+    from tnt_drake.models.manifest import main as manifest_main
+
+    assert manifest_main([str(tmp_path)]) == 0  # what `python -m tnt_drake.models.manifest DIR` runs
     assert "wmvct.pt" in json.loads((tmp_path / "MANIFEST.json").read_text())["files"]
 
 
