@@ -122,3 +122,16 @@ def test_utm_origin_gives_the_same_commands(preset):
     for a, b in zip(*cmds, strict=True):
         assert a.status == b.status
         assert a.throttle == pytest.approx(b.throttle, abs=1e-6) and a.steering == pytest.approx(b.steering, abs=1e-6)
+
+
+def test_sizes_are_checked_before_allocation():
+    import dataclasses
+
+    from tnt_drake.api.presets import load_preset
+
+    pre = load_preset("mppi")
+    with pytest.raises(InvalidInputError, match="memory limit"):
+        PlannerSession(dataclasses.replace(pre, mppi={**pre.mppi, "num_samples": 10**8}), (1.0, 0.5), warmup=False)
+    session = PlannerSession("astar", (1.0, 0.5), warmup=False)
+    with pytest.raises(InvalidInputError, match="memory limit"):
+        session.update_map(ElevationMap(np.zeros((5000, 5000), np.float32), 0.01), (0.4, 0.6))

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.api.safety import ResourceLimits, check_resources
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.terrain.elevation_map import ElevationMap
@@ -113,6 +114,7 @@ class PlannerSession:
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
         if self.preset.refine is not None and self.preset.mppi is None:
             raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
+        check_resources(self.preset, (1, 1))  # K x T and knots, before anything is allocated
         g = finite_pair(goal_xy, "goal")
         if not (math.isfinite(step_budget_s) and step_budget_s > 0):
             raise InvalidInputError(f"step_budget_s must be > 0, got {step_budget_s}")
@@ -208,6 +210,7 @@ class PlannerSession:
         t0 = time.perf_counter()
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"update_map needs an ElevationMap, got {type(emap).__name__}")
+        check_resources(self.preset, emap.shape)  # the map's size against the memory limit
         pose = np.asarray(pose, dtype=float).reshape(-1)
         if pose.size not in (2, 3, 6, NX) or not np.isfinite(pose).all():
             raise InvalidInputError(f"pose must be finite x, y[, yaw], a 6-DoF pose or a state of 12 entries, got "
@@ -302,8 +305,10 @@ class PlannerSession:
         from tnt_drake.planners.astar import plan_astar
 
         astar = self.preset.astar
+        # a map too big for fine A* is searched on the coarse grid (never driven out of memory)
+        coarse = astar.grid == "coarse" or self.costmap.cost.size > ResourceLimits().max_fine_astar_cells
         res = plan_astar(self.costmap, pose[:2], self._goal_l, w_trav=astar.w_trav,
-                         coarse=astar.grid == "coarse", coarse_cells_long_axis=astar.coarse_cells_long_axis)
+                         coarse=coarse, coarse_cells_long_axis=astar.coarse_cells_long_axis)
         self._path_l = np.asarray(res.waypoints_xy, dtype=float)
 
     def _state12(self, state: Sequence[float], allow_short: bool = False) -> np.ndarray:
