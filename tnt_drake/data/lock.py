@@ -1,10 +1,11 @@
 """One writer per folder: an advisory lock file that names its holder.
 
-:func:`acquire_folder_lock` takes an exclusive ``flock`` on ``FOLDER/.lock`` and writes the
-holder's pid into it. A second process asking for the same folder gets
-:class:`FolderInUseError` (exit 2) saying "in use by pid N". The kernel drops the lock when
-the holder exits, however it exits (``kill -9`` included), so a resumed run never finds a
-stale lock. POSIX only (``fcntl``); elsewhere the lock is a no-op.
+:func:`acquire_folder_lock` takes an exclusive ``flock`` on the folder itself (a descriptor
+of the directory), so nothing is written into it: a run that fails changes nothing there.
+A second process asking for the same folder gets :class:`FolderInUseError` (exit 2) saying
+"in use by pid N", the holder's pid read from ``/proc/locks`` (Linux; elsewhere "unknown").
+The kernel drops the lock when the holder exits, however it exits (``kill -9`` included),
+so a resumed run never finds a stale lock. POSIX only (``fcntl``); elsewhere a no-op.
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ try:
 except ImportError:  # pragma: no cover - Windows
     fcntl = None  # type: ignore[assignment]
 
-LOCK_NAME = ".lock"
 
 
 class FolderInUseError(InvalidInputError):
@@ -48,21 +48,42 @@ class FolderLock:
         self.release()
 
 
+def lock_holder_pid(path: str | os.PathLike[str]) -> int | None:
+    """The pid holding a ``flock`` on ``path`` (from ``/proc/locks``), or None if not found."""
+    try:
+        st = os.stat(path)
+        with open("/proc/locks", encoding="ascii", errors="replace") as fh:
+            lines = fh.read().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        parts = line.split()
+        if len(parts) < 6 or "FLOCK" not in parts:
+            continue
+        k = parts.index("FLOCK")
+        if len(parts) < k + 5:
+            continue
+        try:
+            pid = int(parts[k + 3])
+            _maj, _min, ino = parts[k + 4].split(":")
+        except ValueError:
+            continue
+        if int(ino) == st.st_ino:
+            return pid
+    return None
+
+
 def acquire_folder_lock(folder: str | os.PathLike[str], what: str = "collect") -> FolderLock:
     """Lock ``folder`` for this process, or raise FolderInUseError naming the holder's pid."""
-    path = Path(folder) / LOCK_NAME
+    path = Path(folder)
     if fcntl is None:  # pragma: no cover
         return FolderLock(None, path)
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    fd = os.open(path, os.O_RDONLY)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
-        try:
-            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
-        finally:
-            os.close(fd)
-        raise FolderInUseError(f"{folder} is in use by pid {holder} (another {what} writing there); wait for it "
-                               "to finish or choose another --out") from None
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        os.close(fd)
+        holder = lock_holder_pid(path)
+        raise FolderInUseError(f"{folder} is in use by pid {holder if holder is not None else 'unknown'} (another "
+                               f"{what} writing there); wait for it to finish or choose another --out") from None
     return FolderLock(fd, path)
