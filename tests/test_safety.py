@@ -186,8 +186,15 @@ SLOW_PRESETS = ["astar_fine", "astar_tnt", "mppi_6dof", "qs_mppi", "mppi_geometr
 
 
 def _utm_case(preset: str) -> None:
+    from tnt_drake.errors import TntError
+
     utm = shift_map(SMALL, 5e5, 4.3e6)
-    a = plan(SMALL, planner=preset).trajectory
+    try:
+        a = plan(SMALL, planner=preset).trajectory
+    except TntError as exc:  # e.g. the geometric baseline calls the start lethal: the same at UTM
+        with pytest.raises(type(exc)):
+            plan(utm, planner=preset)
+        return
     b = plan(utm, planner=preset).trajectory
     assert a.status == b.status and len(a) == len(b)
     np.testing.assert_allclose(b.x - 5e5, a.x, rtol=0, atol=1e-6)
