@@ -415,3 +415,17 @@ def test_rendered_html_shows_the_terrain_colormap(html_pages, tmp_path, mode):
         assert bands["green"] > 0.08 and bands["green_blue"] > 0.4 and bands["magenta"] < 0.02, (mode, bands)
     else:
         assert bands["magenta"] > 0.15 and bands["green"] < 0.05, (mode, bands)
+
+
+def test_plan_html_has_a_true_class_legend(tmp_path):
+    h = np.zeros((30, 40), np.float32)
+    h[:, 20:22] = 1.0  # a wall: impassable
+    h[0:5, 0:8] = np.nan
+    emap = ElevationMap(h, 0.02)
+    from tnt_drake.traversability.registry import build_costmap
+
+    cm = build_costmap("quasi-static", emap)
+    page = ms.write_plan_html(emap, cm, None, tmp_path / "p.html").read_text()
+    assert 'id="tnt-legend"' in page
+    assert f"impassable: {cm.impassable.mean():.1%}" in page and f"unknown: {cm.unknown.mean():.1%}" in page
+    assert cm.impassable.any() and cm.unknown.any()

@@ -485,10 +485,32 @@ class PlanScene:
         return poses
 
     # -- output
-    def static_html(self, path: str | os.PathLike[str]) -> Path:
-        """Write the scene as one self-contained HTML page (opens offline), atomically."""
+    def static_html(self, path: str | os.PathLike[str], legend_html: str = "") -> Path:
+        """Write the scene as one self-contained HTML page (opens offline), atomically;
+        ``legend_html`` (see :func:`class_legend_html`) is placed over the scene."""
         html = self._mc().StaticHtml()
+        if legend_html:
+            at = html.rfind("</body>")
+            html = html[:at] + legend_html + html[at:] if at >= 0 else html + legend_html
         return atomic_write(path, lambda fh: fh.write(html), binary=False)
+
+
+def class_legend_html(costmap: Costmap) -> str:
+    """A fixed legend box for the traversability layer: each class's colour and share."""
+    from tnt_drake.viz.plot import COST_CMAP_TOP, IMPASSABLE_RGB, UNKNOWN_RGB
+
+    def css(rgb: Sequence[float]) -> str:
+        return "rgb({},{},{})".format(*(int(round(255 * c)) for c in rgb[:3]))
+
+    cmap = matplotlib.colormaps[COST_CMAP]
+    grad = ", ".join(css(cmap(COST_CMAP_TOP * f)) for f in np.linspace(0.0, 1.0, 6))
+    rows = [(f"linear-gradient(to right, {grad})", "cost 0 (easy) to 1 (hard)"),
+            (css(IMPASSABLE_RGB), f"impassable: {costmap.impassable.mean():.1%}"),
+            (css(UNKNOWN_RGB), f"unknown: {costmap.unknown.mean():.1%}")]
+    items = "".join(f'<div><span style="display:inline-block;width:36px;height:10px;background:{bg};'
+                    f'margin-right:6px"></span>{label}</div>' for bg, label in rows)
+    return ('<div id="tnt-legend" style="position:fixed;left:8px;bottom:8px;z-index:10;background:rgba(255,255,255,0.85);'
+            f'font:12px sans-serif;padding:6px 8px;border-radius:4px">traversability layer{items}</div>')
 
 
 def write_plan_html(
@@ -531,6 +553,6 @@ def write_plan_html(
             goal_xy = ends_from[-1]
         if start_xy is not None and goal_xy is not None:
             scene.add_markers(start_xy, goal_xy)
-        return scene.static_html(out_html)
+        return scene.static_html(out_html, class_legend_html(costmap) if costmap is not None else "")
     finally:
         scene.close()
