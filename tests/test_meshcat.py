@@ -172,9 +172,11 @@ def test_cost_colours_keep_lethal_cells_through_decimation():
     k, m = np.argwhere(black)[0]
     assert abs(mesh.rows[k] - 5) < 4 and abs(mesh.cols[m] - 6) < 4
     cmap = matplotlib.colormaps[ms.COST_CMAP]
-    high = np.all(np.isclose(colors, _lin(cmap(np.float32(0.9))[:3])), axis=-1)
+    from tnt_drake.viz.plot import COST_CMAP_TOP
+
+    high = np.all(np.isclose(colors, _lin(cmap(np.float32(0.9) * COST_CMAP_TOP)[:3])), axis=-1)
     assert high.sum() >= 1  # the single high-cost cell shows at a nearby vertex
-    np.testing.assert_allclose(colors[0, 0], _lin(cmap(np.float32(0.2))[:3]))
+    np.testing.assert_allclose(colors[0, 0], _lin(cmap(np.float32(0.2) * COST_CMAP_TOP)[:3]))
 
 
 # ---- vehicle poses: REP 103 signs through Drake's RollPitchYaw -------------------------------
@@ -413,3 +415,17 @@ def test_rendered_html_shows_the_terrain_colormap(html_pages, tmp_path, mode):
         assert bands["green"] > 0.08 and bands["green_blue"] > 0.4 and bands["magenta"] < 0.02, (mode, bands)
     else:
         assert bands["magenta"] > 0.15 and bands["green"] < 0.05, (mode, bands)
+
+
+def test_plan_html_has_a_true_class_legend(tmp_path):
+    h = np.zeros((30, 40), np.float32)
+    h[:, 20:22] = 1.0  # a wall: impassable
+    h[0:5, 0:8] = np.nan
+    emap = ElevationMap(h, 0.02)
+    from tnt_drake.traversability.registry import build_costmap
+
+    cm = build_costmap("quasi-static", emap)
+    page = ms.write_plan_html(emap, cm, None, tmp_path / "p.html").read_text()
+    assert 'id="tnt-legend"' in page
+    assert f"impassable: {cm.impassable.mean():.1%}" in page and f"unknown: {cm.unknown.mean():.1%}" in page
+    assert cm.impassable.any() and cm.unknown.any()

@@ -102,8 +102,14 @@ def read_heightmap_image(path: Path, opts: ImportOptions) -> ElevationMap:
     """8-bit (scan encoding), 16-bit or float greyscale image -> heights (module docstring)."""
     from PIL import Image, UnidentifiedImageError
 
+    from tnt_drake.terrain.scan import MAX_SCAN_PIXELS
+
     try:
         with Image.open(path) as img:
+            w_px, h_px = img.size
+            if w_px * h_px > MAX_SCAN_PIXELS:  # before decoding: a header may claim any size
+                raise MapFormatError(f"{path}: image header claims {w_px} x {h_px} = {w_px * h_px:,} pixels, over "
+                                     f"the limit of {MAX_SCAN_PIXELS:,} pixels; crop or downsample the image")
             img.load()
             mode = img.mode
             text = dict(getattr(img, "text", {}) or {})
@@ -111,8 +117,12 @@ def read_heightmap_image(path: Path, opts: ImportOptions) -> ElevationMap:
                 values = np.asarray(img)
             else:
                 values = None
+    except MapFormatError:
+        raise
     except UnidentifiedImageError as exc:
         raise MapFormatError(f"{path} is not an image Pillow can read") from exc
+    except Image.DecompressionBombError as exc:
+        raise MapFormatError(f"{path}: too many pixels to import ({exc})") from exc
     except (OSError, SyntaxError, ValueError) as exc:
         raise MapFormatError(f"cannot read image {path}: {exc}") from exc
     saved = _png_meta(text, path)

@@ -156,8 +156,9 @@ class VehicleParams:
     max_roll_rad: float = math.radians(40.0)
     max_pitch_rad: float = math.radians(45.0)
     # Highest vertical step the crawler climbs from standstill at 0.3 m/s in the simulator:
-    # measured by benchmarks/bench_vehicle.py (benchmarks/results/vehicle.md). A rise above it
-    # under the footprint makes a cell impassable for the planners.
+    # measured by benchmarks/bench_vehicle.py (benchmarks/results/vehicle.md: 0.14 m climbed,
+    # 0.15 m not). Read it only through this field: every impassable-cell rule
+    # (tnt_drake.traversability.impassable) uses it.
     max_step_height_m: float = 0.14
 
     def __post_init__(self) -> None:

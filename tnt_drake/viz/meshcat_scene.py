@@ -3,7 +3,8 @@
 The scene (paths in Meshcat's tree, all under ``/tnt``)::
 
     /tnt/terrain/elevation        terrain mesh coloured by height ("terrain" colormap)
-    /tnt/terrain/traversability   the same mesh coloured by cost ("magma_r", lethal black)
+    /tnt/terrain/traversability   the same mesh coloured by class: cost ("magma_r", cut so cost 1
+                                  is dark purple), impassable black, unknown grey
     /tnt/paths/astar              A* path (orange polyline)
     /tnt/paths/rollouts           a subset of MPPI rollouts (thin, translucent segments)
     /tnt/paths/trajectory         the refined trajectory (thick blue polyline)
@@ -18,9 +19,11 @@ every ``stride``-th row and column, plus the last row and column so the mesh spa
 map. ``stride`` is the smallest one that keeps the triangle count within ``max_triangles``
 (each layer costs about 32 bytes of HTML per triangle). Unknown (NaN) cells are drawn at
 their *filled* height (:func:`tnt_drake.terrain.fill_unknown`, nearest known cell) in grey in
-the elevation layer; the traversability layer colours them by their cost, which already
-reflects the costmap's unknown-cell policy. Decimated cost colours show the *worst* cost
-within each vertex's ``stride`` window, so narrow lethal cells never vanish from the picture.
+the elevation layer, and in the same grey in the traversability layer (their own class,
+whatever cost the unknown-cell policy gives them; :func:`tnt_drake.viz.plot.class_rgb`, the
+colours of ``plan.png``'s legend). Decimated cost colours show the *worst* class within each
+vertex's ``stride`` window (impassable over unknown over the highest cost), so narrow
+impassable cells never vanish from the picture.
 
 Vehicle pose. The vehicle frame's origin is the centre of the wheel-contact rectangle, on
 the ground; body axes as REP 103 (x forward, y left, z up), rotation ``RollPitchYaw(roll,
@@ -209,13 +212,19 @@ def elevation_colors(mesh: TerrainMesh, emap: ElevationMap, cmap: str = ELEVATIO
 
 
 def cost_colors(mesh: TerrainMesh, costmap: Costmap, cmap: str = COST_CMAP) -> np.ndarray:
-    """[3, N] RGB per mesh vertex: worst cost within the vertex's stride window; lethal black."""
+    """[3, N] RGB per mesh vertex: worst class within the vertex's stride window (impassable
+    black, then unknown grey, then the highest cost), as :func:`tnt_drake.viz.plot.class_rgb`."""
+    from tnt_drake.viz.plot import class_rgb
+
     size = mesh.stride
-    cost = ndimage.maximum_filter(costmap.cost, size=size, mode="nearest") if size > 1 else costmap.cost
-    lethal = ndimage.maximum_filter(costmap.lethal, size=size, mode="nearest") if size > 1 else costmap.lethal
+
+    def worst(a: np.ndarray) -> np.ndarray:
+        return ndimage.maximum_filter(a, size=size, mode="nearest") if size > 1 else a
+
+    impassable = worst(costmap.impassable)
+    unknown = worst(costmap.unknown) & ~impassable
     sel = np.ix_(mesh.rows, mesh.cols)
-    rgb = matplotlib.colormaps[cmap](np.clip(cost[sel].ravel(), 0.0, 1.0))[:, :3]
-    rgb[lethal[sel].ravel()] = LETHAL_RGB
+    rgb = class_rgb(worst(costmap.cost)[sel].ravel(), impassable[sel].ravel(), unknown[sel].ravel())
     return _to_linear(rgb)
 
 
@@ -476,10 +485,32 @@ class PlanScene:
         return poses
 
     # -- output
-    def static_html(self, path: str | os.PathLike[str]) -> Path:
-        """Write the scene as one self-contained HTML page (opens offline), atomically."""
+    def static_html(self, path: str | os.PathLike[str], legend_html: str = "") -> Path:
+        """Write the scene as one self-contained HTML page (opens offline), atomically;
+        ``legend_html`` (see :func:`class_legend_html`) is placed over the scene."""
         html = self._mc().StaticHtml()
+        if legend_html:
+            at = html.rfind("</body>")
+            html = html[:at] + legend_html + html[at:] if at >= 0 else html + legend_html
         return atomic_write(path, lambda fh: fh.write(html), binary=False)
+
+
+def class_legend_html(costmap: Costmap) -> str:
+    """A fixed legend box for the traversability layer: each class's colour and share."""
+    from tnt_drake.viz.plot import COST_CMAP_TOP, IMPASSABLE_RGB, UNKNOWN_RGB
+
+    def css(rgb: Sequence[float]) -> str:
+        return "rgb({},{},{})".format(*(int(round(255 * c)) for c in rgb[:3]))
+
+    cmap = matplotlib.colormaps[COST_CMAP]
+    grad = ", ".join(css(cmap(COST_CMAP_TOP * f)) for f in np.linspace(0.0, 1.0, 6))
+    rows = [(f"linear-gradient(to right, {grad})", "cost 0 (easy) to 1 (hard)"),
+            (css(IMPASSABLE_RGB), f"impassable: {costmap.impassable.mean():.1%}"),
+            (css(UNKNOWN_RGB), f"unknown: {costmap.unknown.mean():.1%}")]
+    items = "".join(f'<div><span style="display:inline-block;width:36px;height:10px;background:{bg};'
+                    f'margin-right:6px"></span>{label}</div>' for bg, label in rows)
+    return ('<div id="tnt-legend" style="position:fixed;left:8px;bottom:8px;z-index:10;background:rgba(255,255,255,0.85);'
+            f'font:12px sans-serif;padding:6px 8px;border-radius:4px">traversability layer{items}</div>')
 
 
 def write_plan_html(
@@ -522,6 +553,6 @@ def write_plan_html(
             goal_xy = ends_from[-1]
         if start_xy is not None and goal_xy is not None:
             scene.add_markers(start_xy, goal_xy)
-        return scene.static_html(out_html)
+        return scene.static_html(out_html, class_legend_html(costmap) if costmap is not None else "")
     finally:
         scene.close()
