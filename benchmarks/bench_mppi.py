@@ -29,7 +29,9 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
+import json
 import math
 import os
 import platform
@@ -43,6 +45,7 @@ import torch
 
 from tnt_drake.costfield import GridField
 from tnt_drake.planners.costs import build_cost_model
+from tnt_drake.planners.fused import fuse
 from tnt_drake.planners.guidance import GuidanceConfig
 from tnt_drake.planners.mppi import MPPIConfig, MPPIPlanner, rollout
 from tnt_drake.terrain.elevation_map import ElevationMap
@@ -116,6 +119,49 @@ class VectorisedTerminalCost:
         return self.cost.rollout_cost(full, actions[0], self.u_prev)
 
 
+class StepOnly:
+    """A model with only ``step`` (so our MPPI takes its reference per-step path)."""
+
+    def __init__(self, step, dt: float):
+        self.step, self.dt = step, dt
+
+
+class FusedPerStepCost:
+    """The fused per-step running and terminal cost, in pytorch_mppi's per-step form and as a
+    whole-rollout ``rollout_cost`` looping over the T steps (for our optimiser): the same
+    functions, called the same T + 1 times, in both optimisers."""
+
+    def __init__(self, fz, u_prev: torch.Tensor):
+        self.fz, self.u_prev = fz, u_prev
+        self.prev_state = None
+        self.prev_u = None
+
+    def dynamics(self, state, u, t):
+        self.prev_state = state
+        return self.fz.step(state, u)
+
+    def running_cost(self, state, u, t):
+        up = self.u_prev.expand_as(u) if t == 0 else self.prev_u
+        self.prev_u = u
+        return self.fz.step_cost(self.prev_state, state, u, up)
+
+    def terminal_cost(self, states, actions):
+        return self.fz.terminal_cost(states[0, :, -1])
+
+    def rollout_cost(self, states, controls, u_prev):
+        total = self.fz.terminal_cost(states[:, -1])
+        for t in range(controls.shape[1]):
+            up = u_prev.expand_as(controls[:, 0]) if t == 0 else controls[:, t - 1]
+            total = total + self.fz.step_cost(states[:, t], states[:, t + 1], controls[:, t], up)
+        return total
+
+    def to(self, device):
+        return self
+
+    def set_goal(self, goal_xy, cost_to_go=None):
+        pass  # the goal is the fused model's (its cost model's), set already
+
+
 def peer(dynamics, running, terminal, seed: int, step_dependent: bool):
     from pytorch_mppi import MPPI as PeerMPPI
 
@@ -125,7 +171,7 @@ def peer(dynamics, running, terminal, seed: int, step_dependent: bool):
                     terminal_state_cost=terminal, step_dependent_dynamics=step_dependent)
 
 
-def check_identical_costs(ours: MPPIPlanner, pm, x0: torch.Tensor) -> float:
+def check_identical_costs(ours: MPPIPlanner, pm, x0: torch.Tensor, cost=None) -> float:
     """Max relative difference between the peer's sample costs and ours on the peer's samples."""
     nominal = torch.tensor([0.4, 0.1]).repeat(T, 1)
     pm.U = nominal.clone()
@@ -133,7 +179,7 @@ def check_identical_costs(ours: MPPIPlanner, pm, x0: torch.Tensor) -> float:
     samples = pm.perturbed_action
     with torch.inference_mode():
         states = rollout(ours.dynamics, x0, samples)
-        c = ours.cost.rollout_cost(states, samples, ours.u_prev)
+        c = (cost or ours.cost).rollout_cost(states, samples, ours.u_prev)
         # our MPPI's control cost with control_cost = 1: lambda * sum_t U_t^T Sigma^-1 (v_t - U_t)
         c = c + LAMBDA * ((samples - nominal) * (nominal * ours.mppi.sigma_inv2)).sum(dim=(1, 2))
     pm.U = torch.zeros(T, 2)
@@ -154,25 +200,44 @@ def bench_speed(repeats: int) -> dict:
                      control_cost=1.0, iterations=1, seed=0)
     ours = MPPIPlanner(dyn, cost, cfg)
     ours.reset(x0, GOAL_XY)
+    assert ours.mppi.fused is not None, "the fused kernel must cover the 6-DoF model and the standard cost"
+    ref = MPPIPlanner(dyn, cost, dataclasses.replace(cfg, fused=False))
+    ref.reset(x0, GOAL_XY)
     adapter = PerStepCost(dyn, cost, ours.u_prev)
     pm = peer(adapter.dynamics, adapter.running_cost, adapter.terminal_cost, 0, step_dependent=True)
     vec = VectorisedTerminalCost(cost, x0, ours.u_prev)
     pm_vec = peer(lambda s, u: dyn.step(s, u), vec.running_cost, vec.terminal_cost, 0, step_dependent=False)
+    # the same compiled per-step dynamics and per-step cost, given to both optimisers
+    fz = fuse(dyn, cost)
+    fused_steps = FusedPerStepCost(fz, ours.u_prev)
+    pm_fused = peer(fused_steps.dynamics, fused_steps.running_cost, fused_steps.terminal_cost, 0,
+                    step_dependent=True)
+    ours_steps = MPPIPlanner(StepOnly(fz.step, dyn.dt), fused_steps, dataclasses.replace(cfg, fused=False))
+    ours_steps.reset(x0, GOAL_XY)
     diff = check_identical_costs(ours, pm, x0)
     if diff > 1e-4:
         raise SystemExit(f"costs differ between ours and pytorch_mppi (max rel. diff {diff:.2e}): not comparable")
     diff_vec = check_identical_costs(ours, pm_vec, x0)
     if diff_vec > 1e-4:
         raise SystemExit(f"vectorised-terminal peer's costs differ (max rel. diff {diff_vec:.2e})")
+    diff_fused = check_identical_costs(ours, pm_fused, x0)
+    if diff_fused > 1e-4:
+        raise SystemExit(f"fused per-step peer's costs differ (max rel. diff {diff_fused:.2e})")
+    big = MPPIPlanner(dyn, cost, dataclasses.replace(cfg, num_samples=4000, horizon=40))
+    big.reset(x0, GOAL_XY)
+    big_ref = MPPIPlanner(dyn, cost, dataclasses.replace(cfg, num_samples=4000, horizon=40, fused=False))
+    big_ref.reset(x0, GOAL_XY)
 
-    def ours_iter():
-        with torch.inference_mode():
-            ours.mppi.iterate(x0, ours.u_prev)
+    def iterate(planner):
+        def run():
+            with torch.inference_mode():
+                planner.mppi.iterate(x0, planner.u_prev)
+        return run
 
     def ours_cmd():
         ours.command(x0)
 
-    states, samples = ours.mppi._states, ours.mppi._samples
+    states, samples = ref.mppi._states, ref.mppi._samples
 
     def ours_rollout():
         with torch.inference_mode():
@@ -182,19 +247,36 @@ def bench_speed(repeats: int) -> dict:
         with torch.inference_mode():
             cost.rollout_cost(states, samples, ours.u_prev)
 
-    rows = {"ours iteration": [], "pytorch_mppi iteration": [], "ours command": [], "pytorch_mppi command": [],
-            "pytorch_mppi iteration, vectorised cost": [], "ours rollout": [], "ours cost": []}
-    for _ in range(3):  # warm-up: lazily built tables, allocator
-        ours_iter(), ours_cmd(), pm._command(x0), pm.command(x0), pm_vec._command(x0)
-    for _ in range(repeats):
-        rows["ours iteration"].append(timed(ours_iter))
-        rows["pytorch_mppi iteration"].append(timed(lambda: pm._command(x0)))
-        rows["ours command"].append(timed(ours_cmd))
-        rows["pytorch_mppi command"].append(timed(lambda: pm.command(x0)))
-        rows["pytorch_mppi iteration, vectorised cost"].append(timed(lambda: pm_vec._command(x0)))
-        rows["ours rollout"].append(timed(ours_rollout))
-        rows["ours cost"].append(timed(ours_cost))
-    return {"rows": rows, "cost_diff": diff, "cost_diff_vec": diff_vec}
+    def ours_fused_rollout_cost():
+        with torch.inference_mode():
+            fz.rollout_cost(x0, samples, ours.u_prev, states)
+
+    fns = {
+        "ours iteration": iterate(ours),
+        "ours iteration, reference path": iterate(ref),
+        "pytorch_mppi iteration": lambda: pm._command(x0),
+        "ours command": ours_cmd,
+        "pytorch_mppi command": lambda: pm.command(x0),
+        "pytorch_mppi iteration, vectorised cost": lambda: pm_vec._command(x0),
+        "ours iteration, fused per-step functions": iterate(ours_steps),
+        "pytorch_mppi iteration, fused per-step functions": lambda: pm_fused._command(x0),
+        "ours rollout": ours_rollout,
+        "ours cost": ours_cost,
+        "ours fused rollout + cost": ours_fused_rollout_cost,
+    }
+    rows: dict[str, list[float]] = {k: [] for k in fns}
+    rows["ours iteration K=4000 T=40"], rows["ours iteration K=4000 T=40, reference path"] = [], []
+    for _ in range(3):  # warm-up: lazily built tables, allocator, compiled kernels
+        for fn in fns.values():
+            fn()
+        iterate(big)(), iterate(big_ref)()
+    for r in range(repeats):
+        for name, fn in fns.items():
+            rows[name].append(timed(fn))
+        if r % 3 == 0:  # the big problem: a third of the repeats (it is 10x the work)
+            rows["ours iteration K=4000 T=40"].append(timed(iterate(big)))
+            rows["ours iteration K=4000 T=40, reference path"].append(timed(iterate(big_ref)))
+    return {"rows": rows, "cost_diff": diff, "cost_diff_vec": diff_vec, "cost_diff_fused": diff_fused}
 
 
 def u_trap() -> Costmap:
@@ -240,25 +322,59 @@ def bench_quality(seeds: int) -> list[dict]:
 def speed_table(speed: dict, threads: int, repeats: int) -> list[str]:
     med = {k: statistics.median(v) * 1e3 for k, v in speed["rows"].items()}
     ours = med["ours iteration"]
+    ref = med["ours iteration, reference path"]
+    steps_ours = med["ours iteration, fused per-step functions"]
+    steps_pm = med["pytorch_mppi iteration, fused per-step functions"]
     return [
         f"### {threads} torch thread{'s' if threads > 1 else ''} (median of {repeats} interleaved repeats, ms; "
         f"load average {speed['load']})",
         "",
         "| what | ours | pytorch_mppi 0.9.1 | ratio (peer / ours) |",
         "|---|---:|---:|---:|",
-        f"| one MPPI iteration | {ours:.2f} | {med['pytorch_mppi iteration']:.2f} | "
-        f"{med['pytorch_mppi iteration'] / ours:.2f} |",
+        f"| one MPPI iteration (ours fused; peer with the torch per-step model and cost) | {ours:.2f} | "
+        f"{med['pytorch_mppi iteration']:.2f} | {med['pytorch_mppi iteration'] / ours:.2f} |",
+        f"| one iteration, both given the same compiled per-step model and cost (ours rolls out step by step) | "
+        f"{steps_ours:.2f} | {steps_pm:.2f} | {steps_pm / steps_ours:.2f} |",
+        f"| one iteration: ours fused against the peer with the compiled per-step model and cost | {ours:.2f} | "
+        f"{steps_pm:.2f} | {steps_pm / ours:.2f} |",
         f"| one closed-loop command | {med['ours command']:.2f} | {med['pytorch_mppi command']:.2f} | "
         f"{med['pytorch_mppi command'] / med['ours command']:.2f} |",
-        f"| one iteration, peer given our vectorised cost | {ours:.2f} | "
+        f"| one iteration, peer given our vectorised torch cost | {ours:.2f} | "
         f"{med['pytorch_mppi iteration, vectorised cost']:.2f} | "
         f"{med['pytorch_mppi iteration, vectorised cost'] / ours:.2f} |",
         "",
-        f"Parts of our iteration (timed in the same loop): the rollout through the dynamics, {T} 6-DoF steps of "
-        f"K = {K} (the same code in both optimisers), {med['ours rollout']:.2f} ms "
-        f"({100 * med['ours rollout'] / ours:.0f} %); the whole-rollout cost [K, T], {med['ours cost']:.2f} ms.",
+        "| ours | fused | reference path (torch rollout + cost) | ratio |",
+        "|---|---:|---:|---:|",
+        f"| iteration K = {K}, T = {T} | {ours:.2f} | {ref:.2f} | {ref / ours:.2f} |",
+        f"| iteration K = 4000, T = 40 | {med['ours iteration K=4000 T=40']:.2f} | "
+        f"{med['ours iteration K=4000 T=40, reference path']:.2f} | "
+        f"{med['ours iteration K=4000 T=40, reference path'] / med['ours iteration K=4000 T=40']:.2f} |",
+        f"| rollout + cost alone, K = {K}, T = {T} | {med['ours fused rollout + cost']:.2f} | "
+        f"{med['ours rollout'] + med['ours cost']:.2f} (rollout {med['ours rollout']:.2f}, cost "
+        f"{med['ours cost']:.2f}) | {(med['ours rollout'] + med['ours cost']) / med['ours fused rollout + cost']:.2f} |",
         "",
     ]
+
+
+def headline(speed: dict) -> dict:
+    med = {k: statistics.median(v) * 1e3 for k, v in speed["rows"].items()}
+    return {
+        "load_average": speed["load"],
+        "iteration_ms_K800_T20": med["ours iteration"],
+        "iteration_ms_K800_T20_reference_path": med["ours iteration, reference path"],
+        "iteration_ms_K4000_T40": med["ours iteration K=4000 T=40"],
+        "iteration_ms_K4000_T40_reference_path": med["ours iteration K=4000 T=40, reference path"],
+        "fused_rollout_cost_ms": med["ours fused rollout + cost"],
+        "pytorch_mppi_iteration_ms_torch_steps": med["pytorch_mppi iteration"],
+        "pytorch_mppi_iteration_ms_fused_steps": med["pytorch_mppi iteration, fused per-step functions"],
+        "ours_iteration_ms_fused_steps": med["ours iteration, fused per-step functions"],
+        "ratio_peer_over_ours_same_per_step_functions": med["pytorch_mppi iteration, fused per-step functions"]
+        / med["ours iteration, fused per-step functions"],
+        "ratio_peer_fused_steps_over_ours_fused": med["pytorch_mppi iteration, fused per-step functions"]
+        / med["ours iteration"],
+        "ratio_peer_torch_steps_over_ours_fused": med["pytorch_mppi iteration"] / med["ours iteration"],
+        "cost_check_max_rel_diff": max(speed["cost_diff"], speed["cost_diff_vec"], speed["cost_diff_fused"]),
+    }
 
 
 def write_report(path: Path, args, speeds: dict[int, dict], quality: list[dict], wall_s: float) -> None:
@@ -276,7 +392,13 @@ def write_report(path: Path, args, speeds: dict[int, dict], quality: list[dict],
         "a bilinear field, the coarse A* cost-to-go as terminal cost",
         f"- identical cost check: max relative difference of the sample costs computed by pytorch_mppi and by "
         f"ours on the same perturbed controls: {first['cost_diff']:.1e} (per-step peer), "
-        f"{first['cost_diff_vec']:.1e} (vectorised peer)",
+        f"{first['cost_diff_vec']:.1e} (vectorised peer), {first['cost_diff_fused']:.1e} (peer with the compiled "
+        "per-step functions)",
+        "- ours: `MPPI.iterate` with the fused rollout + cost (`tnt_drake.planners.fused`, numba, one thread); "
+        "'reference path': the same optimiser with `fused=False` (torch `rollout` then `CostModel.rollout_cost`); "
+        "'compiled per-step functions': `FusedRollout.step` / `step_cost` / `terminal_cost`, the fused kernel's "
+        "own step and running cost one step of K samples per call, handed to pytorch_mppi through its API and to "
+        "our optimiser as a step-only model with a cost looping over the steps (the same T + 1 calls in both)",
         "- iteration: sample, roll out, cost, weight, update (ours `MPPI.iterate`, peer `_command`); command: "
         "one closed-loop step (ours `MPPIPlanner.command`: shift + one iteration, the update executed "
         "unevaluated as the peer does; peer `command`)",
@@ -302,20 +424,16 @@ def write_report(path: Path, args, speeds: dict[int, dict], quality: list[dict],
             f"{statistics.median(r['steps'] for r in rs):.0f} | {statistics.median(r['final_m'] for r in rs):.2f} | "
             f"{statistics.median(r['cost'] for r in rs):.2f} | {sum(r['violations'] for r in rs)} | "
             f"{statistics.median(r['replan_ms'] for r in rs):.1f} |")
-    one = speeds.get(1) or first
-    share = statistics.median(one["rows"]["ours rollout"]) / statistics.median(one["rows"]["ours iteration"])
     lines += [
         "",
         "## Notes",
         "",
-        f"- The dynamics are the same code in both optimisers and take ~{100 * share:.0f} % of our iteration "
-        "(T sequential 6-DoF steps, each dominated by per-call overhead at K = 800); the ratio comes from the "
-        "rest: ours evaluates the cost once on [K, T] and avoids per-step Python work, the peer calls the "
-        "running cost T times. A whole-horizon `rollout` on the model (planar steps, then one batched "
-        "terrain placement of all K x T poses), which `tnt_drake.planners.mppi.rollout` uses when a model "
-        "has one, is the remaining lever.",
-        "- With a load average above the 2 cores, 2 torch threads are many times slower than 1 here (the "
-        "OpenMP workers wait for a core); compare the two tables only with their load averages in mind.",
+        "- The fused kernel walks every sample through every step in one compiled loop (planar step, the four "
+        "wheel heights, roll and pitch, the running cost, then the terminal cost); the reference path issues "
+        "about 2,000 small torch calls per iteration and is bound by their dispatch. Both give the same numbers "
+        "(tests/test_fused.py: states to 1e-4 and costs to 1e-5 relative in float32, round-off in float64).",
+        "- With a load average above the 2 cores, timings are inflated for every row alike; compare the ratios "
+        "(each row is timed interleaved with the others in the same loop).",
     ]
     lines += ["", "`MPPIConfig` defaults (K = 800, T = 20, lambda = 0.1, sigma = (0.3, 0.3), AR(1) noise 0.8, "
               f"8 first iterations, 1 per re-plan), seeds 0..{args.seeds - 1}; a re-plan of the guided variant "
@@ -346,7 +464,9 @@ def main(argv: list[str] | None = None) -> int:
     print("quality ...", flush=True)
     quality = bench_quality(args.seeds) if args.seeds > 0 else []
     write_report(args.out, args, speeds, quality, time.perf_counter() - t0)
-    print(f"wrote {args.out}")
+    figures = {f"threads_{t}": headline(sp) for t, sp in speeds.items()}
+    args.out.with_suffix(".json").write_text(json.dumps(figures, indent=2) + "\n")
+    print(f"wrote {args.out} and {args.out.with_suffix('.json')}")
     return 0
 
 

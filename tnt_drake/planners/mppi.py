@@ -42,6 +42,7 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.costs import CostModel, as_goal_xy
+from tnt_drake.planners.fused import fuse
 from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
 from tnt_drake.vehicle.dynamics import CONTROL_NAMES, NU, NX, STATE_NAMES, Dynamics, S
 from tnt_drake.vehicle.model import validate_state
@@ -79,6 +80,10 @@ class MPPIConfig:
             smoothness term). Computed with the per-step diagonal Sigma even when the
             noise is time-correlated.
         n_vis_rollouts: sampled rollouts kept (x, y) in each result for visualisation.
+        fused: roll out and cost the samples in one compiled loop
+            (:mod:`tnt_drake.planners.fused`) when the model and cost model are covered
+            (the 6-DoF and kinematic models, the standard cost terms, CPU); the reference
+            path (:func:`rollout`, then the cost model) otherwise, or with False.
         device: ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or ``"auto"`` (CUDA when available).
         dtype: ``"float32"`` or ``"float64"``.
         guidance: the TNT guidance (:class:`GuidanceConfig`, or a dict of its fields as a
@@ -97,6 +102,7 @@ class MPPIConfig:
     shift_fill: str = "repeat"
     control_cost: float = 0.0
     n_vis_rollouts: int = 32
+    fused: bool = True
     device: str = "cpu"
     dtype: str = "float32"
     guidance: GuidanceConfig = field(default_factory=lambda: GuidanceConfig(enabled=False))
@@ -124,6 +130,8 @@ class MPPIConfig:
         beta = self.noise_correlation
         if not (isinstance(beta, (int, float)) and not isinstance(beta, bool) and 0.0 <= beta < 1.0):
             raise ConfigError(f"mppi.noise_correlation must be a number in [0, 1), got {beta!r}")
+        if not isinstance(self.fused, bool):
+            raise ConfigError(f"mppi.fused must be true or false, got {self.fused!r}")
         if not isinstance(self.evaluate_command, bool):
             raise ConfigError(f"mppi.evaluate_command must be true or false, got {self.evaluate_command!r}")
         if not (isinstance(self.control_cost, (int, float)) and not isinstance(self.control_cost, bool)
@@ -310,6 +318,8 @@ class MPPI:
         self._noise = torch.empty(k, t, NU, **opts)
         self._samples = torch.empty(k, t, NU, **opts)
         self._states = torch.empty(k, t + 1, NX, **opts)
+        # The compiled rollout + cost where it covers (dynamics, cost), else None: the reference path.
+        self.fused = fuse(dynamics, cost, self.device) if self.cfg.fused else None
         n_vis = min(self.cfg.n_vis_rollouts, k)
         self._vis_idx = torch.linspace(0, k - 1, n_vis, device=self.device).round().long() if n_vis else None
 
@@ -331,6 +341,16 @@ class MPPI:
         self.U = new
 
     # ---- one iteration ---------------------------------------------------------------------
+    def rollout_cost(self, state0: torch.Tensor, controls: torch.Tensor, u_prev: torch.Tensor,
+                     out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``states[B, T+1, 12]`` and the cost model's ``cost[B]`` of ``controls[B, T, 2]`` from
+        ``state0[12]``: the fused kernel where it covers the pair, else the reference
+        (:func:`rollout`, then ``cost.rollout_cost``). Both give the same numbers (tested)."""
+        if self.fused is not None:
+            return self.fused.rollout_cost(state0, controls, u_prev, out)
+        states = rollout(self.dynamics, state0, controls, out=out)
+        return states, self.cost.rollout_cost(states, controls, u_prev)
+
     def guide_means(self, guides: torch.Tensor | None, guide_fraction: float) -> torch.Tensor | None:
         """The sampling means ``[n, T, 2]`` of the guided samples: the B guides ``[B, T, 2]`` in turn.
 
@@ -382,8 +402,8 @@ class MPPI:
         sample size.
         """
         samples = self._sample(guide_means, n_guides)
-        states = rollout(self.dynamics, state0, samples, out=self._states)
-        model_costs = costs = self.cost.rollout_cost(states, samples, u_prev)
+        _, model_costs = self.rollout_cost(state0, samples, u_prev, out=self._states)
+        costs = model_costs
         if self.cfg.control_cost > 0.0:
             gamma = self.cfg.control_cost * self.cfg.temperature
             # gamma * sum_t U_t^T Sigma^-1 (v_t - U_t), Sigma diagonal
@@ -450,8 +470,8 @@ class MPPI:
             ess = float(info["ess"])
             if evaluate_final:
                 # The last update has not been evaluated yet: roll it out on its own.
-                final_states = rollout(self.dynamics, state0, self.U.unsqueeze(0))
-                final_cost = float(self.cost.rollout_cost(final_states, self.U.unsqueeze(0), u_prev)[0])
+                final_states, final_cost_t = self.rollout_cost(state0, self.U.unsqueeze(0), u_prev)
+                final_cost = float(final_cost_t[0])
                 if not math.isfinite(final_cost):
                     final_cost = math.inf
                 if final_cost <= best_cost or best_u is None:

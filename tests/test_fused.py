@@ -1,0 +1,180 @@
+"""The fused (numba) MPPI rollout + cost against the reference torch path it replaces."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tnt_drake.costfield import GridField
+from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.planners.costs import CostModel, CostWeights, GoalDistanceTerm, build_cost_model
+from tnt_drake.planners.fused import FusedRollout, fuse, why_not_fused
+from tnt_drake.planners.mppi import MPPI, MPPIConfig, MPPIPlanner, rollout
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.traversability.geometric import quasi_static_costmap
+from tnt_drake.vehicle.dynamics import NX, S
+from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
+
+MAP = Path(__file__).resolve().parent.parent / "terrain" / "testbed_medium.npz"
+START, GOAL = (0.3, 0.65), (2.8, 0.65)
+
+
+@pytest.fixture(scope="module")
+def testbed():
+    emap = ElevationMap.load(MAP)
+    return emap, quasi_static_costmap(emap)
+
+
+def state(x: float, y: float, yaw: float = 0.0, dtype=torch.float32) -> torch.Tensor:
+    s = torch.zeros(NX, dtype=dtype)
+    s[S.X], s[S.Y], s[S.YAW] = x, y, yaw
+    return s
+
+
+def controls(k: int, t: int, dtype, seed: int = 0) -> torch.Tensor:
+    """Forward-biased random controls, wide enough that some rollouts hit rocks, lethal cells,
+    the attitude limits and the map edge (every term and its hard penalty is exercised)."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.randn(k, t, 2, generator=g, dtype=dtype) * 0.7 + torch.tensor([0.5, 0.0], dtype=dtype)
+    u[: k // 4, :, 0] = 1.0  # full throttle for a quarter: they reach the rocks and the edge
+    return u.clamp(-1.0, 1.0)
+
+
+def reference(dyn, cost, x0, u, up):
+    with torch.no_grad():
+        states = rollout(dyn, x0, u)
+        return states, cost.rollout_cost(states, u, up)
+
+
+def models(testbed, dynamics: str, use_ctg: bool, field_interp: str = "bilinear", **weights):
+    emap, costmap = testbed
+    dyn = QuasiStatic6DoF(emap) if dynamics == "6dof" else KinematicAckermann()
+    field = GridField.from_costmap(costmap, interp=field_interp)
+    cost = build_cost_model(costmap, field, dyn.dt, CostWeights(**weights), use_cost_to_go=use_ctg, goal_xy=GOAL)
+    return dyn, cost
+
+
+def test_float32_agreement_6dof_with_cost_to_go(testbed):
+    """The tnt_mppi setting (6-DoF, bilinear cost field, coarse A* cost-to-go), float32:
+    states to 1e-4 and costs to 1e-5 relative, hard penalties included.
+
+    The roll and pitch rates are finite differences ``(roll' - roll) / dt``, so they carry
+    the float32 reference's own round-off times 1 / dt = 10; they are compared as the
+    increments ``rate * dt`` (rad), and the fused result (float64 inside) is checked to be
+    the closer of the two to the float64 reference."""
+    dyn, cost = models(testbed, "6dof", True)
+    x0, u, up = state(*START), controls(800, 20, torch.float32), torch.tensor([0.3, -0.2])
+    ref_states, ref_cost = reference(dyn, cost, x0, u, up)
+    states, c = fuse(dyn, cost).rollout_cost(x0, u, up)
+    assert states.dtype == torch.float32 and c.dtype == torch.float32
+    scale = torch.ones(NX)
+    scale[[S.WX, S.WY]] = dyn.dt
+    assert float(((states - ref_states) * scale).abs().max()) < 1e-4
+    assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-5
+    truth, _ = reference(dyn, cost, x0.double(), u.double(), up.double())
+    assert float((states.double() - truth).abs().max()) < float((ref_states.double() - truth).abs().max())
+    assert float(ref_cost.max()) > 1e4  # some samples pay a hard penalty: the thresholds agree too
+    assert 0 < int((ref_states[:, 1:, S.X] > 1.0).any(1).sum()) < 800
+
+
+@pytest.mark.parametrize("dynamics,use_ctg,interp", [("6dof", True, "bicubic"), ("6dof", False, "bilinear"),
+                                                      ("kinematic", True, "bilinear")])
+def test_float64_agreement_is_roundoff(testbed, dynamics, use_ctg, interp):
+    """In float64 the two paths differ by round-off only: same formulas, same tables."""
+    dyn, cost = models(testbed, dynamics, use_ctg, interp, length_per_m=0.5)
+    x0 = state(0.5, 0.8, 0.3, torch.float64)
+    x0[S.ROLL], x0[S.PITCH] = 0.05, -0.02  # the first step's angular rates start from these
+    u, up = controls(300, 30, torch.float64, seed=3), torch.tensor([0.1, 0.4], dtype=torch.float64)
+    ref_states, ref_cost = reference(dyn, cost, x0, u, up)
+    states, c = fuse(dyn, cost).rollout_cost(x0, u, up)
+    assert float((states - ref_states).abs().max()) < 1e-9
+    assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-12
+
+
+def test_per_step_kernels_equal_model_and_cost(testbed):
+    dyn, cost = models(testbed, "6dof", True)
+    x0, u = state(*START, dtype=torch.float64), controls(200, 10, torch.float64, seed=5)
+    ref_states, _ = reference(dyn, cost, x0, u, torch.zeros(2, dtype=torch.float64))
+    fz = fuse(dyn, cost)
+    prev, cur = ref_states[:, 4], ref_states[:, 5]
+    assert float((fz.step(prev, u[:, 4]) - dyn.step(prev, u[:, 4])).abs().max()) < 1e-10
+    assert float((fz.step_cost(prev, cur, u[:, 4], u[:, 3]) - cost.step_cost(prev, cur, u[:, 4], u[:, 3])
+                  ).abs().max()) < 1e-10
+    assert float((fz.terminal_cost(cur) - cost.terminal_cost(cur)).abs().max()) < 1e-10
+
+
+def test_goal_and_map_changes_are_read_at_each_call(testbed):
+    emap, costmap = testbed
+    dyn, cost = models(testbed, "6dof", True)
+    fz = fuse(dyn, cost)
+    x0, u, up = state(*START, dtype=torch.float64), controls(50, 15, torch.float64), torch.zeros(2, dtype=torch.float64)
+    cost.set_goal((2.0, 1.0))
+    dyn.set_map(ElevationMap(emap.heights * 0.5, emap.resolution_m, emap.origin_xy))
+    ref_states, ref_cost = reference(dyn, cost, x0, u, up)
+    states, c = fz.rollout_cost(x0, u, up)
+    assert float((states - ref_states).abs().max()) < 1e-9
+    assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-12
+
+
+class StepOnly:
+    """A model that only has ``step`` (as the learned TAL / WM-VCT models): not fusable."""
+
+    def __init__(self, inner):
+        self.inner, self.dt = inner, inner.dt
+
+    def step(self, s, u):
+        return self.inner.step(s, u)
+
+
+class Scaled(GoalDistanceTerm):
+    """A custom running term (a subclass counts as custom: its step may differ)."""
+
+
+def test_uncovered_pairs_fall_back_to_the_reference(testbed):
+    dyn, cost = models(testbed, "6dof", True)
+    assert fuse(StepOnly(dyn), cost) is None
+    assert "StepOnly" in why_not_fused(StepOnly(dyn), cost)
+    custom = CostModel([*cost.running, Scaled(1.0, dyn.dt, GOAL)], cost.terminal_terms, costmap=cost.costmap)
+    assert fuse(dyn, custom) is None and "Scaled" in why_not_fused(dyn, custom)
+    assert why_not_fused(dyn, cost) is None
+    mppi = MPPI(StepOnly(dyn), cost, MPPIConfig(num_samples=64, horizon=8))
+    assert mppi.fused is None
+    assert MPPI(dyn, cost, MPPIConfig(num_samples=64, horizon=8, fused=False)).fused is None
+    assert isinstance(MPPI(dyn, cost, MPPIConfig(num_samples=64, horizon=8)).fused, FusedRollout)
+
+
+def test_mppi_fused_and_reference_paths_agree(testbed):
+    """Same seed, same samples: the optimiser's result does not depend on the path taken."""
+    dyn, cost = models(testbed, "6dof", True)
+    x0 = state(*START)
+    results = []
+    for fused in (True, False):
+        cfg = MPPIConfig(num_samples=256, horizon=15, iterations=4, fused=fused, seed=7)
+        planner = MPPIPlanner(dyn, cost, cfg)
+        planner.reset(x0, GOAL)
+        results.append(planner.optimize(x0))
+    a, b = results
+    assert float((a.controls - b.controls).abs().max()) < 1e-4
+    assert float((a.states - b.states).abs().max()) < 1e-4
+    assert abs(a.cost - b.cost) <= 1e-5 * abs(b.cost)
+    assert np.allclose(a.cost_history, b.cost_history, rtol=1e-5)
+
+
+def test_bad_inputs(testbed):
+    dyn, cost = models(testbed, "6dof", True)
+    fz = fuse(dyn, cost)
+    u = controls(4, 3, torch.float32)
+    u[1, 2, 0] = float("nan")
+    with pytest.raises(InvalidInputError, match="finite"):
+        fz.rollout_cost(state(*START), u, torch.zeros(2))
+    fresh = build_cost_model(testbed[1], GridField.from_costmap(testbed[1], interp="bilinear"), dyn.dt)
+    with pytest.raises(InvalidInputError, match="set_goal"):  # covered, but no cost-to-go yet
+        fuse(dyn, fresh).rollout_cost(state(*START), controls(4, 3, torch.float32), torch.zeros(2))
+    with pytest.raises(ConfigError, match="fused"):
+        MPPIConfig(fused=1)
+    assert fuse(dyn, cost, device="meta") is None
+    assert dataclasses.replace(MPPIConfig(), fused=False).fused is False

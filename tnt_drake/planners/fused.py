@@ -1,0 +1,587 @@
+"""A fused MPPI rollout + cost: the 6-DoF (or kinematic) model and the standard cost model
+in one compiled (numba) loop.
+
+Why: the reference path (:func:`tnt_drake.planners.mppi.rollout` then
+:meth:`~tnt_drake.planners.costs.CostModel.rollout_cost`) issues about 2,000 small torch
+calls per MPPI iteration at K = 800, T = 20 and is bound by their dispatch, not by
+arithmetic. Here one call walks every sample through every step, placing the vehicle on the
+terrain and charging the running cost as it goes, and adds the terminal cost at the end.
+
+What it computes is exactly the reference (tests check states to 1e-4 and costs to 1e-5
+relative on float32): the planar step of :func:`tnt_drake.vehicle.model._planar_step`, the
+quasi-static placement of :func:`tnt_drake.vehicle.model._attitude` (the bicubic height
+field's per-cell power-basis table, :func:`tnt_drake.costfield.field.power_basis_table`,
+evaluated as in :func:`tnt_drake.costfield.field._evaluate`), the twist of
+:meth:`QuasiStatic6DoF.step`, and the terms of :func:`tnt_drake.planners.costs.build_cost_model`.
+Arithmetic is float64 inside whatever the tensors' dtype, on the fields' float64 tables;
+yaw's sine and cosine are advanced by the angle-addition formulas, the attitude's
+arctangents by one rational approximation per angle (both equal to the library functions
+to ~1e-15). Inputs must be finite (checked): the hot loop has no NaN branches.
+
+Coverage: :func:`fuse` returns a :class:`FusedRollout` only for a model whose type is
+exactly :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF` or
+:class:`~tnt_drake.vehicle.model.KinematicAckermann`, a cost model made only of the term
+types of :mod:`tnt_drake.planners.costs` (with :class:`~tnt_drake.costfield.GridField`
+cost fields and an A* :class:`~tnt_drake.planners.astar.CostToGo`), on CPU; anything else
+(the learned TAL / WM-VCT models, custom terms, CUDA) gets None and MPPI keeps the
+reference path. Parameters (goal, cost-to-go, maps) are read at every call, so
+``set_goal`` / ``set_map`` need no rebuild.
+
+The per-step kernels (:meth:`FusedRollout.step`, :meth:`FusedRollout.step_cost`) are the
+same compiled step and running cost, one step of K samples per call: what a per-step
+optimiser such as pytorch_mppi is given in ``benchmarks/bench_mppi.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+from numba import njit
+
+from tnt_drake.costfield.field import GridField
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.planners.astar import CostToGo
+from tnt_drake.planners.costs import (
+    _LENGTH_EPS_M2,
+    AttitudeTerm,
+    CostModel,
+    CostToGoTerm,
+    GoalDistanceTerm,
+    MapBoundsTerm,
+    SmoothnessTerm,
+    TerminalDistanceTerm,
+    TraversabilityTerm,
+)
+from tnt_drake.vehicle.dynamics import NU, NX
+from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
+
+# ---- packed parameters: indices into one float64 vector P --------------------------------
+# vehicle / step
+_DT, _VMAX, _SMAX, _L, _TRACK, _COM, _SIXDOF = 0, 1, 2, 3, 4, 5, 6
+_WB = 7  # 8 entries: wheel body positions (x1, y1, ..., x4, y4)
+# height field: lo x, lo y, hi x, hi y, cell max x, cell max y, 1/res, penalty weight, stride, s
+_HF = 15
+# cost field (same layout)
+_CF = 25
+# running terms
+_TRAV_ON, _LEN_W, _TRAV_W, _LETHAL_ON, _HARD = 35, 36, 37, 38, 39
+_LETH_OX, _LETH_OY, _LETH_RES, _LETH_W, _LETH_H = 40, 41, 42, 43, 44
+_GOAL_ON, _GOAL_SCALE, _GX, _GY = 45, 46, 47, 48
+_ATT_ON, _ATT_SCALE, _SOFT_R, _SOFT_P, _MAX_R, _MAX_P = 49, 50, 51, 52, 53, 54
+_SMOOTH_W = 55
+_BOUNDS_ON, _BX0, _BX1, _BY0, _BY1 = 56, 57, 58, 59, 60
+# terminal terms
+_CTG_ON, _CTG_W, _CTG_OX, _CTG_OY, _CTG_RES, _CTG_W_CELLS, _CTG_H_CELLS = 61, 62, 63, 64, 65, 66, 67
+_CTG_B0, _CTG_B1, _CTG_B2, _CTG_B3, _CTG_FILL = 68, 69, 70, 71, 72
+_TD_ON, _TD_W, _TD_GX, _TD_GY = 73, 74, 75, 76
+_N_PARAMS = 77
+_EPS = _LENGTH_EPS_M2
+
+
+# ---- compiled pieces ----------------------------------------------------------------------
+# fastmath "contract" only (fused multiply-add): no reassociation, NaN and inf keep their meaning.
+_FM = {"contract"}
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _field_value(table, p, o, x, y):
+    """:func:`tnt_drake.costfield.field._evaluate` at one point, order 0 (packed geometry at ``p[o:]``).
+
+    ``table`` is the field's own float64 per-cell power-basis table [cells, s * s] (s = 4
+    bicubic, 2 bilinear), flattened (float64 even for float32 rollouts: converting float32
+    table entries made the lookup 2x slower).
+    """
+    lox, loy, hix, hiy = p[o], p[o + 1], p[o + 2], p[o + 3]
+    cmx, cmy, inv_res, weight = p[o + 4], p[o + 5], p[o + 6], p[o + 7]
+    stride, s = int(p[o + 8]), int(p[o + 9])
+    # inputs are finite (FusedRollout checks), so no NaN branches
+    u = (min(max(x, lox), hix) - lox) * inv_res
+    w = (min(max(y, loy), hiy) - loy) * inv_res
+    cu = min(math.floor(u), cmx)
+    cw = min(math.floor(w), cmy)
+    tx = u - cu
+    ty = w - cw
+    # (flat indexing: a row view here would cost a reference-count update per lookup)
+    i = (int(cw) * stride + int(cu)) * s * s
+    if s == 4:  # Horner in t_x for each power of t_y, then in t_y (the order of _evaluate)
+        r0 = ((table[i + 3] * tx + table[i + 2]) * tx + table[i + 1]) * tx + table[i]
+        r1 = ((table[i + 7] * tx + table[i + 6]) * tx + table[i + 5]) * tx + table[i + 4]
+        r2 = ((table[i + 11] * tx + table[i + 10]) * tx + table[i + 9]) * tx + table[i + 8]
+        r3 = ((table[i + 15] * tx + table[i + 14]) * tx + table[i + 13]) * tx + table[i + 12]
+        v = ((r3 * ty + r2) * ty + r1) * ty + r0
+    else:
+        v = (table[i + 3] * tx + table[i + 2]) * ty + (table[i + 1] * tx + table[i])
+    if weight > 0.0:
+        ox = max(lox - x, 0.0) + max(x - hix, 0.0)
+        oy = max(loy - y, 0.0) + max(y - hiy, 0.0)
+        v += weight * (ox * ox + oy * oy)
+    return v
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _atan(x):
+    """arctan(x) to 2e-16 (Cephes' atan: range reduction, rational approximation); about half
+    the time of the library call here, on the critical path of every step."""
+    sgn = 1.0
+    if x < 0.0:
+        sgn = -1.0
+        x = -x
+    if x > 2.41421356237309504880:  # tan(3 pi / 8)
+        y, more, x = 0.5 * math.pi, 6.123233995736765886130e-17, -1.0 / x
+    elif x > 0.66:
+        y, more, x = 0.25 * math.pi, 3.061616997868382943065e-17, (x - 1.0) / (x + 1.0)
+    else:
+        y, more = 0.0, 0.0
+    z = x * x
+    num = ((((-8.750608600031904122785e-1 * z - 1.615753718733365076637e1) * z - 7.500855792314704667340e1) * z
+            - 1.228866684490136173410e2) * z - 6.485021904942025371773e1)
+    den = (((((z + 2.485846490142306297962e1) * z + 1.650270098316988542046e2) * z + 4.328810604912902668951e2) * z
+            + 4.853903996359136964868e2) * z + 1.945506571482613964425e2)
+    return sgn * (y + (x + x * z * num / den) + more)
+
+
+_TAYLOR_BELOW = 0.8  # |angle| below which _sinc_cos's series are exact to < 1e-17
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _sinc_cos(a):
+    """(sin(a) / a, cos(a)) by their Taylor series to a^16 (both errors < 3e-18 for |a| <= 0.8),
+    the library functions beyond (steering angles and half turns are well inside)."""
+    if abs(a) > _TAYLOR_BELOW:
+        return math.sin(a) / a, math.cos(a)
+    z = a * a
+    sc = 1.0 + z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040 + z * (1.0 / 362880 + z * (
+        -1.0 / 39916800 + z * (1.0 / 6227020800 + z * (-1.0 / 1307674368000 + z / 355687428096000)))))))
+    co = 1.0 + z * (-0.5 + z * (1.0 / 24 + z * (-1.0 / 720 + z * (1.0 / 40320 + z * (
+        -1.0 / 3628800 + z * (1.0 / 479001600 + z * (-1.0 / 87178291200 + z / 20922789888000)))))))
+    return sc, co
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _sum_atan(a, b):
+    """atan(a) + atan(b) = atan2(a + b, 1 - a b) exactly (both angles in (-pi/2, pi/2)); also
+    returns the cosine of the sum, (1 - a b) / sqrt((1 + a^2)(1 + b^2))."""
+    n = a + b
+    d = 1.0 - a * b
+    ang = _atan(n / d) if d > 0.0 else math.atan2(n, d)
+    return ang, d / math.sqrt(d * d + n * n)
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _step(p, htable, x, y, yaw, cy, sy, roll_prev, pitch_prev, thr, st):
+    """One model step from (x, y, yaw) with (cy, sy) = (cos, sin)(yaw).
+
+    Returns (x', y', z', roll', pitch', yaw', v, wz, wx, wy, cos yaw', sin yaw').
+    """
+    dt = p[_DT]
+    lw = p[_L]
+    v = min(max(thr, -1.0), 1.0) * p[_VMAX]
+    delta = min(max(st, -1.0), 1.0) * p[_SMAX]
+    sd, cd = _sinc_cos(delta)
+    wz = v * (delta * sd / cd) / lw  # tan(delta) = delta sinc(delta) / cos(delta)
+    a = 0.5 * dt * wz  # half turn
+    sinc, ca = _sinc_cos(a)  # the model's sinc (its own series below 1e-2 agrees to 2e-17)
+    sa = a * sinc
+    chord = v * dt * sinc
+    ch = cy * ca - sy * sa  # cos(yaw + a)
+    sh = sy * ca + cy * sa
+    c2 = ca * ca - sa * sa  # cos(2a)
+    s2 = 2.0 * sa * ca
+    cn = cy * c2 - sy * s2  # cos(yaw + 2a) = cos(yaw')
+    sn = sy * c2 + cy * s2
+    half_l = 0.5 * lw
+    xn = x + chord * ch + half_l * (cn - cy)
+    yn = y + chord * sh + half_l * (sn - sy)
+    yawn = yaw + dt * wz
+    if p[_SIXDOF] == 0.0:
+        return xn, yn, 0.0, 0.0, 0.0, yawn, v, wz, 0.0, 0.0, cn, sn
+    h1 = _field_value(htable, p, _HF, xn + cn * p[_WB] - sn * p[_WB + 1], yn + sn * p[_WB] + cn * p[_WB + 1])
+    h2 = _field_value(htable, p, _HF, xn + cn * p[_WB + 2] - sn * p[_WB + 3], yn + sn * p[_WB + 2] + cn * p[_WB + 3])
+    h3 = _field_value(htable, p, _HF, xn + cn * p[_WB + 4] - sn * p[_WB + 5], yn + sn * p[_WB + 4] + cn * p[_WB + 5])
+    h4 = _field_value(htable, p, _HF, xn + cn * p[_WB + 6] - sn * p[_WB + 7], yn + sn * p[_WB + 6] + cn * p[_WB + 7])
+    # roll = (atan a + atan b) / 2 (roll_pitch_signed): one arctangent per angle, and
+    # cos(roll) = sqrt((1 + cos 2 roll) / 2) (|roll| < pi / 2) instead of a cosine.
+    track = p[_TRACK]
+    r2, cr2 = _sum_atan((h1 - h4) / track, (h2 - h3) / track)
+    p2, cp2 = _sum_atan((h2 - h1) / lw, (h3 - h4) / lw)
+    roll = 0.5 * r2
+    pitch = 0.5 * p2
+    cos_r = math.sqrt(0.5 * (1.0 + cr2))
+    cos_p = math.sqrt(0.5 * (1.0 + cp2))
+    z = 0.25 * (h1 + h2 + h3 + h4) + p[_COM] / (cos_r * cos_p)
+    inv_dt = 1.0 / dt
+    return xn, yn, z, roll, pitch, yawn, v, wz, (roll - roll_prev) * inv_dt, (pitch - pitch_prev) * inv_dt, cn, sn
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _running(p, ctable, lethal, px, py, x, y, roll, pitch, u0, u1, up0, up1):
+    """Running cost of the step (px, py) -> (x, y, roll, pitch) under u after u_prev."""
+    c = 0.0
+    hard = p[_HARD]
+    if p[_TRAV_ON] > 0.0:
+        dx = x - px
+        dy = y - py
+        ds = math.sqrt(dx * dx + dy * dy + _EPS)
+        c += ds * (p[_LEN_W] + p[_TRAV_W] * _field_value(ctable, p, _CF, x, y))
+        if p[_LETHAL_ON] > 0.0:
+            col = math.floor((x - p[_LETH_OX]) / p[_LETH_RES])
+            row = math.floor((y - p[_LETH_OY]) / p[_LETH_RES])
+            wc, hc = p[_LETH_W], p[_LETH_H]
+            if col >= 0 and col < wc and row >= 0 and row < hc:
+                idx = int(row * wc + col)
+            else:
+                idx = int(wc * hc)
+            if lethal[idx]:
+                c += hard
+    if p[_GOAL_ON] > 0.0:
+        gx = x - p[_GX]
+        gy = y - p[_GY]
+        c += p[_GOAL_SCALE] * math.sqrt(gx * gx + gy * gy + _EPS)
+    if p[_ATT_ON] > 0.0:
+        ar = abs(roll)
+        ap = abs(pitch)
+        er = max(ar - p[_SOFT_R], 0.0)
+        ep = max(ap - p[_SOFT_P], 0.0)
+        c += p[_ATT_SCALE] * (er * er + ep * ep)
+        if ar > p[_MAX_R] or ap > p[_MAX_P]:
+            c += hard
+    d0 = u0 - up0
+    d1 = u1 - up1
+    c += p[_SMOOTH_W] * (d0 * d0 + d1 * d1)
+    if p[_BOUNDS_ON] > 0.0:
+        if not (x >= p[_BX0] and x <= p[_BX1] and y >= p[_BY0] and y <= p[_BY1]):
+            c += hard
+    return c
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _terminal(p, ctg, x, y):
+    c = 0.0
+    if p[_CTG_ON] > 0.0:
+        w, h = int(p[_CTG_W_CELLS]), int(p[_CTG_H_CELLS])
+        res = p[_CTG_RES]
+        col = min(max((x - p[_CTG_OX]) / res - 0.5, 0.0), w - 1.0)
+        row = min(max((y - p[_CTG_OY]) / res - 0.5, 0.0), h - 1.0)
+        j0 = int(min(math.floor(col), max(w - 2, 0)))
+        i0 = int(min(math.floor(row), max(h - 2, 0)))
+        fc = col - j0
+        fr = row - i0
+        j1 = min(j0 + 1, w - 1)
+        i1 = min(i0 + 1, h - 1)
+        val = ((1.0 - fr) * ((1.0 - fc) * ctg[i0 * w + j0] + fc * ctg[i0 * w + j1])
+               + fr * ((1.0 - fc) * ctg[i1 * w + j0] + fc * ctg[i1 * w + j1]))
+        if not (x >= p[_CTG_B0] and x < p[_CTG_B1] and y >= p[_CTG_B2] and y < p[_CTG_B3]):
+            val = p[_CTG_FILL]
+        c += p[_CTG_W] * val
+    if p[_TD_ON] > 0.0:
+        dx = x - p[_TD_GX]
+        dy = y - p[_TD_GY]
+        c += p[_TD_W] * math.sqrt(dx * dx + dy * dy + _EPS)
+    return c
+
+
+@njit(cache=True, nogil=True)
+def _put(states, k, t, x, y, z, roll, pitch, yaw, vx, vy, wx, wy, wz):
+    """states[k, t] = the 12-state (indexed element by element: no view, no reference count)."""
+    states[k, t, 0] = x
+    states[k, t, 1] = y
+    states[k, t, 2] = z
+    states[k, t, 3] = roll
+    states[k, t, 4] = pitch
+    states[k, t, 5] = yaw
+    states[k, t, 6] = vx
+    states[k, t, 7] = vy
+    states[k, t, 8] = 0.0
+    states[k, t, 9] = wx
+    states[k, t, 10] = wy
+    states[k, t, 11] = wz
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _rollout_cost_kernel(p, htable, ctable, lethal, ctg, state0, controls, u_prev, states, costs):
+    """states[K, T+1, 12] and costs[K] (running + terminal) of controls[K, T, 2] from state0[12]."""
+    k_n, t_n = controls.shape[0], controls.shape[1]
+    half_l = 0.5 * p[_L]
+    x0, y0, yaw0 = state0[0], state0[1], state0[5]
+    cy0, sy0 = math.cos(yaw0), math.sin(yaw0)
+    for k in range(k_n):
+        for j in range(NX):
+            states[k, 0, j] = state0[j]
+        x, y, yaw, cy, sy, roll, pitch = x0, y0, yaw0, cy0, sy0, state0[3], state0[4]
+        up0, up1 = u_prev[0], u_prev[1]
+        total = 0.0
+        for t in range(t_n):
+            u0 = controls[k, t, 0]
+            u1 = controls[k, t, 1]
+            xn, yn, z, rn, pn, yawn, v, wz, wx, wy, cy, sy = _step(p, htable, x, y, yaw, cy, sy, roll, pitch, u0, u1)
+            total += _running(p, ctable, lethal, x, y, xn, yn, rn, pn, u0, u1, up0, up1)
+            _put(states, k, t + 1, xn, yn, z, rn, pn, yawn, v, wz * half_l, wx, wy, wz)
+            x, y, yaw, roll, pitch = xn, yn, yawn, rn, pn
+            up0, up1 = u0, u1
+        costs[k] = total + _terminal(p, ctg, x, y)
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _step_kernel(p, htable, state, u, out):
+    """One step of K samples: state[K, 12], u[K, 2] -> out[K, 1, 12]."""
+    half_l = 0.5 * p[_L]
+    for k in range(state.shape[0]):
+        yaw = state[k, 5]
+        xn, yn, z, rn, pn, yawn, v, wz, wx, wy, _, _ = _step(p, htable, state[k, 0], state[k, 1], yaw, math.cos(yaw),
+                                                             math.sin(yaw), state[k, 3], state[k, 4], u[k, 0], u[k, 1])
+        _put(out, k, 0, xn, yn, z, rn, pn, yawn, v, wz * half_l, wx, wy, wz)
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _step_cost_kernel(p, ctable, lethal, prev, cur, u, u_prev, out):
+    """Running cost of one step of K samples -> out[K]."""
+    for k in range(cur.shape[0]):
+        out[k] = _running(p, ctable, lethal, prev[k, 0], prev[k, 1], cur[k, 0], cur[k, 1], cur[k, 3], cur[k, 4],
+                          u[k, 0], u[k, 1], u_prev[k, 0], u_prev[k, 1])
+
+
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _terminal_kernel(p, ctg, state, out):
+    for k in range(state.shape[0]):
+        out[k] = _terminal(p, ctg, state[k, 0], state[k, 1])
+
+
+# ---- packing ------------------------------------------------------------------------------
+_EMPTY_FLAT = np.zeros(16)
+_EMPTY_MASK = np.zeros(1, dtype=np.bool_)
+
+
+def _pack_field(p: np.ndarray, o: int, fld: GridField) -> np.ndarray:
+    """Packs the field's geometry into ``p[o:o + 10]``; returns its float64 table, flat (a view)."""
+    x0, x1, y0, y1 = fld.domain
+    s = fld.degree + 1
+    p[o : o + 10] = [x0, y0, x1, y1, fld.shape[1] - 2.0, fld.shape[0] - 2.0, 1.0 / fld.resolution_m,
+                     fld.out_of_map_weight, fld.shape[1] - 1, s]
+    return fld._table.reshape(-1)
+
+
+class NotFusable(Exception):
+    """Raised inside :func:`fuse` with the reason a (model, cost) pair is not covered."""
+
+
+class FusedRollout:
+    """The compiled rollout + cost of one (model, cost model) pair; see the module docstring.
+
+    Build it with :func:`fuse` (which checks coverage); every method takes and returns
+    CPU torch tensors of the caller's dtype.
+    """
+
+    def __init__(self, dynamics: Any, cost: CostModel) -> None:
+        self.dynamics = dynamics
+        self.cost = cost
+        self._cache_key: list[Any] | None = None
+        self._packed: tuple[np.ndarray, ...] = ()
+        try:
+            self._pack()  # raises NotFusable for anything not covered
+        except InvalidInputError:
+            pass  # covered, but not ready yet (no goal set): the call will say so
+
+    def _key(self) -> list[Any]:
+        """Everything :meth:`_pack` reads that can change after construction (goals, maps,
+        cost-to-go, the term lists): compared by identity or value at every call."""
+        dyn, cost = self.dynamics, self.cost
+        key: list[Any] = [dyn.dt, dyn.params, getattr(dyn, "_field", None), len(cost.running),
+                          len(cost.terminal_terms)]
+        for term in (*cost.running, *cost.terminal_terms):
+            key.append(term)
+            key.extend(vars(term).values())
+        return key
+
+    def pack(self) -> tuple[np.ndarray, ...]:
+        """The current parameters and tables: (P, height table, cost table, lethal mask, ctg table),
+        re-packed only when something in :meth:`_key` changed (a per-step caller makes T + 1
+        calls per iteration)."""
+        key = self._key()
+        old = self._cache_key
+        if old is not None and len(old) == len(key) and all(a is b or (type(a) is float and a == b)
+                                                            for a, b in zip(old, key, strict=True)):
+            return self._packed
+        packed = self._pack()
+        self._cache_key, self._packed = key, packed
+        return packed
+
+    def _pack(self) -> tuple[np.ndarray, ...]:
+        dyn, cost = self.dynamics, self.cost
+        if type(dyn) not in (QuasiStatic6DoF, KinematicAckermann):
+            raise NotFusable(f"dynamics {type(dyn).__name__} (only QuasiStatic6DoF and KinematicAckermann are fused)")
+        p = np.zeros(_N_PARAMS)
+        prm = dyn.params
+        p[[_DT, _VMAX, _SMAX, _L, _TRACK, _COM]] = [dyn.dt, prm.max_speed_mps, prm.max_steer_rad, prm.wheelbase_m,
+                                                     prm.track_m, prm.com_height_m]
+        p[_WB : _WB + 8] = np.asarray(prm.wheel_positions_body, dtype=np.float64).reshape(8)
+        htable = _EMPTY_FLAT
+        if type(dyn) is QuasiStatic6DoF:
+            p[_SIXDOF] = 1.0
+            fld = dyn.field
+            if type(fld) is not GridField:
+                raise NotFusable(f"height field of type {type(fld).__name__}")
+            htable = _pack_field(p, _HF, fld)
+        ctable, lethal, ctg = _EMPTY_FLAT, _EMPTY_MASK, _EMPTY_FLAT
+        seen: set[type] = set()
+        for term in cost.running:
+            kind = type(term)
+            if kind in seen:
+                raise NotFusable(f"two running terms of type {kind.__name__}")
+            seen.add(kind)
+            if kind is TraversabilityTerm:
+                if type(term.field) is not GridField:
+                    raise NotFusable(f"cost field of type {type(term.field).__name__}")
+                p[_TRAV_ON], p[_LEN_W], p[_TRAV_W] = 1.0, term.length_per_m, term.trav_per_m
+                ctable = _pack_field(p, _CF, term.field)
+                if term.lethal is not None:
+                    m = term.lethal
+                    p[_LETHAL_ON] = 1.0
+                    p[[_LETH_OX, _LETH_OY, _LETH_RES, _LETH_W, _LETH_H]] = [m.ox, m.oy, m.res, m.w, m.h]
+                    if m.flat.device.type != "cpu":
+                        raise NotFusable("lethal mask not on the CPU")
+                    lethal = m.flat.numpy()
+                p[_HARD] = term.hard_penalty  # one hard penalty for every term (checked below)
+            elif kind is GoalDistanceTerm:
+                p[[_GOAL_ON, _GOAL_SCALE, _GX, _GY]] = [1.0, term.scale, term.gx, term.gy]
+            elif kind is AttitudeTerm:
+                p[[_ATT_ON, _ATT_SCALE, _SOFT_R, _SOFT_P, _MAX_R, _MAX_P]] = [
+                    1.0, term.scale, term.soft_roll, term.soft_pitch, term.max_roll, term.max_pitch]
+            elif kind is SmoothnessTerm:
+                p[_SMOOTH_W] = term.weight
+            elif kind is MapBoundsTerm:
+                p[[_BOUNDS_ON, _BX0, _BX1, _BY0, _BY1]] = [1.0, term.x0, term.x1, term.y0, term.y1]
+            else:
+                raise NotFusable(f"running term {kind.__name__}")
+        hards = {float(t.hard_penalty) for t in cost.running if hasattr(t, "hard_penalty")}
+        if len(hards) > 1:
+            raise NotFusable(f"running terms with different hard penalties {sorted(hards)}")
+        if hards:
+            p[_HARD] = hards.pop()
+        seen = set()
+        for term in cost.terminal_terms:
+            kind = type(term)
+            if kind in seen:
+                raise NotFusable(f"two terminal terms of type {kind.__name__}")
+            seen.add(kind)
+            if kind is CostToGoTerm:
+                ctgo = term.lookup
+                if ctgo is None:  # the reference's error, at call time
+                    raise InvalidInputError("the cost-to-go term has no value function yet: call set_goal(goal_xy) "
+                                            "first")
+                if type(ctgo) is not CostToGo:
+                    raise NotFusable(f"cost-to-go of type {type(ctgo).__name__}")
+                h, w = ctgo.shape
+                p[[_CTG_ON, _CTG_W, _CTG_OX, _CTG_OY, _CTG_RES, _CTG_W_CELLS, _CTG_H_CELLS]] = [
+                    1.0, term.weight, ctgo.origin_xy[0], ctgo.origin_xy[1], ctgo.resolution_m, w, h]
+                p[[_CTG_B0, _CTG_B1, _CTG_B2, _CTG_B3, _CTG_FILL]] = [*ctgo.bounds_xy, ctgo.fill_value]
+                ctg = _ctg_table(ctgo)
+            elif kind is TerminalDistanceTerm:
+                p[[_TD_ON, _TD_W, _TD_GX, _TD_GY]] = [1.0, term.weight, term.gx, term.gy]
+            else:
+                raise NotFusable(f"terminal term {kind.__name__}")
+        return p, htable, ctable, lethal, ctg
+
+    # ---- whole rollout ------------------------------------------------------------------
+    def rollout_cost(self, state0: torch.Tensor, controls: torch.Tensor, u_prev: torch.Tensor,
+                     states_out: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``state0[12]``, ``controls[K, T, 2]``, ``u_prev[2]`` -> (``states[K, T+1, 12]``, ``cost[K]``).
+
+        Equal to ``rollout(model, state0, controls)`` and ``cost.rollout_cost(states, controls,
+        u_prev)``. ``states_out`` (contiguous, the controls' dtype) is filled in place if given.
+        """
+        p, htable, ctable, lethal, ctg = self.pack()
+        k, t, _ = controls.shape
+        if states_out is None:
+            states_out = torch.empty(k, t + 1, NX, dtype=controls.dtype)
+        costs = torch.empty(k, dtype=controls.dtype)
+        dt = controls.dtype
+        args = (_np(state0.reshape(NX).to(dt)), _np(controls), _np(u_prev.reshape(NU).to(dt)))
+        _check_finite(*args)
+        _rollout_cost_kernel(p, htable, ctable, lethal, ctg, *args, states_out.numpy(), costs.numpy())
+        return states_out, costs
+
+    # ---- one step at a time (the per-step peer's API) -------------------------------------
+    def step(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """``state[K, 12]``, ``u[K, 2]`` -> ``[K, 12]``: the model's ``step``, compiled."""
+        p, htable = self.pack()[:2]
+        out = torch.empty(state.shape[0], NX, dtype=state.dtype)
+        args = (_np(state), _np(u.to(state.dtype)))
+        _check_finite(*args)
+        _step_kernel(p, htable, *args, out.numpy().reshape(-1, 1, NX))
+        return out
+
+    def step_cost(self, prev: torch.Tensor, cur: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
+        """Running cost of ``prev[K, 12] -> cur[K, 12]`` under ``u[K, 2]`` after ``u_prev[K, 2]`` -> ``[K]``."""
+        p, _, ctable, lethal, _ = self.pack()
+        out = torch.empty(cur.shape[0], dtype=cur.dtype)
+        args = (_np(prev), _np(cur), _np(u.to(cur.dtype)), _np(u_prev.to(cur.dtype).expand_as(u)))
+        _check_finite(*args)
+        _step_cost_kernel(p, ctable, lethal, *args, out.numpy())
+        return out
+
+    def terminal_cost(self, state: torch.Tensor) -> torch.Tensor:
+        """Terminal cost of ``state[K, 12]`` -> ``[K]``."""
+        p, *_, ctg = self.pack()
+        out = torch.empty(state.shape[0], dtype=state.dtype)
+        args = (_np(state),)
+        _check_finite(*args)
+        _terminal_kernel(p, ctg, *args, out.numpy())
+        return out
+
+
+@njit(cache=True, nogil=True)
+def _all_finite(a):
+    for v in a:
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+def _check_finite(*arrays: np.ndarray) -> None:
+    """The kernels assume finite inputs (no NaN branches in the hot loop); MPPI's are (a
+    validated state, clamped samples), anything else is refused here."""
+    for a in arrays:
+        if not _all_finite(a.reshape(-1)):
+            raise InvalidInputError("the fused rollout needs finite states and controls")
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    """A numpy view (or contiguous copy) of a CPU tensor."""
+    return t.detach().contiguous().numpy()
+
+
+def _ctg_table(ctgo: CostToGo) -> np.ndarray:
+    """The cost-to-go's lookup table (inf filled), float64 flat, cached on the object."""
+    table = ctgo._tables.get("fused")
+    if table is None:
+        table = np.where(np.isfinite(ctgo.values), ctgo.values, ctgo.fill_value).astype(np.float64).ravel()
+        ctgo._tables["fused"] = table
+    return table
+
+
+def fuse(dynamics: Any, cost: Any, device: torch.device | str = "cpu") -> FusedRollout | None:
+    """The fused rollout + cost of ``dynamics`` and ``cost``, or None where it is not covered
+    (see the module docstring: other models, custom terms, a non-CPU device)."""
+    if torch.device(device).type != "cpu" or not isinstance(cost, CostModel):
+        return None
+    try:
+        return FusedRollout(dynamics, cost)
+    except NotFusable:
+        return None
+
+
+def why_not_fused(dynamics: Any, cost: Any) -> str | None:
+    """The reason :func:`fuse` returns None for a CPU pair, or None when it fuses."""
+    if not isinstance(cost, CostModel):
+        return f"cost model of type {type(cost).__name__}"
+    try:
+        FusedRollout(dynamics, cost)
+    except NotFusable as exc:
+        return str(exc)
+    return None
+
+
+__all__ = ["FusedRollout", "NotFusable", "fuse", "why_not_fused"]
