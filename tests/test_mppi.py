@@ -320,6 +320,8 @@ def test_plan_arrays_and_float64():
     pl = planner(flat_costmap(), num_samples=100, dtype="float64")
     res = pl.plan(state(0.5, 1.5), (1.5, 1.5), max_steps=6)
     assert res.states.dtype == torch.float64 and res.controls.dtype == torch.float64
+    # the first optimisation runs cfg.iterations, every re-plan iterations_per_command
+    assert res.iterations == pl.cfg.iterations + (res.steps - 1) * pl.cfg.iterations_per_command
     arr = res.arrays()
     assert set(arr) >= {"t", "x", "y", "z", "roll", "pitch", "yaw", "vx", "throttle", "steering"}
     assert all(v.shape == (res.steps + 1,) for v in arr.values())

@@ -71,6 +71,9 @@ def test_plan_default_needs_no_arguments(tmp_path: Path, capsys, monkeypatch) ->
     assert code == 0, err
     assert (tmp_path / "out" / "plan" / "trajectory.json").is_file()
     assert (tmp_path / "out" / "plan" / "plan.png").is_file()
+    info = json.loads((tmp_path / "out" / "plan" / "trajectory.json").read_text())["info"]
+    if "mppi_s" in info:  # the default preset runs MPPI: its iterations are recorded beside its time
+        assert info["mppi_iterations"] >= info["mppi_steps"] >= 1
 
 
 def test_start_equal_to_goal_is_fine(tmp_path: Path, capsys) -> None:

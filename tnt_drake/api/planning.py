@@ -135,6 +135,7 @@ def plan(
                             path_xy=astar_xy if stack.planner.guided else None)
     stages["mppi_s"] = time.perf_counter() - t2
     stages["mppi_steps"] = rh.steps
+    stages["mppi_iterations"] = rh.iterations
     mppi_traj = trajectory_from_rollout(preset.name, rh.states.numpy(), rh.controls.numpy(), rh.dt, params,
                                         rh.cost, stages["mppi_s"])
     violated = bool(rh.violated.any())

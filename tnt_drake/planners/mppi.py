@@ -508,6 +508,7 @@ class RecedingHorizonResult:
         solve_times_s: [N] wall time of each re-optimisation (the first includes the cold start).
         cost: the cost model's value of the executed trajectory (running + terminal).
         dt: the model's step, s.
+        iterations: MPPI iterations run in all (every re-optimisation's together).
     """
 
     states: torch.Tensor
@@ -519,6 +520,7 @@ class RecedingHorizonResult:
     solve_times_s: list[float]
     cost: float
     dt: float
+    iterations: int = 0
 
     @property
     def t(self) -> np.ndarray:
@@ -666,6 +668,7 @@ class MPPIPlanner:
         states = [x]
         controls: list[torch.Tensor] = []
         times: list[float] = []
+        n_iter = 0
         first = self.cfg.iterations if first_iterations is None else int(first_iterations)
         for step in range(max_steps):
             if float(torch.linalg.vector_norm(x[: S.Y + 1] - goal)) <= goal_radius_m:
@@ -674,6 +677,7 @@ class MPPIPlanner:
                 self.mppi.shift()
             res = self.optimize(x, first if step == 0 else self.cfg.iterations_per_command, deadline_s)
             times.append(res.solve_time_s)
+            n_iter += res.iterations
             u0 = res.controls[0].clone()
             self.u_prev = u0
             self._pending_shift = True
@@ -692,7 +696,7 @@ class MPPIPlanner:
                 total = 0.0
         dist = float(torch.linalg.vector_norm(st[-1, : S.Y + 1] - goal))
         return RecedingHorizonResult(st, ct, dist <= goal_radius_m, dist, len(controls), violated, times, total,
-                                     float(self.dynamics.dt))
+                                     float(self.dynamics.dt), n_iter)
 
 
 __all__ = ["MPPI", "MPPIConfig", "MPPIPlanner", "MPPIResult", "RecedingHorizonResult", "as_state",
