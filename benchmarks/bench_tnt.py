@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import json
 import os
 import platform
 import statistics
@@ -61,6 +62,25 @@ def timeit(fn, repeats: int) -> float:
     return statistics.median(ts)
 
 
+def plain_pipeline(est: TntEstimator):
+    """The costmap as computed before issue 13, for the side-by-side row: an NCHW copy of the
+    encoder, all 14 channels upsampled and denormalised, then the weighted sum."""
+    import copy
+
+    import torch.nn.functional as F
+
+    net = copy.deepcopy(est.encoder).to(memory_format=torch.contiguous_format).eval()
+
+    def run(emap: ElevationMap):
+        with torch.no_grad():
+            x, (h, w) = net.input_tensor(emap.heights.astype(np.float32), emap.resolution_m)
+            y = net(x.contiguous())[:, :, : h // 2, : w // 2]
+            ch = net.denormalise(F.interpolate(y, size=emap.shape, mode="bilinear", align_corners=False)[0]).numpy()
+        return est.costmap_from_channels(emap, ch, UnknownPolicy())
+
+    return run
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", default="2,1")
@@ -96,12 +116,15 @@ def main(argv: list[str] | None = None) -> int:
                 def tnt(e=emap):
                     est._last = None  # no cache hit: time the whole pipeline
                     return est.costmap(e, UnknownPolicy())
+                plain = plain_pipeline(est)
                 t_tnt = timeit(tnt, args.repeats)
+                t_plain = timeit(lambda e=emap, f=plain: f(e), args.repeats)
+                diff = float(np.abs(tnt().cost - plain(emap).cost).max())
             else:
-                t_tnt = float("nan")
+                t_tnt = t_plain = diff = float("nan")
             t_geo = timeit(lambda e=emap: geometric_costmap(e), max(3, args.repeats // 3))
             t_qs = timeit(lambda e=emap: quasi_static_costmap(e), max(3, args.repeats // 3))
-            rows.append((threads, name, t_enc, t_tnt, t_geo, t_qs))
+            rows.append((threads, name, t_enc, t_tnt, t_geo, t_qs, t_plain, diff))
             sys.stderr.write(f"threads {threads} {name}: encoder {1e3 * t_enc:.1f} ms, tnt {1e3 * t_tnt:.1f} ms, "
                              f"geometric {1e3 * t_geo:.1f} ms, quasi-static {1e3 * t_qs:.1f} ms\n")
     torch.set_num_threads(1)  # the `tnt-drake label` default
@@ -126,11 +149,18 @@ def main(argv: list[str] | None = None) -> int:
         "Target: encoder <= 10 ms for a 320 x 260 output. Ratio = peer time / tnt costmap time. The encoder column "
         "runs at the row's thread count; the tnt costmap runs its encoder pass at `TntEstimator.threads` (1) "
         "whatever the caller's setting, and the rest of the pipeline at the row's count.", "",
-        "| torch threads | map | encoder ms | tnt costmap ms | geometric ms (ratio) | quasi-static ms (ratio) |",
-        "|---|---|---|---|---|---|",
+        "The tnt costmap computes and upsamples only the channels of non-zero weight, normalises them on the "
+        "head's grid before upsampling (an affine map per channel commutes with bilinear upsampling) and runs "
+        "the convolutions channels-last; 'plain pipeline' is the same costmap computed as before (NCHW, all 14 "
+        "channels upsampled, then denormalised and normalised), timed in the same loop; max |diff| is the "
+        "largest difference between the two costmaps.", "",
+        "| torch threads | map | encoder ms | tnt costmap ms | plain pipeline ms (ratio) | max abs diff | "
+        "geometric ms (ratio) | quasi-static ms (ratio) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for threads, name, t_enc, t_tnt, t_geo, t_qs in rows:
-        lines.append(f"| {threads} | {name} | {1e3 * t_enc:.1f} | {1e3 * t_tnt:.1f} | {1e3 * t_geo:.1f} "
+    for threads, name, t_enc, t_tnt, t_geo, t_qs, t_plain, diff in rows:
+        lines.append(f"| {threads} | {name} | {1e3 * t_enc:.1f} | {1e3 * t_tnt:.1f} | {1e3 * t_plain:.1f} "
+                     f"({t_plain / t_tnt:.2f}) | {diff:.1e} | {1e3 * t_geo:.1f} "
                      f"({t_geo / t_tnt:.2f}) | {1e3 * t_qs:.1f} ({t_qs / t_tnt:.2f}) |")
     lines += ["", "## Labelling (training-time cost, 1 thread)", "",
               f"- `label_map` of the 320 x 260 @ 8 mm map at stride 4 (80 x 65 cells x 5 headings = 26,000 patches "
@@ -139,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
               f"{16384 / t_net:,.0f} patches/s", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
+    figures = {"load_average": f"{load0:.1f} -> {load1:.1f}", "rows": [
+        {"threads": r[0], "map": r[1], "encoder_predict_ms": 1e3 * r[2], "tnt_costmap_ms": 1e3 * r[3],
+         "plain_pipeline_ms": 1e3 * r[6], "ratio_plain_over_tnt": r[6] / r[3], "max_abs_diff": r[7]} for r in rows]}
+    args.out.with_suffix(".json").write_text(json.dumps(figures, indent=2) + "\n")
     sys.stderr.write(f"wrote {args.out}\n")
     return 0
 

@@ -259,3 +259,71 @@ def test_pipeline_collect_train_label_encode_cost(tmp_path):
     emap = ElevationMap.load(ds / "terrains" / f"{first.stem}.npz")
     cm = TntEstimator(out / "encoder.pt").costmap(emap)
     assert cm.shape == emap.shape and 0.0 <= float(cm.cost.min()) <= float(cm.cost.max()) <= 1.0
+
+
+# ---- the fast inference plumbing (issue 13): same output as the plain pipeline ----------------------
+def _plain_predict(net: MapEncoder, emap: ElevationMap) -> np.ndarray:
+    """The pipeline as it was: NCHW weights and input, all 14 channels upsampled, then denormalised."""
+    import copy
+
+    import torch.nn.functional as F
+
+    ref = copy.deepcopy(net).to(memory_format=torch.contiguous_format).eval()
+    with torch.no_grad():
+        x, (h, w) = ref.input_tensor(emap.heights.astype(np.float32), emap.resolution_m)
+        y = ref(x.contiguous())[:, :, : h // 2, : w // 2]
+        return ref.denormalise(F.interpolate(y, size=emap.shape, mode="bilinear", align_corners=False)[0]).numpy()
+
+
+def test_predict_subset_and_layout_give_the_plain_output(encoder_file):
+    net = load_encoder(encoder_file)[0]
+    emap = _map((48, 70), seed=8, nan_fraction=0.1)
+    plain = _plain_predict(net, emap)
+    full = net.predict(emap)  # channels-last inside
+    assert getattr(net, "_channels_last", False)
+    scale = np.abs(plain).max(axis=(1, 2), keepdims=True) + 1e-3
+    assert float((np.abs(full - plain) / scale).max()) < 1e-5
+    sub = net.predict(emap, channels=[6, 0, 13])
+    assert sub.shape == (3, *emap.shape)
+    np.testing.assert_allclose(sub, full[[6, 0, 13]], rtol=0, atol=1e-6)
+    for bad in ([], [14], [-1], ["x"]):
+        with pytest.raises(InvalidInputError, match="channels"):
+            net.predict(emap, channels=bad)
+
+
+def test_affine_before_upsampling_equals_after(encoder_file):
+    net = load_encoder(encoder_file)[0]
+    emap = _map((33, 45), seed=2)
+    scale, offset = torch.tensor([2.0, -0.5]), torch.tensor([0.1, 3.0])
+    with torch.no_grad():
+        y = net.predict_normalised(emap.heights, emap.resolution_m, channels=[1, 4])
+        z = net.predict_normalised(emap.heights, emap.resolution_m, channels=[1, 4], affine=(scale, offset))
+    np.testing.assert_allclose(z.numpy(), (scale[:, None, None] * y + offset[:, None, None]).numpy(), atol=1e-5)
+
+
+def test_costmap_computes_only_used_channels_and_equals_the_full_pipeline(encoder_file, monkeypatch):
+    weights = ChannelWeights.from_mapping({"roll": 1.0, "pitch": 0.5, "dx_sigma": 2.0})
+    est = TntEstimator(encoder_file, weights)
+    emap = _map((40, 52), seed=6, nan_fraction=0.1)
+    enc = est.encoder
+    full = _plain_predict(enc, emap)
+    expect = TntEstimator(encoder_file, weights).costmap_from_channels(emap, full)
+    asked = []
+    predict_normalised = type(enc).predict_normalised
+
+    def spy(self, *a, **k):
+        asked.append(list(k.get("channels") or []))
+        return predict_normalised(self, *a, **k)
+
+    monkeypatch.setattr(type(enc), "predict_normalised", spy)
+    cm = est.costmap(emap)
+    assert asked == [sorted(CHANNELS.index(c) for c in ("roll", "pitch", "dx_sigma"))]
+    np.testing.assert_allclose(cm.cost, expect.cost, rtol=0, atol=1e-6)
+    assert (cm.lethal == expect.lethal).all()
+    # same map again: nothing recomputed; other weights: only the channels not seen yet
+    est.costmap(emap)
+    assert len(asked) == 1
+    est.weights = ChannelWeights.from_mapping({"roll": 1.0, "dv_sigma": 1.0})
+    other = est.costmap(emap)
+    assert asked[1] == [CHANNELS.index("dv_sigma")]
+    np.testing.assert_allclose(other.cost, est.costmap_from_channels(emap, full).cost, rtol=0, atol=1e-6)

@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -176,32 +177,80 @@ class MapEncoder(nn.Module):
         return x, hw
 
     def predict_normalised(self, heights: np.ndarray, resolution_m: float,
-                           out_size: tuple[int, int] | None = None) -> torch.Tensor:
+                           out_size: tuple[int, int] | None = None,
+                           channels: Sequence[int] | None = None,
+                           affine: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
         """``[14, Ho, Wo]`` normalised channels on the output grid (default: the map's (H, W),
-        or the config's ``out_size``). Differentiable w.r.t. the weights."""
+        or the config's ``out_size``). Differentiable w.r.t. the weights.
+
+        ``channels``: indices of the channels wanted (default all 14, in order); only those
+        are upsampled (the upsampling is per channel, so the values are the same).
+        ``affine = (scale, offset)`` (``[C]`` each, C the channels returned): return
+        ``scale * y + offset`` per channel instead, applied on the head's grid before the
+        upsampling: bilinear weights sum to 1, so a per-channel affine map commutes with the
+        upsampling (the same values to float round-off) and costs a fraction at low resolution.
+        """
         x, (h, w) = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
+        if not torch.is_grad_enabled():
+            x = self._inference_layout(x)
         # The head runs at half the working grid; its (h / 2, w / 2) cells cover the unpadded map.
         y = self(x)[:, :, :h // 2, :w // 2]
+        if channels is not None:
+            y = y[:, _channel_index(channels)]
+        if affine is not None:
+            scale, offset = affine
+            y = torch.addcmul(offset.view(1, -1, 1, 1), y, scale.view(1, -1, 1, 1))
+        # Contiguous (NCHW) first: interpolating the cropped, strided view was several times
+        # slower than copying it (14 channels of 160 x 130: 4.4 ms against 1.7 ms, issue 13).
+        y = y.contiguous()
         size = out_size or self.config.out_size or tuple(np.shape(heights))
         return F.interpolate(y, size=size, mode="bilinear", align_corners=False)[0]
 
-    def denormalise(self, y: torch.Tensor) -> torch.Tensor:
-        """Normalised ``[14, ...]`` -> physical channel values."""
-        shape = (N_CHANNELS,) + (1,) * (y.ndim - 1)
-        return self.label_mean.view(shape) + self.label_std.view(shape) * y
+    def _inference_layout(self, x: torch.Tensor) -> torch.Tensor:
+        """Inference (no grad) runs the convolutions channels-last (NHWC): 1.3-1.6x faster on
+        the CPU here for the same values (to float round-off). The weights are converted once,
+        in place; the layout changes no result, training included."""
+        if not getattr(self, "_channels_last", False):
+            self.to(memory_format=torch.channels_last)
+            self._channels_last = True
+        return x.contiguous(memory_format=torch.channels_last)
+
+    def denormalise(self, y: torch.Tensor, channels: Sequence[int] | None = None) -> torch.Tensor:
+        """Normalised ``[14, ...]`` (or ``[len(channels), ...]``) -> physical channel values."""
+        mean, std = self.label_mean, self.label_std
+        if channels is not None:
+            idx = _channel_index(channels)
+            mean, std = mean[idx], std[idx]
+        shape = (mean.shape[0],) + (1,) * (y.ndim - 1)
+        return mean.view(shape) + std.view(shape) * y
 
     @torch.no_grad()
-    def predict(self, emap: ElevationMap, out_size: tuple[int, int] | None = None) -> np.ndarray:
+    def predict(self, emap: ElevationMap, out_size: tuple[int, int] | None = None,
+                channels: Sequence[int] | None = None) -> np.ndarray:
         """The 14 channels (:data:`~tnt_drake.traversability.labels.CHANNELS`, physical units) of a map:
-        float32 ``[14, Ho, Wo]`` (default the map's own grid)."""
+        float32 ``[14, Ho, Wo]`` (default the map's own grid); with ``channels`` (indices) only
+        those, ``[len(channels), Ho, Wo]``, equal to ``predict(emap)[channels]``."""
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"the encoder needs an ElevationMap, got {type(emap).__name__}")
         was = self.training
         self.eval()
         try:
-            return self.denormalise(self.predict_normalised(emap.heights, emap.resolution_m, out_size)).numpy()
+            y = self.predict_normalised(emap.heights, emap.resolution_m, out_size, channels)
+            return self.denormalise(y, channels).numpy()
         finally:
             self.train(was)
+
+
+def _channel_index(channels: Sequence[int]) -> torch.Tensor:
+    """Channel indices as a long tensor; InvalidInputError for an empty selection or one out of range."""
+    try:
+        idx = torch.as_tensor(np.asarray(channels, dtype=np.int64).reshape(-1))
+    except (TypeError, ValueError) as exc:
+        raise InvalidInputError(f"channels must be integer indices in [0, {N_CHANNELS}), got {channels!r}") from exc
+    if idx.numel() == 0 or int(idx.min()) < 0 or int(idx.max()) >= N_CHANNELS:
+        raise InvalidInputError(f"channels must be a non-empty selection of indices in [0, {N_CHANNELS}), "
+                                f"got {idx.tolist()}")
+    return idx
 
 
 def load_encoder(path: str | Path = DEFAULT_WEIGHTS) -> tuple[MapEncoder, dict[str, Any]]:

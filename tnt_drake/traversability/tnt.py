@@ -39,7 +39,8 @@ from __future__ import annotations
 
 import math
 import tomllib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -187,6 +188,17 @@ def get_encoder(path: str | Path | None = None) -> Any:
     return _cached_encoder(str(p.resolve()), p.stat().st_mtime_ns)
 
 
+@contextmanager
+def _threads(n: int) -> Iterator[None]:
+    """Torch runs with ``n`` threads inside (restored after)."""
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(n)
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def normalise_channels(channels: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``clip((c - lo) / (hi - lo), 0, 1)`` per channel: ``channels [C, H, W]``, ``lo, hi [C]`` -> float32."""
     x = torch.as_tensor(np.asarray(channels, dtype=np.float32))
@@ -206,7 +218,9 @@ class TntEstimator:
     # the shared 2-core machine a 320 x 260 map took 11-15 ms with 1 thread and 24-420 ms with
     # 2 while another job held a core (benchmarks/results/tnt.md).
     threads: int = 1
-    _last: tuple[np.ndarray, float, np.ndarray] | None = field(default=None, init=False, repr=False)
+    # the last map's heights, resolution and its normalised channels computed so far {index: [H, W]}
+    _last: tuple[np.ndarray, float, dict[int, torch.Tensor]] | None = field(default=None, init=False, repr=False)
+    _last_channels: tuple[np.ndarray, float, np.ndarray] | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.weights = load_weights(self.weights)
@@ -224,19 +238,47 @@ class TntEstimator:
         """The encoder's 14 channels ``[14, H, W]`` (physical units) of ``emap``; the last map's are cached."""
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"the tnt costmap needs an ElevationMap, got {type(emap).__name__}")
+        last = self._last_channels  # (identity of the read-only heights pins the content, as below)
+        if last is not None and last[0] is emap.heights and last[1] == emap.resolution_m:
+            return last[2]
+        with _threads(self.threads):
+            ch = self.encoder.predict(emap)
+        self._last_channels = (emap.heights, emap.resolution_m, ch)
+        return ch
+
+    def normalised_channels(self, emap: ElevationMap, indices: Any) -> torch.Tensor:
+        """Channels ``indices`` of ``emap`` normalised by the label range, ``(c - lo) / (hi - lo)``,
+        NOT yet clipped to [0, 1]: ``[len(indices), H, W]`` float32. Only the channels not
+        computed yet for this map are computed, and only they are upsampled; the normalisation
+        (affine per channel) is applied before the upsampling (see ``predict_normalised``)."""
+        if not isinstance(emap, ElevationMap):
+            raise InvalidInputError(f"the tnt costmap needs an ElevationMap, got {type(emap).__name__}")
+        want = [int(i) for i in indices]
         # Heights are read-only arrays, and the cache holds a reference to the last one, so
         # identity (plus the resolution) pins the content: no stale hit from a recycled id.
         last = self._last
-        if last is not None and last[0] is emap.heights and last[1] == emap.resolution_m:
-            return last[2]
-        before = torch.get_num_threads()
-        try:
-            torch.set_num_threads(self.threads)
-            ch = self.encoder.predict(emap)
-        finally:
-            torch.set_num_threads(before)
-        self._last = (emap.heights, emap.resolution_m, ch)
-        return ch
+        if last is None or last[0] is not emap.heights or last[1] != emap.resolution_m:
+            last = self._last = (emap.heights, emap.resolution_m, {})
+        cached = last[2]
+        missing = sorted({i for i in want if i not in cached})
+        if missing:
+            enc = self.encoder
+            idx = torch.tensor(missing)
+            lo = enc.label_lo[idx]
+            span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
+            # (mean + std * y - lo) / span = (std / span) * y + (mean - lo) / span
+            affine = (enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span)
+            was = enc.training
+            enc.eval()
+            try:
+                with _threads(self.threads), torch.no_grad():
+                    ch = enc.predict_normalised(emap.heights, emap.resolution_m, channels=missing, affine=affine)
+            finally:
+                enc.train(was)
+            cached.update(zip(missing, ch, strict=True))
+        if len(want) == 1:
+            return cached[want[0]][None]
+        return torch.stack([cached[i] for i in want])
 
     def costmap_from_channels(self, emap: ElevationMap, channels: np.ndarray, policy: UnknownPolicy | None = None,
                               state: Any = None) -> Costmap:
@@ -244,12 +286,19 @@ class TntEstimator:
         if channels.shape != (N_CHANNELS, *emap.shape):
             raise InvalidInputError(f"channels must be [{N_CHANNELS}, {emap.shape[0]}, {emap.shape[1]}], got "
                                     f"{channels.shape}")
-        enc = self.encoder
         w = self.weights_for_state(state)
+        used = np.flatnonzero(w.array)  # channels of weight 0 are not even normalised
+        enc = self.encoder
+        norm = (torch.from_numpy(np.ascontiguousarray(channels[used], dtype=np.float32)) - enc.label_lo[used, None, None]) \
+            / (enc.label_hi[used] - enc.label_lo[used]).clamp_min(1e-6)[:, None, None]
+        return self._costmap_from_used(emap, norm, used, w, policy)
+
+    def _costmap_from_used(self, emap: ElevationMap, norm: torch.Tensor, used: np.ndarray, w: ChannelWeights,
+                           policy: UnknownPolicy | None) -> Costmap:
+        """The cost from the used channels, normalised but not clipped, ``norm [len(used), H, W]``."""
         wa = w.array / w.array.sum()
-        used = np.flatnonzero(wa)  # channels of weight 0 are not even normalised
-        norm = normalise_channels(channels[used], enc.label_lo.numpy()[used], enc.label_hi.numpy()[used])
-        cost = torch.einsum("c,chw->hw", torch.from_numpy(wa[used]), torch.from_numpy(norm))
+        norm = norm.clamp(0.0, 1.0)
+        cost = torch.einsum("c,chw->hw", torch.from_numpy(wa[used]).to(norm.dtype), norm)
         cost = cost.clamp_(0.0, 1.0).numpy()  # rounding only: a convex combination of values in [0, 1]
         policy = policy or UnknownPolicy()
         cost, lethal = policy.apply(cost, emap.unknown)
@@ -257,8 +306,13 @@ class TntEstimator:
                                   encoder=str(self.encoder_path or "models/encoder.pt"), unknown_policy=policy.mode)
 
     def costmap(self, emap: ElevationMap, policy: UnknownPolicy | None = None, state: Any = None) -> Costmap:
-        """The ``tnt`` costmap of ``emap`` (cost in [0, 1]) for the robot ``state`` (None offline)."""
-        return self.costmap_from_channels(emap, self.channels(emap), policy, state)
+        """The ``tnt`` costmap of ``emap`` (cost in [0, 1]) for the robot ``state`` (None offline).
+
+        Only the channels of non-zero weight are computed (and upsampled): the same costmap as
+        :meth:`costmap_from_channels` on all 14 (tested), at a fraction of the time."""
+        w = self.weights_for_state(state)
+        used = np.flatnonzero(w.array)
+        return self._costmap_from_used(emap, self.normalised_channels(emap, used), used, w, policy)
 
 
 @lru_cache(maxsize=8)
