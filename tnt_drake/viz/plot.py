@@ -42,20 +42,38 @@ def plot_plan(
     width, height = emap.size_xy_m
     panel_w = 6.0
     panel_h = max(2.0, panel_w * height / width)
-    fig, axes = plt.subplots(1, 2, figsize=(2 * panel_w + 1.5, panel_h + 1.2), constrained_layout=True)
+    fig_w, fig_h = 2 * panel_w + 1.5, panel_h + 1.2
+    # Fixed layout, computed here: the constrained-layout engine measured every tick label
+    # several times and took most of the PNG's time (issue 13). Inches: left margin (y
+    # label), colour bar pad, width and label room, bottom (x label), top (titles).
+    left, pad, bar_w, bar_room, bottom, top = 0.75, 0.12, 0.15, 0.75, 0.55, 0.85
+    box_w = fig_w / 2 - left - pad - bar_w - bar_room
+    box_h = fig_h - bottom - top
+    # the axes box of an equal-aspect map image, centred in its slot
+    ax_w = min(box_w, box_h * width / height)
+    ax_h = ax_w * height / width
+    fig = plt.figure(figsize=(fig_w, fig_h))
+    axes, bars = [], []
+    for k in range(2):
+        x0 = k * fig_w / 2 + left + (box_w - ax_w) / 2
+        y0 = bottom + (box_h - ax_h) / 2
+        axes.append(fig.add_axes((x0 / fig_w, y0 / fig_h, ax_w / fig_w, ax_h / fig_h)))
+        bar_h = 0.85 * ax_h
+        bars.append(fig.add_axes(((x0 + ax_w + pad) / fig_w, (y0 + (ax_h - bar_h) / 2) / fig_h, bar_w / fig_w,
+                                  bar_h / fig_h)))
     ext = _extent(emap)
 
     terrain_cmap = plt.get_cmap("terrain").with_extremes(bad="0.55")
     im0 = axes[0].imshow(np.ma.masked_invalid(emap.heights), origin="lower", extent=ext, cmap=terrain_cmap,
                          interpolation="nearest")
-    fig.colorbar(im0, ax=axes[0], label="height [m] (grey: unknown)", shrink=0.85)
+    fig.colorbar(im0, cax=bars[0], label="height [m] (grey: unknown)")
     axes[0].set_title("elevation")
 
     cost = np.ma.masked_where(costmap.lethal, costmap.cost)
     cost_cmap = plt.get_cmap("magma_r").with_extremes(bad="black")
     im1 = axes[1].imshow(cost, origin="lower", extent=_extent(costmap), cmap=cost_cmap, vmin=0.0, vmax=1.0,
                          interpolation="nearest")
-    fig.colorbar(im1, ax=axes[1], label="cost (0 easy, 1 hard; black: lethal)", shrink=0.85)
+    fig.colorbar(im1, cax=bars[1], label="cost (0 easy, 1 hard; black: lethal)")
     axes[1].set_title(f"costmap: {costmap.name}" if costmap.name else "costmap")
 
     for ax in axes:
@@ -71,7 +89,7 @@ def plot_plan(
         ax.set_ylim(ext[2], ext[3])
     axes[1].legend(loc="upper right", fontsize=8, framealpha=0.8)
     if title:
-        fig.suptitle(title)
+        fig.suptitle(title, y=1.0 - 0.12 / fig_h, va="top")
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
     tmp = out_png.with_name(f".tmp-{out_png.name}")
