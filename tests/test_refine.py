@@ -79,7 +79,7 @@ def test_config_validation_and_preset_table():
     assert RefineConfig(backend="drake", solver="ipopt").label == "drake/ipopt"
     for bad in ({"knots": 2}, {"backend": "acados"}, {"solver": "knitro"}, {"backend": "casadi", "solver": "snopt"},
                 {"w_trav_per_s": -1.0}, {"max_time_s": 0.0}, {"max_iterations": 0}, {"allow_reverse": 1},
-                {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}):
+                {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}, {"hessian": "bfgs"}):
         with pytest.raises(ConfigError):
             RefineConfig(**bad)
     assert RefineConfig.from_table({"knots": 20, "backend": "casadi"}).knots == 20
@@ -449,6 +449,26 @@ def test_casadi_cache_reuses_the_compiled_problem_with_new_start_and_goal(flat_m
     assert other.states[0, 1] == pytest.approx(0.8) and abs(other.states[-1, 1] - 0.8) <= 0.1 + 1e-6
     np.testing.assert_array_equal(first.states, again.states)
     assert first.cost == again.cost
+
+
+def test_casadi_limited_memory_hessian_reaches_the_exact_hessians_optimum(flat_model):
+    """L-BFGS (no Hessian evaluations) is a separately compiled solver and ends at the same
+    optimum as the exact Hessian on a smooth problem (a bump beside a straight route)."""
+    from tnt_drake.planners import refine_casadi
+
+    blob = height_field(lambda x, y: np.exp(-((x - 1.5) ** 2 + (y - 1.05) ** 2) / 0.08))
+    ws = straight_warm_start(flat_model, (0.3, 1.0, 0.0), 2.4)
+    goal = (float(ws.states[-1, 0]), float(ws.states[-1, 1]))
+    out = {}
+    for hessian in ("exact", "limited-memory"):
+        c = cfg("casadi", "ipopt", hessian=hessian)
+        out[hessian] = refine(RefineProblem(flat_model, tuple(ws.states[0]), goal, c, cost_field=blob), ws)
+    exact, lbfgs = out["exact"], out["limited-memory"]
+    assert exact.status == lbfgs.status == "ok" and exact.solver_success and lbfgs.solver_success
+    assert lbfgs.cost == pytest.approx(exact.cost, rel=1e-3)
+    assert lbfgs.cost < lbfgs.warm_start_cost
+    keys = [k for k in refine_casadi._CACHE if k[5].hessian == "limited-memory"]
+    assert keys  # its own compiled solver
 
 
 @pytest.mark.parametrize("samples", [1, 2, 3])

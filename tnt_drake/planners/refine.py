@@ -90,6 +90,7 @@ from tnt_drake.vehicle.params import VehicleParams
 
 BACKENDS = ("drake", "casadi")
 SOLVERS = ("auto", "ipopt", "snopt")
+HESSIANS = ("exact", "limited-memory")
 NX_PLANAR = 3  # x, y, yaw: the transcription's pose (z, roll, pitch follow from it)
 
 
@@ -134,6 +135,10 @@ class RefineConfig:
             a costmap (:meth:`RefineProblem.from_costmap`); a knot in a lethal cell also
             fails the acceptance check.
         check_tolerance: tolerance of the acceptance check (m, rad, control units).
+        hessian: IPOPT's Hessian in the CasADi backend: ``"exact"`` (CasADi's second
+            derivatives) or ``"limited-memory"`` (L-BFGS: no Hessian evaluations, which
+            are most of the exact solve's time, at the price of more iterations). Drake's
+            IPOPT is always limited-memory (Drake gives no Hessian); SNOPT is quasi-Newton.
     """
 
     knots: int = 40
@@ -156,6 +161,7 @@ class RefineConfig:
     smooth_warm_start: bool = True
     lethal_cost: float = 1.0
     check_tolerance: float = 1e-3
+    hessian: str = "exact"
 
     def __post_init__(self) -> None:
         if isinstance(self.knots, bool) or not isinstance(self.knots, (int, np.integer)) or self.knots < 3:
@@ -182,6 +188,8 @@ class RefineConfig:
         if not (isinstance(self.max_duration_factor, (int, float)) and self.max_duration_factor >= 1.0
                 and math.isfinite(self.max_duration_factor)):
             raise ConfigError(f"refine.max_duration_factor must be a finite number >= 1, got {self.max_duration_factor!r}")
+        if self.hessian not in HESSIANS:
+            raise ConfigError(f"refine.hessian must be one of {', '.join(HESSIANS)}, got {self.hessian!r}")
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"refine.{name} must be true or false, got {getattr(self, name)!r}")

@@ -129,7 +129,7 @@ def build_opti(tr: Transcription, config: RefineConfig) -> CompiledOpti:
     # The wall-time limit is part of the compiled solver, so it is the whole budget; refine()
     # rejects a result that, with its setup, ends after max_time_s.
     ipopt_opts = {"max_iter": int(config.max_iterations), "max_wall_time": float(config.max_time_s), "tol": tol,
-                  "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": "exact"}
+                  "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": config.hessian}
     opti.solver("ipopt", {"print_time": False, "detect_simple_bounds": True, "error_on_fail": False}, ipopt_opts)
     p = tr.problem
     refs = (p.model, p.model.field if p.has_attitude else None, p.cost_field)
@@ -167,7 +167,7 @@ def clear_cache() -> None:
 
 
 def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float) -> SolveOutcome:
-    """Solve ``tr`` from ``z0`` with CasADi Opti + IPOPT (exact Hessian).
+    """Solve ``tr`` from ``z0`` with CasADi Opti + IPOPT (``config.hessian``: exact or L-BFGS).
 
     ``time_left_s`` is not handed to the (cached) solver, whose limit is ``max_time_s``;
     the caller judges the total time.

@@ -1,0 +1,117 @@
+"""Refinement speed levers (issue 13), measured on the 11 problems of ``bench_refine.py``.
+
+Every variant refines the SAME warm start (TNT-guided MPPI, cached with ``--warm-cache``)
+of every problem; reported per variant: converged (the solver's flag) and accepted
+(status ok) counts, the median wall time over the problems (each the minimum of
+``--repeats`` runs; CasADi's first run on a map also compiles its problem and is not
+counted), and the median and worst ratio of the final J to the baseline's (today's
+default of that backend) on the same problem. Variants are run interleaved per problem,
+so machine load hits them alike; the load average is recorded.
+
+    python benchmarks/bench_refine_levers.py [--repeats 2] [--warm-cache /tmp/warm]
+
+Writes ``benchmarks/results/refine_levers.md`` and ``refine_levers.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from datetime import UTC, datetime
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "benchmarks"))
+sys.path.insert(0, str(REPO / "scripts"))
+
+from bench_refine import cached_warm_start, problems  # noqa: E402
+from compare_sampling_vs_optimisation import refine_case  # noqa: E402
+
+RESULTS = REPO / "benchmarks" / "results" / "refine_levers.md"
+# name: (backend, solver, RefineConfig overrides); the first of each backend is its baseline
+VARIANTS: dict[str, tuple[str, str, dict]] = {
+    "casadi/ipopt exact Hessian (default)": ("casadi", "ipopt", {}),
+    "casadi/ipopt L-BFGS": ("casadi", "ipopt", {"hessian": "limited-memory"}),
+    "casadi/ipopt L-BFGS, tol 1e-4": ("casadi", "ipopt", {"hessian": "limited-memory", "solver_tolerance": 1e-4}),
+    "casadi/ipopt exact, tol 1e-4": ("casadi", "ipopt", {"solver_tolerance": 1e-4}),
+    "drake/snopt (default)": ("drake", "snopt", {}),
+    "drake/snopt, tol 1e-4": ("drake", "snopt", {"solver_tolerance": 1e-4}),
+    "drake/snopt, N = 30": ("drake", "snopt", {"knots": 30}),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--warm-cache", type=Path, default=None)
+    ap.add_argument("--only", default="", help="comma-separated substrings: run only the variants matching one")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(args.threads)
+    variants = {k: v for k, v in VARIANTS.items()
+                if not args.only or any(s and s in k for s in args.only.split(","))}
+    load0 = os.getloadavg()[0]
+    t_run = time.perf_counter()
+    res: dict[str, dict[str, dict]] = {k: {} for k in variants}
+    for case in problems():
+        ws, _ = cached_warm_start(case, "mppi", args.warm_cache)
+        for name, (backend, solver, over) in variants.items():
+            cfg = {"knots": 40, "max_time_s": 60.0, **over}
+            runs = [refine_case(case, ws, backend, solver, **cfg) for _ in range(args.repeats + (backend == "casadi"))]
+            if backend == "casadi":
+                runs = runs[1:]  # the first run compiles the problem for this map
+            best = min(runs, key=lambda r: r.solve_time_s)
+            res[name][case.name] = {"s": best.solve_time_s, "J": float(best.cost), "ok": best.status == "ok",
+                                    "converged": bool(best.solver_success), "iterations": best.iterations}
+        print(case.name, {k: f"{v[case.name]['s']:.2f}s J={v[case.name]['J']:.3f}" for k, v in res.items()},
+              file=sys.stderr, flush=True)
+    load1 = os.getloadavg()[0]
+    base = {"casadi": next(k for k, v in variants.items() if v[0] == "casadi") if any(
+        v[0] == "casadi" for v in variants.values()) else None,
+        "drake": next(k for k, v in variants.items() if v[0] == "drake") if any(
+        v[0] == "drake" for v in variants.values()) else None}
+    summary = {}
+    for name, (backend, _, _) in variants.items():
+        rows = res[name]
+        ref = res[base[backend]]
+        ratios = [rows[p]["J"] / ref[p]["J"] for p in rows]
+        summary[name] = {
+            "converged": sum(r["converged"] for r in rows.values()), "accepted": sum(r["ok"] for r in rows.values()),
+            "problems": len(rows), "median_s": statistics.median(r["s"] for r in rows.values()),
+            "median_J_ratio": statistics.median(ratios), "worst_J_ratio": max(ratios),
+            "median_iterations": statistics.median(r["iterations"] for r in rows.values()),
+        }
+    lines = [
+        "# Refinement speed levers", "",
+        f"- command: `python benchmarks/bench_refine_levers.py {' '.join(argv or sys.argv[1:])}`",
+        f"- date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} cores shared with other jobs, load "
+        f"average {load0:.1f} at start, {load1:.1f} at end; torch threads {args.threads}; whole run "
+        f"{time.perf_counter() - t_run:.0f} s",
+        "- problems: the 11 of `bench_refine.py`, each warm-started from the same TNT-guided MPPI result; time = "
+        f"minimum of {args.repeats} runs (setup + solve; CasADi's compiling first run excluded), then the median "
+        "over problems; J ratio = final J / the backend's default's final J on the same problem",
+        "",
+        "| variant | converged | accepted | median s | median J ratio | worst J ratio | median iterations |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summary.items():
+        lines.append(f"| {name} | {s['converged']}/{s['problems']} | {s['accepted']}/{s['problems']} | "
+                     f"{s['median_s']:.3f} | {s['median_J_ratio']:.4f} | {s['worst_J_ratio']:.4f} | "
+                     f"{s['median_iterations']:.0f} |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    args.out.with_suffix(".json").write_text(json.dumps(
+        {"load_average": f"{load0:.1f} -> {load1:.1f}", "summary": summary, "per_problem": res}, indent=2) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
