@@ -233,12 +233,14 @@ class MapEncoder(nn.Module):
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"the encoder needs an ElevationMap, got {type(emap).__name__}")
         was = self.training
-        self.eval()
+        if was:  # (toggling every module's mode costs ~1 ms a call: only when needed)
+            self.eval()
         try:
             y = self.predict_normalised(emap.heights, emap.resolution_m, out_size, channels)
             return self.denormalise(y, channels).numpy()
         finally:
-            self.train(was)
+            if was:
+                self.train(True)
 
 
 def _channel_index(channels: Sequence[int]) -> torch.Tensor:

@@ -269,13 +269,17 @@ class TntEstimator:
             # (mean + std * y - lo) / span = (std / span) * y + (mean - lo) / span
             affine = (enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span)
             was = enc.training
-            enc.eval()
+            if was:  # (toggling every module's mode costs ~1 ms a call: only when needed)
+                enc.eval()
             try:
                 with _threads(self.threads), torch.no_grad():
                     ch = enc.predict_normalised(emap.heights, emap.resolution_m, channels=missing, affine=affine)
             finally:
-                enc.train(was)
+                if was:
+                    enc.train(True)
             cached.update(zip(missing, ch, strict=True))
+            if missing == want:  # the usual case: all computed just now, in this order (no copy)
+                return ch
         if len(want) == 1:
             return cached[want[0]][None]
         return torch.stack([cached[i] for i in want])
