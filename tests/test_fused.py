@@ -145,6 +145,16 @@ def test_uncovered_pairs_fall_back_to_the_reference(testbed):
     assert mppi.fused is None
     assert MPPI(dyn, cost, MPPIConfig(num_samples=64, horizon=8, fused=False)).fused is None
     assert isinstance(MPPI(dyn, cost, MPPIConfig(num_samples=64, horizon=8)).fused, FusedRollout)
+    # a term the kernel does not cover, added after construction: MPPI drops to the reference path
+    later = CostModel(list(cost.running), cost.terminal_terms, costmap=cost.costmap)
+    mppi = MPPI(dyn, later, MPPIConfig(num_samples=64, horizon=8))
+    later.running.append(Scaled(1.0, dyn.dt, GOAL))
+    x0, u = state(*START), controls(64, 8, torch.float32)
+    with torch.inference_mode():
+        states, c = mppi.rollout_cost(x0, u, torch.zeros(2))
+    assert mppi.fused is None
+    ref_states, ref_cost = reference(dyn, later, x0, u, torch.zeros(2))
+    assert torch.equal(states, ref_states) and torch.equal(c, ref_cost)
 
 
 def test_mppi_fused_and_reference_paths_agree(testbed):

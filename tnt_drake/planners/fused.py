@@ -24,8 +24,8 @@ exactly :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF` or
 types of :mod:`tnt_drake.planners.costs` (with :class:`~tnt_drake.costfield.GridField`
 cost fields and an A* :class:`~tnt_drake.planners.astar.CostToGo`), on CPU; anything else
 (the learned TAL / WM-VCT models, custom terms, CUDA) gets None and MPPI keeps the
-reference path. Parameters (goal, cost-to-go, maps) are read at every call, so
-``set_goal`` / ``set_map`` need no rebuild.
+reference path. Parameters (goal, cost-to-go, maps, the term lists) are checked at every
+call and re-packed when they changed, so ``set_goal`` / ``set_map`` need no rebuild.
 
 The per-step kernels (:meth:`FusedRollout.step`, :meth:`FusedRollout.step_cost`) are the
 same compiled step and running cost, one step of K samples per call: what a per-step

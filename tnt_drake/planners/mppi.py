@@ -42,7 +42,7 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.costs import CostModel, as_goal_xy
-from tnt_drake.planners.fused import fuse
+from tnt_drake.planners.fused import NotFusable, fuse
 from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
 from tnt_drake.vehicle.dynamics import CONTROL_NAMES, NU, NX, STATE_NAMES, Dynamics, S
 from tnt_drake.vehicle.model import validate_state
@@ -347,7 +347,10 @@ class MPPI:
         ``state0[12]``: the fused kernel where it covers the pair, else the reference
         (:func:`rollout`, then ``cost.rollout_cost``). Both give the same numbers (tested)."""
         if self.fused is not None:
-            return self.fused.rollout_cost(state0, controls, u_prev, out)
+            try:
+                return self.fused.rollout_cost(state0, controls, u_prev, out)
+            except NotFusable:  # the cost model was changed into one the kernel does not cover
+                self.fused = None
         states = rollout(self.dynamics, state0, controls, out=out)
         return states, self.cost.rollout_cost(states, controls, u_prev)
 
