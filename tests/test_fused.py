@@ -188,3 +188,27 @@ def test_bad_inputs(testbed):
         MPPIConfig(fused=1)
     assert fuse(dyn, cost, device="meta") is None
     assert dataclasses.replace(MPPIConfig(), fused=False).fused is False
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_compiled_pure_pursuit_equals_the_torch_tracker(testbed, dtype):
+    """The guide's tracker compiled: the same controls and poses as the torch loop (round-off
+    in float64; float32 within 1e-5), for both planar-step models, from a start off the path."""
+    from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
+
+    path = np.stack([np.linspace(0.3, 2.8, 30), 0.65 + 0.3 * np.sin(np.linspace(0.0, 4.0, 30))], 1)
+    for dyn in (KinematicAckermann(), QuasiStatic6DoF(testbed[0])):
+        guide = PathGuide(path, GuidanceConfig(enabled=True, slow_radius_m=0.8), dtype=dtype)
+        x0 = state(0.35, 0.5, 0.4, dtype)
+        fast_u, fast_p = guide.pure_pursuit(dyn, x0, 25)
+        ref_u, ref_p = guide.pure_pursuit(dyn, x0, 25, compiled=False)
+        assert fast_u.dtype == dtype and fast_u.shape == ref_u.shape == (guide.n_guides, 25, 2)
+        tol = 1e-12 if dtype == torch.float64 else 1e-5
+        assert float((fast_u - ref_u).abs().max()) < tol
+        assert float((fast_p - ref_p).abs().max()) < tol
+        assert float(ref_u[:, :, 0].abs().max()) > 0.1  # it drives (not a trivial all-zero answer)
+    # a model without planar_step keeps the torch loop (full steps)
+    step_only = StepOnly(KinematicAckermann())
+    guide = PathGuide(path, GuidanceConfig(enabled=True), dtype=dtype)
+    u, _ = guide.pure_pursuit(step_only, state(0.35, 0.5, 0.4, dtype), 10)
+    assert u.shape == (guide.n_guides, 10, 2)

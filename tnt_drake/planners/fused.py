@@ -81,6 +81,9 @@ _N_PARAMS = 77
 _EPS = _LENGTH_EPS_M2
 
 
+_EMPTY_FLAT = np.zeros(16)  # stands in for an absent table
+
+
 # ---- compiled pieces ----------------------------------------------------------------------
 # fastmath "contract" only (fused multiply-add): no reassociation, NaN and inf keep their meaning.
 _FM = {"contract"}
@@ -349,8 +352,63 @@ def _terminal_kernel(p, ctg, state, out):
         out[k] = _terminal(p, ctg, state[k, 0], state[k, 1])
 
 
+@njit(cache=True, nogil=True, fastmath=_FM)
+def _pure_pursuit_kernel(p, pts, ahead, window, ds, speed, slow_radius, x0, y0, yaw0, controls, poses):
+    """:meth:`tnt_drake.planners.guidance.PathGuide.pure_pursuit` with the planar model step:
+    B look-aheads ``ahead[B]`` (in path points), controls[B, T, 2] and poses[B, T+1, 3] out."""
+    b_n, t_n = controls.shape[0], controls.shape[1]
+    n = pts.shape[0]
+    last = n - 1
+    lw = p[_L]
+    half_l = 0.5 * lw
+    smax = p[_SMAX]
+    start = 0  # the nearest path point to the start (the first of equals, as argmin)
+    best = np.inf
+    for i in range(n):
+        dx = pts[i, 0] - x0
+        dy = pts[i, 1] - y0
+        d2 = dx * dx + dy * dy
+        if d2 < best:
+            best = d2
+            start = i
+    for b in range(b_n):
+        x, y, yaw = x0, y0, yaw0
+        poses[b, 0, 0], poses[b, 0, 1], poses[b, 0, 2] = x, y, yaw
+        idx = start
+        for t in range(t_n):
+            lo = idx
+            best = np.inf
+            for j in range(window):  # the nearest point in the window ahead of the last one
+                c_ = min(lo + j, last)
+                dx = pts[c_, 0] - x
+                dy = pts[c_, 1] - y
+                d2 = dx * dx + dy * dy
+                if d2 < best:
+                    best = d2
+                    idx = c_
+            ti = min(idx + ahead[b], last)
+            c = math.cos(yaw)
+            s = math.sin(yaw)
+            d0 = pts[ti, 0] - x + half_l * c  # from the rear axle
+            d1 = pts[ti, 1] - y + half_l * s
+            dist = max(math.sqrt(d0 * d0 + d1 * d1), 1e-3)
+            sin_a = (c * d1 - s * d0) / dist
+            cos_a = (c * d0 + s * d1) / dist
+            delta = math.atan2(2.0 * lw * sin_a, dist)
+            ex = pts[idx, 0] - x
+            ey = pts[idx, 1] - y
+            remaining = (last - idx) * ds + math.sqrt(ex * ex + ey * ey)
+            ramp = min(max(remaining / slow_radius, 0.0), 1.0)
+            thr = speed * ramp * max(cos_a, 0.3)
+            st = min(max(delta / smax, -1.0), 1.0)
+            controls[b, t, 0] = thr
+            controls[b, t, 1] = st
+            xn, yn, _, _, _, yawn, _, _, _, _, _, _ = _step(p, _EMPTY_FLAT, x, y, yaw, c, s, 0.0, 0.0, thr, st)
+            x, y, yaw = xn, yn, yawn
+            poses[b, t + 1, 0], poses[b, t + 1, 1], poses[b, t + 1, 2] = x, y, yaw
+
+
 # ---- packing ------------------------------------------------------------------------------
-_EMPTY_FLAT = np.zeros(16)
 _EMPTY_MASK = np.zeros(1, dtype=np.bool_)
 
 
@@ -584,4 +642,27 @@ def why_not_fused(dynamics: Any, cost: Any) -> str | None:
     return None
 
 
-__all__ = ["FusedRollout", "NotFusable", "fuse", "why_not_fused"]
+def pure_pursuit(dynamics: Any, pts: np.ndarray, ahead: np.ndarray, window: int, ds: float, speed: float,
+                 slow_radius_m: float, x0: torch.Tensor, horizon: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The compiled pure pursuit of :meth:`~tnt_drake.planners.guidance.PathGuide.pure_pursuit`
+    (``pts [M, 2]`` the resampled path, float64; ``ahead [B]`` look-aheads in points), or None
+    where it does not apply (a model other than the two planar-step models, a non-CPU tensor).
+    Returns ``controls[B, T, 2]`` and ``poses[B, T+1, 3]`` in ``x0``'s dtype; float64 inside."""
+    if type(dynamics) not in (QuasiStatic6DoF, KinematicAckermann) or x0.device.type != "cpu":
+        return None
+    xs = x0.detach().reshape(-1).to(torch.float64).numpy()
+    if not np.isfinite(xs).all():
+        return None  # the reference raises or propagates as it does
+    prm = dynamics.params
+    p = np.zeros(_N_PARAMS)
+    p[[_DT, _VMAX, _SMAX, _L]] = [dynamics.dt, prm.max_speed_mps, prm.max_steer_rad, prm.wheelbase_m]
+    b = len(ahead)
+    controls = np.empty((b, horizon, NU))
+    poses = np.empty((b, horizon + 1, 3))
+    _pure_pursuit_kernel(p, np.ascontiguousarray(pts, dtype=np.float64), np.asarray(ahead, dtype=np.int64),
+                         int(window), float(ds), float(speed), float(slow_radius_m), float(xs[0]), float(xs[1]),
+                         float(xs[5]), controls, poses)
+    return torch.from_numpy(controls).to(x0.dtype), torch.from_numpy(poses).to(x0.dtype)
+
+
+__all__ = ["FusedRollout", "NotFusable", "fuse", "pure_pursuit", "why_not_fused"]

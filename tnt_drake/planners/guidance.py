@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.planners.fused import pure_pursuit as fused_pure_pursuit
 from tnt_drake.vehicle.dynamics import NU, NX, S, U
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
@@ -140,6 +141,7 @@ class PathGuide:
         self.path_np = path
         self.device, self.dtype = torch.device(device), dtype
         self.p = torch.as_tensor(pts, dtype=dtype, device=device)  # [M, 2]
+        self._p64 = np.ascontiguousarray(pts, dtype=np.float64)  # for the compiled tracker
         self.n_points = m
         self.lookaheads_m = tuple(config.lookahead_m * f for f in LOOKAHEAD_SCALES)
         self.lookahead = torch.tensor(self.lookaheads_m, dtype=dtype, device=device)
@@ -174,17 +176,31 @@ class PathGuide:
         return self.p[i0] * (1.0 - w) + self.p[i0 + 1] * w
 
     # ---- pure pursuit ----------------------------------------------------------------------
-    def pure_pursuit(self, dynamics: Any, x0: torch.Tensor, horizon: int, params: VehicleParams | None = None
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    def pure_pursuit(self, dynamics: Any, x0: torch.Tensor, horizon: int, params: VehicleParams | None = None,
+                     compiled: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """Track the path from ``x0[12]`` for ``horizon`` steps, one rollout per look-ahead.
 
         The tracker advances the planar pose with ``dynamics.planar_step`` when the model has
         one (the planar motion both of our models share, at a fraction of a full step's cost),
         else with ``dynamics.step``. Returns ``controls[B, T, 2]`` and the tracked planar
         poses ``xyyaw[B, T+1, 3]``.
+
+        ``compiled``: for the two planar-step models on the CPU, run the same tracker compiled
+        (:func:`tnt_drake.planners.fused.pure_pursuit`, float64 inside); False forces this
+        torch loop (the reference).
         """
         p = params or getattr(dynamics, "params", None) or V4W
         b = self.n_guides
+        reach_m = p.max_speed_mps * float(dynamics.dt) + 0.05
+        window = self.n_points if self.ds == 0 else min(self.n_points, int(math.ceil(reach_m / self.ds)) + 2)
+        ahead = torch.round(self.lookahead / max(self.ds, 1e-9)).long().clamp_max(self.n_points - 1)
+        if compiled and (params is None or params is getattr(dynamics, "params", None)):
+            # the same tracker compiled (tnt_drake.planners.fused; tests check the two agree):
+            # T small torch steps per guide were more time than an MPPI iteration
+            fast = fused_pure_pursuit(dynamics, self._p64, ahead.cpu().numpy(), window, self.ds, self.cfg.speed,
+                                      self.cfg.slow_radius_m, x0, horizon)
+            if fast is not None:
+                return fast[0].to(x0.device), fast[1].to(x0.device)
         planar = getattr(dynamics, "planar_step", None)
         full = x0.reshape(1, NX).expand(b, NX).clone()
         pose = full[:, [S.X, S.Y, S.YAW]].clone()
@@ -192,10 +208,7 @@ class PathGuide:
         poses = torch.empty(b, horizon + 1, 3, dtype=x0.dtype, device=x0.device)
         poses[:, 0] = pose
         half_l = 0.5 * p.wheelbase_m
-        # a step moves at most max_speed * dt along the path: search that far ahead (+ slack)
-        reach_m = p.max_speed_mps * float(dynamics.dt) + 0.05
-        window = self.n_points if self.ds == 0 else min(self.n_points, int(math.ceil(reach_m / self.ds)) + 2)
-        ahead = torch.round(self.lookahead / max(self.ds, 1e-9)).long().clamp_max(self.n_points - 1)
+        # (window: a step moves at most max_speed * dt along the path; search that far ahead + slack)
         idx = self._nearest(pose[:, :2], None, 0)
         last = self.n_points - 1
         for t in range(horizon):
