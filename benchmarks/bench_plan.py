@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         trees["baseline"] = args.baseline.resolve()
     load0 = os.getloadavg()[0]
     walls: dict[str, list[float]] = {k: [] for k in trees}
-    infos: dict[str, dict] = {}
+    infos: dict[str, list[dict]] = {k: [] for k in trees}
     with tempfile.TemporaryDirectory() as tmp:
         for tree in trees.values():  # warm-up: numba caches, OS file cache
             run_plan(tree, Path(tmp) / "warm")
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
             for name, tree in trees.items():
                 wall, info, _ = run_plan(tree, Path(tmp) / name.replace(" ", "_"))
                 walls[name].append(wall)
-                infos[name] = info
+                infos[name].append(info)
                 print(f"{name}: {wall:.2f} s", file=sys.stderr, flush=True)
         imports = {name: import_profile(run_plan(tree, Path(tmp) / "imp", importtime=True)[2])
                    for name, tree in trees.items()}
@@ -83,14 +83,17 @@ def main(argv: list[str] | None = None) -> int:
         f"- date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} cores shared with other jobs, load "
         f"average {load0:.1f} at start, {load1:.1f} at end",
         f"- each run a fresh process with defaults (preset tnt_mppi_drake, terrain/testbed_medium.npz); median of "
-        f"{args.repeats} interleaved runs after one warm-up run per tree",
+        f"{args.repeats} interleaved runs after one warm-up run per tree (wall and every stage, from trajectory.json's "
+        "info)",
         "",
         "| tree | wall s (median) | costmap s | A* s | MPPI s | MPPI iterations | refinement s | imports s |",
         "|---|---|---|---|---|---|---|---|",
     ]
     figures = {"load_average": f"{load0:.1f} -> {load1:.1f}", "trees": {}}
     for name in trees:
-        info = infos[name]
+        # each stage's median over the runs (the key is absent in a tree that does not record it)
+        info = {k: statistics.median(i[k] for i in infos[name]) for k in (*stages, "mppi_iterations")
+                if all(k in i for i in infos[name])}
         med = statistics.median(walls[name])
         total_imports, heavy = imports[name]
         lines.append(f"| {name} | {med:.2f} | " + " | ".join(
