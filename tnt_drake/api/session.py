@@ -126,7 +126,8 @@ class PlannerSession:
         self.params = params
         self.seed = int(seed)
         self.emap: ElevationMap | None = None
-        self.costmap = None
+        self.costmap = None  # the last map update's costmap, in the map frame (as the map given)
+        self._cmap_l = None  # the same costmap in the local frame (map origin subtracted)
         self._path_l: np.ndarray | None = None  # A* guide, local frame (map origin subtracted)
         self.stack = None
         self._goal_l: tuple[float, float] | None = None  # (sub-)goal, local frame
@@ -230,7 +231,8 @@ class PlannerSession:
         pose[:2] -= (ox, oy)
         state = state.copy()
         state[[S.X, S.Y]] -= (ox, oy)
-        self.costmap = build_costmap(self.preset.costmap, emap, self.preset.unknown, params=self.params)
+        self._cmap_l = build_costmap(self.preset.costmap, emap, self.preset.unknown, params=self.params)
+        self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
         self._goal_l = sub_goal(emap, pose[:2], (self.goal_xy[0] - ox, self.goal_xy[1] - oy))
         row, col = emap.world_to_cell(*self._goal_l)
         self.goal_unknown = bool(emap.contains(*self._goal_l)) and bool(emap.unknown[int(row), int(col)])
@@ -244,7 +246,7 @@ class PlannerSession:
             if self.preset.mppi is not None:
                 from tnt_drake.api.stack import build_mppi_stack
 
-                self.stack = build_mppi_stack(self.preset, emap, self.costmap, self.params, seed=self.seed)
+                self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed)
                 refined = (self._refine(state, time.perf_counter() - t0) if self.preset.refine is not None
                            else None)
                 guide_xy = refined.states[:, :2] if refined is not None else self._path_l
@@ -286,7 +288,7 @@ class PlannerSession:
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:
             warm = warm_start_from_path(model, self._path_l, start, self._goal_l)
-            result = refine(RefineProblem.from_costmap(model, self.costmap, start, self._goal_l, cfg), warm)
+            result = refine(RefineProblem.from_costmap(model, self._cmap_l, start, self._goal_l, cfg), warm)
         except TntError as exc:
             self.last_refine = None
             self.last_error = f"refinement skipped: {exc}"
@@ -306,8 +308,8 @@ class PlannerSession:
 
         astar = self.preset.astar
         # a map too big for fine A* is searched on the coarse grid (never driven out of memory)
-        coarse = astar.grid == "coarse" or self.costmap.cost.size > ResourceLimits().max_fine_astar_cells
-        res = plan_astar(self.costmap, pose[:2], self._goal_l, w_trav=astar.w_trav,
+        coarse = astar.grid == "coarse" or self._cmap_l.cost.size > ResourceLimits().max_fine_astar_cells
+        res = plan_astar(self._cmap_l, pose[:2], self._goal_l, w_trav=astar.w_trav,
                          coarse=coarse, coarse_cells_long_axis=astar.coarse_cells_long_axis)
         self._path_l = np.asarray(res.waypoints_xy, dtype=float)
 
