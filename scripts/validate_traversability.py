@@ -35,6 +35,7 @@ import argparse
 import datetime as dt
 import hashlib
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -162,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("runs/validate"))
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/traversability_validation.md"))
     ap.add_argument("--probe-only", action="store_true", help="only fill the probe cache (no models needed)")
+    ap.add_argument("--json", type=Path, default=None, metavar="OUT",
+                    help="also write the pooled AUROC per predictor and group and the paired intervals as JSON")
     args = ap.parse_args(argv)
     t0 = time.monotonic()
     gen_group = f"held-out generated terrains ({args.split} split)"
@@ -224,6 +227,9 @@ def main(argv: list[str] | None = None) -> int:
              "- the pooled numbers mix maps: they also reward ranking a hard map above an easy one; on the test-bed "
              "maps most drives fail before reaching the cell (inconclusive), so few runs count there", ""]
     lines += [f"- note: {n}" for n in notes]
+    summary: dict[str, object] = {"command": "python scripts/validate_traversability.py" + (
+        " " + " ".join(argv) if argv else ""), "models": str(os.environ.get("TNT_DRAKE_MODELS", "models")),
+        "runs_per_cell_heading": args.runs, "groups": {}}
     for group, res in results.items():
         if not res:
             continue
@@ -253,9 +259,20 @@ def main(argv: list[str] | None = None) -> int:
                       f"{pooled['quasi-static']['auroc']:.3f}). Bootstrap 95 % interval (1000 resamples of the runs) "
                       f"of AUROC(tnt) - AUROC(geometric): [{g_lo:+.3f}, {g_hi:+.3f}]; of AUROC(tnt) - "
                       f"AUROC(quasi-static): [{q_lo:+.3f}, {q_hi:+.3f}]."]
+        summary["groups"][group] = {  # type: ignore[index]
+            "maps": [name for name, _ in res], "runs": pooled["tnt"]["runs"],
+            "auroc": {p: round(float(pooled[p]["auroc"]), 4) for p in PREDICTORS},
+            "spearman": {p: round(float(pooled[p]["spearman"]), 4) for p in PREDICTORS},
+            "channel_auroc": {c: round(float(chan[c]["auroc"]), 4) for c in CHANNELS},
+            "paired_95ci": {"tnt-geometric": [round(g_lo, 4), round(g_hi, 4)],
+                            "tnt-quasi-static": [round(q_lo, 4), round(q_hi, 4)]}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     sys.stderr.write(f"wrote {args.out}\n")
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(summary, indent=2) + "\n")
+        sys.stderr.write(f"wrote {args.json}\n")
     return 0
 
 

@@ -13,7 +13,7 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import save_model_file
-from tnt_drake.models.encoder import ANALYTIC_INDEX, EncoderConfig, MapEncoderV2, load_encoder
+from tnt_drake.models.encoder import ANALYTIC_INDEX, EncoderConfig, MapEncoder, MapEncoderV2, load_encoder
 from tnt_drake.terrain import ElevationMap
 from tnt_drake.traversability.labels import CHANNELS, LABEL_HEADINGS
 from tnt_drake.traversability.quasi_static import roll_pitch_map
@@ -104,8 +104,11 @@ def test_v2_file_round_trip_and_v1_files_still_load(net, tmp_path):
     assert isinstance(loaded, MapEncoderV2)
     emap = ElevationMap(rocks(), RES)
     np.testing.assert_allclose(loaded.predict(emap), net.predict(emap), atol=1e-6)
-    shipped, _ = load_encoder()  # the shipped v1 file has no arch key: it loads as v1
-    assert shipped.config.arch == "v1"
+    # A v1 file (its config has no arch key, as files before v2) still loads as v1.
+    v1_cfg = {k: v for k, v in EncoderConfig().to_dict().items() if k not in ("arch", "local_sigma_m", "dilations")}
+    v1 = MapEncoder(EncoderConfig())
+    old = save_model_file(tmp_path / "v1.pt", "encoder", v1_cfg, v1.state_dict(), {})
+    assert isinstance(load_encoder(old)[0], MapEncoder)
 
 
 def test_bad_inputs(net):

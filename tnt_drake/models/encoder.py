@@ -596,9 +596,17 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     table = ["| channel | test R^2 | RMSE | label std |", "|---|---|---|---|"]
     table += [f"| {c} | {v['r2']:.3f} | {v['rmse']:.4g} | {v['label_std']:.4g} |"
               for c, v in metrics["per_channel"].items()]
-    write_model_card(args.out / "encoder.md", "encoder: TNT map encoder e(E) -> 14 channels", (
+    about = ((
+        "Version 2 (`MapEncoderV2`): a stride-1 stack of dilated residual 3x3 convolutions (replicate padding) on "
+        "the map's stride-4 grid (3.2 cm on 8 mm maps) after a Gaussian anti-aliasing low-pass, fed with locally "
+        "normalised heights (height minus its 0.15 m Gaussian blur), the exact quasi-static roll and pitch and the "
+        "known mask; roll and pitch are output exactly, the 12 mu/sigma channels are learned; bilinear upsampling "
+        "to the map's own grid. No transposed convolutions, nothing global: no lattice, a shift of the map shifts "
+        "the output, nothing beyond ~0.95 m changes a cell.") if config.arch == "v2" else (
         "A 4-layer residual CNN over the elevation map (resampled to 1.6 cm cells), 3 transposed convolutions with "
-        "additive skips, and bilinear upsampling to the map's own grid, predicting the 14 TNT label channels "
+        "additive skips, and bilinear upsampling to the map's own grid."))
+    write_model_card(args.out / "encoder.md", "encoder: TNT map encoder e(E) -> 14 channels", (
+        about + " It predicts the 14 TNT label channels "
         "(roll, pitch; mu and sigma of dv, domega, dx, dy, droll, dpitch; heading-averaged) in one pass. "
         "Per-channel normalisation (mean/std) and the 5th/95th percentiles used by the `tnt` costmap are stored in "
         "the weights. Load with `tnt_drake.models.encoder.load_encoder()`; `net.predict(emap) -> [14, H, W]`."), {
