@@ -495,10 +495,16 @@ def test_fit_checkpoints_mid_epoch_on_sigterm_and_the_resume_gives_the_same_weig
     assert (saved["epoch"], saved["batch"]) == (1, 3)  # one epoch done, 3 batches of the second
     assert "epoch 2/4 after batch 3/8" in ctl.describe()
     net2 = make()
-    result = fit(net2, cfg, batches=batches, loss_fn=loss_fn, checkpoint=ckpt, resume=True, **common)
+    # The same call, without resume=True (the same command line): a stopped run is carried on.
+    result = fit(net2, cfg, batches=batches, loss_fn=loss_fn, checkpoint=ckpt, **common)
     assert result.epochs_run == 4 and calls[0] == 11 + 32 - 11
     for k, v in ref.state_dict().items():
         assert torch.equal(v, net2.state_dict()[k]), k
+    # A finished run's checkpoint is not "stopped": the same call then starts afresh.
+    assert not torch.load(ckpt, weights_only=True)["training"]["interrupted"]
+    calls[0] = 0
+    fit(make(), cfg, batches=batches, loss_fn=loss_fn, checkpoint=ckpt, **common)
+    assert calls[0] == 32
 
 
 def test_pool_task_errors_keep_their_type_and_a_dead_worker_is_reported() -> None:

@@ -133,6 +133,18 @@ def _fmt(seconds: float) -> str:
     return f"{m}:{s:02d}"
 
 
+def _interrupted_checkpoint(ckpt: Path | None, kind: str, model_config: dict[str, Any]) -> bool:
+    """Whether ``ckpt`` is a checkpoint a stop wrote for this model (same kind and config)."""
+    if ckpt is None or not ckpt.is_file():
+        return False
+    try:
+        payload = load_model_file(ckpt, kind)
+    except ModelFileError:
+        return False
+    tr = payload.get("training")
+    return isinstance(tr, dict) and bool(tr.get("interrupted")) and dict(payload["config"]) == dict(model_config)
+
+
 def fit(model: nn.Module, cfg: TrainConfig, *,
         batches: Callable[[torch.Generator], Iterable[Any]],
         loss_fn: Callable[[nn.Module, Any], torch.Tensor],
@@ -165,6 +177,11 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     steps_per_epoch = 0
     ckpt = Path(checkpoint) if checkpoint is not None else None
+    if not resume and _interrupted_checkpoint(ckpt, kind, model_config):
+        # The last run of the same command was stopped (SIGTERM / SIGINT / --max-wall-s): the
+        # same command carries on from its checkpoint, as collect and probe do.
+        out.write(f"{name}: {ckpt} holds a stopped run of this model; resuming it (delete it to start afresh)\n")
+        resume = True
     if resume and ckpt is not None and ckpt.exists():
         payload = load_model_file(ckpt, kind)
         tr = payload.get("training")
@@ -194,14 +211,17 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
         out.write(f"{name}: no checkpoint at {ckpt} to resume from; starting from scratch\n")
     resumed_from = start_epoch
 
-    def save(epoch_done: int, batch: int = 0, epoch_loss: tuple[float, int] = (0.0, 0)) -> None:
-        """The checkpoint after ``epoch_done`` epochs (and ``batch`` batches of the next one)."""
+    def save(epoch_done: int, batch: int = 0, epoch_loss: tuple[float, int] = (0.0, 0),
+             interrupted: bool = False) -> None:
+        """The checkpoint after ``epoch_done`` epochs (and ``batch`` batches of the next one);
+        ``interrupted``: written by a stop, so that the same command resumes it."""
         if ckpt is None:
             return
         training = {"optimizer": opt.state_dict(), "epoch": epoch_done, "step": step, "best_val": best_val,
                     "best_epoch": best_epoch, "bad_epochs": bad_epochs, "best_state": best_state,
                     "history": history, "steps_per_epoch": steps_per_epoch, "train_config": asdict(cfg),
-                    "batch": int(batch), "epoch_loss": [float(epoch_loss[0]), int(epoch_loss[1])]}
+                    "batch": int(batch), "epoch_loss": [float(epoch_loss[0]), int(epoch_loss[1])],
+                    "interrupted": bool(interrupted)}
         with shutdown.critical():
             save_model_file(ckpt, kind, model_config, model.state_dict(), {"name": name}, training)
 
@@ -211,7 +231,7 @@ def fit(model: nn.Module, cfg: TrainConfig, *,
                               + (f"; checkpoint {ckpt}" if ckpt is not None else " (no checkpoint)"))
 
     def stop_here(epoch_now: int, batch: int, epoch_loss: tuple[float, int]) -> Interrupted:
-        save(epoch_now, batch, epoch_loss)
+        save(epoch_now, batch, epoch_loss, interrupted=True)
         position.update(epoch=epoch_now, batch=batch)
         return shutdown.interrupted()
 
