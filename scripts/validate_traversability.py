@@ -63,11 +63,14 @@ def auroc(scores: np.ndarray, labels: np.ndarray) -> float:
     return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
 
 
+TNT_WEIGHTS = ["default"]  # the channel-weights preset of the tnt predictor (--weights)
+
+
 def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
     if name == "tnt":
         from tnt_drake.traversability.tnt import tnt_costmap
 
-        return tnt_costmap(emap, UnknownPolicy("fill")).cost
+        return tnt_costmap(emap, UnknownPolicy("fill"), weights=TNT_WEIGHTS[0]).cost
     return build_costmap(name, emap, UnknownPolicy("fill")).cost
 
 
@@ -163,9 +166,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("runs/validate"))
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/traversability_validation.md"))
     ap.add_argument("--probe-only", action="store_true", help="only fill the probe cache (no models needed)")
+    ap.add_argument("--weights", default="default",
+                    help="channel weights of the tnt predictor: a traversability/NAME.toml preset (default default)")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT",
                     help="also write the pooled AUROC per predictor and group and the paired intervals as JSON")
     args = ap.parse_args(argv)
+    TNT_WEIGHTS[0] = args.weights
     t0 = time.monotonic()
     gen_group = f"held-out generated terrains ({args.split} split)"
     groups: dict[str, list[tuple[str, ElevationMap]]] = {gen_group: [], "real rock-bed scans": []}
@@ -229,7 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     lines += [f"- note: {n}" for n in notes]
     summary: dict[str, object] = {"command": "python scripts/validate_traversability.py" + (
         " " + " ".join(argv) if argv else ""), "models": str(os.environ.get("TNT_DRAKE_MODELS", "models")),
-        "runs_per_cell_heading": args.runs, "groups": {}}
+        "runs_per_cell_heading": args.runs, "tnt_weights": args.weights, "groups": {}}
     for group, res in results.items():
         if not res:
             continue
