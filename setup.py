@@ -17,7 +17,7 @@ from setuptools.command.build_py import build_py
 HERE = Path(__file__).resolve().parent
 # Folder -> the patterns of the files that ship (code such as terrain/make_courses.py does not).
 SHIPPED = {
-    "models": ("*.pt", "*.md"),
+    "models": ("*.pt", "*.md", "MANIFEST.json"),
     "planners": ("*.toml",),
     "terrain": ("*.npz", "INDEX.md"),
     "traversability": ("*.toml",),

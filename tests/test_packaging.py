@@ -15,7 +15,7 @@ import pytest
 import tnt_drake
 from tnt_drake.paths import REPO_ROOT
 
-SHIPPED_FOLDERS = {"models": ("*.pt", "*.md"), "planners": ("*.toml",), "terrain": ("*.npz", "INDEX.md"),
+SHIPPED_FOLDERS = {"models": ("*.pt", "*.md", "MANIFEST.json"), "planners": ("*.toml",), "terrain": ("*.npz", "INDEX.md"),
                    "traversability": ("*.toml",)}
 
 
