@@ -102,14 +102,11 @@ def read_heightmap_image(path: Path, opts: ImportOptions) -> ElevationMap:
     """8-bit (scan encoding), 16-bit or float greyscale image -> heights (module docstring)."""
     from PIL import Image, UnidentifiedImageError
 
-    from tnt_drake.terrain.scan import MAX_SCAN_PIXELS
+    from tnt_drake.terrain.scan import check_image_size
 
     try:
         with Image.open(path) as img:
-            w_px, h_px = img.size
-            if w_px * h_px > MAX_SCAN_PIXELS:  # before decoding: a header may claim any size
-                raise MapFormatError(f"{path}: image header claims {w_px} x {h_px} = {w_px * h_px:,} pixels, over "
-                                     f"the limit of {MAX_SCAN_PIXELS:,} pixels; crop or downsample the image")
+            check_image_size(img, path)
             img.load()
             mode = img.mode
             text = dict(getattr(img, "text", {}) or {})

@@ -42,6 +42,16 @@ MAX_SCAN_PIXELS = 50_000_000
 """Largest scan imported (pixels), the planner's map-cell limit; checked on the header."""
 
 
+def check_image_size(img: Any, path: Path | str) -> None:
+    """Refuse an opened (not yet decoded) image whose header claims more than MAX_SCAN_PIXELS:
+    a header may claim any size, and decoding it would take the memory before Pillow's own
+    decompression-bomb check."""
+    w_px, h_px = img.size
+    if w_px * h_px > MAX_SCAN_PIXELS:
+        raise MapFormatError(f"{path}: image header claims {w_px} x {h_px} = {w_px * h_px:,} pixels, over "
+                             f"the limit of {MAX_SCAN_PIXELS:,} pixels; crop or downsample the image")
+
+
 def import_scan(
     path: str | os.PathLike[str],
     full_scale_m: float = 0.6,
@@ -84,10 +94,7 @@ def import_scan(
         raise MapFormatError(f"scan path is a directory, not an image file: {path}")
     try:
         with Image.open(path) as img:
-            w_px, h_px = img.size
-            if w_px * h_px > MAX_SCAN_PIXELS:  # before decoding: a header may claim any size
-                raise MapFormatError(f"{path}: image header claims {w_px} x {h_px} = {w_px * h_px:,} pixels, over "
-                                     f"the limit of {MAX_SCAN_PIXELS:,} pixels; crop or downsample the scan")
+            check_image_size(img, path)
             img.load()
             values, note = _to_grey_u8(img, path, convert_colour)
     except MapFormatError:
