@@ -442,11 +442,11 @@ class PlanScene:
     def _add_vehicle_geometry(self) -> None:
         """Chassis and wheels, fixed in the vehicle frame (origin on the ground, mid-footprint)."""
         p, mc = self.params, self._mc()
-        # The chassis spans from the ground clearance up to twice the CoM height's excess over
-        # it, so the box centre is the centre of mass; it fits between the wheels' inner faces.
-        box_h = max(2.0 * (p.com_height_m - p.ground_clearance_m), 0.02)
+        # The collision hull's skid-plate box (VehicleParams hull_*) at its ground clearance;
+        # it fits between the wheels' inner faces.
+        box_h = p.hull_height_m
         box_w = max(p.track_m - p.wheel_width_m, 0.02)
-        mc.SetObject(f"{VEHICLE_PATH}/chassis", Box(p.footprint_length_m, box_w, box_h), CHASSIS_RGBA)
+        mc.SetObject(f"{VEHICLE_PATH}/chassis", Box(p.hull_length_m, box_w, box_h), CHASSIS_RGBA)
         mc.SetTransform(f"{VEHICLE_PATH}/chassis", RigidTransform([0.0, 0.0, p.ground_clearance_m + 0.5 * box_h]))
         # Drake's Cylinder runs along its z axis; roll it by 90 degrees to lie along body y.
         wheel_rot = RollPitchYaw(math.pi / 2.0, 0.0, 0.0)
