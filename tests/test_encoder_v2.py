@@ -120,3 +120,11 @@ def test_bad_inputs(net):
         EncoderConfig(arch="v2", channels=(16, 16))
     with pytest.raises(InvalidInputError, match="too far"):
         net.predict(ElevationMap(np.zeros((40, 40), np.float32), 0.1))  # 10 cm cells: 3x the working cell
+
+
+def test_a_map_smaller_than_the_receptive_field_gives_a_finite_map_of_its_size(net):
+    """Stated behaviour: the edges are replicated (no error), so a tiny map's channels are
+    those of a map that continues its border; roll and pitch stay exact."""
+    tiny = ElevationMap(rocks((12, 12)), RES)
+    out = net.predict(tiny)
+    assert out.shape == (14, 12, 12) and np.isfinite(out).all()

@@ -307,6 +307,10 @@ class MapEncoderV2(nn.Module):
 
     ``forward(x [B, 4, h, w]) -> [B, 12, h, w]``: the normalised learned channels
     (:data:`LEARNED_INDEX`); :meth:`predict` is the whole map -> 14 physical channels pipeline.
+
+    Bad input: a map with no known cell raises InvalidInputError; so does a resolution
+    outside 0.5x-2x of the working cell. A map smaller than the receptive field is allowed:
+    its edges are replicated, as if the border continued (tested).
     """
 
     def __init__(self, config: EncoderConfig | None = None) -> None:
