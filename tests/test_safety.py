@@ -224,7 +224,7 @@ def test_every_preset_is_in_the_utm_test():
 
 # ---- weights integrity ------------------------------------------------------------------------------------------
 def test_manifest_lists_every_shipped_weights_file_with_its_sha256():
-    from tnt_drake.models.checkpoints import sha256_of
+    from tnt_drake.atomic import file_sha256 as sha256_of
 
     files = json.loads((MODELS_DIR / "MANIFEST.json").read_text())["files"]
     assert sorted(files) == sorted(p.name for p in MODELS_DIR.glob("*.pt"))
@@ -233,7 +233,8 @@ def test_manifest_lists_every_shipped_weights_file_with_its_sha256():
 
 
 def test_saving_into_a_folder_with_a_manifest_updates_it(tmp_path):
-    from tnt_drake.models.checkpoints import load_model_file, save_model_file, sha256_of, write_manifest
+    from tnt_drake.atomic import file_sha256 as sha256_of
+    from tnt_drake.models.checkpoints import load_model_file, save_model_file, write_manifest
 
     write_manifest(tmp_path)
     path = save_model_file(tmp_path / "m.pt", "toy", {}, {"w": torch.ones(3)})

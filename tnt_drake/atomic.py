@@ -1,4 +1,5 @@
-"""Atomic file writes: the one helper every writer of maps, trajectories, shards and pages uses.
+"""Atomic file writes: the one helper every writer of maps, trajectories, shards and pages uses;
+and the one file hash (:func:`file_sha256`) that shards, labels, scans and model files record.
 
 A temp file in the target's folder is written, flushed to disk, given the permissions a
 plain ``open()`` would (``mkstemp`` makes 0600 files), then renamed over the target, so a
@@ -7,6 +8,7 @@ reader or a killed process sees either the old file or the new one, never half o
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from collections.abc import Callable
@@ -40,3 +42,12 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[IO[Any]], None],
             os.unlink(tmp)
         raise
     return path
+
+
+def file_sha256(path: str | os.PathLike[str]) -> str:
+    """Hex sha256 of a file's bytes (read in 1 MiB blocks)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -93,8 +93,8 @@ def _dpose_dynamics(spec: str, dt: float) -> tuple[Any, str]:
         from tnt_drake.vehicle.model import QuasiStatic6DoF
 
         return QuasiStatic6DoF(dt=dt), "QuasiStatic6DoF (analytic quasi-static 6-DoF model)"
+    from tnt_drake.atomic import file_sha256
     from tnt_drake.models.tal import TALDynamics
-    from tnt_drake.traversability.labels import file_sha256
 
     path = Path(spec)
     dyn = TALDynamics(path)  # ModelFileError (exit 2) with a clear message when missing

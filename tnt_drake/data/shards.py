@@ -18,7 +18,6 @@ per-map offset and step (``h = z0 + q * dz``; ``q = 65535`` marks an unknown cel
 
 from __future__ import annotations
 
-import hashlib
 import json
 import zipfile
 from dataclasses import dataclass, field
@@ -27,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from tnt_drake.atomic import atomic_write
+from tnt_drake.atomic import atomic_write, file_sha256
 from tnt_drake.errors import InvalidInputError
 
 FORMAT_NAME = "tnt-drake-dataset"
@@ -128,12 +127,6 @@ def atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
     atomic_write(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def remove_partial_writes(folder: Path) -> list[Path]:

@@ -28,7 +28,6 @@ saying what to do, never a raw torch traceback.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import pickle
@@ -40,7 +39,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from tnt_drake.atomic import atomic_write
+from tnt_drake.atomic import atomic_write, file_sha256
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.paths import MODELS_DIR
 
@@ -75,18 +74,12 @@ def resolve_model_path(path: str | os.PathLike[str]) -> Path:
     return path
 
 
-def sha256_of(path: str | os.PathLike[str]) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def write_manifest(folder: str | os.PathLike[str] | None = None) -> Path:
     """(Re)write ``folder/MANIFEST.json`` with the sha256 and size of every ``*.pt`` in it."""
     folder = Path(folder) if folder is not None else models_dir()
-    files = {p.name: {"sha256": sha256_of(p), "bytes": p.stat().st_size} for p in sorted(folder.glob("*.pt"))}
+    files = {p.name: {"sha256": file_sha256(p), "bytes": p.stat().st_size} for p in sorted(folder.glob("*.pt"))}
     text = json.dumps({"format": "tnt-drake-models-manifest", "files": files}, indent=2) + "\n"
     return atomic_write(folder / MANIFEST_NAME, lambda fh: fh.write(text.encode()))
 
@@ -121,7 +114,7 @@ def verify_checksum(path: str | os.PathLike[str]) -> None:
     if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
         raise ModelFileError(f"{path} is not listed in {folder / MANIFEST_NAME}; regenerate it with "
                              f"`python -m tnt_drake.models.manifest {folder}` if the file is yours")
-    digest = sha256_of(path)
+    digest = file_sha256(path)
     if digest != entry["sha256"]:
         raise ModelFileError(f"model file {path} is corrupt: sha256 {digest[:12]}... differs from "
                              f"{entry['sha256'][:12]}... in {folder / MANIFEST_NAME}; restore it from the repository")
@@ -138,7 +131,7 @@ def _update_manifest_entry(path: Path) -> None:
     except (OSError, ValueError, AttributeError):
         write_manifest(path.parent)
         return
-    files[path.name] = {"sha256": sha256_of(path), "bytes": path.stat().st_size}
+    files[path.name] = {"sha256": file_sha256(path), "bytes": path.stat().st_size}
     text = json.dumps(data, indent=2) + "\n"
     atomic_write(mpath, lambda fh: fh.write(text.encode()))
 

@@ -22,13 +22,13 @@ as are palette images with an all-grey palette.
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from tnt_drake.atomic import file_sha256
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.terrain.elevation_map import ElevationMap
@@ -121,7 +121,7 @@ def import_scan(
     meta: dict[str, Any] = {
         "source": "scan",
         "source_file": str(path.resolve()),
-        "source_sha256": _sha256(path),
+        "source_sha256": file_sha256(path),
         "full_scale_m": full_scale,
         "resolution_m": res,
         "encoding": f"pixel 0 = unknown (NaN); v in 1..255 -> v / 255 * {full_scale} m",
@@ -186,12 +186,6 @@ def _licence_note(path: Path) -> str:
     return "unknown: no LICENSE file beside the source image; check its terms before redistributing"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _positive_finite(value: Any, what: str) -> float:

@@ -35,7 +35,6 @@ folder of maps ``DIR/<name>.npz`` they are ``DIR/labels/<name>.npz``. A label fi
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import sys
@@ -50,6 +49,7 @@ import numpy as np
 import torch
 
 from tnt_drake import shutdown
+from tnt_drake.atomic import file_sha256
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.terrains import map_sha256
@@ -72,12 +72,6 @@ assert N_CHANNELS == 14
 LABELS_DIR = "labels"
 
 
-def file_sha256(path: str | os.PathLike[str]) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def label_grid_shape(map_shape: tuple[int, int], stride: int) -> tuple[int, int]:
