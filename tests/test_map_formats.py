@@ -19,10 +19,10 @@ from tnt_drake.terrain.io_formats import (
     ImportOptions,
     bin_points,
     read_elevation,
-    write_costmap,
     write_heights,
 )
 from tnt_drake.traversability import codes
+from tnt_drake.traversability.codes import write_costmap
 from tnt_drake.traversability.costmap import Costmap
 
 rasterio = pytest.importorskip("rasterio")

@@ -24,7 +24,8 @@ import numpy as np
 from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.io_formats import ImportOptions, read_elevation, write_costmap, write_heights
+from tnt_drake.terrain.io_formats import ImportOptions, read_elevation, write_heights
+from tnt_drake.traversability.codes import write_costmap
 
 NAV2_FREE_THRESH = 0.25
 NAV2_OCCUPIED_THRESH = 0.65

@@ -16,7 +16,7 @@ In (:func:`read_elevation`, format from the file's extension):
 * ``.ply`` (plyfile) and ``.pcd`` (ascii or binary) point clouds, binned on a grid of
   ``resolution_m`` by the ``max`` or ``mean`` z per cell; empty cells are unknown.
 
-Out: :func:`write_heights` and :func:`write_costmap`, to GeoTIFF (``.tif``) or 16-bit PNG
+Out: :func:`write_heights` (costmaps: :func:`tnt_drake.traversability.codes.write_costmap`), to GeoTIFF (``.tif``) or 16-bit PNG
 (``.png``). Costmap codes are those of :mod:`tnt_drake.traversability.codes`.
 
 Bad inputs raise :class:`~tnt_drake.errors.MapFormatError` (exit 2). Missing optional
@@ -410,31 +410,6 @@ def write_heights(emap: ElevationMap, path: str | os.PathLike[str]) -> Path:
     meta = {"kind": "heights", "scale_m": scale, "offset_m": offset, "nodata": 0,
             "resolution_m": emap.resolution_m, "origin_xy": list(emap.origin_xy),
             "encoding": "h = v * scale_m + offset_m; v = 0 unknown; image top row = north"}
-    return _write_png16(path, values, meta)
-
-
-def write_costmap(costmap: Any, path: str | os.PathLike[str], unknown: np.ndarray | None = None) -> Path:
-    """A costmap to GeoTIFF (band 1 cost, NaN where not passable; band 2 class 0/1/2) or 16-bit PNG codes."""
-    from tnt_drake.traversability.codes import PNG16, cost_classes, encode
-
-    path = _out(path)
-    cost, imp, unk = cost_classes(costmap, unknown)
-    if path.suffix.lower() in TIFF_SUFFIXES:
-        band_cost = np.where(imp | unk, np.nan, cost).astype(np.float32)
-        band_class = np.full(cost.shape, CLASS_PASSABLE, dtype=np.float32)
-        band_class[imp] = CLASS_IMPASSABLE
-        band_class[unk] = CLASS_UNKNOWN
-        return _write_geotiff(path, [band_cost, band_class], costmap, ["cost", "class"],
-                              {"kind": "costmap", "costmap": getattr(costmap, "name", ""),
-                               "cost": "[0, 1], 0 = easy; NaN where impassable or unknown",
-                               "class": f"{CLASS_PASSABLE} passable, {CLASS_IMPASSABLE} impassable, "
-                                        f"{CLASS_UNKNOWN} unknown",
-                               "comparable": "costs are comparable only within one costmap"})
-    values = encode(costmap, PNG16, unknown)
-    meta = {"kind": "costmap", "costmap": getattr(costmap, "name", ""), "resolution_m": costmap.resolution_m,
-            "origin_xy": list(costmap.origin_xy),
-            "encoding": f"cost = v / {PNG16.max_cost} for v <= {PNG16.max_cost}; {PNG16.impassable} impassable; "
-                        f"{PNG16.unknown} unknown; image top row = north"}
     return _write_png16(path, values, meta)
 
 

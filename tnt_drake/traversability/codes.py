@@ -23,7 +23,9 @@ picked up here, once, for every format.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,3 +89,40 @@ def decode(values: np.ndarray, codes: CostCodes) -> tuple[np.ndarray, np.ndarray
     imp = ~unk & ((v > codes.max_cost) | (v < 0))
     cost = np.where(imp | unk, 1.0, v / codes.max_cost).astype(np.float32)
     return cost, imp, unk
+
+
+def write_costmap(costmap: Any, path: str | os.PathLike[str], unknown: np.ndarray | None = None) -> Path:
+    """A costmap to GeoTIFF (band 1 cost, NaN where not passable; band 2 class 0/1/2) or 16-bit PNG codes.
+
+    Here, above the terrain layer whose raster writers it uses (terrain must not import
+    traversability).
+    """
+    from tnt_drake.terrain.io_formats import (
+        CLASS_IMPASSABLE,
+        CLASS_PASSABLE,
+        CLASS_UNKNOWN,
+        TIFF_SUFFIXES,
+        _out,
+        _write_geotiff,
+        _write_png16,
+    )
+
+    path = _out(path)
+    cost, imp, unk = cost_classes(costmap, unknown)
+    if path.suffix.lower() in TIFF_SUFFIXES:
+        band_cost = np.where(imp | unk, np.nan, cost).astype(np.float32)
+        band_class = np.full(cost.shape, CLASS_PASSABLE, dtype=np.float32)
+        band_class[imp] = CLASS_IMPASSABLE
+        band_class[unk] = CLASS_UNKNOWN
+        return _write_geotiff(path, [band_cost, band_class], costmap, ["cost", "class"],
+                              {"kind": "costmap", "costmap": getattr(costmap, "name", ""),
+                               "cost": "[0, 1], 0 = easy; NaN where impassable or unknown",
+                               "class": f"{CLASS_PASSABLE} passable, {CLASS_IMPASSABLE} impassable, "
+                                        f"{CLASS_UNKNOWN} unknown",
+                               "comparable": "costs are comparable only within one costmap"})
+    values = encode(costmap, PNG16, unknown)
+    meta = {"kind": "costmap", "costmap": getattr(costmap, "name", ""), "resolution_m": costmap.resolution_m,
+            "origin_xy": list(costmap.origin_xy),
+            "encoding": f"cost = v / {PNG16.max_cost} for v <= {PNG16.max_cost}; {PNG16.impassable} impassable; "
+                        f"{PNG16.unknown} unknown; image top row = north"}
+    return _write_png16(path, values, meta)
