@@ -27,10 +27,10 @@ import numpy as np
 import torch
 
 from tnt_drake.data.dataset import CollectedData
-from tnt_drake.models.kino_data import load_split
-from tnt_drake.models.kino_eval import evaluate, markdown_table, rollout_dynamics
-from tnt_drake.models.tal import TALDynamics
-from tnt_drake.models.wmvct import WMVCTDynamics
+from tnt_drake.models.kinodynamics.data import load_split
+from tnt_drake.models.kinodynamics.evaluate import evaluate, markdown_table, rollout_dynamics
+from tnt_drake.models.kinodynamics.tal import TALDynamics
+from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
 from tnt_drake.paths import MODELS_DIR, REPO_ROOT
 from tnt_drake.planners.costs import CostModel, GoalDistanceTerm
 from tnt_drake.planners.mppi import MPPI, MPPIConfig

@@ -99,7 +99,7 @@ def evaluate_map(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: flo
     cells = runs.sum(axis=0) > 0
     p_cell = np.where(cells, fails.sum(axis=0) / np.maximum(runs.sum(axis=0), 1), np.nan)
     costs = {name: predictor_cost(name, emap) for name in PREDICTORS}
-    from tnt_drake.traversability.labels import CHANNELS
+    from tnt_drake.models.tnt.labels import CHANNELS
     from tnt_drake.traversability.tnt import get_encoder, normalise_channels
 
     enc = get_encoder()
@@ -249,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append("| **pooled** | " + f"{pooled['tnt']['runs']} | "
                      f"{int(round(pooled['tnt']['fail_rate'] * pooled['tnt']['runs']))} | " + " | ".join(
                          f"**{pooled[p]['auroc']:.3f}** | **{pooled[p]['spearman']:.3f}**" for p in PREDICTORS) + " |")
-        from tnt_drake.traversability.labels import CHANNELS
+        from tnt_drake.models.tnt.labels import CHANNELS
 
         chan = {c: metrics([r for _, r in res], f"ch:{c}") for c in CHANNELS}
         lines += ["", "Each TNT channel alone (normalised as in the costmap), pooled over this group's maps:", "",

@@ -249,7 +249,7 @@ def test_loader_patch_futures_and_local_maps_on_a_plane(tmp_path: Path) -> None:
     data = CollectedData.open(root)
     ds = TransitionDataset(data, split="all", horizon=3)
     assert ds.rows.tolist() == list(range(12 - 3))  # row t needs rows t..t+3 in the episode
-    from tnt_drake.traversability.patches import PatchSpec
+    from tnt_drake.geometry.patches import PatchSpec
 
     by, bx = PatchSpec.from_vehicle(V4W).body_offsets((38, 60))
     east = ds[0]  # facing +x: the patch rises along its columns, slope x body-forward offset

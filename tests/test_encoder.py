@@ -10,7 +10,7 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, save_model_file
-from tnt_drake.models.encoder import (
+from tnt_drake.models.tnt.map_encoder import (
     EncoderConfig,
     LabelledMap,
     MapEncoder,
@@ -21,7 +21,7 @@ from tnt_drake.models.encoder import (
 from tnt_drake.models.training import TrainConfig, seeded
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
-from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS
+from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
 from tnt_drake.traversability.tnt import (
     WEIGHTS_DIR,
     ChannelWeights,
@@ -234,9 +234,9 @@ def test_pipeline_collect_train_label_encode_cost(tmp_path):
     """The whole TNT chain on a tiny simulated dataset: collect -> dvel/dpose -> labels -> encoder -> costmap."""
     import argparse
 
-    from tnt_drake.cli import tnt_cmd
+    from tnt_drake.cli import train_tnt_cmd as tnt_cmd
     from tnt_drake.cli.main import main as cli_main
-    from tnt_drake.traversability.labels import label_folder, load_labels
+    from tnt_drake.models.tnt.labels import label_folder, load_labels
 
     ds, out = tmp_path / "ds", tmp_path / "models"
     assert cli_main(["collect", "--minutes", "0.4", "--shard-minutes", "0.1", "--seed", "5", "--terrain", "flat",

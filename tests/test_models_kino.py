@@ -25,10 +25,10 @@ from tnt_drake.models.checkpoints import (
     load_state_checked,
     save_model_file,
 )
-from tnt_drake.models.kino_common import apply_increment, pose_increment, wrap_angle
-from tnt_drake.models.kino_data import KinoSplit, load_split
-from tnt_drake.models.kino_eval import evaluate
-from tnt_drake.models.kino_train import (
+from tnt_drake.models.kinodynamics.common import apply_increment, pose_increment, wrap_angle
+from tnt_drake.models.kinodynamics.data import KinoSplit, load_split
+from tnt_drake.models.kinodynamics.evaluate import evaluate
+from tnt_drake.models.kinodynamics.train import (
     TALTrainOptions,
     fit_tal_normalizers,
     tal_loss,
@@ -37,10 +37,10 @@ from tnt_drake.models.kino_train import (
     train_wmvct,
     wmvct_examples,
 )
-from tnt_drake.models.tal import TALConfig, TALDynamics, TALNet, load_tal
-from tnt_drake.models.terrain_encoder import FeatureAtlas, RadialConv2d
+from tnt_drake.models.kinodynamics.tal import TALConfig, TALDynamics, TALNet, load_tal
+from tnt_drake.models.kinodynamics.terrain_features import FeatureAtlas, RadialConv2d
 from tnt_drake.models.training import TrainConfig, seeded
-from tnt_drake.models.wmvct import WMVCTConfig, WMVCTDynamics, WMVCTNet
+from tnt_drake.models.kinodynamics.wmvct import WMVCTConfig, WMVCTDynamics, WMVCTNet
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, Dynamics, S
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
@@ -102,7 +102,7 @@ def synthetic_split(maps: list[ElevationMap], seed: int = 0, n_eps: int = 2, ste
             rows.append(start)
             row_map.append(np.full(start.size, m))
             offset += st.shape[0]
-    from tnt_drake.models.terrain_encoder import map_heights_tensor
+    from tnt_drake.models.kinodynamics.terrain_features import map_heights_tensor
 
     return KinoSplit("train", torch.from_numpy(np.concatenate(states)), torch.from_numpy(np.concatenate(cmds)),
                      torch.from_numpy(np.concatenate(rows)), torch.from_numpy(np.concatenate(row_map)), maps,
@@ -363,7 +363,7 @@ def test_wmvct_planar_part_is_the_kinematic_model_and_attitude_is_learned() -> N
     assert roll.shape == (20, 5, NX)
     assert torch.allclose(roll, torch.stack(loop, 1), atol=1e-5)
     # z, roll, pitch: the net on the patch at the new pose; z adds the terrain height under the centre
-    from tnt_drake.models.wmvct import terrain_patches
+    from tnt_drake.models.kinodynamics.wmvct import terrain_patches
 
     patch, z0 = terrain_patches(dyn.grid, out[:, S.X], out[:, S.Y], out[:, S.YAW], TINY_WMVCT.patch_spec)
     att = net.attitude(patch)
@@ -497,7 +497,7 @@ def test_train_command_writes_weights_and_cards(tmp_path: Path, capsys) -> None:
 
 
 def test_mirrored_drive_is_what_the_symmetric_analytic_model_predicts() -> None:
-    from tnt_drake.models.kino_data import mirror_cmds, mirror_map, mirror_states, with_mirrored
+    from tnt_drake.models.kinodynamics.data import mirror_cmds, mirror_map, mirror_states, with_mirrored
 
     emap = bumpy_map(6, origin=(0.2, 0.5))
     s, u = random_states(emap, 16)

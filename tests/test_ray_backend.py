@@ -76,7 +76,7 @@ def test_collect_probe_label_evaluate_on_ray_equal_the_local_pool(tmp_path: Path
 
     from tnt_drake.eval.closed_loop import ClosedLoopConfig, load_episodes, run_evaluation
     from tnt_drake.eval.courses import make_courses
-    from tnt_drake.traversability.labels import label_folder, load_labels
+    from tnt_drake.models.tnt.labels import label_folder, load_labels
 
     for name in ("a", "b"):  # label: one map per task, the label files written by the Ray workers
         for k in range(2):

@@ -490,7 +490,7 @@ def test_running_cost_quadrature_known_answers(flat_model, samples):
 
 
 def test_warm_start_from_trajectory_round_trip(flat_model):
-    from tnt_drake.api.trajectory import Trajectory
+    from tnt_drake.planners.trajectory import Trajectory
 
     ws = rollout(flat_model, (0.3, 0.5, 0.1), np.tile([0.7, 0.3], (12, 1)), 0.1)
     ctrl = np.vstack([ws.controls, ws.controls[-1:]])

@@ -17,7 +17,7 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from tnt_drake.api.trajectory import Trajectory  # noqa: E402
+from tnt_drake.planners.trajectory import Trajectory  # noqa: E402
 from tnt_drake.cli.main import main  # noqa: E402
 from tnt_drake.errors import InvalidInputError, MapFormatError  # noqa: E402
 from tnt_drake.ros import bags, convert  # noqa: E402

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from tnt_drake.api.trajectory import Trajectory
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.errors import InvalidInputError
 
 

@@ -13,7 +13,7 @@ import torch
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, save_model_file
 from tnt_drake.models.training import TrainConfig
-from tnt_drake.models.uncertainty import (
+from tnt_drake.models.tnt.uncertainty import (
     GapSamples,
     UncertaintyConfig,
     UncertaintyNet,

@@ -12,7 +12,7 @@ import dataclasses
 from collections.abc import Callable, Sequence
 
 from tnt_drake.api.presets import PlannerPreset, build_dataclass
-from tnt_drake.api.trajectory import Trajectory
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.params import VehicleParams

@@ -74,7 +74,7 @@ class TrajectoryCheck:
 
 def check_trajectory(traj, emap: ElevationMap, costmap: Costmap, params: VehicleParams = V4W,
                      spacing_m: float | None = None) -> TrajectoryCheck:
-    """Check ``traj`` (a :class:`~tnt_drake.api.trajectory.Trajectory`) on a dense resampling."""
+    """Check ``traj`` (a :class:`~tnt_drake.planners.trajectory.Trajectory`) on a dense resampling."""
     from tnt_drake.vehicle.model import QuasiStatic6DoF
 
     spacing = 0.5 * emap.resolution_m if spacing_m is None else float(spacing_m)

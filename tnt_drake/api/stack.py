@@ -35,13 +35,13 @@ def _six_dof(emap: ElevationMap, params: VehicleParams, dt: float) -> Dynamics:
 
 def _tal(emap: ElevationMap, params: VehicleParams, dt: float) -> Dynamics:
     """The learned TAL-like model with the shipped weights (its step is the training data's 0.1 s)."""
-    from tnt_drake.models.tal import TALDynamics
+    from tnt_drake.models.kinodynamics.tal import TALDynamics
 
     return _learned_dt_check(TALDynamics(), dt)
 
 
 def _wmvct(emap: ElevationMap, params: VehicleParams, dt: float) -> Dynamics:
-    from tnt_drake.models.wmvct import WMVCTDynamics
+    from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
 
     return _learned_dt_check(WMVCTDynamics(), dt)
 

@@ -16,9 +16,9 @@ from tnt_drake import shutdown
 from tnt_drake.errors import ConfigError
 
 TRAIN_KINDS: dict[str, str | None] = {
-    "kinodynamics": "tnt_drake.models.kino_cli",  # TAL and WM-VCT
-    "uncertainty": "tnt_drake.cli.tnt_cmd",  # velocity- and pose-uncertainty nets
-    "encoder": "tnt_drake.cli.tnt_cmd",  # the traversability map encoder
+    "kinodynamics": "tnt_drake.cli.train_kinodynamics_cmd",  # TAL and WM-VCT
+    "uncertainty": "tnt_drake.cli.train_tnt_cmd",  # velocity- and pose-uncertainty nets
+    "encoder": "tnt_drake.cli.train_tnt_cmd",  # the traversability map encoder
 }
 
 _HELP = {

@@ -6,7 +6,7 @@ whole terrains to train / val / test, so no terrain seen in training appears in
 evaluation. :class:`TransitionDataset` yields, per time step ``t``, what the dynamics
 models learn from: the state, the command, the next state, ``horizon``-step futures that
 stay inside one episode, and the terrain patch under the vehicle (cut with
-:func:`tnt_drake.traversability.patches.patches_at_poses`, the project's one bilinear
+:func:`tnt_drake.geometry.patches.patches_at_poses`, the project's one bilinear
 sampler), from the world map or from the local map in force at ``t``.
 
 State layout is :mod:`tnt_drake.vehicle.dynamics`' (pose then body twist, 12 values).
@@ -29,7 +29,7 @@ from torch.utils.data import Dataset
 from tnt_drake.data import shards as sh
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.traversability.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.vehicle.params import V4W
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -244,7 +244,7 @@ class TransitionDataset(Dataset):
       ``future_cmd_twist`` [k, 2] at t .. t + k - 1. Angles are as the sim reports them
       (wrapped to (-pi, pi]); unwrap yaw differences before regressing on them.
     * ``patch`` [R, C]: terrain heights under the vehicle at t, in the body-aligned patch
-      axes of :mod:`tnt_drake.traversability.patches` (columns forward, rows left),
+      axes of :mod:`tnt_drake.geometry.patches` (columns forward, rows left),
       **relative to** ``patch_z0``, the terrain height under the vehicle centre (so adding
       it back gives map-frame heights). ``patch_known`` []: known fraction of the patch.
     * ``dt`` []: control period (s). ``terrain`` [], ``episode`` [], ``row`` [], ``map_index`` []:

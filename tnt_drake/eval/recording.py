@@ -94,7 +94,7 @@ class McapEpisodeRecorder:
         return int(round(float(t_s) * 1e9))
 
     def _path(self, t_s: float, xy: np.ndarray, yaw: np.ndarray | None = None, z: np.ndarray | None = None) -> Any:
-        from tnt_drake.api.trajectory import Trajectory
+        from tnt_drake.planners.trajectory import Trajectory
 
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         if yaw is None:

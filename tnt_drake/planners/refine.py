@@ -282,7 +282,7 @@ class WarmStart:
 
     @classmethod
     def from_trajectory(cls, traj: Any, params: VehicleParams) -> WarmStart:
-        """From a :class:`~tnt_drake.api.trajectory.Trajectory`.
+        """From a :class:`~tnt_drake.planners.trajectory.Trajectory`.
 
         Sample k's command (``v[k]``, ``steer[k]``) is held over ``[t[k], t[k+1]]``. A
         trajectory without commands gets approximate ones (an initial guess only): speed
@@ -963,9 +963,9 @@ class RefineResult:
         return self.status == "ok"
 
     def to_trajectory(self, planner: str = "refine") -> Any:
-        """A :class:`~tnt_drake.api.trajectory.Trajectory`; sample k carries the command of
+        """A :class:`~tnt_drake.planners.trajectory.Trajectory`; sample k carries the command of
         interval k (the last sample repeats the last command)."""
-        from tnt_drake.api.trajectory import Trajectory
+        from tnt_drake.planners.trajectory import Trajectory
 
         ctrl = np.vstack([self.controls, self.controls[-1:]])
         info = {"refine_status": self.status, "refine_reason": self.reason, "solver": self.solver,

@@ -10,7 +10,7 @@ from tnt_drake.traversability.geometric import (
     geometric_terms,
     quasi_static_costmap,
 )
-from tnt_drake.traversability.patches import (
+from tnt_drake.geometry.patches import (
     HeightGrid,
     Patches,
     PatchSpec,
@@ -19,7 +19,7 @@ from tnt_drake.traversability.patches import (
     patches_at_poses,
     sample_heights,
 )
-from tnt_drake.traversability.quasi_static import (
+from tnt_drake.geometry.roll_pitch import (
     DEFAULT_HEADINGS,
     RollPitch,
     roll_pitch_at_poses,

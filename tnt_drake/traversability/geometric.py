@@ -41,8 +41,8 @@ from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy, fill_unknown
 from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.traversability.patches import HeightGrid
-from tnt_drake.traversability.quasi_static import DEFAULT_HEADINGS, roll_pitch_map
+from tnt_drake.geometry.patches import HeightGrid
+from tnt_drake.geometry.roll_pitch import DEFAULT_HEADINGS, roll_pitch_map
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 DEFAULT_POLICY = UnknownPolicy()

@@ -2,9 +2,9 @@
 
 Pipeline for an elevation map E (the TNT paper's traversability map):
 
-1. ``channels = e(E)``: the trained map encoder (:mod:`tnt_drake.models.encoder`, shipped
+1. ``channels = e(E)``: the trained map encoder (:mod:`tnt_drake.models.tnt.map_encoder`, shipped
    weights ``models/encoder.pt``) predicts the 14 label channels
-   (:data:`~tnt_drake.traversability.labels.CHANNELS`) on the map's own grid.
+   (:data:`~tnt_drake.models.tnt.labels.CHANNELS`) on the map's own grid.
 2. Each channel is scaled to [0, 1] by the encoder's stored training-set 5th and 95th
    percentiles: ``n_c = clip((c - lo_c) / (hi_c - lo_c), 0, 1)``. So 0 is as easy as the
    easiest 5 % of training terrain, 1 as hard as the hardest 5 %, per channel.
@@ -54,7 +54,7 @@ from tnt_drake.paths import TRAVERSABILITY_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS
+from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
 
 WEIGHTS_DIR = TRAVERSABILITY_DIR
 DEFAULT_WEIGHTS_NAME = "default"
@@ -172,7 +172,7 @@ def speed_scaled_weights(weights: ChannelWeights, state: Any, reference_speed_mp
 # ---- the estimator ------------------------------------------------------------------------------
 @lru_cache(maxsize=4)
 def _cached_encoder(path: str, mtime_ns: int) -> Any:
-    from tnt_drake.models.encoder import load_encoder
+    from tnt_drake.models.tnt.map_encoder import load_encoder
 
     return load_encoder(path)[0]
 
@@ -180,7 +180,7 @@ def _cached_encoder(path: str, mtime_ns: int) -> Any:
 def get_encoder(path: str | Path | None = None) -> Any:
     """The encoder at ``path`` (default the shipped ``models/encoder.pt``), loaded once per file version."""
     from tnt_drake.models.checkpoints import load_model_file, resolve_model_path
-    from tnt_drake.models.encoder import DEFAULT_WEIGHTS
+    from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS
 
     p = resolve_model_path(Path(path) if path is not None else DEFAULT_WEIGHTS)
     if not p.is_file():

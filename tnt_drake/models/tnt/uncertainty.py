@@ -1,7 +1,7 @@
 """Velocity- and pose-uncertainty nets of TNT: ``dvel(p)`` and ``dpose(p)``.
 
 Both map a terrain patch ``p`` (the heights under the vehicle footprint, body aligned,
-:mod:`tnt_drake.traversability.patches`) to a diagonal Gaussian over a gap:
+:mod:`tnt_drake.geometry.patches`) to a diagonal Gaussian over a gap:
 
 * ``dvel(p) -> (mu, sigma)`` of ``(dv, domega)``: commanded minus achieved forward speed
   (m/s) and yaw rate (rad/s). Achieved = mean body twist (``vx``, ``wz``) over steps
@@ -9,7 +9,7 @@ Both map a terrain patch ``p`` (the heights under the vehicle footprint, body al
   (``w = VEL_WINDOW`` steps = 0.25 s at 20 Hz: one step is too short for the speed
   controller to respond, so a one-step gap mostly measures the command's own jumps).
 * ``dpose(p) -> (mu, sigma)`` of ``(dx, dy, droll, dpitch)``: actual minus predicted pose
-  after the learned kinodynamic model's 25-step rollout (TAL, :mod:`tnt_drake.models.tal`)
+  after the learned kinodynamic model's 25-step rollout (TAL, :mod:`tnt_drake.models.kinodynamics.tal`)
   from the same start and commands. ``dx``/``dy`` (m) are expressed in the start's
   heading frame (forward, left), so the gap does not depend on where or which way the
   vehicle drives; ``droll``/``dpitch`` (rad) are wrapped differences.
@@ -52,10 +52,10 @@ from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
-from tnt_drake.models.kino_common import wrap_angle
+from tnt_drake.models.kinodynamics.common import wrap_angle
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
-from tnt_drake.traversability.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.vehicle.dynamics import S
 
 OUTPUTS: dict[str, tuple[str, ...]] = {

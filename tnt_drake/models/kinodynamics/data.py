@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from tnt_drake.data.dataset import CollectedData, TransitionDataset, dataset_summary
-from tnt_drake.models.terrain_encoder import map_heights_tensor
+from tnt_drake.models.kinodynamics.terrain_features import map_heights_tensor
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import S
 

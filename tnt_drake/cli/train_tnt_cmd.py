@@ -1,12 +1,12 @@
 """TNT commands: ``tnt-drake label`` and the ``uncertainty`` / ``encoder`` kinds of ``tnt-drake train``.
 
 * ``tnt-drake label --data DIR [--stride N]``: the 14-channel labels of every map of a
-  dataset (or folder of maps) into ``DIR/labels/`` (:mod:`tnt_drake.traversability.labels`),
+  dataset (or folder of maps) into ``DIR/labels/`` (:mod:`tnt_drake.models.tnt.labels`),
   with progress; re-running skips maps already labelled with the same nets (resume).
 * ``tnt-drake train uncertainty --data DIR``: the ``dvel`` and ``dpose`` nets
-  (:mod:`tnt_drake.models.uncertainty`) -> ``OUT/dvel.pt``, ``OUT/dpose.pt`` and model cards.
+  (:mod:`tnt_drake.models.tnt.uncertainty`) -> ``OUT/dvel.pt``, ``OUT/dpose.pt`` and model cards.
 * ``tnt-drake train encoder --data DIR``: the map encoder on the labels
-  (:mod:`tnt_drake.models.encoder`) -> ``OUT/encoder.pt`` and its model card.
+  (:mod:`tnt_drake.models.tnt.map_encoder`) -> ``OUT/encoder.pt`` and its model card.
 
 ``tnt_drake.cli.train_cmd`` calls :func:`add_uncertainty_args` / :func:`train_uncertainty`
 and :func:`add_encoder_args` / :func:`train_encoder` from its kind table.
@@ -33,11 +33,11 @@ SUMMARIES = {
     "dvel": ("`dvel(p) -> (mu, sigma)` of the gap between commanded and achieved forward speed (dv, m/s) and yaw "
              "rate (domega, rad/s) on the terrain patch p under the footprint, averaged over 0.25 s after the "
              "command. A 7-conv + 3-FC CNN with a Gaussian NLL head (sigma = softplus + floor). Load with "
-             "`tnt_drake.models.uncertainty.load_uncertainty('dvel')`; "
+             "`tnt_drake.models.tnt.uncertainty.load_uncertainty('dvel')`; "
              "`net(patches[B, R, C]) -> (mu[B, 2], sigma[B, 2])`."),
     "dpose": ("`dpose(p) -> (mu, sigma)` of the gap between the kinodynamic model's 25-step (1.25 s) prediction and "
               "the actual pose: dx, dy (m, start heading frame: forward, left), droll, dpitch (rad). Same network as "
-              "dvel. Load with `tnt_drake.models.uncertainty.load_uncertainty('dpose')`."),
+              "dvel. Load with `tnt_drake.models.tnt.uncertainty.load_uncertainty('dpose')`."),
 }
 
 
@@ -94,7 +94,7 @@ def _dpose_dynamics(spec: str, dt: float) -> tuple[Any, str]:
 
         return QuasiStatic6DoF(dt=dt), "QuasiStatic6DoF (analytic quasi-static 6-DoF model)"
     from tnt_drake.atomic import file_sha256
-    from tnt_drake.models.tal import TALDynamics
+    from tnt_drake.models.kinodynamics.tal import TALDynamics
 
     path = Path(spec)
     dyn = TALDynamics(path)  # ModelFileError (exit 2) with a clear message when missing
@@ -108,7 +108,7 @@ def train_uncertainty(args: argparse.Namespace) -> int:
     from tnt_drake.data.dataset import CollectedData, dataset_summary, split_terrains
     from tnt_drake.models.cards import write_model_card
     from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
-    from tnt_drake.models.uncertainty import UncertaintyConfig, evaluate, gap_samples, train_net
+    from tnt_drake.models.tnt.uncertainty import UncertaintyConfig, evaluate, gap_samples, train_net
 
     if args.batch_size < 1 or args.row_step < 1:
         raise ConfigError("--batch-size and --row-step must be >= 1")
@@ -185,19 +185,19 @@ def add_encoder_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--crops-per-map", type=int, default=4, help="random crops of each map per epoch (default 4)")
     p.add_argument("--arch", choices=("v1", "v2"), default="v1",
                    help="v1: the shipped transposed-conv U-Net; v2: no lattice, local normalisation, exact roll/pitch "
-                        "(tnt_drake.models.encoder.MapEncoderV2)")
+                        "(tnt_drake.models.tnt.map_encoder.MapEncoderV2)")
 
 
 def train_encoder(args: argparse.Namespace) -> int:
     """``tnt-drake train encoder``: fit the map encoder to ``DATA/labels``, write weights and model card."""
-    from tnt_drake.models.encoder import run_encoder_training
+    from tnt_drake.models.tnt.map_encoder import run_encoder_training
 
     return run_encoder_training(args, _train_config(args), _now())
 
 
 # ---- label ---------------------------------------------------------------------------------------
 def _label(args: argparse.Namespace) -> int:
-    from tnt_drake.traversability.labels import label_folder
+    from tnt_drake.models.tnt.labels import label_folder
 
     summary = label_folder(args.data, stride=args.stride, dvel_path=args.dvel, dpose_path=args.dpose,
                            threads=args.threads, force=args.force, workers=args.workers, backend=args.backend,

@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.traversability.patches import (
+from tnt_drake.geometry.patches import (
     DEFAULT_SPEC,
     HeightGrid,
     PatchSpec,

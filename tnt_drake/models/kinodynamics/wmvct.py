@@ -7,7 +7,7 @@ learned: roll, pitch and the height above the terrain are predicted from the ter
 patch under the vehicle at the new planar pose, as a quasi-static map
 ``patch -> (roll, pitch, z - z0)`` (``z0``: terrain height under the vehicle centre).
 
-Patch: :func:`tnt_drake.traversability.patches.patches_at_poses` (the project's one
+Patch: :func:`tnt_drake.geometry.patches.patches_at_poses` (the project's one
 bilinear sampler) over the vehicle footprint, ``patch_rows x patch_cols`` samples in the
 body-aligned axes of that module, heights relative to ``z0``. Unknown cells: the sampler's
 rule (filled by the nearest known cell).
@@ -28,10 +28,10 @@ from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
-from tnt_drake.models.kino_common import Normalizer, check_step_inputs, mlp
-from tnt_drake.models.terrain_encoder import INPUT_HEIGHT_SCALE_M
+from tnt_drake.models.kinodynamics.common import Normalizer, check_step_inputs, mlp
+from tnt_drake.models.kinodynamics.terrain_features import INPUT_HEIGHT_SCALE_M
 from tnt_drake.paths import MODELS_DIR
-from tnt_drake.traversability.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.model import KinematicAckermann
 from tnt_drake.vehicle.params import V4W, VehicleParams

@@ -3,7 +3,7 @@
 TAL loss, per batch of start rows (all terms Huber, ``beta = 1``, on scaled errors):
 
 * **1-step**: the predicted normalised change (pose increment in the heading frame and
-  twist change, :class:`~tnt_drake.models.tal.TALNet`) against the true one, in the
+  twist change, :class:`~tnt_drake.models.kinodynamics.tal.TALNet`) against the true one, in the
   model's output normalisation (so every output counts about equally);
 * **rollout**: the model is rolled out open-loop over ``horizon`` (up to 25) recorded
   commands from the recorded start state, and every predicted state is compared with the
@@ -12,7 +12,7 @@ TAL loss, per batch of start rows (all terms Huber, ``beta = 1``, on scaled erro
   over the steps. ``loss = one_step + rollout_weight * rollout``.
 
 Batches mix ``maps_per_batch`` terrains: each map is encoded (differentiably) once per
-batch into a :class:`~tnt_drake.models.terrain_encoder.FeatureAtlas`.
+batch into a :class:`~tnt_drake.models.kinodynamics.terrain_features.FeatureAtlas`.
 
 WM-VCT loss: Huber on the normalised (roll, pitch, z - z0) at the recorded poses, from
 patches cut once (the attitude net is quasi-static; it does not need rollouts to train).
@@ -31,12 +31,12 @@ from typing import Any, TextIO
 import torch
 import torch.nn.functional as F
 
-from tnt_drake.models.kino_common import pose_increment, wrap_angle
-from tnt_drake.models.kino_data import KinoSplit
-from tnt_drake.models.tal import TALConfig, TALNet
+from tnt_drake.models.kinodynamics.common import pose_increment, wrap_angle
+from tnt_drake.models.kinodynamics.data import KinoSplit
+from tnt_drake.models.kinodynamics.tal import TALConfig, TALNet
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
-from tnt_drake.models.wmvct import WMVCTConfig, WMVCTNet, terrain_patches
-from tnt_drake.traversability.patches import HeightGrid
+from tnt_drake.models.kinodynamics.wmvct import WMVCTConfig, WMVCTNet, terrain_patches
+from tnt_drake.geometry.patches import HeightGrid
 from tnt_drake.vehicle.dynamics import S
 
 ROLLOUT_SCALES = {"pos_m": 0.05, "angle_rad": 0.05, "lin_mps": 0.2, "ang_radps": 1.0}

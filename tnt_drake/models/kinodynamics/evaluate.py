@@ -3,7 +3,7 @@
 For each start row of a split (every ``stride``-th, to thin out strongly correlated
 neighbours), every model is rolled out from the recorded state over the recorded
 commands for ``horizon`` steps, on the terrain's world map, and the predicted poses are
-compared with the recorded ones (:func:`tnt_drake.models.kino_common.state_errors`):
+compared with the recorded ones (:func:`tnt_drake.models.kinodynamics.common.state_errors`):
 3-D position (m), planar position (m), height (m), and wrapped |roll|, |pitch|, |yaw|
 errors (rad), at step 1 and at step ``horizon``. Any model implementing the Dynamics
 protocol can be evaluated (``set_map`` then repeated ``step``).
@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from tnt_drake.models.kino_common import state_errors
-from tnt_drake.models.kino_data import KinoSplit
+from tnt_drake.models.kinodynamics.common import state_errors
+from tnt_drake.models.kinodynamics.data import KinoSplit
 from tnt_drake.vehicle.dynamics import Dynamics
 
 METRICS = ("pos_m", "xy_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad")

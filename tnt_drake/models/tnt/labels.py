@@ -7,7 +7,7 @@ footprint gives
 * the quasi-static roll and pitch **magnitudes** (:func:`roll_pitch_map` with
   ``magnitude=True``; signed angles of mirrored headings would cancel in the average);
 * ``mu`` and ``sigma`` of the velocity gap (dv, domega) from ``dvel(p)`` and of the pose
-  gap (dx, dy, droll, dpitch) from ``dpose(p)`` (:mod:`tnt_drake.models.uncertainty`).
+  gap (dx, dy, droll, dpitch) from ``dpose(p)`` (:mod:`tnt_drake.models.tnt.uncertainty`).
 
 Each channel is averaged over the headings into one map ``[14, H', W']`` (H' = ceil(H /
 stride), W' = ceil(W / stride); entry [c, i, j] describes cell (i * stride, j * stride)).
@@ -55,10 +55,10 @@ from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.terrains import map_sha256
 from tnt_drake.data.workers import check_backend, run_tasks
 from tnt_drake.errors import InvalidInputError, MapFormatError
-from tnt_drake.models.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
+from tnt_drake.models.tnt.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.traversability.patches import HeightGrid, check_stride, iter_cell_patches
-from tnt_drake.traversability.quasi_static import DEFAULT_HEADINGS, roll_pitch_map
+from tnt_drake.geometry.patches import HeightGrid, check_stride, iter_cell_patches
+from tnt_drake.geometry.roll_pitch import DEFAULT_HEADINGS, roll_pitch_map
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 LABEL_FORMAT = "tnt-drake-labels"

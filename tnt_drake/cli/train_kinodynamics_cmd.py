@@ -3,7 +3,7 @@
 For each selected model: train on the dataset's train split (validation split for early
 stopping; splits by terrain), write ``OUT/<model>.pt`` (weights, config, provenance; no
 optimizer state), evaluate it with the analytic QuasiStatic6DoF model on the held-out
-test split (:mod:`tnt_drake.models.kino_eval`), and write ``OUT/<model>.md`` (the model
+test split (:mod:`tnt_drake.models.kinodynamics.evaluate`), and write ``OUT/<model>.md`` (the model
 card). Resumable state goes to ``--work-dir`` (``<model>-last.pt``) after every epoch;
 ``--resume`` continues from it.
 """
@@ -23,12 +23,12 @@ from tnt_drake.data.dataset import CollectedData
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.cards import write_model_card
 from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
-from tnt_drake.models.kino_data import load_split, with_mirrored
-from tnt_drake.models.kino_eval import evaluate, markdown_table
-from tnt_drake.models.kino_train import TALTrainOptions, count_parameters, train_tal, train_wmvct
-from tnt_drake.models.tal import TALDynamics
+from tnt_drake.models.kinodynamics.data import load_split, with_mirrored
+from tnt_drake.models.kinodynamics.evaluate import evaluate, markdown_table
+from tnt_drake.models.kinodynamics.train import TALTrainOptions, count_parameters, train_tal, train_wmvct
+from tnt_drake.models.kinodynamics.tal import TALDynamics
 from tnt_drake.models.training import TrainConfig, TrainResult
-from tnt_drake.models.wmvct import WMVCTDynamics
+from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.vehicle.model import QuasiStatic6DoF
 
@@ -39,10 +39,10 @@ SUMMARIES = {
             "feature grid; each step looks features up at points in the vehicle's heading frame, attends over them "
             "from the vehicle state and command, and predicts the pose increment (heading frame) and the twist "
             "change. Translation and yaw invariant. Load with `TALDynamics('models/tal.pt')` "
-            "(`tnt_drake.models.tal`), then `set_map(emap)` and `step(state[K, 12], u[K, 2])`."),
+            "(`tnt_drake.models.kinodynamics.tal`), then `set_map(emap)` and `step(state[K, 12], u[K, 2])`."),
     "wmvct": ("A decomposed model: planar kinematic Ackermann (tnt_drake.vehicle.model) for x, y, yaw, and a small "
               "CNN predicting roll, pitch and the height above the terrain from the terrain patch under the vehicle "
-              "at the new pose. Load with `WMVCTDynamics('models/wmvct.pt')` (`tnt_drake.models.wmvct`)."),
+              "at the new pose. Load with `WMVCTDynamics('models/wmvct.pt')` (`tnt_drake.models.kinodynamics.wmvct`)."),
 }
 
 

@@ -53,7 +53,7 @@ from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
-from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS, LabelFile
+from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS, LabelFile
 
 KIND = "encoder"
 DEFAULT_WEIGHTS = MODELS_DIR / "encoder.pt"
@@ -239,7 +239,7 @@ class MapEncoder(nn.Module):
     @torch.no_grad()
     def predict(self, emap: ElevationMap, out_size: tuple[int, int] | None = None,
                 channels: Sequence[int] | None = None) -> np.ndarray:
-        """The 14 channels (:data:`~tnt_drake.traversability.labels.CHANNELS`, physical units) of a map:
+        """The 14 channels (:data:`~tnt_drake.models.tnt.labels.CHANNELS`, physical units) of a map:
         float32 ``[14, Ho, Wo]`` (default the map's own grid); with ``channels`` (indices) only
         those, ``[len(channels), Ho, Wo]``, equal to ``predict(emap)[channels]``."""
         if not isinstance(emap, ElevationMap):
@@ -296,7 +296,7 @@ class MapEncoderV2(nn.Module):
       blur (``local_sigma_m``), so a plane's interior reads 0 and nothing depends on the
       rest of the map (v1 subtracted the whole map's median).
     * **The exact channels computed, not learned**: quasi-static roll and pitch
-      (:func:`~tnt_drake.traversability.quasi_static.roll_pitch_map`, heading-averaged
+      (:func:`~tnt_drake.geometry.roll_pitch.roll_pitch_map`, heading-averaged
       magnitudes, exactly as the labeller computes them) are both inputs to the net and
       its roll / pitch outputs.
     * **No transposed convolutions, no striding**: a stride-1 stack of dilated residual 3x3
@@ -361,8 +361,8 @@ class MapEncoderV2(nn.Module):
         The working grid is the map's stride-s grid; heights are low-passed (Gaussian, sigma
         s / 2 cells: anti-aliasing) before they are taken there.
         """
-        from tnt_drake.traversability.labels import LABEL_HEADINGS
-        from tnt_drake.traversability.quasi_static import roll_pitch_map
+        from tnt_drake.models.tnt.labels import LABEL_HEADINGS
+        from tnt_drake.geometry.roll_pitch import roll_pitch_map
 
         known = ~np.isnan(heights)
         if not known.any():
@@ -549,8 +549,8 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
 
 
 def load_labelled_maps(root: str | Path, names: list[str]) -> list[LabelledMap]:
-    """Maps ``names`` (stems) of a folder and their label files (:func:`~tnt_drake.traversability.labels.map_files`)."""
-    from tnt_drake.traversability.labels import label_path, load_labels, map_files
+    """Maps ``names`` (stems) of a folder and their label files (:func:`~tnt_drake.models.tnt.labels.map_files`)."""
+    from tnt_drake.models.tnt.labels import label_path, load_labels, map_files
 
     by_stem = {f.stem: f for f in map_files(root)}
     out = []
@@ -564,11 +564,11 @@ def load_labelled_maps(root: str | Path, names: list[str]) -> list[LabelledMap]:
 
 
 def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date: str) -> int:
-    """The body of ``tnt-drake train encoder`` (options: :func:`tnt_drake.cli.tnt_cmd.add_encoder_args`)."""
+    """The body of ``tnt-drake train encoder`` (options: :func:`tnt_drake.cli.train_tnt_cmd.add_encoder_args`)."""
     from tnt_drake.data.dataset import split_terrains
     from tnt_drake.models.cards import write_model_card
     from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
-    from tnt_drake.traversability.labels import map_files
+    from tnt_drake.models.tnt.labels import map_files
 
     if args.crop < 8 or args.crops_per_map < 1:
         raise ConfigError("--crop must be >= 8 label cells and --crops-per-map >= 1")
@@ -613,7 +613,7 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
         about + " It predicts the 14 TNT label channels "
         "(roll, pitch; mu and sigma of dv, domega, dx, dy, droll, dpitch; heading-averaged) in one pass. "
         "Per-channel normalisation (mean/std) and the 5th/95th percentiles used by the `tnt` costmap are stored in "
-        "the weights. Load with `tnt_drake.models.encoder.load_encoder()`; `net.predict(emap) -> [14, H, W]`."), {
+        "the weights. Load with `tnt_drake.models.tnt.map_encoder.load_encoder()`; `net.predict(emap) -> [14, H, W]`."), {
         "Data": {"maps folder": str(args.data), **{f"{k} maps": len(v) for k, v in maps.items()},
                  "label stride (cells)": strides,
                  "labels": f"`tnt-drake label --data {args.data} --stride {strides[0]}` (models/dvel.pt, models/dpose.pt)"},

@@ -2,7 +2,7 @@
 
 One step maps (state, command, terrain) to the next 12-dim state:
 
-1. **Terrain, once per map update**: :class:`~tnt_drake.models.terrain_encoder.MapEncoder`
+1. **Terrain, once per map update**: :class:`~tnt_drake.models.kinodynamics.terrain_features.MapEncoder`
    turns the whole elevation map into a feature grid (pooled height + C isotropic CNN
    features at about 1.6 cm cells).
 2. **Per sample per step**: P lookup points on a grid in the vehicle's *heading frame*
@@ -15,11 +15,11 @@ One step maps (state, command, terrain) to the next 12-dim state:
    twist, command) attends over the tokens (multi-head attention); an MLP maps
    [state embedding, attended terrain, the tokens' relative heights] to the normalised
    next-step change: the pose increment in the heading frame (dxh, dyh, dz, droll,
-   dpitch, dyaw, :mod:`tnt_drake.models.kino_common`) and the change of the body twist.
+   dpitch, dyaw, :mod:`tnt_drake.models.kinodynamics.common`) and the change of the body twist.
 
 Nothing in a step depends on the absolute x, y, yaw or on the map's height datum, so the
 model is translation and yaw invariant (exactly for 90-degree rotations of the grid; see
-:mod:`~tnt_drake.models.terrain_encoder`).
+:mod:`~tnt_drake.models.kinodynamics.terrain_features`).
 
 Rollouts (:meth:`TALNet.rollout`) apply the step repeatedly; yaw stays continuous.
 :class:`TALDynamics` wraps a trained file as a :class:`~tnt_drake.vehicle.dynamics.Dynamics`.
@@ -37,8 +37,8 @@ from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
-from tnt_drake.models.kino_common import Normalizer, apply_increment, check_step_inputs, mlp, wrap_angle
-from tnt_drake.models.terrain_encoder import INPUT_HEIGHT_SCALE_M, FeatureAtlas, MapEncoder, map_heights_tensor
+from tnt_drake.models.kinodynamics.common import Normalizer, apply_increment, check_step_inputs, mlp, wrap_angle
+from tnt_drake.models.kinodynamics.terrain_features import INPUT_HEIGHT_SCALE_M, FeatureAtlas, MapEncoder, map_heights_tensor
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.params import V4W

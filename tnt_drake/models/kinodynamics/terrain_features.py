@@ -34,7 +34,7 @@ encoding (the project's one rule).
 
 Several maps are packed side by side into one :class:`FeatureAtlas` so that a training
 batch mixing terrains needs one ``grid_sample`` call; lookups are clamped to their own
-tile (the same border rule as :mod:`tnt_drake.traversability.patches`).
+tile (the same border rule as :mod:`tnt_drake.geometry.patches`).
 """
 
 from __future__ import annotations
