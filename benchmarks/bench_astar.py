@@ -43,7 +43,7 @@ def build_costmap() -> tuple[Costmap, str]:
 
         torch.set_num_threads(1)
         from tnt_drake.terrain.generate import generate
-        from tnt_drake.traversability.geometric import quasi_static_costmap
+        from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
 
         emap = generate("rock_testbed", 0, 0.5, size_x_m=SIZE * 0.008, size_y_m=SIZE * 0.008, resolution_m=0.008)
         qs = quasi_static_costmap(emap)

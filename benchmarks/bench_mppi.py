@@ -50,7 +50,7 @@ from tnt_drake.planners.guidance import GuidanceConfig
 from tnt_drake.planners.mppi import MPPIConfig, MPPIPlanner, rollout
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.traversability.geometric import quasi_static_costmap
+from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
 

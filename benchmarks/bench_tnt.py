@@ -33,14 +33,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tnt_drake.models.tnt.labels import label_map
 from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS as ENC_PATH
 from tnt_drake.models.tnt.map_encoder import MapEncoder, load_encoder
 from tnt_drake.models.tnt.uncertainty import DEFAULT_WEIGHTS as UNC_PATHS
 from tnt_drake.models.tnt.uncertainty import UncertaintyConfig, UncertaintyNet, load_uncertainty
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
-from tnt_drake.traversability.geometric import geometric_costmap, quasi_static_costmap
-from tnt_drake.models.tnt.labels import label_map
+from tnt_drake.traversability.geometric import geometric_costmap
+from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
 from tnt_drake.traversability.tnt import TntEstimator
 
 

@@ -33,8 +33,8 @@ from validate_traversability import HEADINGS_DEG, auroc, evaluate_map, probe_cac
 
 from tnt_drake.data.dataset import split_terrains  # noqa: E402
 from tnt_drake.data.probe import ProbeConfig  # noqa: E402
-from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
 from tnt_drake.models.tnt.labels import CHANNELS  # noqa: E402
+from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
 
 L2_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
 

@@ -4,7 +4,7 @@
 
 Each course is made by the ``tnt-drake generate`` command listed in COURSES (run here
 through the same entry point) and then vetted with
-:func:`tnt_drake.terrain.generate.quasi_static_route` from 0.3 m inside the west edge to
+:func:`tnt_drake.geometry.route_check.quasi_static_route` from 0.3 m inside the west edge to
 0.3 m inside the east edge, at mid-height: the script fails if a course that must be
 crossable is not.
 """
@@ -17,9 +17,9 @@ import sys
 from dataclasses import dataclass
 
 from tnt_drake.cli.main import main as cli_main
+from tnt_drake.geometry.route_check import quasi_static_route
 from tnt_drake.paths import REPO_ROOT, TERRAIN_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.generate import quasi_static_route
 
 EDGE_INSET_M = 0.3
 

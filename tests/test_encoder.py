@@ -10,6 +10,7 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, save_model_file
+from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
 from tnt_drake.models.tnt.map_encoder import (
     EncoderConfig,
     LabelledMap,
@@ -21,7 +22,6 @@ from tnt_drake.models.tnt.map_encoder import (
 from tnt_drake.models.training import TrainConfig, seeded
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
-from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
 from tnt_drake.traversability.tnt import (
     WEIGHTS_DIR,
     ChannelWeights,

@@ -12,11 +12,11 @@ import pytest
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.geometry.roll_pitch import roll_pitch_map
 from tnt_drake.models.checkpoints import save_model_file
+from tnt_drake.models.tnt.labels import CHANNELS, LABEL_HEADINGS
 from tnt_drake.models.tnt.map_encoder import ANALYTIC_INDEX, EncoderConfig, MapEncoder, MapEncoderV2, load_encoder
 from tnt_drake.terrain import ElevationMap
-from tnt_drake.models.tnt.labels import CHANNELS, LABEL_HEADINGS
-from tnt_drake.geometry.roll_pitch import roll_pitch_map
 
 RES = 0.008
 

@@ -15,7 +15,7 @@ from tnt_drake.planners.costs import CostModel, CostWeights, GoalDistanceTerm, b
 from tnt_drake.planners.fused import FusedRollout, fuse, why_not_fused
 from tnt_drake.planners.mppi import MPPI, MPPIConfig, MPPIPlanner, rollout
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.traversability.geometric import quasi_static_costmap
+from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
 

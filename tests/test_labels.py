@@ -10,10 +10,8 @@ import pytest
 import torch
 
 from tnt_drake.errors import InvalidInputError, MapFormatError
+from tnt_drake.geometry.patches import patches_at_cells
 from tnt_drake.models.checkpoints import save_model_file
-from tnt_drake.models.training import seeded
-from tnt_drake.models.tnt.uncertainty import UncertaintyConfig, UncertaintyNet
-from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.models.tnt.labels import (
     CHANNELS,
     LABEL_HEADINGS,
@@ -23,7 +21,9 @@ from tnt_drake.models.tnt.labels import (
     load_labels,
     save_labels,
 )
-from tnt_drake.geometry.patches import patches_at_cells
+from tnt_drake.models.tnt.uncertainty import UncertaintyConfig, UncertaintyNet
+from tnt_drake.models.training import seeded
+from tnt_drake.terrain.elevation_map import ElevationMap
 
 TINY = dict(patch_rows=6, patch_cols=10, channels=(4, 4, 8, 8, 8, 8, 8), strides=(1, 1, 2, 1, 1, 1, 1),
             hidden=(16, 16))
@@ -168,7 +168,7 @@ def test_label_folder_resumes_and_relabels_on_change(tmp_path):
 def test_label_command(tmp_path):
     import argparse
 
-    from tnt_drake.cli import train_tnt_cmd as tnt_cmd
+    from tnt_drake.cli import label_cmd as tnt_cmd
 
     dvel, dpose = _nets()
     paths = {k: save_model_file(tmp_path / f"{k}.pt", k, n.config.to_dict(), n.state_dict())

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.params import V4W

@@ -28,6 +28,8 @@ from tnt_drake.models.checkpoints import (
 from tnt_drake.models.kinodynamics.common import apply_increment, pose_increment, wrap_angle
 from tnt_drake.models.kinodynamics.data import KinoSplit, load_split
 from tnt_drake.models.kinodynamics.evaluate import evaluate
+from tnt_drake.models.kinodynamics.tal import TALConfig, TALDynamics, TALNet, load_tal
+from tnt_drake.models.kinodynamics.terrain_features import FeatureAtlas, RadialConv2d
 from tnt_drake.models.kinodynamics.train import (
     TALTrainOptions,
     fit_tal_normalizers,
@@ -37,10 +39,8 @@ from tnt_drake.models.kinodynamics.train import (
     train_wmvct,
     wmvct_examples,
 )
-from tnt_drake.models.kinodynamics.tal import TALConfig, TALDynamics, TALNet, load_tal
-from tnt_drake.models.kinodynamics.terrain_features import FeatureAtlas, RadialConv2d
-from tnt_drake.models.training import TrainConfig, seeded
 from tnt_drake.models.kinodynamics.wmvct import WMVCTConfig, WMVCTDynamics, WMVCTNet
+from tnt_drake.models.training import TrainConfig, seeded
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, Dynamics, S
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF

@@ -17,9 +17,9 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from tnt_drake.planners.trajectory import Trajectory  # noqa: E402
 from tnt_drake.cli.main import main  # noqa: E402
 from tnt_drake.errors import InvalidInputError, MapFormatError  # noqa: E402
+from tnt_drake.planners.trajectory import Trajectory  # noqa: E402
 from tnt_drake.ros import bags, convert  # noqa: E402
 from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
 from tnt_drake.traversability.costmap import Costmap  # noqa: E402

@@ -17,12 +17,12 @@ from hypothesis import strategies as st
 from tnt_drake.api.planning import plan, shift_map
 from tnt_drake.api.presets import load_preset
 from tnt_drake.api.safety import ResourceLimits, check_resources, check_trajectory, dense_poses
-from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.errors import InvalidInputError, NoPathError
+from tnt_drake.geometry.roll_pitch import roll_pitch_at_poses
 from tnt_drake.paths import MODELS_DIR, TERRAIN_DIR
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.impassable import NAV2_LETHAL, NAV2_UNKNOWN, impassable_terms
-from tnt_drake.geometry.roll_pitch import roll_pitch_at_poses
 from tnt_drake.traversability.registry import build_costmap
 from tnt_drake.vehicle.params import V4W
 

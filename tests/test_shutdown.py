@@ -380,9 +380,9 @@ def _rough_maps(folder: Path, n: int, size: int) -> None:
 def test_sigterm_label_then_train_checkpoints_and_resume_gives_the_same_weights(tmp_path: Path) -> None:
     import torch
 
+    from tnt_drake.models.tnt.labels import label_map, load_labels
     from tnt_drake.models.tnt.uncertainty import load_uncertainty
     from tnt_drake.terrain import ElevationMap
-    from tnt_drake.models.tnt.labels import label_map, load_labels
 
     data = tmp_path / "maps"
     _rough_maps(data, 5, 128)

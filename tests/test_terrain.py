@@ -13,8 +13,9 @@ from scipy import ndimage
 
 from tnt_drake.cli.main import main
 from tnt_drake.errors import ConfigError, InvalidInputError, MapFormatError
+from tnt_drake.geometry.route_check import quasi_static_route
 from tnt_drake.paths import DEFAULT_MAP, TERRAIN_DIR
-from tnt_drake.terrain import ElevationMap, RockTestbedCfg, import_scan, make_cfg, punch_unknown, quasi_static_route
+from tnt_drake.terrain import ElevationMap, RockTestbedCfg, import_scan, make_cfg, punch_unknown
 from tnt_drake.terrain.generate import GENERATOR_VERSION, KINDS, generate
 
 # A 4 x 5 test image: bright top-left pixel, a 0 (unknown), and known values.

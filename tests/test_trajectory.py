@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.errors import InvalidInputError
+from tnt_drake.planners.trajectory import Trajectory
 
 
 def test_round_trip_keeps_every_field(tmp_path) -> None:

@@ -12,7 +12,6 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, save_model_file
-from tnt_drake.models.training import TrainConfig
 from tnt_drake.models.tnt.uncertainty import (
     GapSamples,
     UncertaintyConfig,
@@ -27,6 +26,7 @@ from tnt_drake.models.tnt.uncertainty import (
     train_net,
     velocity_gaps,
 )
+from tnt_drake.models.training import TrainConfig
 from tnt_drake.terrain.elevation_map import ElevationMap
 
 TINY = dict(patch_rows=6, patch_cols=8, channels=(4, 4, 8, 8, 8, 8, 8), strides=(1, 1, 2, 1, 1, 1, 1),

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from tnt_drake.api.planning import COST_OBJECTIVES, plan
-from tnt_drake.planners.trajectory import UNITS, Trajectory
 from tnt_drake.cli.main import main
 from tnt_drake.paths import REPO_ROOT
+from tnt_drake.planners.trajectory import UNITS, Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
 

@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.api.presets import PlannerPreset, load_preset
-from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.errors import InvalidInputError, OutOfMapError
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.traversability.registry import build_costmap

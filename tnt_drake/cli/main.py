@@ -29,7 +29,7 @@ COMMAND_MODULES: dict[str, str] = {
     "collect": "tnt_drake.cli.collect_cmd",
     "probe": "tnt_drake.cli.collect_cmd",
     "train": "tnt_drake.cli.train_cmd",
-    "label": "tnt_drake.cli.train_tnt_cmd",
+    "label": "tnt_drake.cli.label_cmd",
     "evaluate": "tnt_drake.cli.evaluate_cmd",
 }
 

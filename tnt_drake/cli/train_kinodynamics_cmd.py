@@ -25,10 +25,10 @@ from tnt_drake.models.cards import write_model_card
 from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
 from tnt_drake.models.kinodynamics.data import load_split, with_mirrored
 from tnt_drake.models.kinodynamics.evaluate import evaluate, markdown_table
-from tnt_drake.models.kinodynamics.train import TALTrainOptions, count_parameters, train_tal, train_wmvct
 from tnt_drake.models.kinodynamics.tal import TALDynamics
-from tnt_drake.models.training import TrainConfig, TrainResult
+from tnt_drake.models.kinodynamics.train import TALTrainOptions, count_parameters, train_tal, train_wmvct
 from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
+from tnt_drake.models.training import TrainConfig, TrainResult
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.vehicle.model import QuasiStatic6DoF
 

@@ -1,8 +1,6 @@
-"""TNT commands: ``tnt-drake label`` and the ``uncertainty`` / ``encoder`` kinds of ``tnt-drake train``.
+"""The TNT kinds of ``tnt-drake train``: ``uncertainty`` and ``encoder`` (``tnt-drake label``
+is :mod:`tnt_drake.cli.label_cmd`).
 
-* ``tnt-drake label --data DIR [--stride N]``: the 14-channel labels of every map of a
-  dataset (or folder of maps) into ``DIR/labels/`` (:mod:`tnt_drake.models.tnt.labels`),
-  with progress; re-running skips maps already labelled with the same nets (resume).
 * ``tnt-drake train uncertainty --data DIR``: the ``dvel`` and ``dpose`` nets
   (:mod:`tnt_drake.models.tnt.uncertainty`) -> ``OUT/dvel.pt``, ``OUT/dpose.pt`` and model cards.
 * ``tnt-drake train encoder --data DIR``: the map encoder on the labels
@@ -22,8 +20,6 @@ from typing import Any
 
 import torch
 
-from tnt_drake import shutdown
-from tnt_drake.data.workers import add_backend_arguments
 from tnt_drake.errors import ConfigError
 from tnt_drake.paths import MODELS_DIR
 
@@ -193,33 +189,3 @@ def train_encoder(args: argparse.Namespace) -> int:
     from tnt_drake.models.tnt.map_encoder import run_encoder_training
 
     return run_encoder_training(args, _train_config(args), _now())
-
-
-# ---- label ---------------------------------------------------------------------------------------
-def _label(args: argparse.Namespace) -> int:
-    from tnt_drake.models.tnt.labels import label_folder
-
-    summary = label_folder(args.data, stride=args.stride, dvel_path=args.dvel, dpose_path=args.dpose,
-                           threads=args.threads, force=args.force, workers=args.workers, backend=args.backend,
-                           address=args.address)
-    sys.stderr.write(f"label: {summary['labelled']} labelled, {summary['skipped']} already done (of "
-                     f"{summary['maps']} maps) in {summary['seconds']:.0f} s -> {Path(args.data) / 'labels'}\n")
-    return 0
-
-
-def register(subparsers: argparse._SubParsersAction) -> None:
-    p = subparsers.add_parser(
-        "label", help="14-channel TNT labels of every map of a dataset",
-        description="Label every map of a dataset folder (DIR/terrains/*.npz, or DIR/*.npz) with the 14 TNT channels "
-                    "(roll, pitch; mu and sigma of dv, domega, dx, dy, droll, dpitch), averaged over five headings, "
-                    "into DIR/labels/. Re-running skips maps already labelled with the same nets.")
-    p.add_argument("--data", required=True, type=Path, help="dataset folder (or folder of .npz maps)")
-    p.add_argument("--stride", type=int, default=4, help="label every N-th row and column (default 4)")
-    p.add_argument("--dvel", type=Path, default=None, help="dvel model file (default models/dvel.pt)")
-    p.add_argument("--dpose", type=Path, default=None, help="dpose model file (default models/dpose.pt)")
-    p.add_argument("--threads", type=int, default=1, help=THREADS_HELP)
-    p.add_argument("--force", action="store_true", help="relabel maps that are already labelled")
-    p.add_argument("--workers", type=int, default=1, help="maps labelled in parallel (processes; default 1)")
-    shutdown.add_arguments(p)
-    add_backend_arguments(p)
-    p.set_defaults(func=_label, resume_drop=("--force",))  # a resume keeps the maps labelled before the stop

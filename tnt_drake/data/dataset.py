@@ -28,8 +28,8 @@ from torch.utils.data import Dataset
 
 from tnt_drake.data import shards as sh
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")

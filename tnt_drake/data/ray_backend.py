@@ -32,6 +32,7 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from tnt_drake import shutdown
+from tnt_drake.data.task_context import limit_torch_threads, set_progress_queue, single_thread_env
 from tnt_drake.errors import ConfigError, InvalidInputError
 
 INSTALL_HINT = "pip install 'tnt-drake[ray]'"
@@ -59,23 +60,18 @@ class _QueueReporter:
 
 def _call(func: Callable[[Any], Any], task: Any, queue: Any) -> Any:
     """The Ray task: ``func(task)`` with one torch thread and progress going to ``queue``."""
-    from tnt_drake.data import workers
-
-    workers.limit_torch_threads()
-    prev = workers._progress_queue
-    workers._progress_queue = _QueueReporter(queue) if queue is not None else None
+    limit_torch_threads()
+    prev = set_progress_queue(_QueueReporter(queue) if queue is not None else None)
     try:
         return func(task)
     finally:
-        workers._progress_queue = prev
+        set_progress_queue(prev)
 
 
 def _connect(ray: Any, workers: int, address: str | None) -> bool:
     """Join ``address`` or start a local instance with ``workers`` CPUs, unless Ray is up; True if started here."""
     if ray.is_initialized():
         return False
-    from tnt_drake.data.workers import single_thread_env
-
     kwargs: dict[str, Any] = {"log_to_driver": False, "logging_level": logging.WARNING}
     if address:
         kwargs["address"] = address

@@ -34,46 +34,20 @@ from multiprocessing.connection import wait as wait_connections
 from typing import Any
 
 from tnt_drake import shutdown
+from tnt_drake.data.ray_backend import import_ray, run_tasks_ray  # Ray itself is imported only when used
+from tnt_drake.data.task_context import (  # noqa: F401  (report, limit_torch_threads: re-exported)
+    THREAD_ENV_VARS,
+    limit_torch_threads,
+    report,
+    set_progress_queue,
+    single_thread_env,
+)
 from tnt_drake.errors import ConfigError
 
-THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS",
-                   "VECLIB_MAXIMUM_THREADS", "NUMBA_NUM_THREADS")
 BACKENDS = ("local", "ray")
 PARENT_CHECK_S = 0.5  # how often a worker's watchdog checks that its parent is alive
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
-
-_progress_queue: Any = None  # where report() sends: a worker's pipe, or the inline callback
-
-
-@contextlib.contextmanager
-def single_thread_env() -> Iterator[None]:
-    """Set the thread-count variables to 1 for processes started inside the block."""
-    saved = {k: os.environ.get(k) for k in THREAD_ENV_VARS}
-    try:
-        for k in THREAD_ENV_VARS:
-            os.environ[k] = "1"
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def limit_torch_threads() -> None:
-    """One torch thread, if torch is loaded (importing it just for this would cost seconds)."""
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        torch.set_num_threads(1)
-
-
-def report(key: Any, amount: float) -> None:
-    """Report ``amount`` of progress on task ``key`` to the parent (no-op outside a pool)."""
-    if _progress_queue is not None:
-        _progress_queue.put((key, float(amount)))
-
 
 # ---- the worker side ----------------------------------------------------------------------------
 def set_parent_death_signal(sig: int = signal.SIGKILL) -> bool:
@@ -112,7 +86,6 @@ def _picklable_error(exc: BaseException) -> BaseException:
 
 def _worker_main(conn: Any, parent_pid: int) -> None:
     """A worker: run the tasks the parent sends (``(index, func, task)``) until ``None`` or EOF."""
-    global _progress_queue
     for sig in _STOP_SIGNALS:
         signal.signal(sig, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)  # blocked by the parent while it started us
@@ -122,7 +95,7 @@ def _worker_main(conn: Any, parent_pid: int) -> None:
     if os.getppid() != parent_pid:  # the parent died before the death signal was set
         os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True, name="parent-watchdog").start()
-    _progress_queue = _PipeReporter(conn)
+    set_progress_queue(_PipeReporter(conn))
     while True:
         try:
             msg = conn.recv()
@@ -158,8 +131,6 @@ def check_backend(backend: str, address: str | None = None) -> None:
     if address is not None and backend != "ray":
         raise ConfigError("--address joins a Ray cluster: use it with --backend ray")
     if backend == "ray":
-        from tnt_drake.data.ray_backend import import_ray  # Ray is optional: only for this backend
-
         import_ray()
 
 
@@ -186,8 +157,6 @@ def run_tasks(func: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
     """
     check_backend(backend, address)
     if backend == "ray":
-        from tnt_drake.data.ray_backend import run_tasks_ray
-
         run_tasks_ray(func, tasks, workers, on_result, on_progress, address)
     elif workers <= 1 or len(tasks) <= 1:
         _run_inline(func, tasks, on_result, on_progress)
@@ -197,8 +166,7 @@ def run_tasks(func: Callable[[Any], Any], tasks: Sequence[Any], workers: int,
 
 def _run_inline(func: Callable[[Any], Any], tasks: Sequence[Any], on_result: Callable[[int, Any], None],
                 on_progress: Callable[[Any, float], None] | None) -> None:
-    global _progress_queue
-    prev, _progress_queue = _progress_queue, _InlineQueue(on_progress)
+    prev = set_progress_queue(_InlineQueue(on_progress))
     try:
         for i, task in enumerate(tasks):
             shutdown.check()  # a stop hands out no new task; the running one may finish within the grace
@@ -206,7 +174,7 @@ def _run_inline(func: Callable[[Any], Any], tasks: Sequence[Any], on_result: Cal
             with shutdown.critical():
                 on_result(i, result)
     finally:
-        _progress_queue = prev
+        set_progress_queue(prev)
 
 
 @contextlib.contextmanager

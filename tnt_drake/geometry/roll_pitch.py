@@ -27,7 +27,6 @@ import torch
 import torch.nn.functional as F
 
 from tnt_drake.errors import InvalidInputError
-from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.geometry.patches import (
     DEFAULT_SPEC,
     HeightGrid,
@@ -40,6 +39,7 @@ from tnt_drake.geometry.patches import (
     headings_tensor,
     to_tensor,
 )
+from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.attitude import roll_pitch_magnitude, roll_pitch_signed, wheel_offsets_world
 from tnt_drake.vehicle.params import V4W, VehicleParams
 

@@ -36,7 +36,7 @@ import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.fused import pure_pursuit as fused_pure_pursuit
-from tnt_drake.vehicle.dynamics import NU, NX, S, U
+from tnt_drake.vehicle.dynamics import NU, NX, S, U, rollout
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 # Look-ahead multipliers tracked together: one guide candidate each.
@@ -248,7 +248,6 @@ class PathGuide:
             ctrl, _ = self.pure_pursuit(dynamics, x0, horizon)
             if self.cfg.grad_steps == 0 or cost is None:
                 return ctrl
-            from tnt_drake.planners.mppi import rollout
 
             up = torch.zeros(NU, dtype=x0.dtype, device=x0.device) if u_prev is None else u_prev
             costs = cost.rollout_cost(rollout(dynamics, x0, ctrl), ctrl, up)
@@ -268,7 +267,6 @@ def refine_controls(dynamics: Any, cost: Any, x0: torch.Tensor, controls: torch.
     clamped to [-1, 1] after each step; the best sequence evaluated is returned (never
     worse than the input). A rollout whose cost is not finite ends the refinement.
     """
-    from tnt_drake.planners.mppi import rollout
 
     with torch.inference_mode(False), torch.enable_grad():
         # clones made outside inference mode: inference tensors cannot enter autograd

@@ -44,7 +44,7 @@ from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.costs import CostModel, as_goal_xy
 from tnt_drake.planners.fused import NotFusable, fuse
 from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
-from tnt_drake.vehicle.dynamics import CONTROL_NAMES, NU, NX, STATE_NAMES, Dynamics, S
+from tnt_drake.vehicle.dynamics import CONTROL_NAMES, NU, NX, STATE_NAMES, Dynamics, S, rollout
 from tnt_drake.vehicle.model import validate_state
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
@@ -241,44 +241,6 @@ def as_state(state: Any, device: torch.device, dtype: torch.dtype) -> torch.Tens
     if t.numel() != NX:
         raise InvalidInputError(f"state must have {NX} entries (x, y, z, roll, pitch, yaw, twist), got {t.numel()}")
     return validate_state(t)  # non-finite entries: the vehicle module's error, naming them
-
-
-def rollout(dynamics: Dynamics, state0: torch.Tensor, controls: torch.Tensor, out: torch.Tensor | None = None
-            ) -> torch.Tensor:
-    """Roll ``controls[B, T, 2]`` through ``dynamics`` from ``state0[12]`` (or ``[B, 12]``).
-
-    Returns ``states[B, T+1, 12]`` (``out`` if given, filled in place). Works with autograd
-    when called outside inference mode.
-
-    A model may provide its own whole-horizon ``rollout(state0[B, 12], controls[B, T, 2])
-    -> states[B, T+1, 12]``, equal to iterating ``step`` (a model whose attitude is an
-    algebraic function of the planar pose can then place all B x T poses on the terrain in
-    one batched call instead of T); it is used when present.
-    """
-    b, t_len, _ = controls.shape
-    x = state0.expand(b, NX) if state0.ndim == 1 else state0
-    whole = getattr(dynamics, "rollout", None)
-    if whole is not None:
-        states = whole(x, controls)
-        if out is None or not torch.is_inference_mode_enabled():
-            return states
-        out.copy_(states)
-        return out
-    if out is None:
-        out = torch.empty(b, t_len + 1, NX, dtype=controls.dtype, device=controls.device)
-    if torch.is_inference_mode_enabled():
-        out[:, 0] = x
-        for t in range(t_len):
-            x = dynamics.step(x, controls[:, t])
-            out[:, t + 1] = x
-        return out
-    # Differentiable path: stack instead of writing into a buffer (in-place writes of
-    # grad-tracking tensors into a preallocated buffer would work too, but this is clearer).
-    xs = [x]
-    for t in range(t_len):
-        x = dynamics.step(x, controls[:, t])
-        xs.append(x)
-    return torch.stack(xs, dim=1)
 
 
 class MPPI:

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from tnt_drake.planners.refine import RefineConfig, SolveOutcome, Transcription, evaluate_block
+from tnt_drake.planners.refine_transcription import RefineConfig, SolveOutcome, Transcription, evaluate_block
 
 CACHE_SIZE = 4  # compiled problems kept (each holds references to its model and fields)
 

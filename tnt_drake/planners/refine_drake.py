@@ -30,7 +30,7 @@ import numpy as np
 
 from tnt_drake.costfield.autodiff import Dual, is_autodiff
 from tnt_drake.errors import ConfigError
-from tnt_drake.planners.refine import FloatLookups, RefineConfig, RowBlock, SolveOutcome, Transcription
+from tnt_drake.planners.refine_transcription import FloatLookups, RefineConfig, RowBlock, SolveOutcome, Transcription
 
 # SNOPT's exit codes (SNOPT 7 user guide, "EXIT conditions"), for readable fallback reasons.
 SNOPT_INFO = {

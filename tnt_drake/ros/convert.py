@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.errors import InvalidInputError, MapFormatError
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.codes import OCCUPANCY, decode, encode
 from tnt_drake.traversability.costmap import Costmap

@@ -1,5 +1,6 @@
 """Elevation maps: the type and its file format, scan import, rock-field generation,
-and the policy for unknown cells.
+and the policy for unknown cells. (The course check ``quasi_static_route`` is in
+:mod:`tnt_drake.geometry.route_check`: it needs the vehicle, a layer up.)
 
 The generator's dispatcher is imported from its module,
 ``from tnt_drake.terrain.generate import generate``: re-exporting a function named
@@ -14,13 +15,11 @@ from tnt_drake.terrain.generate import (
     FlatCfg,
     OutdoorCfg,
     RockTestbedCfg,
-    RouteCheck,
     StepCfg,
     TerrainCfg,
     TiltedPlaneCfg,
     make_cfg,
     punch_unknown,
-    quasi_static_route,
 )
 from tnt_drake.terrain.scan import import_scan
 from tnt_drake.terrain.unknown import UnknownPolicy, fill_unknown
@@ -32,8 +31,6 @@ __all__ = [
     "import_scan",
     "make_cfg",
     "punch_unknown",
-    "quasi_static_route",
-    "RouteCheck",
     "KINDS",
     "GENERATOR_VERSION",
     "TerrainCfg",

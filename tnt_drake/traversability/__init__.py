@@ -1,15 +1,6 @@
 """Traversability: footprint patches, quasi-static roll/pitch, the baseline costmaps, and
 the :class:`Costmap` type every estimator returns."""
 
-from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.traversability.geometric import (
-    GeometricConfig,
-    GeometricTerms,
-    QuasiStaticConfig,
-    geometric_costmap,
-    geometric_terms,
-    quasi_static_costmap,
-)
 from tnt_drake.geometry.patches import (
     HeightGrid,
     Patches,
@@ -27,6 +18,14 @@ from tnt_drake.geometry.roll_pitch import (
     roll_pitch_map,
     wheel_heights,
 )
+from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.traversability.geometric import (
+    GeometricConfig,
+    GeometricTerms,
+    geometric_costmap,
+    geometric_terms,
+)
+from tnt_drake.traversability.quasi_static_costmap import QuasiStaticConfig, quasi_static_costmap
 
 __all__ = [
     "Costmap",

@@ -1,4 +1,5 @@
-"""The two baseline costmaps TNT is compared against: geometric and quasi-static.
+"""The geometric baseline costmap TNT is compared against (the other baseline, quasi-static,
+is :mod:`tnt_drake.traversability.quasi_static_costmap`).
 
 Both return a :class:`~tnt_drake.traversability.costmap.Costmap` on the elevation map's
 grid, cost in [0, 1] (0 = easy). Both compute their geometry on the map with unknown
@@ -22,41 +23,25 @@ The plane fit uses window means of the moments (``scipy.ndimage.uniform_filter``
 repeats the border cells *with their own coordinates*, so the fit there is a weighted
 fit of real cells.
 
-Quasi-static (:func:`quasi_static_costmap`): the paper's roll and pitch magnitudes from
-the four wheel heights, averaged over the heading set, each divided by the vehicle's
-limit, combined by max (or mean), clipped to [0, 1].
+The quasi-static costmap is in :mod:`tnt_drake.traversability.quasi_static_costmap`.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Literal
 
 import numpy as np
-import torch
 from scipy import ndimage
 
+from tnt_drake.config import check_positive
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy, fill_unknown
 from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.geometry.patches import HeightGrid
-from tnt_drake.geometry.roll_pitch import DEFAULT_HEADINGS, roll_pitch_map
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 DEFAULT_POLICY = UnknownPolicy()
-
-
-def _check_positive(obj: object, names: tuple[str, ...], allow_none: bool = False, allow_zero: bool = False) -> None:
-    for name in names:
-        value = getattr(obj, name)
-        if value is None and allow_none:
-            continue
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-        if not ok or value < 0 or (value == 0 and not allow_zero):
-            need = "a non-negative" if allow_zero else "a positive"
-            raise ConfigError(f"{type(obj).__name__}.{name} must be {need} finite number, got {value!r}")
 
 
 # ---- geometric ------------------------------------------------------------------------------
@@ -89,9 +74,9 @@ class GeometricConfig:
     critical_lethal: bool = True
 
     def __post_init__(self) -> None:
-        _check_positive(self, ("critical_slope_rad", "critical_roughness_m"))
-        _check_positive(self, ("critical_step_m", "window_radius_m", "step_window_radius_m"), allow_none=True)
-        _check_positive(self, ("weight_slope", "weight_roughness", "weight_step"), allow_zero=True)
+        check_positive(self, ("critical_slope_rad", "critical_roughness_m"))
+        check_positive(self, ("critical_step_m", "window_radius_m", "step_window_radius_m"), allow_none=True)
+        check_positive(self, ("weight_slope", "weight_roughness", "weight_step"), allow_zero=True)
         if self.weight_slope + self.weight_roughness + self.weight_step <= 0:
             raise ConfigError("GeometricConfig weights must not all be zero")
         if self.critical_slope_rad >= math.pi / 2:
@@ -192,53 +177,3 @@ def geometric_costmap(emap: ElevationMap, config: GeometricConfig = GeometricCon
     cost, lethal_unknown = policy.apply(cost, emap.unknown)
     return Costmap.on_grid_of(emap, cost, lethal | lethal_unknown, name="geometric",
                               config=asdict(cfg), policy=asdict(policy))
-
-
-# ---- quasi-static ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class QuasiStaticConfig:
-    """Heading set, limits and combination rule of the quasi-static costmap.
-
-    Attributes:
-        headings_rad: headings averaged over (default the paper's five).
-        roll_limit_rad: roll magnitude that costs 1; None: ``params.max_roll_rad``.
-        pitch_limit_rad: pitch magnitude that costs 1; None: ``params.max_pitch_rad``.
-        combine: ``"max"`` of the two normalised terms, or their ``"mean"``.
-        critical_lethal: mark cells whose combined cost reaches 1 as lethal.
-    """
-
-    headings_rad: tuple[float, ...] = DEFAULT_HEADINGS
-    roll_limit_rad: float | None = None
-    pitch_limit_rad: float | None = None
-    combine: Literal["max", "mean"] = "max"
-    critical_lethal: bool = False
-
-    def __post_init__(self) -> None:
-        heads = tuple(float(h) for h in np.asarray(self.headings_rad, dtype=float).reshape(-1))
-        if not heads or not all(math.isfinite(h) for h in heads):
-            raise ConfigError(f"headings_rad must be a non-empty list of finite angles, got {self.headings_rad!r}")
-        object.__setattr__(self, "headings_rad", heads)
-        _check_positive(self, ("roll_limit_rad", "pitch_limit_rad"), allow_none=True)
-        if self.combine not in ("max", "mean"):
-            raise ConfigError(f"combine must be 'max' or 'mean', got {self.combine!r}")
-
-
-def quasi_static_costmap(emap: ElevationMap, config: QuasiStaticConfig = QuasiStaticConfig(),
-                         policy: UnknownPolicy = DEFAULT_POLICY, params: VehicleParams = V4W) -> Costmap:
-    """The quasi-static roll/pitch baseline costmap (module docstring) on ``emap``'s grid."""
-    if not isinstance(emap, ElevationMap):
-        raise InvalidInputError(f"expected an ElevationMap, got {type(emap).__name__}")
-    roll_lim = params.max_roll_rad if config.roll_limit_rad is None else config.roll_limit_rad
-    pitch_lim = params.max_pitch_rad if config.pitch_limit_rad is None else config.pitch_limit_rad
-    # float64: computed once per map, and keeps rounding (~1e-7 rad in float32) out of the cost.
-    grid = HeightGrid.from_map(emap, dtype=torch.float64)
-    roll, pitch = roll_pitch_map(grid, config.headings_rad, stride=1, params=params, magnitude=True)
-    roll_term = roll.mean(dim=0).numpy() / roll_lim
-    pitch_term = pitch.mean(dim=0).numpy() / pitch_lim
-    combined = np.maximum(roll_term, pitch_term) if config.combine == "max" else 0.5 * (roll_term + pitch_term)
-    cost = np.clip(combined, 0.0, 1.0)
-    lethal = (combined >= 1.0) if config.critical_lethal else np.zeros(emap.shape, dtype=bool)
-    cost, lethal_unknown = policy.apply(cost, emap.unknown)
-    return Costmap.on_grid_of(emap, cost, lethal | lethal_unknown, name="quasi_static",
-                              config=asdict(config), policy=asdict(policy),
-                              roll_limit_rad=roll_lim, pitch_limit_rad=pitch_lim)

@@ -34,10 +34,10 @@ import numpy as np
 import torch
 from scipy import ndimage
 
-from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.geometry.patches import HeightGrid
 from tnt_drake.geometry.roll_pitch import roll_pitch_at_poses, roll_pitch_map
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 IMPASSABLE_HEADINGS: tuple[float, ...] = tuple(k * math.pi / 16 for k in range(16))

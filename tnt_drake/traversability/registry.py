@@ -33,7 +33,7 @@ def _geometric(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
 
 
 def _quasi_static(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
-    from tnt_drake.traversability.geometric import quasi_static_costmap
+    from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
 
     return quasi_static_costmap(emap, policy=policy)
 

@@ -50,11 +50,11 @@ import numpy as np
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
 from tnt_drake.paths import TRAVERSABILITY_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
 
 WEIGHTS_DIR = TRAVERSABILITY_DIR
 DEFAULT_WEIGHTS_NAME = "default"

@@ -69,3 +69,41 @@ class Dynamics(Protocol):
 
     def step(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Advance a batch: ``state[K, 12]``, ``u[K, 2]`` -> ``state[K, 12]``."""
+
+
+def rollout(dynamics: Dynamics, state0: torch.Tensor, controls: torch.Tensor, out: torch.Tensor | None = None
+            ) -> torch.Tensor:
+    """Roll ``controls[B, T, 2]`` through ``dynamics`` from ``state0[12]`` (or ``[B, 12]``).
+
+    Returns ``states[B, T+1, 12]`` (``out`` if given, filled in place). Works with autograd
+    when called outside inference mode.
+
+    A model may provide its own whole-horizon ``rollout(state0[B, 12], controls[B, T, 2])
+    -> states[B, T+1, 12]``, equal to iterating ``step`` (a model whose attitude is an
+    algebraic function of the planar pose can then place all B x T poses on the terrain in
+    one batched call instead of T); it is used when present.
+    """
+    b, t_len, _ = controls.shape
+    x = state0.expand(b, NX) if state0.ndim == 1 else state0
+    whole = getattr(dynamics, "rollout", None)
+    if whole is not None:
+        states = whole(x, controls)
+        if out is None or not torch.is_inference_mode_enabled():
+            return states
+        out.copy_(states)
+        return out
+    if out is None:
+        out = torch.empty(b, t_len + 1, NX, dtype=controls.dtype, device=controls.device)
+    if torch.is_inference_mode_enabled():
+        out[:, 0] = x
+        for t in range(t_len):
+            x = dynamics.step(x, controls[:, t])
+            out[:, t + 1] = x
+        return out
+    # Differentiable path: stack instead of writing into a buffer (in-place writes of
+    # grad-tracking tensors into a preallocated buffer would work too, but this is clearer).
+    xs = [x]
+    for t in range(t_len):
+        x = dynamics.step(x, controls[:, t])
+        xs.append(x)
+    return torch.stack(xs, dim=1)

@@ -54,9 +54,9 @@ from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatAnimation, MeshcatPa
 from pydrake.math import RigidTransform, RollPitchYaw
 from scipy import ndimage
 
-from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.traversability.costmap import Costmap

@@ -29,7 +29,7 @@ def rollout_dynamics(dyn: Dynamics, state0: torch.Tensor, controls: torch.Tensor
     """``state0 [B, 12]``, ``controls [B, T, 2]`` -> ``[B, T, 12]`` (steps 1..T).
 
     Uses the model's whole-horizon ``rollout`` (``[B, T + 1, 12]``, state0 first, the
-    convention of :func:`tnt_drake.planners.mppi.rollout`) when it has one, else repeated ``step``.
+    convention of :func:`tnt_drake.vehicle.dynamics.rollout`) when it has one, else repeated ``step``.
     """
     whole = getattr(dyn, "rollout", None)
     if whole is not None:

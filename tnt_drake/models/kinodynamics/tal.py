@@ -38,7 +38,12 @@ from torch import nn
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kinodynamics.common import Normalizer, apply_increment, check_step_inputs, mlp, wrap_angle
-from tnt_drake.models.kinodynamics.terrain_features import INPUT_HEIGHT_SCALE_M, FeatureAtlas, MapEncoder, map_heights_tensor
+from tnt_drake.models.kinodynamics.terrain_features import (
+    INPUT_HEIGHT_SCALE_M,
+    FeatureAtlas,
+    MapEncoder,
+    map_heights_tensor,
+)
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.params import V4W
@@ -275,7 +280,7 @@ class TALDynamics:
 
     def rollout(self, state0: torch.Tensor, controls: torch.Tensor) -> torch.Tensor:
         """``state0 [K, 12]``, ``controls [K, T, 2]`` -> ``[K, T + 1, 12]``: ``state0`` then the T repeated
-        :meth:`step` results (the whole-horizon convention of :func:`tnt_drake.planners.mppi.rollout`)."""
+        :meth:`step` results (the whole-horizon convention of :func:`tnt_drake.vehicle.dynamics.rollout`)."""
         if not isinstance(controls, torch.Tensor) or controls.ndim != 3:
             raise InvalidInputError(f"controls must be a tensor [K, T, 2], got {getattr(controls, 'shape', controls)}")
         check_step_inputs(state0, controls[:, 0])

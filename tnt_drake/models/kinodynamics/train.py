@@ -31,12 +31,12 @@ from typing import Any, TextIO
 import torch
 import torch.nn.functional as F
 
+from tnt_drake.geometry.patches import HeightGrid
 from tnt_drake.models.kinodynamics.common import pose_increment, wrap_angle
 from tnt_drake.models.kinodynamics.data import KinoSplit
 from tnt_drake.models.kinodynamics.tal import TALConfig, TALNet
-from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.models.kinodynamics.wmvct import WMVCTConfig, WMVCTNet, terrain_patches
-from tnt_drake.geometry.patches import HeightGrid
+from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.vehicle.dynamics import S
 
 ROLLOUT_SCALES = {"pos_m": 0.05, "angle_rad": 0.05, "lin_mps": 0.2, "ang_radps": 1.0}

@@ -27,11 +27,11 @@ import torch
 from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kinodynamics.common import Normalizer, check_step_inputs, mlp
 from tnt_drake.models.kinodynamics.terrain_features import INPUT_HEIGHT_SCALE_M
 from tnt_drake.paths import MODELS_DIR
-from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.model import KinematicAckermann
 from tnt_drake.vehicle.params import V4W, VehicleParams

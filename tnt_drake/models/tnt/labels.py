@@ -55,10 +55,10 @@ from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.terrains import map_sha256
 from tnt_drake.data.workers import check_backend, run_tasks
 from tnt_drake.errors import InvalidInputError, MapFormatError
-from tnt_drake.models.tnt.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
-from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.geometry.patches import HeightGrid, check_stride, iter_cell_patches
 from tnt_drake.geometry.roll_pitch import DEFAULT_HEADINGS, roll_pitch_map
+from tnt_drake.models.tnt.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
+from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 LABEL_FORMAT = "tnt-drake-labels"

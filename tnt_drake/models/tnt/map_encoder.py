@@ -49,11 +49,11 @@ from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
+from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS, LabelFile
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
-from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS, LabelFile
 
 KIND = "encoder"
 DEFAULT_WEIGHTS = MODELS_DIR / "encoder.pt"
@@ -361,8 +361,8 @@ class MapEncoderV2(nn.Module):
         The working grid is the map's stride-s grid; heights are low-passed (Gaussian, sigma
         s / 2 cells: anti-aliasing) before they are taken there.
         """
-        from tnt_drake.models.tnt.labels import LABEL_HEADINGS
         from tnt_drake.geometry.roll_pitch import roll_pitch_map
+        from tnt_drake.models.tnt.labels import LABEL_HEADINGS
 
         known = ~np.isnan(heights)
         if not known.any():

@@ -51,11 +51,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kinodynamics.common import wrap_angle
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
-from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.vehicle.dynamics import S
 
 OUTPUTS: dict[str, tuple[str, ...]] = {

@@ -1,0 +1,107 @@
+"""The validation kit for config dataclasses (core layer): field checks, and building a
+dataclass from a TOML table with unknown keys rejected.
+
+Every config in the project is a small frozen dataclass with units in its field names. Two
+things repeat in all of them, and live here once:
+
+* **From a table** (:func:`from_table`): ``cls(**table)`` after checking that every key is
+  a field of ``cls``; any error names where the table came from (``"preset x.toml
+  [refine]"``), the key, and the allowed keys. :func:`unknown_keys` is the check alone, for
+  readers that raise their own error type (model files, dataset manifests).
+* **Field checks** in ``__post_init__``: :func:`check_number` (finite, a bound, optionally
+  an integer or None), :func:`check_positive` (several fields at once), :func:`check_choice`
+  and :func:`check_bool`. They raise :class:`~tnt_drake.errors.ConfigError` whose message
+  starts with ``prefix.name`` (``"astar.w_trav must be ..."``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Iterable
+from typing import Any, TypeVar
+
+from tnt_drake.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def field_names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def unknown_keys(cls: type, table: Any) -> list[str]:
+    """The keys of ``table`` that are not fields of dataclass ``cls``, sorted."""
+    return sorted(set(table) - field_names(cls))
+
+
+def from_table(cls: type[T], table: Any, where: str) -> T:
+    """Instantiate dataclass ``cls`` from a TOML table; unknown keys are a ConfigError.
+
+    ``where`` names the table (``"preset tnt_mppi.toml [mppi]"``) and prefixes every error,
+    including the ones the dataclass's own checks raise.
+    """
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where} must be a table, got {type(table).__name__}")
+    unknown = unknown_keys(cls, table)
+    if unknown:
+        allowed = ", ".join(sorted(field_names(cls)))
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {allowed}")
+    try:
+        return cls(**table)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+def is_number(value: Any) -> bool:
+    """A finite int or float (not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def check_number(obj: object, name: str, *, prefix: str = "", gt: float | None = None, ge: float | None = None,
+                 lt: float | None = None, le: float | None = None, integer: bool = False,
+                 allow_none: bool = False) -> None:
+    """``obj.name`` must be a finite number (an int if ``integer``) within the given bounds."""
+    value = getattr(obj, name)
+    if value is None and allow_none:
+        return
+    ok = is_number(value) and (not integer or isinstance(value, int))
+    bounds = []
+    for op, bound, text in ((gt, "gt", ">"), (ge, "ge", ">="), (lt, "lt", "<"), (le, "le", "<=")):
+        if op is None:
+            continue
+        bounds.append(f"{text} {op}")
+        if ok:
+            ok = {"gt": value > op, "ge": value >= op, "lt": value < op, "le": value <= op}[bound]
+    if not ok:
+        what = "an integer" if integer else "a finite number"
+        need = f"{what} {' and '.join(bounds)}".strip()
+        raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be {need}, got {value!r}")
+
+
+def check_positive(obj: object, names: Iterable[str], allow_none: bool = False, allow_zero: bool = False) -> None:
+    """Each of ``obj.<names>`` must be a positive (or, with ``allow_zero``, non-negative) finite number."""
+    for name in names:
+        value = getattr(obj, name)
+        if value is None and allow_none:
+            continue
+        if not is_number(value) or value < 0 or (value == 0 and not allow_zero):
+            need = "a non-negative" if allow_zero else "a positive"
+            raise ConfigError(f"{type(obj).__name__}.{name} must be {need} finite number, got {value!r}")
+
+
+def check_choice(obj: object, name: str, choices: Iterable[Any], *, prefix: str = "") -> None:
+    """``obj.name`` must be one of ``choices``."""
+    value = getattr(obj, name)
+    choices = tuple(choices)
+    if value not in choices:
+        listed = " or ".join(repr(c) for c in choices)
+        raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be {listed}, got {value!r}")
+
+
+def check_bool(obj: object, name: str, *, prefix: str = "") -> None:
+    value = getattr(obj, name)
+    if not isinstance(value, bool):
+        raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be true or false, got {value!r}")
