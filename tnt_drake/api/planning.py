@@ -222,7 +222,7 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
         return _checked(PlanResult(traj, cmap, preset, astar_xy, None, stages, tuple(start[:2]), tuple(goal)),
                         emap, cmap, params, cands[1:], say)
 
-    from tnt_drake.api.stack import build_mppi_stack
+    from tnt_drake.api.pipeline import build_mppi_stack
 
     stack = build_mppi_stack(preset, emap, cmap, params, seed=seed)
     say(f"MPPI ({'guided' if stack.planner.guided else 'plain'}, {stack.stage.dynamics} model, "

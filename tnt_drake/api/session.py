@@ -157,7 +157,7 @@ class PlannerSession:
     def _warmup(self) -> None:
         """Load what the preset needs and compile what it runs (numba A*, torch kernels) on a
         small flat map, so that the first real update and step pay none of it."""
-        from tnt_drake.api.stack import build_mppi_stack
+        from tnt_drake.api.pipeline import build_mppi_stack
         from tnt_drake.planners.astar import plan_astar
 
         flat = ElevationMap(np.zeros((24, 24), np.float32), 0.05)
@@ -244,7 +244,7 @@ class PlannerSession:
         try:
             self._plan_guide(pose)
             if self.preset.mppi is not None:
-                from tnt_drake.api.stack import build_mppi_stack
+                from tnt_drake.api.pipeline import build_mppi_stack
 
                 self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed)
                 refined = (self._refine(state, time.perf_counter() - t0) if self.preset.refine is not None
