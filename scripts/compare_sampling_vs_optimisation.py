@@ -1,22 +1,24 @@
-"""Sampling against sampling + optimisation on the shipped maps.
+"""Sampling against sampling + optimisation on the shipped maps, with the shipped presets.
 
 For every map (default: ``terrain/*.npz``), west to east at mid-height (the start and goal
-of ``tnt-drake plan``), it plans with TNT-guided MPPI over the quasi-static 6-DoF model
-(receding horizon in the model until within the goal tolerance) and then refines the
-MPPI trajectory with each optimiser backend, on the SAME warm start:
+of ``tnt-drake plan``), it plans with the ``tnt_mppi`` preset through :func:`plan` (the
+learned TNT costmap, coarse A*, MPPI guided along the fine A* path, receding horizon in the
+quasi-static 6-DoF model; exactly the MPPI stage of every refinement preset), then refines
+that one MPPI trajectory with each refinement preset's ``[refine]`` settings, built by the
+same builder as ``plan()`` (:mod:`tnt_drake.api.pipeline`), on the SAME warm start:
 
-    mppi                  MPPI alone
-    mppi+drake/ipopt      + Drake MathematicalProgram, IPOPT (limited-memory Hessian)
-    mppi+drake/snopt      + Drake MathematicalProgram, SNOPT
-    mppi+casadi/ipopt     + CasADi Opti, IPOPT (exact Hessian)
+    tnt_mppi                MPPI alone
+    tnt_mppi_drake_ipopt    + Drake MathematicalProgram, IPOPT (limited-memory Hessian)
+    tnt_mppi_drake          + Drake MathematicalProgram, SNOPT
+    tnt_mppi_casadi         + CasADi Opti, IPOPT (limited-memory Hessian)
 
 Columns: ``cost`` is the refinement objective J of :mod:`tnt_drake.planners.refine`
-(time + cost-field and attitude integrals + control smoothness) evaluated by the same
-function for every row (MPPI's own cost model is a different function and is not
-compared); ``success`` means the returned trajectory passes the refinement's acceptance
-check (model dynamics, limits, map, lethal cells, goal tolerance); roll and pitch are
-maxima at the trajectory's samples and, ``*_dense``, along the model re-simulated every
-0.02 s between them; ``time_s`` is MPPI plus refinement wall time.
+(time + cost-field and attitude integrals + control smoothness; the presets share its
+weights) evaluated by the same function for every row (MPPI's own cost model is a
+different function and is not compared); ``success`` means the returned trajectory passes
+the refinement's acceptance check (model dynamics, limits, map, lethal cells, goal
+tolerance); roll and pitch are maxima at the trajectory's samples and, ``*_dense``, along
+the model re-simulated every 0.02 s between them; ``time_s`` is MPPI plus refinement wall time.
 
 Run: ``python scripts/compare_sampling_vs_optimisation.py --out benchmarks/results``;
 writes ``sampling_vs_optimisation.csv``, ``.md`` and ``.png`` there.
@@ -27,6 +29,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import platform
 import sys
 import time
@@ -37,13 +40,17 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.api import pipeline
+from tnt_drake.api.planning import plan
+from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.planners.refine import WarmStart, refine
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.vehicle.params import V4W
+
 REPO = Path(__file__).resolve().parent.parent
-METHODS: tuple[tuple[str, str | None, str | None], ...] = (
-    ("mppi", None, None),
-    ("mppi+drake/ipopt", "drake", "ipopt"),
-    ("mppi+drake/snopt", "drake", "snopt"),
-    ("mppi+casadi/ipopt", "casadi", "ipopt"),
-)
+MPPI_PRESET = "tnt_mppi"
+REFINE_PRESETS = ("tnt_mppi_drake_ipopt", "tnt_mppi_drake", "tnt_mppi_casadi")
+METHODS: tuple[str, ...] = (MPPI_PRESET, *REFINE_PRESETS)
 COLUMNS = ("map", "method", "status", "success", "cost", "path_length_m", "duration_s", "max_roll_deg",
            "max_pitch_deg", "max_roll_dense_deg", "max_pitch_dense_deg", "mppi_time_s", "refine_time_s", "time_s",
            "iterations", "reason")
@@ -51,65 +58,33 @@ COLUMNS = ("map", "method", "status", "success", "cost", "path_length_m", "durat
 
 @dataclass
 class Case:
-    """One planning problem: map, costmap, 6-DoF model, start (x, y, yaw), goal (x, y)."""
+    """One planning problem: map, its MPPI plan (tnt_mppi), the costmap and 6-DoF model it used."""
 
     name: str
-    emap: Any
-    costmap: Any
-    model: Any
-    start: tuple[float, float, float]
-    goal: tuple[float, float]
+    emap: ElevationMap
+    mppi: Any  # the PlanResult of the MPPI preset
+    model: Any  # the map's terrain model (tnt_drake.api.pipeline.terrain_model)
 
 
-def load_case(path: Path, costmap_name: str = "quasi-static", start: Any = None, goal: Any = None,
-              name: str | None = None) -> Case:
-    """A case on the map at ``path``; default start/goal as ``tnt-drake plan`` uses them."""
-    from tnt_drake.terrain.elevation_map import ElevationMap
-
-    return case_from_map(ElevationMap.load(path), name or Path(path).stem, costmap_name, start, goal)
+def load_case(path: Path, seed: int = 0) -> Case:
+    emap = ElevationMap.load(path)
+    result = plan(emap, planner=MPPI_PRESET, seed=seed)
+    return Case(Path(path).stem, emap, result, pipeline.terrain_model(emap, V4W))
 
 
-def case_from_map(emap: Any, name: str, costmap_name: str = "quasi-static", start: Any = None, goal: Any = None
-                  ) -> Case:
-    from tnt_drake.api.planning import default_start_goal
-    from tnt_drake.traversability.registry import build_costmap
-    from tnt_drake.vehicle.model import QuasiStatic6DoF
-
-    d_start, d_goal = default_start_goal(emap)
-    start = tuple(float(v) for v in (start or d_start))
-    goal = tuple(float(v) for v in (goal or d_goal))
-    costmap = build_costmap(costmap_name, emap)
-    return Case(name, emap, costmap, QuasiStatic6DoF(emap), start, goal)
-
-
-def mppi_warm_start(case: Case, seed: int = 0, goal_radius_m: float = 0.1, max_steps: int = 300
-                    ) -> tuple[Any, float, Any]:
-    """TNT-guided MPPI, receding horizon in the model: ``(WarmStart, seconds, RecedingHorizonResult)``."""
-    import torch
-
-    from tnt_drake.costfield.field import GridField
-    from tnt_drake.planners.costs import build_cost_model
-    from tnt_drake.planners.guidance import GuidanceConfig
-    from tnt_drake.planners.mppi import MPPIConfig, MPPIPlanner
-    from tnt_drake.planners.refine import WarmStart
-    from tnt_drake.vehicle.dynamics import NX, S
-
-    t0 = time.perf_counter()
-    field = GridField.from_costmap(case.costmap, interp="bilinear")
-    cost = build_cost_model(case.costmap, field, case.model.dt, params=case.model.params)
-    planner = MPPIPlanner(case.model, cost, MPPIConfig(seed=seed, guidance=GuidanceConfig(enabled=True)))
-    state = torch.zeros(NX)
-    state[S.X], state[S.Y], state[S.YAW] = case.start
-    rh = planner.plan(state, case.goal, goal_radius_m=goal_radius_m, max_steps=max_steps)
-    return WarmStart.from_mppi(rh), time.perf_counter() - t0, rh
-
-
-def refine_case(case: Case, warm: Any, backend: str, solver: str, **config: Any) -> Any:
-    """Refine ``warm`` on ``case`` with one backend; returns the RefineResult."""
-    from tnt_drake.planners.refine import RefineConfig, RefineProblem, refine
-
-    cfg = RefineConfig(backend=backend, solver=solver, **config)
-    return refine(RefineProblem.from_costmap(case.model, case.costmap, case.start, case.goal, cfg), warm)
+def refine_preset(name: str, max_time_s: float | None, knots: int | None) -> PlannerPreset:
+    """A refinement preset, checked to share the MPPI preset's stages (one MPPI run serves all)."""
+    preset, base = load_preset(name), load_preset(MPPI_PRESET)
+    if (preset.mppi, preset.costmap, preset.astar, preset.unknown) != (base.mppi, base.costmap, base.astar,
+                                                                         base.unknown):
+        raise SystemExit(f"preset {name} does not share {MPPI_PRESET}'s costmap and MPPI stages")
+    table = dict(preset.refine)
+    if max_time_s is not None:
+        table["max_time_s"] = max_time_s
+    if knots is not None:
+        table["knots"] = knots
+    return PlannerPreset(preset.name, preset.description, preset.costmap, preset.unknown, preset.astar,
+                         preset.mppi, table, preset.source)
 
 
 def _row(case: Case, method: str, problem: Any, t: np.ndarray, states: np.ndarray, controls: np.ndarray,
@@ -131,23 +106,26 @@ def _row(case: Case, method: str, problem: Any, t: np.ndarray, states: np.ndarra
     }
 
 
-def compare_case(case: Case, seed: int = 0, **config: Any) -> list[dict[str, Any]]:
-    """All METHODS on one case (one MPPI run shared by the refinements)."""
-    from tnt_drake.planners.refine import RefineConfig, RefineProblem
-
-    warm, mppi_s, _ = mppi_warm_start(case, seed)
-    rows = []
-    results = {}
-    for method, backend, solver in METHODS[1:]:
-        results[method] = refine_case(case, warm, backend, solver, **config)
-    any_res = next(iter(results.values()))
-    problem = RefineProblem.from_costmap(case.model, case.costmap, case.start, case.goal, RefineConfig(**config))
+def compare_case(case: Case, presets: list[PlannerPreset]) -> list[dict[str, Any]]:
+    """Every refinement preset on one case, from the one MPPI trajectory."""
+    traj = case.mppi.trajectory
+    mppi_s = float(traj.info.get("mppi_s", traj.solve_time_s))
+    warm = WarmStart.from_trajectory(traj, V4W)
+    start = (float(traj.x[0]), float(traj.y[0]), float(traj.yaw[0]))
+    goal = case.mppi.goal_xy
+    results, problems = {}, {}
+    for preset in presets:
+        problems[preset.name] = pipeline.refine_problem(preset, case.model, case.mppi.costmap, start, goal)
+        results[preset.name] = refine(problems[preset.name], warm)
+    first = presets[0].name
+    problem, any_res = problems[first], results[first]
     ws_check = problem.check(warm.t - warm.t[0], warm.states, warm.controls)
-    rows.append(_row(case, "mppi", problem, warm.t - warm.t[0], warm.states, warm.controls, any_res.warm_start_cost,
-                     ws_check.ok, "-", mppi_s, 0.0, "", ws_check.reason))
-    for method, res in results.items():
+    mppi_status = traj.status if traj.info.get("fallback_reason") is None else f"{traj.status} (A*)"
+    rows = [_row(case, MPPI_PRESET, problem, warm.t - warm.t[0], warm.states, warm.controls, any_res.warm_start_cost,
+                 ws_check.ok, mppi_status, mppi_s, 0.0, "", ws_check.reason)]
+    for name, res in results.items():
         success = ws_check.ok if res.status == "fallback" else True
-        rows.append(_row(case, method, problem, res.t - res.t[0], res.states, res.controls, res.cost, success,
+        rows.append(_row(case, name, problems[name], res.t - res.t[0], res.states, res.controls, res.cost, success,
                          res.status, mppi_s, res.solve_time_s, res.iterations, res.reason))
     return rows
 
@@ -169,7 +147,8 @@ def write_csv(rows: list[dict[str, Any]], path: Path) -> None:
             w.writerow({k: r[k] for k in COLUMNS})
 
 
-def write_markdown(rows: list[dict[str, Any]], path: Path, command: str, seconds: float, knots: int) -> None:
+def write_markdown(rows: list[dict[str, Any]], path: Path, command: str, seconds: float, knots: int,
+                   load: tuple[float, float, float]) -> None:
     shown = ("map", "method", "status", "success", "cost", "path_length_m", "duration_s", "max_roll_dense_deg",
              "max_pitch_dense_deg", "time_s", "refine_time_s", "iterations")
     lines = [
@@ -178,9 +157,12 @@ def write_markdown(rows: list[dict[str, Any]], path: Path, command: str, seconds
         f"- command: `{command}`",
         f"- date: {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')}; machine: {platform.machine()}, "
         f"{platform.python_version()}; whole run {seconds:.0f} s (shared 2-core machine: times vary run to run)",
-        "- start/goal: west to east at mid-height (as `tnt-drake plan`); MPPI: TNT-guided, K = 800, T = 20, "
-        "receding horizon in the quasi-static 6-DoF model to within 0.1 m of the goal; refinement: N = "
-        f"{knots} knots from the same MPPI trajectory, default RefineConfig weights.",
+        f"- load average (1, 5, 15 min) at the start: {load[0]:.2f}, {load[1]:.2f}, {load[2]:.2f}; at the end: "
+        f"{os.getloadavg()[0]:.2f}, {os.getloadavg()[1]:.2f}, {os.getloadavg()[2]:.2f}",
+        "- start/goal: west to east at mid-height (as `tnt-drake plan`); MPPI: the `tnt_mppi` preset through "
+        "`plan()` (TNT costmap, coarse A*, guided along the fine A* path, K = 800, T = 20, receding horizon in the "
+        "quasi-static 6-DoF model); refinement: each preset's `[refine]` table, built by `tnt_drake.api.pipeline` "
+        f"(N = {knots} knots) from the same MPPI trajectory.",
         "- cost = the refinement objective J (one function for all rows); success = passes the refinement's "
         "acceptance check; roll/pitch maxima along the model re-simulated every 0.02 s; "
         "time_s = MPPI + refinement wall time.",
@@ -199,6 +181,12 @@ def write_markdown(rows: list[dict[str, Any]], path: Path, command: str, seconds
     if fallbacks:
         lines += ["", "Fallback reasons:", ""]
         lines += [f"- {r['map']}, {r['method']}: {r['reason']}" for r in fallbacks]
+    mppi = {r["map"]: r["cost"] for r in rows if r["method"] == MPPI_PRESET}
+    drops = [100.0 * (1.0 - r["cost"] / mppi[r["map"]]) for r in rows
+             if r["method"] != MPPI_PRESET and r["status"] == "ok" and mppi[r["map"]] > 0]
+    if drops:
+        lines += ["", f"Refinement (accepted results) lowers J by {min(drops):.0f}-{max(drops):.0f} % against the "
+                      "MPPI trajectory it starts from."]
     lines += ["", "MPPI's wall time depends on the machine's load (the refinement times are the comparable part); "
               "see benchmarks/results/refine.md for the solvers side by side over more problems."]
     path.write_text("\n".join(lines) + "\n")
@@ -211,7 +199,7 @@ def write_plot(rows: list[dict[str, Any]], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     maps = list(dict.fromkeys(r["map"] for r in rows))
-    methods = [m for m, _, _ in METHODS]
+    methods = list(METHODS)
     metrics = [("cost", "cost J"), ("path_length_m", "path length (m)"), ("max_roll_dense_deg", "max |roll| (deg)"),
                ("max_pitch_dense_deg", "max |pitch| (deg)"), ("time_s", "time, MPPI + refine (s)"),
                ("success", "success")]
@@ -226,7 +214,7 @@ def write_plot(rows: list[dict[str, Any]], path: Path) -> None:
         ax.set_title(label)
         ax.grid(axis="y", alpha=0.3)
     axes[0, 0].legend(fontsize=8)
-    fig.suptitle("TNT-guided MPPI alone vs MPPI + refinement (same warm start per map)")
+    fig.suptitle("tnt_mppi alone vs + refinement with each refinement preset (same warm start per map)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -236,30 +224,33 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, required=True, help="folder for the CSV, Markdown table and PNG plot")
     ap.add_argument("--maps", type=Path, nargs="*", default=None, help="map .npz files (default: terrain/*.npz)")
-    ap.add_argument("--knots", type=int, default=40)
+    ap.add_argument("--knots", type=int, default=None, help="override the presets' refine.knots (default: theirs)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--max-time", type=float, default=30.0, help="refinement max_time_s")
-    ap.add_argument("--threads", type=int, default=2, help="torch threads for MPPI")
+    ap.add_argument("--max-time", type=float, default=None, help="override the presets' refine.max_time_s")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads for MPPI (default 1, as tnt-drake plan)")
     args = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(args.threads)
+    load = os.getloadavg()
     maps = args.maps or sorted((REPO / "terrain").glob("*.npz"))
+    presets = [refine_preset(name, args.max_time, args.knots) for name in REFINE_PRESETS]
+    knots = presets[0].refine_config.knots
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
     for path in maps:
-        case = load_case(path)
-        print(f"{case.name}: MPPI then 3 refinements ...", file=sys.stderr, flush=True)
-        rows += compare_case(case, args.seed, knots=args.knots, max_time_s=args.max_time)
+        print(f"{path.stem}: {MPPI_PRESET}, then {len(presets)} refinements ...", file=sys.stderr, flush=True)
+        case = load_case(path, args.seed)
+        rows += compare_case(case, presets)
         for r in rows[-len(METHODS):]:
-            print(f"  {r['method']:<18} {r['status']:<8} success={r['success']!s:<5} J={r['cost']:.3f} "
+            print(f"  {r['method']:<22} {r['status']:<8} success={r['success']!s:<5} J={r['cost']:.3f} "
                   f"time={r['time_s']:.2f}s", file=sys.stderr, flush=True)
     seconds = time.perf_counter() - t0
     stem = args.out / "sampling_vs_optimisation"
     write_csv(rows, stem.with_suffix(".csv"))
     command = "python scripts/compare_sampling_vs_optimisation.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    write_markdown(rows, stem.with_suffix(".md"), command, seconds, args.knots)
+    write_markdown(rows, stem.with_suffix(".md"), command, seconds, knots, load)
     write_plot(rows, stem.with_suffix(".png"))
     print(f"wrote {stem}.csv, .md, .png", file=sys.stderr)
     return 0

@@ -2,7 +2,8 @@
 
 The stages follow the data flow of DESIGN.md: costmap -> A* (global guide) -> MPPI
 (optional) -> refinement (optional). Which stages run, and with what settings, is the
-planner preset (:mod:`tnt_drake.api.presets`).
+planner preset (:mod:`tnt_drake.api.presets`); the stages are built by
+:mod:`tnt_drake.api.pipeline`, the one builder (also used by :class:`PlannerSession`).
 """
 
 from __future__ import annotations
@@ -16,12 +17,24 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.api.pipeline import (
+    build_costmap,
+    build_mppi_stack,
+    global_path,
+    guide_path,
+    run_refinement,
+    terrain_model,
+)
 from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.api.safety import ResourceLimits, check_connected, check_resources, check_trajectory
 from tnt_drake.errors import InvalidInputError, OutOfMapError
+from tnt_drake.planners.astar import plan_astar
 from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
-from tnt_drake.traversability.registry import build_costmap
+from tnt_drake.traversability.registry import check_costmap_name
+from tnt_drake.vehicle.dynamics import NX, S, U
+from tnt_drake.vehicle.model import QuasiStatic6DoF
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 Progress = Callable[[str], None]
@@ -127,12 +140,8 @@ def plan(
     has passed :func:`~tnt_drake.api.safety.check_trajectory`; one that fails it on every
     candidate comes back with status ``failed`` and the problems in ``info["check"]``.
     """
-    from tnt_drake.api.safety import check_resources
-
     preset = load_preset(planner) if isinstance(planner, str) else planner
     if costmap is not None:
-        from tnt_drake.traversability.registry import check_costmap_name
-
         preset = dataclasses.replace(preset, costmap=check_costmap_name(costmap))
     check_resources(preset, emap.shape, limits)
     start = parse_pose(start, "start", allow_yaw=True)
@@ -149,8 +158,6 @@ def plan(
 def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequence[float] | None,
                 preset: PlannerPreset, params: VehicleParams, seed: int, progress: Progress | None,
                 limits: Any) -> PlanResult:
-    from tnt_drake.api.safety import ResourceLimits, check_connected
-
     say = progress or (lambda _msg: None)
     limits = limits or ResourceLimits()
     default_start, default_goal = default_start_goal(emap)
@@ -160,40 +167,37 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
 
     t0 = time.perf_counter()
     say(f"costmap: {preset.costmap}")
-    cmap = build_costmap(preset.costmap, emap, preset.unknown, params=params)
+    cmap = build_costmap(preset, emap, params)
     warnings = check_endpoints(emap, cmap, preset, start, goal)
+    model = terrain_model(emap, params)  # the one quasi-static 6-DoF model of this plan
     for w in warnings:
         say(f"warning: {w}")
     stages: dict[str, Any] = {"costmap_s": time.perf_counter() - t0}
     if warnings:
         stages["warnings"] = warnings
 
-    goal_radius = 0.0
-    if preset.mppi is not None:
-        goal_radius = float(preset.mppi.get("goal_radius_m", 0.15)) if isinstance(preset.mppi, dict) else 0.15
+    goal_radius = preset.mppi_spec.stage.goal_radius_m if preset.mppi_spec is not None else 0.0
     if math.dist(start[:2], goal[:2]) <= goal_radius + 1e-9:
         say("start is within the goal radius: trivial trajectory")
-        traj = trajectory_from_path(emap, np.array([start[:2]]), start_yaw, preset.astar.nominal_speed_mps, params)
+        traj = trajectory_from_path(emap, np.array([start[:2]]), start_yaw, preset.astar.nominal_speed_mps, params,
+                                    model=model)
         traj = dataclasses.replace(traj, planner=preset.name, cost=0.0, solve_time_s=time.perf_counter() - t0)
         traj.info.update(stages, trivial=True)
         return _checked(PlanResult(traj, cmap, preset, np.array([start[:2]], dtype=float), None, stages,
-                                   tuple(start[:2]), tuple(goal)), emap, cmap, params, [], say)
+                                   tuple(start[:2]), tuple(goal)), emap, cmap, params, [], say, model)
 
     check_connected(cmap, emap.check_point(start[0], start[1], "start", True),
                     emap.check_point(goal[0], goal[1], "goal", True))
 
-    from tnt_drake.planners.astar import plan_astar
-
-    coarse = preset.astar.grid == "coarse"
-    if not coarse and emap.shape[0] * emap.shape[1] > limits.max_fine_astar_cells:
+    max_fine = limits.max_fine_astar_cells
+    if preset.astar.grid == "fine" and emap.shape[0] * emap.shape[1] > max_fine:
         say(f"map of {emap.shape[0] * emap.shape[1]:,} cells is over the fine-A* limit of "
-            f"{limits.max_fine_astar_cells:,}: A* on the coarse grid instead")
+            f"{max_fine:,}: A* on the coarse grid instead")
         stages["astar_coarsened"] = True
-        coarse = True
+    coarse = preset.astar.grid == "coarse" or emap.shape[0] * emap.shape[1] > max_fine
     say(f"A* on the {'coarse' if coarse else 'fine'} grid")
     t1 = time.perf_counter()
-    astar = plan_astar(cmap, start[:2], goal, w_trav=preset.astar.w_trav, coarse=coarse,
-                       coarse_cells_long_axis=preset.astar.coarse_cells_long_axis)
+    astar, coarse = global_path(preset, cmap, start[:2], goal, max_fine)
     stages["astar_s"] = time.perf_counter() - t1
     astar_xy = np.asarray(astar.waypoints_xy, dtype=float)
 
@@ -201,13 +205,13 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
         """The A* path as a trajectory; on the coarse grid also the fine-grid path (if small
         enough), which follows the impassable cells exactly."""
         out = []
-        base = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params)
+        base = trajectory_from_path(emap, astar_xy, start_yaw, preset.astar.nominal_speed_mps, params, model=model)
         out.append(dataclasses.replace(base, planner=preset.name, cost=float(astar.cost)))
         if coarse and emap.shape[0] * emap.shape[1] <= limits.max_fine_astar_cells:
             def fine() -> Trajectory:
                 res = plan_astar(cmap, start[:2], goal, w_trav=preset.astar.w_trav, coarse=False)
                 tr = trajectory_from_path(emap, np.asarray(res.waypoints_xy, float), start_yaw,
-                                          preset.astar.nominal_speed_mps, params)
+                                          preset.astar.nominal_speed_mps, params, model=model)
                 return dataclasses.replace(tr, planner=preset.name, cost=float(res.cost),
                                            info={"astar_grid": "fine", **cost_basis("astar", cmap)})
             out.append(fine)  # built lazily: only when the coarse path fails the check
@@ -220,17 +224,16 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
         traj = dataclasses.replace(cands[0], solve_time_s=time.perf_counter() - t0)
         traj.info.update(stages, **cost_basis("astar", cmap))
         return _checked(PlanResult(traj, cmap, preset, astar_xy, None, stages, tuple(start[:2]), tuple(goal)),
-                        emap, cmap, params, cands[1:], say)
+                        emap, cmap, params, cands[1:], say, model)
 
-    from tnt_drake.api.pipeline import build_mppi_stack
-
-    stack = build_mppi_stack(preset, emap, cmap, params, seed=seed)
+    guide_xy = guide_path(preset, cmap, start[:2], goal, astar, coarse, max_fine)
+    stack = build_mppi_stack(preset, emap, cmap, params, seed=seed, model=model)
     say(f"MPPI ({'guided' if stack.planner.guided else 'plain'}, {stack.stage.dynamics} model, "
         f"K={stack.config.num_samples}, T={stack.config.horizon})")
     t2 = time.perf_counter()
-    state0 = start_state(emap, start[0], start[1], start_yaw, params)
+    state0 = start_state(emap, start[0], start[1], start_yaw, params, model=model)
     rh = stack.planner.plan(state0, goal, goal_radius_m=stack.stage.goal_radius_m, max_steps=stack.stage.max_steps,
-                            path_xy=astar_xy if stack.planner.guided else None)
+                            path_xy=guide_xy if stack.planner.guided else None)
     stages["mppi_s"] = time.perf_counter() - t2
     stages["mppi_steps"] = rh.steps
     stages["mppi_iterations"] = rh.iterations
@@ -257,16 +260,14 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
         cands = fallbacks(reason)
         cands[0].info.update(cost_basis("astar", cmap))
         return _checked(PlanResult(cands[0], cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal)),
-                        emap, cmap, params, cands[1:], say)
+                        emap, cmap, params, cands[1:], say, model)
 
     traj = mppi_traj
     extra: list = []
     if preset.refine is not None:
-        from tnt_drake.api.refine_stage import run_refinement
-
         say("trajectory refinement")
         t3 = time.perf_counter()
-        traj = run_refinement(preset, emap, cmap, mppi_traj, goal, params, progress=say)
+        traj = run_refinement(preset, emap, cmap, mppi_traj, goal, params, progress=say, model=model)
         stages["refine_s"] = time.perf_counter() - t3
         if traj.status == "ok":  # the MPPI trajectory is the first fallback of a refined one
             extra.append(_as_fallback(mppi_traj, "the refined trajectory failed the dense check", stages, t0))
@@ -274,7 +275,7 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
     traj.info.update(stages, **cost_basis("refine" if preset.refine is not None and traj.status == "ok" else "mppi",
                                           cmap))
     return _checked(PlanResult(traj, cmap, preset, astar_xy, rollouts, stages, tuple(start[:2]), tuple(goal)),
-                    emap, cmap, params, extra + fallbacks("the MPPI trajectory failed the dense check"), say)
+                    emap, cmap, params, extra + fallbacks("the MPPI trajectory failed the dense check"), say, model)
 
 
 def _as_fallback(traj: Trajectory, reason: str, stages: dict, t0: float) -> Trajectory:
@@ -284,20 +285,18 @@ def _as_fallback(traj: Trajectory, reason: str, stages: dict, t0: float) -> Traj
 
 
 def _checked(result: PlanResult, emap: ElevationMap, cmap: Costmap, params: VehicleParams, alternatives: list,
-             say: Progress) -> PlanResult:
+             say: Progress, model: QuasiStatic6DoF | None = None) -> PlanResult:
     """Return ``result`` if its trajectory passes the dense check; else the first alternative
     (a Trajectory, or a callable building one) that does; else ``result`` with status
     ``failed`` and what the check found in ``info["check"]``."""
-    from tnt_drake.api.safety import check_trajectory
-
-    first = check_trajectory(result.trajectory, emap, cmap, params)
+    first = check_trajectory(result.trajectory, emap, cmap, params, model=model)
     result.trajectory.info["check"] = first.as_dict()
     if first.ok:
         return result
     say(f"dense check of the {result.trajectory.status} trajectory failed: {'; '.join(first.problems)}")
     for alt in alternatives:
         cand = alt() if callable(alt) else alt
-        rep = check_trajectory(cand, emap, cmap, params)
+        rep = check_trajectory(cand, emap, cmap, params, model=model)
         cand.info["check"] = rep.as_dict()
         if rep.ok:
             cand.info.setdefault("rejected", []).append("; ".join(first.problems))
@@ -321,11 +320,10 @@ def cost_basis(stage: str, cmap: Costmap) -> dict[str, str]:
     return {"cost_objective": COST_OBJECTIVES[stage], "cost_costmap": cmap.name}
 
 
-def start_state(emap: ElevationMap, x: float, y: float, yaw: float, params: VehicleParams = V4W) -> np.ndarray:
+def start_state(emap: ElevationMap, x: float, y: float, yaw: float, params: VehicleParams = V4W,
+                model: QuasiStatic6DoF | None = None) -> np.ndarray:
     """The 12-dim state at rest at planar pose (x, y, yaw), attitude from the terrain."""
-    from tnt_drake.vehicle.dynamics import NX, S
-
-    z, roll, pitch = attitude_along(emap, np.array([x]), np.array([y]), np.array([yaw]), params)
+    z, roll, pitch = attitude_along(emap, np.array([x]), np.array([y]), np.array([yaw]), params, model=model)
     state = np.zeros(NX)
     state[[S.X, S.Y, S.Z, S.ROLL, S.PITCH, S.YAW]] = [x, y, z[0], roll[0], pitch[0], yaw]
     return state
@@ -339,8 +337,6 @@ def trajectory_from_rollout(planner: str, states: np.ndarray, controls: np.ndarr
     ``v`` and ``steer`` are the commanded speed (m/s) and steer angle (rad); the last sample
     repeats the last command (or zeros for a single state).
     """
-    from tnt_drake.vehicle.dynamics import S, U
-
     states = np.asarray(states, dtype=float)
     controls = np.asarray(controls, dtype=float).reshape(-1, 2)
     n = states.shape[0]
@@ -357,7 +353,8 @@ def trajectory_from_rollout(planner: str, states: np.ndarray, controls: np.ndarr
 
 
 def trajectory_from_path(emap: ElevationMap, xy: np.ndarray, start_yaw: float, speed_mps: float,
-                         params: VehicleParams = V4W, spacing_m: float = 0.05) -> Trajectory:
+                         params: VehicleParams = V4W, spacing_m: float = 0.05,
+                         model: QuasiStatic6DoF | None = None) -> Trajectory:
     """A time-stamped trajectory along a polyline: resampled every ``spacing_m``, yaw from
     the tangent, constant ``speed_mps``, z/roll/pitch from the quasi-static model."""
     xy = np.asarray(xy, dtype=float).reshape(-1, 2)
@@ -374,16 +371,17 @@ def trajectory_from_path(emap: ElevationMap, xy: np.ndarray, start_yaw: float, s
         d = np.gradient(pts, axis=0)
         yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
     t = s_new / speed_mps
-    z, roll, pitch = attitude_along(emap, pts[:, 0], pts[:, 1], yaw, params)
+    z, roll, pitch = attitude_along(emap, pts[:, 0], pts[:, 1], yaw, params, model=model)
     return Trajectory("path", "ok", math.nan, 0.0, t, pts[:, 0], pts[:, 1], yaw, z=z, roll=roll, pitch=pitch,
                       v=np.full(len(t), speed_mps), steer=None)
 
 
 def attitude_along(emap: ElevationMap, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
-                   params: VehicleParams = V4W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Quasi-static z, roll, pitch of the vehicle at planar poses on ``emap``."""
-    from tnt_drake.vehicle.model import QuasiStatic6DoF
-
-    model = QuasiStatic6DoF.from_map(emap, params=params)
+                   params: VehicleParams = V4W, model: QuasiStatic6DoF | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Quasi-static z, roll, pitch of the vehicle at planar poses on ``emap`` (``model``: its
+    terrain model, if already built)."""
+    if model is None or model.params is not params:
+        model = terrain_model(emap, params)
     z, roll, pitch = model.attitude_numpy(np.asarray(x), np.asarray(y), np.asarray(yaw))
     return np.asarray(z), np.asarray(roll), np.asarray(pitch)

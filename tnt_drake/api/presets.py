@@ -10,26 +10,40 @@ whose keys are the fields of that stage's config dataclass::
     mode = "high_cost"
     [astar]                           # AStarStage
     grid = "coarse"
-    [mppi]                            # MPPIStage (dynamics, guided) + MPPIConfig fields
+    [mppi]                            # MPPIStage keys + MPPIConfig fields (guidance = {...})
     dynamics = "6dof"
-    guided = true
-    [refine]                          # RefineStage
+    weights = { trav_per_m = 4.0 }    # CostWeights
+    [refine]                          # RefineConfig
+    backend = "drake"
 
 A stage that is absent is not run (``astar`` alone is the A* planner). Unknown keys,
 tables or values are a :class:`~tnt_drake.errors.ConfigError`, never silently ignored.
+
+The preset is the one typed spec of a planner: every table is parsed when the preset is
+built (:func:`load_preset`, or constructing :class:`PlannerPreset` directly), so a typo in
+``[refine]`` is an error before any stage runs, naming the file, the table and the key.
+The parsed stages are :attr:`PlannerPreset.mppi_spec` (:class:`MPPISpec`) and
+:attr:`PlannerPreset.refine_config`; the raw tables stay in ``mppi`` / ``refine`` as
+written. :mod:`tnt_drake.api.pipeline` builds the stages from it.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from tnt_drake.config import check_choice, check_number, field_names, from_table
 from tnt_drake.errors import ConfigError
 from tnt_drake.paths import PLANNERS_DIR
+from tnt_drake.planners.costs import CostWeights
+from tnt_drake.planners.mppi import MPPIConfig
+from tnt_drake.planners.refine_transcription import RefineConfig
 from tnt_drake.terrain.unknown import UnknownPolicy
+from tnt_drake.traversability.registry import check_costmap_name
+
+build_dataclass = from_table  # the old name (tnt_drake.config.from_table is the kit's)
 
 
 @dataclass(frozen=True)
@@ -42,43 +56,96 @@ class AStarStage:
     nominal_speed_mps: float = 0.5  # speed used to time-stamp a pure A* path
 
     def __post_init__(self) -> None:
-        if self.grid not in ("coarse", "fine"):
-            raise ConfigError(f"astar.grid must be 'coarse' or 'fine', got {self.grid!r}")
-        if not self.w_trav >= 0:
-            raise ConfigError(f"astar.w_trav must be >= 0, got {self.w_trav}")
-        if not self.nominal_speed_mps > 0:
-            raise ConfigError(f"astar.nominal_speed_mps must be > 0, got {self.nominal_speed_mps}")
+        check_choice(self, "grid", ("coarse", "fine"), prefix="astar")
+        check_number(self, "w_trav", ge=0, prefix="astar")
+        check_number(self, "nominal_speed_mps", gt=0, prefix="astar")
+        check_number(self, "coarse_cells_long_axis", ge=2, integer=True, prefix="astar")
+
+
+DYNAMICS_NAMES = ("kinematic", "6dof", "tal", "wmvct")  # the factories: tnt_drake.api.pipeline.DYNAMICS
+
+
+@dataclass(frozen=True)
+class MPPIStage:
+    """The ``[mppi]`` keys that are not MPPIConfig fields."""
+
+    dynamics: str = "6dof"  # kinematic | 6dof | tal | wmvct (tnt_drake.api.pipeline.DYNAMICS)
+    dt_s: float = 0.1  # model step (s); the horizon is horizon * dt_s
+    weights: dict[str, Any] = field(default_factory=dict)  # CostWeights fields
+    ctg_grid: str = "coarse"  # grid of the terminal cost-to-go (the paper's coarse grid)
+    use_cost_to_go: bool = True  # False: Euclidean terminal cost (plain MPPI baseline)
+    goal_radius_m: float = 0.15
+    max_steps: int = 400  # receding-horizon steps of an offline plan
+
+    def __post_init__(self) -> None:
+        if self.dynamics not in DYNAMICS_NAMES:
+            raise ConfigError(f"unknown dynamics {self.dynamics!r}; choose one of {', '.join(sorted(DYNAMICS_NAMES))}")
+        check_number(self, "dt_s", gt=0, prefix="mppi")
+        check_choice(self, "ctg_grid", ("coarse", "fine"), prefix="mppi")
+        check_number(self, "goal_radius_m", ge=0, prefix="mppi")
+        check_number(self, "max_steps", ge=1, integer=True, prefix="mppi")
+
+
+@dataclass(frozen=True)
+class MPPISpec:
+    """A preset's ``[mppi]`` table, parsed: the stage keys, the MPPI settings, the cost weights."""
+
+    stage: MPPIStage
+    config: MPPIConfig
+    weights: CostWeights
+
+
+def parse_mppi_table(table: Any, where: str) -> MPPISpec:
+    """Split and check a preset's ``[mppi]`` table (``where`` names it in errors)."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where} must be a table, got {type(table).__name__}")
+    stage_names = field_names(MPPIStage)
+    stage = from_table(MPPIStage, {k: v for k, v in table.items() if k in stage_names}, where)
+    config = from_table(MPPIConfig, {k: v for k, v in table.items() if k not in stage_names}, where)
+    weights = from_table(CostWeights, stage.weights, f"{where}.weights")
+    return MPPISpec(stage, config, weights)
+
+
+def split_mppi_table(table: dict[str, Any], where: str) -> tuple[MPPIStage, MPPIConfig]:
+    """(MPPIStage, MPPIConfig) of a preset's ``[mppi]`` table (kept for callers of the old builder)."""
+    spec = parse_mppi_table(table, where)
+    return spec.stage, spec.config
 
 
 @dataclass(frozen=True)
 class PlannerPreset:
+    """One planner, typed: costmap, unknown-cell policy and stages (module docstring).
+
+    ``mppi`` and ``refine`` are the tables as written (None: the stage does not run); they
+    are parsed here, at construction, into :attr:`mppi_spec` and :attr:`refine_config`.
+    """
+
     name: str
     description: str = ""
     costmap: str = "quasi-static"
     unknown: UnknownPolicy = field(default_factory=UnknownPolicy)
     astar: AStarStage = field(default_factory=AStarStage)
-    mppi: dict[str, Any] | None = None  # validated by the MPPI stage's own dataclasses
-    refine: dict[str, Any] | None = None  # validated by the refinement stage's own dataclasses
+    mppi: dict[str, Any] | None = None
+    refine: dict[str, Any] | None = None
     source: str = ""  # the file it came from
+    mppi_spec: MPPISpec | None = field(init=False, default=None, compare=False, repr=False)
+    refine_config: RefineConfig | None = field(init=False, default=None, compare=False, repr=False)
+
+    def __post_init__(self) -> None:
+        where = f"preset {self.file_name}"
+        check_costmap_name(self.costmap)
+        if self.mppi is not None:
+            object.__setattr__(self, "mppi_spec", parse_mppi_table(self.mppi, f"{where} [mppi]"))
+        if self.refine is not None:
+            object.__setattr__(self, "refine_config", from_table(RefineConfig, self.refine, f"{where} [refine]"))
+
+    @property
+    def file_name(self) -> str:
+        """The preset's file name (``tnt_mppi.toml``), or its name when it was built in code."""
+        return Path(self.source).name if self.source else self.name
 
 
 TOP_LEVEL_KEYS = {"name", "description", "costmap", "unknown", "astar", "mppi", "refine"}
-
-
-def build_dataclass(cls: type, table: Any, where: str) -> Any:
-    """Instantiate dataclass ``cls`` from a TOML table; unknown keys are a ConfigError."""
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where} must be a table, got {type(table).__name__}")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(table) - names)
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
-    try:
-        return cls(**table)
-    except ConfigError as exc:
-        raise ConfigError(f"{where}: {exc}") from exc
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{where}: {exc}") from exc
 
 
 def available_presets(folder: Path = PLANNERS_DIR) -> list[str]:
@@ -108,18 +175,15 @@ def load_preset(name_or_path: str | Path, folder: Path = PLANNERS_DIR) -> Planne
     for key in ("mppi", "refine"):
         if key in data and not isinstance(data[key], dict):
             raise ConfigError(f"{where}: [{key}] must be a table")
-    from tnt_drake.traversability.registry import check_costmap_name
-
     costmap = data.get("costmap", "quasi-static")
     check_costmap_name(costmap)
-    preset = PlannerPreset(
+    return PlannerPreset(
         name=data.get("name", path.stem),
         description=data.get("description", ""),
         costmap=costmap,
-        unknown=build_dataclass(UnknownPolicy, data.get("unknown", {}), f"{where} [unknown]"),
-        astar=build_dataclass(AStarStage, data.get("astar", {}), f"{where} [astar]"),
+        unknown=from_table(UnknownPolicy, data.get("unknown", {}), f"{where} [unknown]"),
+        astar=from_table(AStarStage, data.get("astar", {}), f"{where} [astar]"),
         mppi=data.get("mppi"),
         refine=data.get("refine"),
         source=str(path),
     )
-    return preset

@@ -25,6 +25,7 @@ from scipy import ndimage
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.vehicle.model import QuasiStatic6DoF
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 ATTITUDE_TOLERANCE_RAD = 1e-3
@@ -73,10 +74,9 @@ class TrajectoryCheck:
 
 
 def check_trajectory(traj, emap: ElevationMap, costmap: Costmap, params: VehicleParams = V4W,
-                     spacing_m: float | None = None) -> TrajectoryCheck:
-    """Check ``traj`` (a :class:`~tnt_drake.planners.trajectory.Trajectory`) on a dense resampling."""
-    from tnt_drake.vehicle.model import QuasiStatic6DoF
-
+                     spacing_m: float | None = None, model: QuasiStatic6DoF | None = None) -> TrajectoryCheck:
+    """Check ``traj`` (a :class:`~tnt_drake.planners.trajectory.Trajectory`) on a dense resampling
+    (``model``: the map's quasi-static 6-DoF model, if already built)."""
     spacing = 0.5 * emap.resolution_m if spacing_m is None else float(spacing_m)
     poses = dense_poses(traj.x, traj.y, traj.yaw, spacing)
     px, py, pyaw = poses[:, 0], poses[:, 1], poses[:, 2]
@@ -98,7 +98,8 @@ def check_trajectory(traj, emap: ElevationMap, costmap: Costmap, params: Vehicle
         i = int(np.argmax(in_lethal))
         what = "unknown" if costmap.unknown[rows[i], cols[i]] else "impassable"
         problems.append(f"{n_lethal} samples in lethal cells (first at ({px[i]:.3f}, {py[i]:.3f}), {what})")
-    model = QuasiStatic6DoF.from_map(emap, params=params)
+    if model is None or model.params is not params:
+        model = QuasiStatic6DoF.from_map(emap, params=params)
     _z, roll, pitch = model.attitude_numpy(px, py, pyaw)
     roll, pitch = np.abs(np.asarray(roll, dtype=float)), np.abs(np.asarray(pitch, dtype=float))
     max_roll, max_pitch = float(roll.max()), float(pitch.max())

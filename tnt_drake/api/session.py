@@ -38,12 +38,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tnt_drake.api.pipeline import (
+    build_costmap,
+    build_mppi_stack,
+    global_path,
+    guide_path,
+    refine_config_of,
+    refine_problem,
+    terrain_model,
+)
+from tnt_drake.api.planning import shift_map
 from tnt_drake.api.presets import PlannerPreset, load_preset
 from tnt_drake.api.safety import ResourceLimits, check_resources
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
+from tnt_drake.planners.astar import plan_astar
+from tnt_drake.planners.refine import refine, warm_start_from_path
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.traversability.registry import build_costmap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
@@ -157,11 +168,8 @@ class PlannerSession:
     def _warmup(self) -> None:
         """Load what the preset needs and compile what it runs (numba A*, torch kernels) on a
         small flat map, so that the first real update and step pay none of it."""
-        from tnt_drake.api.pipeline import build_mppi_stack
-        from tnt_drake.planners.astar import plan_astar
-
         flat = ElevationMap(np.zeros((24, 24), np.float32), 0.05)
-        cmap = build_costmap(self.preset.costmap, flat, self.preset.unknown, params=self.params)
+        cmap = build_costmap(self.preset, flat, self.params)
         plan_astar(cmap, (0.2, 0.6), (1.0, 0.6), coarse=self.preset.astar.grid == "coarse")
         if self.preset.mppi is not None:
             stack = build_mppi_stack(self.preset, flat, cmap, self.params, seed=self.seed)
@@ -170,8 +178,6 @@ class PlannerSession:
             stack.planner.reset(state, (1.0, 0.6))
             stack.planner.command(state)
             stack.planner.command(state)
-        if self.preset.refine is not None:
-            from tnt_drake.planners.refine import RefineConfig  # noqa: F401  (imports Drake / CasADi now)
 
     def _record_timing(self, total_s: float) -> None:
         res = self.stack.planner.last_result if self.stack is not None else None
@@ -223,15 +229,13 @@ class PlannerSession:
         # MPPI works in float32, which cannot resolve centimetres at UTM-sized coordinates.
         ox, oy = emap.origin_xy
         self.origin_xy = (float(ox), float(oy))
-        from tnt_drake.api.planning import shift_map
-
         emap = shift_map(emap, -ox, -oy) if (ox, oy) != (0.0, 0.0) else emap
         self._emap_l = emap
         pose = pose.copy()
         pose[:2] -= (ox, oy)
         state = state.copy()
         state[[S.X, S.Y]] -= (ox, oy)
-        self._cmap_l = build_costmap(self.preset.costmap, emap, self.preset.unknown, params=self.params)
+        self._cmap_l = build_costmap(self.preset, emap, self.params)
         self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
         self._goal_l = sub_goal(emap, pose[:2], (self.goal_xy[0] - ox, self.goal_xy[1] - oy))
         row, col = emap.world_to_cell(*self._goal_l)
@@ -242,14 +246,17 @@ class PlannerSession:
         self._path_l = None
         self.last_error = None
         try:
+            # the pipeline's order (tnt_drake.api.pipeline): costmap -> global path -> guide -> MPPI -> refiner
             self._plan_guide(pose)
             if self.preset.mppi is not None:
-                from tnt_drake.api.pipeline import build_mppi_stack
-
-                self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed)
-                refined = (self._refine(state, time.perf_counter() - t0) if self.preset.refine is not None
+                model = terrain_model(emap, self.params)  # one 6-DoF model per map update
+                guide_l = guide_path(self.preset, self._cmap_l, pose[:2], self._goal_l, self._astar, self._coarse,
+                                     ResourceLimits().max_fine_astar_cells)
+                self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed,
+                                              model=model)
+                refined = (self._refine(state, time.perf_counter() - t0, model) if self.preset.refine is not None
                            else None)
-                guide_xy = refined.states[:, :2] if refined is not None else self._path_l
+                guide_xy = refined.states[:, :2] if refined is not None else guide_l
                 self.stack.planner.reset(state, self._goal_l,
                                          path_xy=guide_xy if self.stack.planner.guided else None)
                 if refined is not None:
@@ -265,16 +272,12 @@ class PlannerSession:
         if self.map_period_s is not None and self.last_update_s > self.map_period_s:
             self.stats["map_updates_over_period"] += 1
 
-    def _refine(self, state: np.ndarray, elapsed_s: float = 0.0):
+    def _refine(self, state: np.ndarray, elapsed_s: float = 0.0, model=None):
         """Refinement presets in closed loop: once per map update, refine a pure-pursuit
         rollout along the A* path to the (sub-)goal over the 6-DoF model (Drake or CasADi,
         as the preset says, within ``refine_budget_s``). An accepted result becomes MPPI's
         guide path and nominal controls; a fallback leaves MPPI on the A* guide. The time it
         takes is part of the map update, so a slow refiner delays the map it plans on."""
-        from tnt_drake.api.refine_stage import refine_config_of
-        from tnt_drake.planners.refine import RefineProblem, refine, warm_start_from_path
-        from tnt_drake.vehicle.model import QuasiStatic6DoF
-
         cfg = refine_config_of(self.preset)
         budget = min(cfg.max_time_s, self.refine_budget_s)
         if self.map_period_s is not None:  # what is left of the map period, less a margin for the rest
@@ -284,11 +287,11 @@ class PlannerSession:
             self.last_error = "refinement skipped: no time left in the map period"
             return None
         cfg = dataclasses.replace(cfg, max_time_s=budget)
-        model = QuasiStatic6DoF.from_map(self._emap_l, params=self.params)
+        model = model if model is not None else terrain_model(self._emap_l, self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:
             warm = warm_start_from_path(model, self._path_l, start, self._goal_l)
-            result = refine(RefineProblem.from_costmap(model, self._cmap_l, start, self._goal_l, cfg), warm)
+            result = refine(refine_problem(self.preset, model, self._cmap_l, start, self._goal_l, cfg), warm)
         except TntError as exc:
             self.last_refine = None
             self.last_error = f"refinement skipped: {exc}"
@@ -304,14 +307,10 @@ class PlannerSession:
         return np.asarray(result.controls, dtype=float)[idx]
 
     def _plan_guide(self, pose: np.ndarray) -> None:
-        from tnt_drake.planners.astar import plan_astar
-
-        astar = self.preset.astar
         # a map too big for fine A* is searched on the coarse grid (never driven out of memory)
-        coarse = astar.grid == "coarse" or self._cmap_l.cost.size > ResourceLimits().max_fine_astar_cells
-        res = plan_astar(self._cmap_l, pose[:2], self._goal_l, w_trav=astar.w_trav,
-                         coarse=coarse, coarse_cells_long_axis=astar.coarse_cells_long_axis)
-        self._path_l = np.asarray(res.waypoints_xy, dtype=float)
+        self._astar, self._coarse = global_path(self.preset, self._cmap_l, pose[:2], self._goal_l,
+                                                ResourceLimits().max_fine_astar_cells)
+        self._path_l = np.asarray(self._astar.waypoints_xy, dtype=float)
 
     def _state12(self, state: Sequence[float], allow_short: bool = False) -> np.ndarray:
         """A 12-entry state; poses (x, y, yaw) and 6-DoF poses only where ``allow_short``

@@ -1,0 +1,137 @@
+"""The one spec and the one builder (issue 9): a preset is checked whole at load, and the
+stages are built in one place, in one order, once per map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tnt_drake.api import pipeline
+from tnt_drake.api.planning import default_start_goal, plan
+from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.cli.main import main
+from tnt_drake.errors import ConfigError
+from tnt_drake.paths import PLANNERS_DIR, TERRAIN_DIR
+from tnt_drake.planners.mppi import MPPIPlanner
+from tnt_drake.terrain.elevation_map import ElevationMap
+
+MEDIUM = TERRAIN_DIR / "testbed_medium.npz"
+
+
+def _preset_file(tmp_path: Path, name: str, old: str, new: str) -> Path:
+    text = (PLANNERS_DIR / f"{name}.toml").read_text(encoding="utf-8")
+    assert old in text
+    path = tmp_path / f"{name}_edited.toml"
+    path.write_text(text.replace(old, new), encoding="utf-8")
+    return path
+
+
+def test_refine_typo_exits_2_before_any_stage_runs(tmp_path: Path, capsys, monkeypatch) -> None:
+    ran: list[str] = []
+    monkeypatch.setattr(pipeline, "_build_costmap", lambda *a, **k: ran.append("costmap"))
+    monkeypatch.setattr(pipeline, "plan_astar", lambda *a, **k: ran.append("astar"))
+    monkeypatch.setattr(MPPIPlanner, "plan", lambda *a, **k: ran.append("mppi"))
+    bad = _preset_file(tmp_path, "tnt_mppi_drake", "solver_tolerance", "solver_tolerence")
+    out = tmp_path / "out"
+    code = main(["plan", "--planner", str(bad), "--out", str(out)])
+    _, err = capsys.readouterr()
+    assert code == 2
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert bad.name in lines[0] and "[refine]" in lines[0] and "solver_tolerence" in lines[0], lines[0]
+    assert ran == [] and not out.exists()
+
+
+@pytest.mark.parametrize("table, old, new, key", [
+    ("[mppi]", "num_samples = 800", "num_sample = 800", "num_sample"),
+    ("[mppi].weights", "use_cost_to_go = true", "use_cost_to_go = true\nweights = { trav_per_n = 1.0 }", "trav_per_n"),
+    ("[mppi]", "guide_fraction = 0.5", "guide_fractoin = 0.5", "guide_fractoin"),
+    ("[refine]", 'backend = "drake"', 'backend = "drak"', "backend"),
+])
+def test_every_table_is_checked_at_load(tmp_path: Path, table: str, old: str, new: str, key: str) -> None:
+    bad = _preset_file(tmp_path, "tnt_mppi_drake", old, new)
+    with pytest.raises(ConfigError) as info:
+        load_preset(bad)
+    msg = str(info.value)
+    assert bad.name in msg and table in msg and key in msg, msg
+
+
+def test_presets_built_in_code_are_checked_too() -> None:
+    with pytest.raises(ConfigError, match=r"\[refine\].*knotz"):
+        PlannerPreset(name="p", mppi={"dynamics": "kinematic"}, refine={"knotz": 10})
+    preset = PlannerPreset(name="p", mppi={"dynamics": "kinematic", "num_samples": 64}, refine={"knots": 12})
+    assert preset.mppi_spec.config.num_samples == 64 and preset.refine_config.knots == 12
+
+
+def test_every_shipped_preset_parses() -> None:
+    for path in sorted(PLANNERS_DIR.glob("*.toml")):
+        preset = load_preset(path)
+        assert (preset.mppi_spec is None) == (preset.mppi is None), path.name
+        assert (preset.refine_config is None) == (preset.refine is None), path.name
+
+
+def test_astar_grid_fine_and_coarse_give_different_guides() -> None:
+    emap = ElevationMap.load(MEDIUM)
+    start, goal = default_start_goal(emap)
+    guides = {}
+    for grid in ("fine", "coarse"):
+        base = load_preset("qs_mppi")
+        mppi = dict(base.mppi, guidance={**base.mppi["guidance"], "astar_grid": grid})
+        preset = PlannerPreset(base.name, base.description, base.costmap, base.unknown, base.astar, mppi, None)
+        cmap = pipeline.build_costmap(preset, emap)
+        astar, coarse = pipeline.global_path(preset, cmap, start[:2], goal, 10**9)
+        assert coarse  # the preset's [astar] grid
+        guides[grid] = pipeline.guide_path(preset, cmap, start[:2], goal, astar, coarse, 10**9)
+        if grid == "coarse":
+            np.testing.assert_array_equal(guides[grid], astar.waypoints_xy)  # the [astar] path, reused
+    fine, coarse_guide = guides["fine"], guides["coarse"]
+    assert fine.shape != coarse_guide.shape or not np.allclose(fine, coarse_guide)
+    assert len(fine) > 2 * len(coarse_guide)  # a path through cells of the map, not of the ~31 x 25 grid
+
+
+def test_plan_hands_mppi_the_guide_of_astar_grid(monkeypatch) -> None:
+    """plan() gives MPPI the guide ``guidance.astar_grid`` names (it used to give the [astar] path)."""
+    seen: dict[str, np.ndarray] = {}
+
+    class Stop(Exception):
+        pass
+
+    def spy(self, state, goal_xy, **kw):
+        seen["path"] = np.asarray(kw["path_xy"])
+        raise Stop
+
+    monkeypatch.setattr(MPPIPlanner, "plan", spy)
+    emap = ElevationMap.load(MEDIUM)
+    start, goal = default_start_goal(emap)
+    base = load_preset("qs_mppi")
+    preset = PlannerPreset(base.name, base.description, base.costmap, base.unknown, base.astar,
+                           dict(base.mppi, num_samples=16, horizon=5), None)
+    with pytest.raises(Stop):
+        plan(emap, start, goal, planner=preset)
+    cmap = pipeline.build_costmap(preset, emap)
+    fine = pipeline.plan_astar(cmap, start[:2], goal, w_trav=preset.astar.w_trav, coarse=False)
+    np.testing.assert_allclose(seen["path"], fine.waypoints_xy)
+
+
+def test_one_terrain_model_per_plan(monkeypatch) -> None:
+    """The quasi-static 6-DoF model (its bicubic height field) is built once per plan()."""
+    from tnt_drake.costfield.field import GridField
+
+    calls = []
+    original = GridField.from_elevation.__func__
+
+    def counting(cls, *a, **k):
+        calls.append(1)
+        return original(cls, *a, **k)
+
+    monkeypatch.setattr(GridField, "from_elevation", classmethod(counting))
+    emap = ElevationMap(np.zeros((40, 80), np.float32), 0.02)
+    preset = PlannerPreset("six_dof_refined", costmap="quasi-static",
+                           mppi={"dynamics": "6dof", "num_samples": 32, "horizon": 8, "use_cost_to_go": False,
+                                 "max_steps": 40},
+                           refine={"knots": 8, "max_time_s": 5.0})
+    result = plan(emap, (0.3, 0.4, 0.0), (1.3, 0.4), planner=preset)
+    assert result.trajectory.status in ("ok", "fallback")
+    assert len(calls) == 1, f"{len(calls)} height fields built for one plan"
