@@ -132,3 +132,18 @@ def test_no_module_level_cycle() -> None:
         if src != dst and src != "tnt_drake":
             graph[src].add(dst)
     assert not _cycles(graph)
+
+
+def test_readme_layout_table_matches_the_tree() -> None:
+    """README's layout table names every package, in the layer order, and nothing that is gone."""
+    readme = (ROOT.parent / "README.md").read_text(encoding="utf-8")
+    section = readme.split("## Layout", 1)[1].split("\n## ", 1)[0]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| `tnt_drake/")]
+    named = [ln.split("`")[1].removeprefix("tnt_drake/") for ln in rows]
+    packages = ["*.py" if layer == CORE else layer for layer in tnt_drake.LAYERS]
+    assert named == packages, named
+    for row, name in zip(rows, named, strict=True):
+        folder = ROOT if name == "*.py" else ROOT / name
+        for token in row.split("`")[3::2]:  # the file names the row mentions
+            if token.endswith(".py") or token.endswith("/"):
+                assert list(folder.rglob(token.rstrip("/"))), f"README names {token} under {folder}, not found"
