@@ -147,3 +147,52 @@ def test_readme_layout_table_matches_the_tree() -> None:
         for token in row.split("`")[3::2]:  # the file names the row mentions
             if token.endswith(".py") or token.endswith("/"):
                 assert list(folder.rglob(token.rstrip("/"))), f"README names {token} under {folder}, not found"
+
+
+def test_data_package_imports_neither_torch_nor_mujoco() -> None:
+    """Worker processes import tnt_drake.data first: it must stay light (its docstring's promise)."""
+    import subprocess
+    import sys
+
+    code = "import sys, tnt_drake.data, tnt_drake.data.workers; print(sorted({'torch', 'mujoco'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "PYTHONPATH": str(ROOT.parent)})
+    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+
+
+# Files that other branches were editing while issue 9 moved code (their lazy imports are
+# annotated after those branches merge); every other module follows the rule.
+LAZY_NOT_YET_ANNOTATED = {
+    "tnt_drake/cli/evaluate_cmd.py", "tnt_drake/cli/plan_cmd.py", "tnt_drake/eval/closed_loop.py",
+    "tnt_drake/eval/courses.py", "tnt_drake/eval/recording.py", "tnt_drake/eval/report.py",
+    "tnt_drake/models/tnt/map_encoder.py", "tnt_drake/traversability/costmap.py", "tnt_drake/viz/meshcat_scene.py",
+}
+
+
+def test_function_level_imports_say_why() -> None:
+    """Project imports go at module top; one inside a function (a heavy or optional dependency,
+    a command loaded on demand) carries a ``# lazy: why`` comment on it or above its block."""
+    unexplained = []
+    for path in sorted(ROOT.rglob("*.py")):
+        rel = path.relative_to(ROOT.parent).as_posix()
+        if rel in LAZY_NOT_YET_ANNOTATED:
+            continue
+        lines = path.read_text(encoding="utf-8").split("\n")
+        tree = ast.parse("\n".join(lines))
+        top = {id(n) for n in tree.body}
+        for node in ast.walk(tree):
+            if not isinstance(node, (ast.Import, ast.ImportFrom)) or id(node) in top:
+                continue
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else [a.name for a in node.names]
+            if not any(n.startswith("tnt_drake") for n in names) or getattr(node, "level", 0):
+                continue
+            i = node.lineno - 1
+            block = lines[i: node.end_lineno]
+            j = i - 1
+            while j >= 0 and lines[j].strip().startswith(("from ", "import ", "#", ")")) or (
+                    j >= 0 and lines[j].startswith(" ") and lines[j].strip().endswith(",")):
+                block.append(lines[j])
+                j -= 1
+            if not any("lazy" in ln for ln in block):
+                unexplained.append(f"{rel}:{node.lineno}")
+    assert not unexplained, "function-level imports without a '# lazy: why' comment:\n" + "\n".join(unexplained)

@@ -16,7 +16,7 @@ from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.optional import MissingDependencyError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.io_formats import (
-    ImportOptions,
+    ImportConfig,
     bin_points,
     read_elevation,
     write_heights,
@@ -58,7 +58,7 @@ def test_16bit_png_scale_offset_nodata_and_orientation(tmp_path: Path) -> None:
     px = np.array([[1000, 2000, 0], [3000, 4000, 5000]], dtype=np.uint16)  # row 0 = top = north
     Image.fromarray(px).save(tmp_path / "h.png")
     assert Image.open(tmp_path / "h.png").mode.startswith("I")
-    emap = read_elevation(tmp_path / "h.png", ImportOptions(scale_m=0.001, offset_m=-1.0, resolution_m=0.05,
+    emap = read_elevation(tmp_path / "h.png", ImportConfig(scale_m=0.001, offset_m=-1.0, resolution_m=0.05,
                                                             origin_xy=(2.0, 3.0)))
     assert emap.shape == (2, 3) and emap.resolution_m == 0.05 and emap.origin_xy == (2.0, 3.0)
     # map row 1 (north) is image row 0; pixel 0 is unknown
@@ -66,23 +66,23 @@ def test_16bit_png_scale_offset_nodata_and_orientation(tmp_path: Path) -> None:
     assert np.isnan(emap.heights[1, 2])
     np.testing.assert_allclose(emap.heights[0], [2.0, 3.0, 4.0], atol=1e-6)
     # default 16-bit scale: full_scale_m / 65535
-    default = read_elevation(tmp_path / "h.png", ImportOptions(full_scale_m=0.6))
+    default = read_elevation(tmp_path / "h.png", ImportConfig(full_scale_m=0.6))
     np.testing.assert_allclose(default.heights[0, 0], 3000 / 65535 * 0.6, rtol=1e-6)
 
 
 def test_float_tiff_metres_nan_unknown(tmp_path: Path) -> None:
     px = np.array([[0.5, np.nan], [0.25, -0.125]], dtype=np.float32)
     Image.fromarray(px, mode="F").save(tmp_path / "f.tif")
-    emap = read_elevation(tmp_path / "f.tif", ImportOptions(offset_m=1.0, scale_m=2.0))
+    emap = read_elevation(tmp_path / "f.tif", ImportConfig(offset_m=1.0, scale_m=2.0))
     np.testing.assert_allclose(emap.heights, [[1.5, 0.75], [2.0, np.nan]], atol=1e-7)
 
 
 def test_8bit_png_still_uses_scan_encoding(tmp_path: Path) -> None:
     Image.fromarray(np.array([[255, 0], [51, 102]], dtype=np.uint8), mode="L").save(tmp_path / "s.png")
-    emap = read_elevation(tmp_path / "s.png", ImportOptions(full_scale_m=0.5))
+    emap = read_elevation(tmp_path / "s.png", ImportConfig(full_scale_m=0.5))
     np.testing.assert_allclose(emap.heights, [[0.1, 0.2], [0.5, np.nan]], atol=1e-6)
     with pytest.raises(InvalidInputError, match="scan encoding"):
-        read_elevation(tmp_path / "s.png", ImportOptions(scale_m=0.01))
+        read_elevation(tmp_path / "s.png", ImportConfig(scale_m=0.01))
 
 
 def test_nan_only_float_image_is_refused(tmp_path: Path) -> None:
@@ -193,13 +193,13 @@ def test_point_cloud_binning(tmp_path: Path, fmt: str, reduce: str) -> None:
         path = write_ply(tmp_path / "c.ply", POINTS)
     else:
         path = write_pcd(tmp_path / "c.pcd", POINTS, binary=fmt == "pcd_binary")
-    emap = read_elevation(path, ImportOptions(resolution_m=0.1, origin_xy=(0.0, 0.0), reduce=reduce))
+    emap = read_elevation(path, ImportConfig(resolution_m=0.1, origin_xy=(0.0, 0.0), reduce=reduce))
     np.testing.assert_allclose(emap.heights, expected_cloud(reduce), atol=1e-6)
     assert emap.meta["points"] == 4
 
 
 def test_cloud_default_origin_is_its_min_corner() -> None:
-    emap = bin_points(POINTS[:4] + [10.0, 20.0, 0.0], ImportOptions(resolution_m=0.1))
+    emap = bin_points(POINTS[:4] + [10.0, 20.0, 0.0], ImportConfig(resolution_m=0.1))
     assert emap.origin_xy == pytest.approx((10.01, 20.01))
 
 

@@ -31,7 +31,7 @@ from tnt_drake.models.kinodynamics.evaluate import evaluate
 from tnt_drake.models.kinodynamics.tal import TALConfig, TALDynamics, TALNet, load_tal
 from tnt_drake.models.kinodynamics.terrain_features import FeatureAtlas, RadialConv2d
 from tnt_drake.models.kinodynamics.train import (
-    TALTrainOptions,
+    TALTrainConfig,
     fit_tal_normalizers,
     tal_loss,
     tal_split_loss,
@@ -322,7 +322,7 @@ def test_tiny_tal_overfits_a_tiny_dataset() -> None:
 
 def test_same_seed_same_weights_and_resume_equals_uninterrupted(tmp_path: Path) -> None:
     split = synthetic_split([bumpy_map(0), bumpy_map(1)], n_eps=1, steps=20, horizon=4)
-    opts = TALTrainOptions(batch_size=32, maps_per_batch=2, horizon=4, val_rows=50)
+    opts = TALTrainConfig(batch_size=32, maps_per_batch=2, horizon=4, val_rows=50)
     quiet = open("/dev/null", "w")
 
     def run(seed: int, **kw):

@@ -617,3 +617,28 @@ def test_guided_needs_a_path_or_a_costmap_and_reports_no_path():
     walled = costmap_from(np.abs(x - 1.5) < 0.1)
     with pytest.raises(NoPathError):
         planner(walled, guided=True, ctg=False, num_samples=50).reset(state(0.5, 1.5), (2.5, 1.5))
+
+
+def test_any_guide_sampler_plugs_into_the_planner():
+    """Guidance is a pluggable sampler (pytorch_mppi's SpecificActionSampler): MPPI evaluates
+    the sampler's sequences exactly and samples around them, whatever produced them."""
+    from tnt_drake.planners.guidance import GuideSampler, PathGuide
+
+    class Straight:
+        def __init__(self):
+            self.calls = 0
+
+        def controls(self, dynamics, x0, horizon, cost, u_prev):
+            self.calls += 1
+            return torch.tensor([[0.6, 0.0]]).repeat(horizon, 1).unsqueeze(0)
+
+    assert isinstance(PathGuide([[0.0, 0.0], [1.0, 0.0]], GuidanceConfig()), GuideSampler)  # the TNT one
+    pl = planner(flat_costmap(), guided=False, ctg=False, num_samples=64, horizon=10)
+    sampler = Straight()
+    assert isinstance(sampler, GuideSampler)
+    pl.reset(state(0.5, 1.5), (2.5, 1.5), sampler=sampler)
+    torch.testing.assert_close(pl.mppi.U, torch.tensor([[0.6, 0.0]]).repeat(10, 1))  # the cheapest guide: the nominal
+    res = pl.optimize(state(0.5, 1.5), iterations=2)
+    assert sampler.calls == 2 and res.guide_controls.shape == (1, 10, 2)
+    with pytest.raises(InvalidInputError, match="sampler"):
+        pl.reset(state(0.5, 1.5), (2.5, 1.5), sampler=object())

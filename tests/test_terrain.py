@@ -15,7 +15,7 @@ from tnt_drake.cli.main import main
 from tnt_drake.errors import ConfigError, InvalidInputError, MapFormatError
 from tnt_drake.geometry.route_check import quasi_static_route
 from tnt_drake.paths import DEFAULT_MAP, TERRAIN_DIR
-from tnt_drake.terrain import ElevationMap, RockTestbedCfg, import_scan, make_cfg, punch_unknown
+from tnt_drake.terrain import ElevationMap, RockTestbedConfig, import_scan, make_cfg, punch_unknown
 from tnt_drake.terrain.generate import GENERATOR_VERSION, KINDS, generate
 
 # A 4 x 5 test image: bright top-left pixel, a 0 (unknown), and known values.
@@ -309,7 +309,7 @@ def test_generated_meta_survives_save_and_load(tmp_path):
     emap = generate("rock_testbed", 12, 0.3, apron_m=0.3)
     back = ElevationMap.load(emap.save(tmp_path / "m.npz"))
     assert back.meta["config"]["apron_m"] == 0.3 and back.meta["resolved"] == emap.meta["resolved"]
-    assert RockTestbedCfg(**{k: tuple(v) if isinstance(v, list) else v for k, v in back.meta["config"].items()})
+    assert RockTestbedConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in back.meta["config"].items()})
 
 
 # ---- route check ----------------------------------------------------------------------

@@ -383,3 +383,14 @@ def test_batched_rollout_equals_repeated_steps():
         steps.append(x)
     assert whole.shape == (5, 8, 12)
     assert torch.allclose(whole, torch.stack(steps, 1), atol=1e-12)
+
+
+def test_the_models_implement_the_interfaces_the_planners_call() -> None:
+    """vehicle.dynamics declares what MPPI (Dynamics) and the refiner (PlanarModel, TerrainModel) call."""
+    from tnt_drake.vehicle.dynamics import Dynamics, PlanarModel, TerrainModel
+    from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
+
+    emap_model = QuasiStatic6DoF(ElevationMap(np.zeros((8, 8), np.float32), 0.05))
+    for model in (KinematicAckermann(), emap_model):
+        assert isinstance(model, Dynamics) and isinstance(model, PlanarModel)
+    assert isinstance(emap_model, TerrainModel) and not isinstance(KinematicAckermann(), TerrainModel)

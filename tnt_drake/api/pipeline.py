@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tnt_drake.api.presets import MPPISpec, MPPIStage, PlannerPreset
+from tnt_drake.api.presets import MPPIStageConfig, MPPITableConfig, PlannerPreset
 from tnt_drake.costfield.field import GridField
 from tnt_drake.errors import ConfigError
 from tnt_drake.models.kinodynamics.tal import TALDynamics
@@ -140,7 +140,7 @@ def build_dynamics(name: str, emap: ElevationMap, params: VehicleParams = V4W, d
 class MPPIStack:
     """Everything an MPPI planner on one map needs, built once per map update."""
 
-    stage: MPPIStage
+    stage: MPPIStageConfig
     config: MPPIConfig
     dynamics: Dynamics
     field: GridField  # over the costmap
@@ -151,7 +151,7 @@ class MPPIStack:
 def build_mppi_stack(preset: PlannerPreset, emap: ElevationMap, costmap: Costmap, params: VehicleParams = V4W,
                      seed: int | None = None, model: QuasiStatic6DoF | None = None) -> MPPIStack:
     """The MPPI planner of ``preset`` on ``emap`` / ``costmap`` (``model``: the shared terrain model)."""
-    spec: MPPISpec | None = preset.mppi_spec
+    spec: MPPITableConfig | None = preset.mppi_spec
     if spec is None:
         raise ConfigError(f"preset {preset.name} has no [mppi] table")
     stage, config = spec.stage, spec.config

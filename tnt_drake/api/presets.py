@@ -8,9 +8,9 @@ whose keys are the fields of that stage's config dataclass::
     costmap = "quasi-static"          # see tnt_drake.traversability.registry
     [unknown]                         # tnt_drake.terrain.unknown.UnknownPolicy
     mode = "high_cost"
-    [astar]                           # AStarStage
+    [astar]                           # AStarConfig
     grid = "coarse"
-    [mppi]                            # MPPIStage keys + MPPIConfig fields (guidance = {...})
+    [mppi]                            # MPPIStageConfig keys + MPPIConfig fields (guidance = {...})
     dynamics = "6dof"
     weights = { trav_per_m = 4.0 }    # CostWeights
     [refine]                          # RefineConfig
@@ -22,7 +22,7 @@ tables or values are a :class:`~tnt_drake.errors.ConfigError`, never silently ig
 The preset is the one typed spec of a planner: every table is parsed when the preset is
 built (:func:`load_preset`, or constructing :class:`PlannerPreset` directly), so a typo in
 ``[refine]`` is an error before any stage runs, naming the file, the table and the key.
-The parsed stages are :attr:`PlannerPreset.mppi_spec` (:class:`MPPISpec`) and
+The parsed stages are :attr:`PlannerPreset.mppi_spec` (:class:`MPPITableConfig`) and
 :attr:`PlannerPreset.refine_config`; the raw tables stay in ``mppi`` / ``refine`` as
 written. :mod:`tnt_drake.api.pipeline` builds the stages from it.
 """
@@ -47,7 +47,7 @@ build_dataclass = from_table  # the old name (tnt_drake.config.from_table is the
 
 
 @dataclass(frozen=True)
-class AStarStage:
+class AStarConfig:
     """A* through the costmap: the global guide (and the whole plan for the ``astar`` preset)."""
 
     grid: str = "coarse"  # "coarse" (the paper's ~31 x 25 averaged grid) or "fine" (the map's own grid)
@@ -66,7 +66,7 @@ DYNAMICS_NAMES = ("kinematic", "6dof", "tal", "wmvct")  # the factories: tnt_dra
 
 
 @dataclass(frozen=True)
-class MPPIStage:
+class MPPIStageConfig:
     """The ``[mppi]`` keys that are not MPPIConfig fields."""
 
     dynamics: str = "6dof"  # kinematic | 6dof | tal | wmvct (tnt_drake.api.pipeline.DYNAMICS)
@@ -87,27 +87,27 @@ class MPPIStage:
 
 
 @dataclass(frozen=True)
-class MPPISpec:
+class MPPITableConfig:
     """A preset's ``[mppi]`` table, parsed: the stage keys, the MPPI settings, the cost weights."""
 
-    stage: MPPIStage
+    stage: MPPIStageConfig
     config: MPPIConfig
     weights: CostWeights
 
 
-def parse_mppi_table(table: Any, where: str) -> MPPISpec:
+def parse_mppi_table(table: Any, where: str) -> MPPITableConfig:
     """Split and check a preset's ``[mppi]`` table (``where`` names it in errors)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{where} must be a table, got {type(table).__name__}")
-    stage_names = field_names(MPPIStage)
-    stage = from_table(MPPIStage, {k: v for k, v in table.items() if k in stage_names}, where)
+    stage_names = field_names(MPPIStageConfig)
+    stage = from_table(MPPIStageConfig, {k: v for k, v in table.items() if k in stage_names}, where)
     config = from_table(MPPIConfig, {k: v for k, v in table.items() if k not in stage_names}, where)
     weights = from_table(CostWeights, stage.weights, f"{where}.weights")
-    return MPPISpec(stage, config, weights)
+    return MPPITableConfig(stage, config, weights)
 
 
-def split_mppi_table(table: dict[str, Any], where: str) -> tuple[MPPIStage, MPPIConfig]:
-    """(MPPIStage, MPPIConfig) of a preset's ``[mppi]`` table (kept for callers of the old builder)."""
+def split_mppi_table(table: dict[str, Any], where: str) -> tuple[MPPIStageConfig, MPPIConfig]:
+    """(MPPIStageConfig, MPPIConfig) of a preset's ``[mppi]`` table (kept for callers of the old builder)."""
     spec = parse_mppi_table(table, where)
     return spec.stage, spec.config
 
@@ -124,11 +124,11 @@ class PlannerPreset:
     description: str = ""
     costmap: str = "quasi-static"
     unknown: UnknownPolicy = field(default_factory=UnknownPolicy)
-    astar: AStarStage = field(default_factory=AStarStage)
+    astar: AStarConfig = field(default_factory=AStarConfig)
     mppi: dict[str, Any] | None = None
     refine: dict[str, Any] | None = None
     source: str = ""  # the file it came from
-    mppi_spec: MPPISpec | None = field(init=False, default=None, compare=False, repr=False)
+    mppi_spec: MPPITableConfig | None = field(init=False, default=None, compare=False, repr=False)
     refine_config: RefineConfig | None = field(init=False, default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -182,8 +182,13 @@ def load_preset(name_or_path: str | Path, folder: Path = PLANNERS_DIR) -> Planne
         description=data.get("description", ""),
         costmap=costmap,
         unknown=from_table(UnknownPolicy, data.get("unknown", {}), f"{where} [unknown]"),
-        astar=from_table(AStarStage, data.get("astar", {}), f"{where} [astar]"),
+        astar=from_table(AStarConfig, data.get("astar", {}), f"{where} [astar]"),
         mppi=data.get("mppi"),
         refine=data.get("refine"),
         source=str(path),
     )
+
+
+# Deprecated aliases (one suffix for configs since issue 9).
+AStarStage = AStarConfig
+MPPIStage = MPPIStageConfig

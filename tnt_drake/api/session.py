@@ -57,6 +57,7 @@ from tnt_drake.planners.refine import refine, warm_start_from_path
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.params import V4W, VehicleParams
+from tnt_drake.vehicle.pure_pursuit import track_path
 
 
 @dataclass(frozen=True)
@@ -404,21 +405,4 @@ class PlannerSession:
         return Command(thr, steer, elapsed, hit or elapsed > self.step_budget_s, status)
 
 
-def pure_pursuit(state: np.ndarray, path_xy: np.ndarray, params: VehicleParams, speed_mps: float,
-                 lookahead_m: float = 0.35) -> tuple[float, float]:
-    """Pure-pursuit (throttle, steering) toward the path point ``lookahead_m`` ahead of the
-    path point nearest the vehicle; the tracker of the A*-only presets."""
-    xy = state[:2]
-    d = np.linalg.norm(path_xy - xy, axis=1)
-    i = int(np.argmin(d))
-    seg = np.linalg.norm(np.diff(path_xy[i:], axis=0), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
-    j = i + int(np.searchsorted(s, lookahead_m))
-    target = path_xy[min(j, len(path_xy) - 1)]
-    yaw = state[S.YAW]
-    dx, dy = target - xy
-    local_y = -math.sin(yaw) * dx + math.cos(yaw) * dy
-    dist2 = max(dx * dx + dy * dy, 1e-6)
-    curvature = 2.0 * local_y / dist2
-    delta = math.atan(params.wheelbase_m * curvature)
-    return float(params.speed_to_throttle(speed_mps)), float(params.angle_to_steering(delta))
+pure_pursuit = track_path  # the A*-only presets' tracker (tnt_drake.vehicle.pure_pursuit)

@@ -76,6 +76,7 @@ def register(subparsers: Any) -> None:
 
 
 def run_collect(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.data.collect import CollectConfig, collect
 
     cfg = CollectConfig(
@@ -96,6 +97,7 @@ def run_collect(args: argparse.Namespace) -> int:
 
 
 def run_probe(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.data.probe import ProbeConfig, check_out_path, partial_path, probe_traversability, save_probe
     from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
 

@@ -63,6 +63,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.cli.plan_cmd import glue_negative_values
 
     argv = glue_negative_values(argv)  # `--goal -1,0.6`: negative coordinates, not an option
@@ -75,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 0 if not argv else 2
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.runtime import configure_threads
 
     configure_threads()

@@ -24,7 +24,7 @@ import numpy as np
 from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.io_formats import ImportOptions, read_elevation, write_heights
+from tnt_drake.terrain.io_formats import ImportConfig, read_elevation, write_heights
 from tnt_drake.traversability.codes import write_costmap
 
 NAV2_FREE_THRESH = 0.25
@@ -53,12 +53,12 @@ def add_map_input_options(p: argparse.ArgumentParser) -> None:
                    help="ROS 2 bag: take the last message at or before T seconds (bag time, or from its start)")
 
 
-def import_options(args: argparse.Namespace) -> ImportOptions:
+def import_options(args: argparse.Namespace) -> ImportConfig:
     for flag in ("resolution_m", "full_scale_m", "scale_m", "offset_m", "nodata", "time"):
         value = getattr(args, flag, None)
         if value is not None and not math.isfinite(value):
             raise InvalidInputError(f"--{flag.replace('_', '-')} must be a finite number, got {value}")
-    return ImportOptions(resolution_m=args.resolution_m, origin_xy=tuple(args.origin) if args.origin else None,
+    return ImportConfig(resolution_m=args.resolution_m, origin_xy=tuple(args.origin) if args.origin else None,
                          scale_m=args.scale_m, offset_m=args.offset_m, nodata=args.nodata,
                          full_scale_m=args.full_scale_m, reduce=args.reduce, convert_colour=args.convert_colour,
                          licence=args.licence)
@@ -66,9 +66,11 @@ def import_options(args: argparse.Namespace) -> ImportOptions:
 
 def load_map_input(path: str, args: argparse.Namespace) -> ElevationMap:
     """An ElevationMap from any supported input (bag, image, GeoTIFF, cloud, .npz)."""
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.ros.bags import is_bag
 
     if is_bag(path):
+        # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
         from tnt_drake.ros.bags import read_elevation as read_bag_elevation
 
         if not args.topic:
@@ -128,6 +130,7 @@ def register(subparsers: Any) -> None:
 
 
 def run_import(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.cli.terrain_cmd import _out_path, _save
 
     out = _out_path(args.out)
@@ -137,12 +140,14 @@ def run_import(args: argparse.Namespace) -> int:
 
 
 def _costmap_of(emap: ElevationMap, name: str) -> Any:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.traversability.registry import build_costmap
 
     return build_costmap(name, emap)
 
 
 def run_export(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.traversability.registry import check_costmap_name
 
     if args.costmap is not None:
@@ -156,6 +161,7 @@ def run_export(args: argparse.Namespace) -> int:
     emap = load_map_input(args.map, args)
     cmap = _costmap_of(emap, args.costmap) if args.costmap else None
     if args.format == "ros2bag":
+        # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
         from tnt_drake.ros import convert
         from tnt_drake.ros.bags import write_bag
 
@@ -173,6 +179,7 @@ def run_export(args: argparse.Namespace) -> int:
 def map_messages(store: Any, emap: ElevationMap, cmap: Any | None, frame_id: str = "map",
                  stamp_ns: int = 0) -> list[tuple[str, str, int, Any]]:
     """Bag records: /elevation_map (GridMap: elevation [+ cost, class]) and /costmap (OccupancyGrid)."""
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.ros import convert
     from tnt_drake.traversability.codes import cost_classes
 
@@ -190,6 +197,7 @@ def map_messages(store: Any, emap: ElevationMap, cmap: Any | None, frame_id: str
 
 
 def run_export_costmap(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.ros.bags import is_bag
 
     out = Path(args.out)
@@ -197,6 +205,7 @@ def run_export_costmap(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"--out {out} exists and is not a folder")
     unknown = None
     if is_bag(args.map) and args.topic:
+        # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
         from tnt_drake.ros import convert
         from tnt_drake.ros.bags import read_message
 
@@ -218,6 +227,7 @@ def run_export_costmap(args: argparse.Namespace) -> int:
 
 def write_nav2(cmap: Any, folder: Path, stem: str, unknown: np.ndarray | None = None) -> tuple[Path, Path]:
     """map_server files: NAME.pgm (raw OccupancyGrid values, 255 = unknown, top row north) + NAME.yaml."""
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.traversability.codes import OCCUPANCY, encode
 
     occ = encode(cmap, OCCUPANCY, unknown).astype(np.int16)

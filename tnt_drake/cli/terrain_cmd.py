@@ -23,6 +23,7 @@ from tnt_drake.terrain.elevation_map import ElevationMap
 
 
 def register(subparsers: Any) -> None:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.terrain.generate import KINDS
 
     # `import-scan` is registered by tnt_drake.cli.map_io_cmd as an alias of `import`.
@@ -46,6 +47,7 @@ def register(subparsers: Any) -> None:
 
 
 def run_generate(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.terrain.generate import generate
 
     out = _out_path(args.out)

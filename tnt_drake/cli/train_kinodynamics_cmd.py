@@ -26,7 +26,7 @@ from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
 from tnt_drake.models.kinodynamics.data import load_split, with_mirrored
 from tnt_drake.models.kinodynamics.evaluate import evaluate, markdown_table
 from tnt_drake.models.kinodynamics.tal import TALDynamics
-from tnt_drake.models.kinodynamics.train import TALTrainOptions, count_parameters, train_tal, train_wmvct
+from tnt_drake.models.kinodynamics.train import TALTrainConfig, count_parameters, train_tal, train_wmvct
 from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
 from tnt_drake.models.training import TrainConfig, TrainResult
 from tnt_drake.paths import MODELS_DIR
@@ -159,7 +159,7 @@ def run_train(args: argparse.Namespace) -> int:
     for kind in kinds:
         ckpt = args.work_dir / f"{kind}-last.pt"
         if kind == "tal":
-            opts = TALTrainOptions(horizon=args.horizon, epoch_fraction=args.epoch_fraction)
+            opts = TALTrainConfig(horizon=args.horizon, epoch_fraction=args.epoch_fraction)
             net, result = train_tal(train_split, splits["val"], cfg, opts, checkpoint=ckpt, resume=args.resume)
             dyn = TALDynamics(net)
             extra = {"horizon": args.horizon, "epoch_fraction": args.epoch_fraction}

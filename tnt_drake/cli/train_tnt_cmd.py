@@ -65,6 +65,7 @@ def _common_train_args(p: argparse.ArgumentParser, epochs: int, lr: float) -> No
 
 
 def _train_config(args: argparse.Namespace) -> Any:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.models.training import TrainConfig
 
     return TrainConfig(epochs=args.epochs, lr=args.lr, patience=args.patience, max_minutes=args.max_minutes,
@@ -86,9 +87,11 @@ def add_uncertainty_args(p: argparse.ArgumentParser) -> None:
 
 def _dpose_dynamics(spec: str, dt: float) -> tuple[Any, str]:
     if spec == "quasi-static":
+        # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
         from tnt_drake.vehicle.model import QuasiStatic6DoF
 
         return QuasiStatic6DoF(dt=dt), "QuasiStatic6DoF (analytic quasi-static 6-DoF model)"
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.atomic import file_sha256
     from tnt_drake.models.kinodynamics.tal import TALDynamics
 
@@ -101,6 +104,7 @@ def _dpose_dynamics(spec: str, dt: float) -> tuple[Any, str]:
 
 def train_uncertainty(args: argparse.Namespace) -> int:
     """``tnt-drake train uncertainty``: train dvel and/or dpose, write weights and model cards."""
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.data.dataset import CollectedData, dataset_summary, split_terrains
     from tnt_drake.models.cards import write_model_card
     from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
@@ -186,6 +190,7 @@ def add_encoder_args(p: argparse.ArgumentParser) -> None:
 
 def train_encoder(args: argparse.Namespace) -> int:
     """``tnt-drake train encoder``: fit the map encoder to ``DATA/labels``, write weights and model card."""
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.models.tnt.map_encoder import run_encoder_training
 
     return run_encoder_training(args, _train_config(args), _now())

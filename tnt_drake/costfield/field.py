@@ -76,7 +76,9 @@ import numpy as np
 import torch
 from scipy.interpolate import make_interp_spline
 
+from tnt_drake.costfield.autodiff import chain_rule_autodiff, is_autodiff, split_autodiff
 from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.unknown import fill_unknown
 
 Interp = Literal["bicubic", "bilinear"]
 INTERP_MODES: tuple[str, ...] = ("bicubic", "bilinear")
@@ -357,7 +359,6 @@ class GridField:
         Unknown (NaN) heights are filled first by :func:`tnt_drake.terrain.unknown.fill_unknown`
         (the project's one policy: nearest known cell).
         """
-        from tnt_drake.terrain.unknown import fill_unknown
 
         return cls._memoised(emap, ("elevation", interp, out_of_map_weight), lambda: cls(
             fill_unknown(emap.heights), emap.resolution_m, emap.origin_xy, interp=interp,
@@ -524,7 +525,6 @@ class GridField:
 
         Float arrays are accepted too and give a float array.
         """
-        from tnt_drake.costfield.autodiff import chain_rule_autodiff, is_autodiff, split_autodiff
 
         if not (is_autodiff(x_ad) or is_autodiff(y_ad)):
             return self.value_np(x_ad, y_ad)

@@ -25,13 +25,14 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
 from tnt_drake import shutdown
+from tnt_drake.config import field_names, unknown_keys
 from tnt_drake.data import shards as sh
 from tnt_drake.data.lock import acquire_folder_lock
 from tnt_drake.data.progress import Progress
@@ -124,10 +125,9 @@ class CollectConfig:
 
 
 def _check_overrides(cls: type, overrides: dict[str, Any], what: str) -> None:
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(overrides) - names)
+    unknown = unknown_keys(cls, overrides)
     if unknown:
-        raise ConfigError(f"unknown {what} setting(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+        raise ConfigError(f"unknown {what} setting(s) {', '.join(unknown)}; known: {', '.join(sorted(field_names(cls)))}")
 
 
 def shard_seed_sequence(seed: int, k: int) -> np.random.SeedSequence:
@@ -169,6 +169,7 @@ def _capture_map(sim: Any, ep: _Episode, obs: Any, cfg: CollectConfig, rng: np.r
 
 
 def _make_sim(emap: ElevationMap, cfg: CollectConfig) -> tuple[Any, Any]:
+    # lazy: MuJoCo loads only where physics runs (tnt_drake.data imports neither it nor torch)
     from tnt_drake.sim import SimConfig, VehicleSim
 
     _check_overrides(SimConfig, cfg.sim, "sim")
@@ -327,10 +328,9 @@ def _assemble(kept: list[tuple[_Episode, str]], cfg: CollectConfig) -> sh.ShardD
 
 
 def config_from_json(d: dict[str, Any]) -> CollectConfig:
-    names = {f.name for f in fields(CollectConfig)}
-    unknown = set(d) - names
+    unknown = unknown_keys(CollectConfig, d)
     if unknown:
-        raise sh.DatasetFormatError(f"manifest args hold unknown field(s) {sorted(unknown)}")
+        raise sh.DatasetFormatError(f"manifest args hold unknown field(s) {unknown}")
     d = dict(d)
     d["terrains"] = tuple(d.get("terrains", ()))
     return CollectConfig(**d)

@@ -38,13 +38,14 @@ import os
 import sys
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from tnt_drake import shutdown
+from tnt_drake.config import unknown_keys
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.teleop import pure_pursuit_steering
@@ -176,6 +177,7 @@ def _run_seed(seed: int, r: int, c: int, k: int, s: int, n: int) -> np.random.Ge
 
 def probe_row_task(task: dict[str, Any]) -> dict[str, Any]:
     """All runs for one row of probe cells (a worker task). Returns count arrays [Wp, K, S]."""
+    # lazy: MuJoCo loads only where physics runs (tnt_drake.data imports neither it nor torch)
     from tnt_drake.sim import SimConfig, VehicleSim
     from tnt_drake.sim.events import out_of_map_cause
 
@@ -308,10 +310,10 @@ def probe_traversability(emap: ElevationMap, config: ProbeConfig | None = None, 
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
         raise ConfigError(f"--workers must be a positive integer, got {workers!r}")
     check_backend(backend, address)
+    # lazy: MuJoCo loads only where physics runs (tnt_drake.data imports neither it nor torch)
     from tnt_drake.sim import SimConfig
 
-    names = {f.name for f in fields(SimConfig)}
-    bad = sorted(set(cfg.sim) - names)
+    bad = unknown_keys(SimConfig, cfg.sim)
     if bad:
         raise ConfigError(f"unknown sim setting(s) {', '.join(bad)}")
     emap = check_simulable(emap, "probe map", fill_unknown)

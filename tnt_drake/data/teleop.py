@@ -42,10 +42,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from tnt_drake.angles import wrap_angle  # noqa: F401  (also re-exported here)
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.vehicle.params import V4W, VehicleParams
+from tnt_drake.vehicle.pure_pursuit import steering_to
 
 MODES: tuple[str, ...] = ("cruise", "sweep", "climb", "traverse", "aggressive", "reverse", "pause")
 
@@ -139,11 +141,6 @@ class _Segment:
 class _History:
     plans: list[EpisodePlan] = field(default_factory=list)
     speeds: list[set[float]] = field(default_factory=list)
-
-
-def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
-    """Angle wrapped to [-pi, pi)."""
-    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
 class Teleoperator:
@@ -537,12 +534,9 @@ class Teleoperator:
 
 def pure_pursuit_steering(x: float, y: float, yaw: float, target: tuple[float, float],
                           params: VehicleParams = V4W) -> float:
-    """Normalised steering in [-1, 1] that drives the body centre through ``target`` (bicycle model)."""
-    dx, dy = target[0] - x, target[1] - y
-    ld = max(math.hypot(dx, dy), 0.2)
-    alpha = float(wrap_angle(math.atan2(dy, dx) - yaw))
-    delta = math.atan2(2.0 * params.wheelbase_m * math.sin(alpha), ld)
-    return float(params.angle_to_steering(delta))
+    """Normalised steering in [-1, 1] that drives the body centre through ``target`` (the one
+    pure-pursuit law, :func:`tnt_drake.vehicle.pure_pursuit.steering_to`, look-ahead >= 0.2 m)."""
+    return steering_to(x, y, yaw, target, params, min_distance_m=0.2)
 
 
 def _rate_limit(current: float, target: float, max_delta: float) -> float:

@@ -46,6 +46,7 @@ class TerrainSpec:
 def _generator_kinds() -> tuple[str, ...] | None:
     """Kinds :func:`tnt_drake.terrain.generate` knows, or None when the generator is absent."""
     try:
+        # lazy: the generator is optional here (a dataset of saved maps needs none)
         from tnt_drake.terrain import generate as gen_mod
     except ImportError:
         return None
@@ -116,6 +117,7 @@ def build_terrain(spec: TerrainSpec, seed: int, fill: bool = False) -> tuple[str
     """(terrain id, world map) for ``spec``; generated kinds use ``seed``."""
     if spec.generated:
         try:
+            # lazy: the generator is optional here (a dataset of saved maps needs none)
             from tnt_drake.terrain.generate import generate
         except ImportError as exc:
             raise ConfigError(f"terrain {spec.text!r} needs the terrain generator (tnt_drake.terrain.generate), "

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from tnt_drake.angles import wrap_angle  # noqa: F401  (also re-exported here)
 from tnt_drake.errors import InvalidInputError
 
 Z95 = 1.959963984540054  # two-sided 95 % normal quantile
@@ -77,11 +78,6 @@ def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dic
     only_b = sum(sb[c] and not sa[c] for c in common)
     return {"a": a, "b": b, "n_common": len(common), "only_a": only_a, "only_b": only_b,
             "both": sum(sa[c] and sb[c] for c in common), "p_value": mcnemar_exact(only_a, only_b)}
-
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Angles wrapped to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
 
 
 def _mean_abs_diff(x: np.ndarray, angle: bool = False) -> float:

@@ -28,7 +28,7 @@ but large enough that ``exp(-penalty / lambda)`` is 0 for any sensible temperatu
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -37,6 +37,8 @@ import torch
 
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.planners.astar import cost_to_go as compute_ctg
+from tnt_drake.planners.grid import DEFAULT_COARSE_CELLS_LONG_AXIS, coarsen_costmap
 from tnt_drake.vehicle.dynamics import S
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
@@ -351,7 +353,6 @@ class CostModel:
                             "the cost-to-go term needs a value function: pass cost_to_go=astar.cost_to_go(...) "
                             "or build the cost model from a costmap"
                         )
-                    from tnt_drake.planners.astar import cost_to_go as compute_ctg
 
                     cost_to_go = compute_ctg(self.ctg_costmap, self.goal_xy, **self.ctg_kwargs)
                 term.lookup = cost_to_go
@@ -427,6 +428,53 @@ class CostModel:
         return self
 
 
+@dataclass(frozen=True)
+class CostContext:
+    """What a cost-term factory builds its term from: the map, its cost field, the step and
+    the weights (each weight of :class:`CostWeights` is read by exactly one factory below)."""
+
+    costmap: Any
+    field: Any
+    dt: float
+    weights: CostWeights
+    params: VehicleParams
+    lethal: CellMask
+    bounds: tuple[float, float, float, float]
+
+    @classmethod
+    def of(cls, costmap: Any, field: Any, dt: float, weights: CostWeights, params: VehicleParams) -> CostContext:
+        h, wd = costmap.shape
+        ox, oy = costmap.origin_xy
+        res = costmap.resolution_m
+        return cls(costmap, field, dt, weights, params, CellMask(costmap.lethal, res, (ox, oy)),
+                   (ox, ox + wd * res, oy, oy + h * res))
+
+
+def _attitude_term(c: CostContext) -> AttitudeTerm:
+    w, p = c.weights, c.params
+    soft_roll = w.soft_roll_rad if w.soft_roll_rad is not None else 0.6 * p.max_roll_rad
+    soft_pitch = w.soft_pitch_rad if w.soft_pitch_rad is not None else 0.6 * p.max_pitch_rad
+    return AttitudeTerm(w.attitude_soft_per_rad2_s, c.dt, soft_roll, soft_pitch, p.max_roll_rad, p.max_pitch_rad,
+                        w.hard_penalty)
+
+
+# name -> factory(CostContext), like Nav2's critics; the standard cost sums them in this order
+# (the order of the sum is part of the result: keep it). ``hard_penalty`` is the one weight
+# several terms share: the cost of one step that breaks a hard limit, whichever it breaks.
+RUNNING_TERMS: dict[str, Callable[[CostContext], RunningTerm]] = {
+    "traversability": lambda c: TraversabilityTerm(c.field, c.weights.length_per_m, c.weights.trav_per_m, c.lethal,
+                                                   c.weights.hard_penalty),
+    "goal": lambda c: GoalDistanceTerm(c.weights.goal_per_m_s, c.dt),
+    "attitude": _attitude_term,
+    "smoothness": lambda c: SmoothnessTerm(c.weights.smooth_per_step),
+    "off_map": lambda c: MapBoundsTerm(c.bounds, c.weights.off_map_margin_m, c.weights.hard_penalty),
+}
+TERMINAL_TERMS: dict[str, Callable[[CostContext], TerminalTerm]] = {
+    "cost_to_go": lambda c: CostToGoTerm(c.weights.terminal_ctg),  # guided / TNT MPPI
+    "terminal_distance": lambda c: TerminalDistanceTerm(c.weights.terminal_dist_per_m),  # plain MPPI
+}
+
+
 def build_cost_model(costmap: Any, field: Any, dt: float, weights: CostWeights | None = None,
                      params: VehicleParams = V4W, goal_xy: Sequence[float] | None = None, use_cost_to_go: bool = True,
                      cost_to_go: Any = None, ctg_grid: str = "coarse", w_trav: float | None = None,
@@ -452,28 +500,11 @@ def build_cost_model(costmap: Any, field: Any, dt: float, weights: CostWeights |
     w = weights or CostWeights()
     if ctg_grid not in ("coarse", "fine"):
         raise ConfigError(f"ctg_grid must be 'coarse' or 'fine', got {ctg_grid!r}")
-    soft_roll = w.soft_roll_rad if w.soft_roll_rad is not None else 0.6 * params.max_roll_rad
-    soft_pitch = w.soft_pitch_rad if w.soft_pitch_rad is not None else 0.6 * params.max_pitch_rad
-    h, wd = costmap.shape
-    ox, oy = costmap.origin_xy
-    res = costmap.resolution_m
-    bounds = (ox, ox + wd * res, oy, oy + h * res)
-    lethal = CellMask(costmap.lethal, res, (ox, oy))
-    running: list[RunningTerm] = [
-        TraversabilityTerm(field, w.length_per_m, w.trav_per_m, lethal, w.hard_penalty),
-        GoalDistanceTerm(w.goal_per_m_s, dt),
-        AttitudeTerm(w.attitude_soft_per_rad2_s, dt, soft_roll, soft_pitch, params.max_roll_rad,
-                     params.max_pitch_rad, w.hard_penalty),
-        SmoothnessTerm(w.smooth_per_step),
-        MapBoundsTerm(bounds, w.off_map_margin_m, w.hard_penalty),
-    ]
-    terminal: list[TerminalTerm] = (
-        [CostToGoTerm(w.terminal_ctg)] if use_cost_to_go else [TerminalDistanceTerm(w.terminal_dist_per_m)]
-    )
+    ctx = CostContext.of(costmap, field, dt, w, params)
+    running: list[RunningTerm] = [factory(ctx) for factory in RUNNING_TERMS.values()]
+    terminal: list[TerminalTerm] = [TERMINAL_TERMS["cost_to_go" if use_cost_to_go else "terminal_distance"](ctx)]
     ctg_costmap = costmap
     if use_cost_to_go and ctg_grid == "coarse":
-        from tnt_drake.planners.grid import DEFAULT_COARSE_CELLS_LONG_AXIS, coarsen_costmap
-
         ctg_costmap = coarsen_costmap(costmap, coarse_cells_long_axis or DEFAULT_COARSE_CELLS_LONG_AXIS)
     ctg_kwargs = {"w_trav": float(w.trav_per_m if w_trav is None else w_trav)}
     model = CostModel(running, terminal, costmap=costmap, ctg_costmap=ctg_costmap, ctg_kwargs=ctg_kwargs)
@@ -483,7 +514,10 @@ def build_cost_model(costmap: Any, field: Any, dt: float, weights: CostWeights |
 
 
 __all__ = [
+    "RUNNING_TERMS",
+    "TERMINAL_TERMS",
     "AttitudeTerm",
+    "CostContext",
     "CellMask",
     "CostModel",
     "CostToGoTerm",

@@ -38,17 +38,14 @@ DEFAULT_COARSE_LETHAL_FRACTION = 0.5
 
 def grid_bounds(costmap: Costmap) -> tuple[float, float, float, float]:
     """(x_min, x_max, y_min, y_max) of the costmap's outer edges, metres."""
-    h, w = costmap.shape
-    ox, oy = costmap.origin_xy
-    return (ox, ox + w * costmap.resolution_m, oy, oy + h * costmap.resolution_m)
+    return costmap.bounds  # GridFrame: one definition of the frame maths
 
 
 def cell_centres_xy(costmap: Costmap, cells: np.ndarray) -> np.ndarray:
     """World (x, y) [N, 2] of the centres of ``cells`` [N, 2] given as (row, col)."""
     cells = np.asarray(cells).reshape(-1, 2)
-    ox, oy = costmap.origin_xy
-    res = costmap.resolution_m
-    return np.stack([ox + (cells[:, 1] + 0.5) * res, oy + (cells[:, 0] + 0.5) * res], axis=1)
+    x, y = costmap.cell_center(cells[:, 0], cells[:, 1])
+    return np.stack([x, y], axis=1)
 
 
 def point_cell(costmap: Costmap, xy: object, what: str = "point", clamp: bool = False) -> tuple[int, int]:
@@ -65,10 +62,8 @@ def point_cell(costmap: Costmap, xy: object, what: str = "point", clamp: bool = 
             f"{what} ({x:.3f}, {y:.3f}) is outside the map (x in [{x0:.3f}, {x1:.3f}), y in [{y0:.3f}, {y1:.3f}))"
         )
     h, w = costmap.shape
-    res = costmap.resolution_m
-    col = int(np.clip(np.floor((x - x0) / res), 0, w - 1))
-    row = int(np.clip(np.floor((y - y0) / res), 0, h - 1))
-    return row, col
+    row, col = costmap.world_to_cell(x, y)
+    return int(np.clip(row, 0, h - 1)), int(np.clip(col, 0, w - 1))
 
 
 def _as_xy(xy: object, what: str) -> tuple[float, float]:

@@ -29,12 +29,13 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.planners.astar import DEFAULT_W_TRAV, plan_astar
 from tnt_drake.planners.fused import pure_pursuit as fused_pure_pursuit
 from tnt_drake.vehicle.dynamics import NU, NX, S, U, rollout
 from tnt_drake.vehicle.params import V4W, VehicleParams
@@ -56,7 +57,10 @@ class GuidanceConfig:
         grad_steps: Adam steps on the guide through the differentiable rollout (0 = off).
         grad_lr: Adam learning rate, in control units.
         astar_grid: ``"fine"`` (the costmap's grid) or ``"coarse"`` (the paper's ~31 x 25).
-        w_trav: A*'s traversability weight (metres of detour per metre at cost 1).
+
+    A*'s traversability weight is not here: its one home is the preset's ``[astar] w_trav``
+    (:class:`~tnt_drake.api.presets.AStarConfig`), used by the global path, the guide path and
+    the cost-to-go alike.
     """
 
     enabled: bool = True
@@ -67,7 +71,6 @@ class GuidanceConfig:
     grad_steps: int = 0
     grad_lr: float = 0.05
     astar_grid: str = "fine"
-    w_trav: float = 4.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
@@ -78,7 +81,6 @@ class GuidanceConfig:
             ("speed", 0.0 < self.speed <= 1.0, "in (0, 1]"),
             ("slow_radius_m", self.slow_radius_m > 0, "> 0"),
             ("grad_lr", self.grad_lr > 0, "> 0"),
-            ("w_trav", self.w_trav >= 0, ">= 0"),
         ]
         for name, ok, what in checks:
             value = getattr(self, name)
@@ -89,15 +91,15 @@ class GuidanceConfig:
         if self.astar_grid not in ("fine", "coarse"):
             raise ConfigError(f"guidance.astar_grid must be 'fine' or 'coarse', got {self.astar_grid!r}")
 
-    def plan_path(self, costmap: Any, start_xy: Sequence[float], goal_xy: Sequence[float]) -> np.ndarray:
-        """A* waypoints [N, 2] (world x, y) from start to goal through ``costmap``.
+    def plan_path(self, costmap: Any, start_xy: Sequence[float], goal_xy: Sequence[float],
+                  w_trav: float = DEFAULT_W_TRAV) -> np.ndarray:
+        """A* waypoints [N, 2] (world x, y) from start to goal through ``costmap``, on the
+        grid ``astar_grid`` names (``w_trav``: A*'s weight, the preset's ``[astar] w_trav``).
 
         Raises what :func:`~tnt_drake.planners.astar.plan_astar` raises (OutOfMapError,
         NoPathError).
         """
-        from tnt_drake.planners.astar import plan_astar
-
-        res = plan_astar(costmap, start_xy, goal_xy, w_trav=self.w_trav, coarse=self.astar_grid == "coarse")
+        res = plan_astar(costmap, start_xy, goal_xy, w_trav=w_trav, coarse=self.astar_grid == "coarse")
         return np.asarray(res.waypoints_xy, dtype=np.float64)
 
 
@@ -116,8 +118,23 @@ def _as_path(path_xy: Any) -> np.ndarray:
     return path[keep]
 
 
+@runtime_checkable
+class GuideSampler(Protocol):
+    """A source of specific control sequences that MPPI evaluates exactly (samples 1..B of its
+    batch) and draws ``guide_fraction`` of its samples around, like pytorch_mppi's
+    ``SpecificActionSampler``. :class:`PathGuide` is the TNT one; pass another to
+    :meth:`~tnt_drake.planners.mppi.MPPIPlanner.reset` (``sampler=``) to guide MPPI differently.
+    """
+
+    def controls(self, dynamics: Any, x0: torch.Tensor, horizon: int, cost: Any, u_prev: torch.Tensor
+                 ) -> torch.Tensor:
+        """Guide sequences ``[B, horizon, 2]`` (throttle, steering in [-1, 1]) from state ``x0[12]``
+        under ``dynamics`` (``cost``: the MPPI cost model, ``u_prev[2]``: the last command)."""
+
+
 class PathGuide:
-    """A world path turned into guide control sequences by pure pursuit (module docstring).
+    """A world path turned into guide control sequences by pure pursuit (module docstring);
+    a :class:`GuideSampler`.
 
     The path is resampled once at uniform arc-length spacing ``spacing_m``: points
     ``p[M, 2]`` at arc lengths ``s = i * ds`` (``ds <= spacing_m``, the last point the

@@ -30,7 +30,6 @@ Randomness comes only from the ``torch.Generator`` of :class:`MPPI` (seeded from
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections.abc import Sequence
@@ -40,10 +39,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from tnt_drake.config import from_table
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.costs import CostModel, as_goal_xy
 from tnt_drake.planners.fused import NotFusable, fuse
-from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
+from tnt_drake.planners.guidance import GuidanceConfig, GuideSampler, PathGuide
 from tnt_drake.vehicle.dynamics import CONTROL_NAMES, NU, NX, STATE_NAMES, Dynamics, S, rollout
 from tnt_drake.vehicle.model import validate_state
 
@@ -148,11 +148,7 @@ class MPPIConfig:
         resolve_device(self.device)
         g = self.guidance
         if isinstance(g, dict):
-            names = {f.name for f in dataclasses.fields(GuidanceConfig)}
-            unknown = sorted(set(g) - names)
-            if unknown:
-                raise ConfigError(f"mppi.guidance: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(names))}")
-            g = GuidanceConfig(**g)
+            g = from_table(GuidanceConfig, g, "mppi.guidance")
         if not isinstance(g, GuidanceConfig):
             raise ConfigError(f"mppi.guidance must be a GuidanceConfig or a table of its fields, got {type(g).__name__}")
         object.__setattr__(self, "guidance", g)
@@ -534,7 +530,8 @@ class MPPIPlanner:
         return self.cfg.guidance.enabled
 
     def reset(self, state: Any, goal_xy: Sequence[float], *, path_xy: Any = None, cost_to_go: Any = None,
-              u_prev: Sequence[float] = (0.0, 0.0), seed: int | None = None) -> None:
+              u_prev: Sequence[float] = (0.0, 0.0), seed: int | None = None,
+              sampler: GuideSampler | None = None) -> None:
         """Start a new run toward ``goal_xy`` from ``state`` [12].
 
         Sets the goal on the cost model (``cost_to_go`` if given, else recomputed when the
@@ -542,6 +539,8 @@ class MPPIPlanner:
         [N, 2] if given, else A* through the cost model's costmap (raises
         :class:`~tnt_drake.errors.NoPathError` when none exists). The nominal becomes the
         cheapest guide candidate (guided) or zeros (plain). ``seed`` reseeds the sampler.
+        ``sampler``: a :class:`~tnt_drake.planners.guidance.GuideSampler` to guide with instead
+        of the pure-pursuit guide along ``path_xy`` (``guidance.guide_fraction`` still applies).
         """
         x0 = as_state(state, self.device, self.dtype)
         self.goal_xy = as_goal_xy(goal_xy)
@@ -553,13 +552,20 @@ class MPPIPlanner:
         self.last_result = None
         self.mppi.U = torch.zeros_like(self.mppi.U)
         self.guide = None
-        if self.guided:
+        if sampler is not None:
+            if not isinstance(sampler, GuideSampler):
+                raise InvalidInputError(f"sampler must have a controls(dynamics, x0, horizon, cost, u_prev) method, "
+                                        f"got {type(sampler).__name__}")
+            self.guide = sampler
+        elif self.guided:
             if path_xy is None:
                 if self.cost.costmap is None:
                     raise InvalidInputError("guided MPPI needs a path: pass path_xy or build the cost model from a "
                                             "costmap so that A* can plan one")
-                path_xy = self.cfg.guidance.plan_path(self.cost.costmap, x0[: S.Y + 1].tolist(), self.goal_xy)
+                path_xy = self.cfg.guidance.plan_path(self.cost.costmap, x0[: S.Y + 1].tolist(), self.goal_xy,
+                                                      **{k: v for k, v in self.cost.ctg_kwargs.items() if k == "w_trav"})
             self.guide = PathGuide(path_xy, self.cfg.guidance, self.device, self.dtype)
+        if self.guide is not None:
             guides = self.guide.controls(self.dynamics, x0, self.cfg.horizon, self.cost, self.u_prev)
             with torch.no_grad():  # (not inference mode: see PathGuide.controls)
                 costs = self.cost.rollout_cost(rollout(self.dynamics, x0, guides), guides, self.u_prev)

@@ -84,7 +84,9 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.costfield.field import GridField
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
+from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
 from tnt_drake.planners.refine_transcription import (
     BACKENDS,
     NX_PLANAR,
@@ -96,7 +98,8 @@ from tnt_drake.planners.refine_transcription import (
     Transcription,
     evaluate_block,
 )
-from tnt_drake.vehicle.dynamics import NU
+from tnt_drake.planners.trajectory import Trajectory
+from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.params import VehicleParams
 
 
@@ -150,7 +153,6 @@ class WarmStart:
                      ) -> WarmStart:
         """From a model rollout: ``states[M+1, 12]`` (the dynamics layout) or ``[M+1, 3]``
         (x, y, yaw), ``controls[M, 2]``, step ``dt`` seconds."""
-        from tnt_drake.vehicle.dynamics import NX, S
 
         st = np.asarray(_to_numpy(states), dtype=np.float64)
         if st.ndim == 2 and st.shape[1] == NX:
@@ -226,8 +228,6 @@ def warm_start_from_path(model: Any, path_xy: Any, start: Sequence[float], goal:
     """
     import torch
 
-    from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
-    from tnt_drake.vehicle.dynamics import NX, S
 
     path = np.asarray(path_xy, dtype=np.float64)
     guide = PathGuide(path, GuidanceConfig(lookahead_m=lookahead_m, speed=speed), dtype=torch.float64)
@@ -266,7 +266,6 @@ def cost_field_of(costmap: Any, lethal_cost: float) -> Any:
     """The bicubic cost field of ``costmap`` (lethal cells at ``lethal_cost``). GridField
     memoises fields by the costmap's identity, so repeated refinements on one costmap share
     one field object, which is what lets the CasADi backend reuse its compiled problem."""
-    from tnt_drake.costfield.field import GridField
 
     return GridField.from_costmap(costmap, interp="bicubic", lethal_value=lethal_cost)
 
@@ -275,8 +274,10 @@ class RefineProblem:
     """Refinement from ``start`` (x, y, yaw) to ``goal`` (x, y) over ``model``.
 
     Args:
-        model: a :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF` (attitude limits and
-            cost from its elevation field) or :class:`~tnt_drake.vehicle.model.KinematicAckermann`
+        model: a :class:`~tnt_drake.vehicle.dynamics.TerrainModel` such as
+            :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF` (attitude limits and
+            cost from its elevation field) or a :class:`~tnt_drake.vehicle.dynamics.PlanarModel`
+            such as :class:`~tnt_drake.vehicle.model.KinematicAckermann`
             (planar only); its ``params`` give the limits.
         start: (x, y, yaw) of knot 0 (fixed).
         goal: (x, y).
@@ -521,7 +522,6 @@ class RefineResult:
     def to_trajectory(self, planner: str = "refine") -> Any:
         """A :class:`~tnt_drake.planners.trajectory.Trajectory`; sample k carries the command of
         interval k (the last sample repeats the last command)."""
-        from tnt_drake.planners.trajectory import Trajectory
 
         ctrl = np.vstack([self.controls, self.controls[-1:]])
         info = {"refine_status": self.status, "refine_reason": self.reason, "solver": self.solver,
@@ -536,9 +536,11 @@ class RefineResult:
 def solve_with_backend(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float) -> SolveOutcome:
     """Dispatch to the configured backend."""
     if config.backend == "drake":
+        # lazy: the solver back ends import Drake / CasADi / OSQP, loaded only for the backend used
         from tnt_drake.planners.refine_drake import solve_drake
 
         return solve_drake(tr, z0, config.solver_name, config, time_left_s)
+    # lazy: the solver back ends import Drake / CasADi / OSQP, loaded only for the backend used
     from tnt_drake.planners.refine_casadi import solve_casadi
 
     return solve_casadi(tr, z0, config, time_left_s)
@@ -555,6 +557,7 @@ def initial_guess(tr: Transcription, warm: WarmStart) -> tuple[np.ndarray, np.nd
     z_ws = tr.pack(X, U, T)
     U0 = U
     if cfg.smooth_warm_start and len(U) > 1:
+        # lazy: the solver back ends import Drake / CasADi / OSQP, loaded only for the backend used
         from tnt_drake.planners.smoothing_qp import smooth_controls_qp
 
         lo_thr, hi_thr = tr.problem.throttle_bounds

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import InvalidInputError, MapFormatError
+from tnt_drake.optional import require
 from tnt_drake.planners.trajectory import Trajectory
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.codes import OCCUPANCY, decode, encode
@@ -69,7 +70,6 @@ COLUMN_INDEX, ROW_INDEX = "column_index", "row_index"
 
 def typestore() -> Any:
     """A rosbags typestore (ROS 2 Humble) with grid_map_msgs registered."""
-    from tnt_drake.optional import require
 
     require("rosbags", "ros", "ROS 2 messages")
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from tnt_drake.config import field_names, unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 
@@ -53,7 +54,7 @@ def lerp(value_range: Range, difficulty: float) -> float:
 # Configs
 # ---------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class TerrainCfg:
+class TerrainConfig:
     """Grid and hole options shared by every kind.
 
     The grid has ``round(size_x_m / resolution_m)`` columns and
@@ -105,14 +106,14 @@ class TerrainCfg:
 
 
 @dataclass(frozen=True)
-class FlatCfg(TerrainCfg):
+class FlatConfig(TerrainConfig):
     """A level floor; difficulty has no effect (a sanity-check terrain)."""
 
     height_m: float = 0.0
 
 
 @dataclass(frozen=True)
-class TiltedPlaneCfg(TerrainCfg):
+class TiltedPlaneConfig(TerrainConfig):
     """An inclined plane rising towards ``heading_rad`` (counter-clockwise from +x).
 
     Height at map-frame (x, y) relative to the origin is ``tan(slope) * ((x, y) . u) + c``
@@ -133,7 +134,7 @@ class TiltedPlaneCfg(TerrainCfg):
 
 
 @dataclass(frozen=True)
-class StepCfg(TerrainCfg):
+class StepConfig(TerrainConfig):
     """A straight step running north-south at ``x = step_x_frac * width``; high to the east."""
 
     size_x_m: float = 2.0
@@ -152,7 +153,7 @@ class StepCfg(TerrainCfg):
 
 
 @dataclass(frozen=True)
-class CorridorCfg(TerrainCfg):
+class CorridorConfig(TerrainConfig):
     """A flat west-east corridor between two walls, centred at ``center_y_frac`` of the height.
 
     Cells whose centre lies within ``width / 2`` of the corridor's centre line are floor
@@ -178,7 +179,7 @@ class CorridorCfg(TerrainCfg):
 
 
 @dataclass(frozen=True)
-class RockTestbedCfg(TerrainCfg):
+class RockTestbedConfig(TerrainConfig):
     """A packed rock bed like the GMU testbed: ~3.1 m x 1.3 m of rocks and boulders up to ~0.6 m.
 
     Rocks are sunk superellipsoids (exponent 2 = ellipsoid, larger = boxier) with random
@@ -235,7 +236,7 @@ class RockTestbedCfg(TerrainCfg):
 
 
 @dataclass(frozen=True)
-class OutdoorCfg(TerrainCfg):
+class OutdoorConfig(TerrainConfig):
     """Open ground: gentle low-frequency slopes strewn with pebbles to boulders.
 
     Rock sizes follow a truncated Pareto law (many pebbles, few boulders). Difficulty
@@ -285,12 +286,12 @@ class OutdoorCfg(TerrainCfg):
 # ---------------------------------------------------------------------------------------
 # Kinds
 # ---------------------------------------------------------------------------------------
-def flat(difficulty: float, cfg: FlatCfg, rng: np.random.Generator) -> np.ndarray:
+def flat(difficulty: float, cfg: FlatConfig, rng: np.random.Generator) -> np.ndarray:
     """Level floor at ``cfg.height_m``."""
     return np.full(cfg.grid_shape, cfg.height_m, dtype=np.float32)
 
 
-def tilted_plane(difficulty: float, cfg: TiltedPlaneCfg, rng: np.random.Generator) -> np.ndarray:
+def tilted_plane(difficulty: float, cfg: TiltedPlaneConfig, rng: np.random.Generator) -> np.ndarray:
     """Inclined plane, slope ``lerp(slope_range_rad, difficulty)`` rising towards ``heading_rad``."""
     p = cfg.resolve(difficulty)
     x, y = cfg.cell_xy()
@@ -298,7 +299,7 @@ def tilted_plane(difficulty: float, cfg: TiltedPlaneCfg, rng: np.random.Generato
     return (h - h.min()).astype(np.float32)
 
 
-def step(difficulty: float, cfg: StepCfg, rng: np.random.Generator) -> np.ndarray:
+def step(difficulty: float, cfg: StepConfig, rng: np.random.Generator) -> np.ndarray:
     """Floor at 0 west of ``step_x_m``, ``step_height_m`` from there east (cell centres decide)."""
     p = cfg.resolve(difficulty)
     x, _ = cfg.cell_xy()
@@ -306,7 +307,7 @@ def step(difficulty: float, cfg: StepCfg, rng: np.random.Generator) -> np.ndarra
     return np.broadcast_to(row, cfg.grid_shape).astype(np.float32)
 
 
-def corridor(difficulty: float, cfg: CorridorCfg, rng: np.random.Generator) -> np.ndarray:
+def corridor(difficulty: float, cfg: CorridorConfig, rng: np.random.Generator) -> np.ndarray:
     """Floor between ``y_min_m`` and ``y_max_m`` (cell centres decide), walls elsewhere."""
     p = cfg.resolve(difficulty)
     _, y = cfg.cell_xy()
@@ -314,8 +315,8 @@ def corridor(difficulty: float, cfg: CorridorCfg, rng: np.random.Generator) -> n
     return np.broadcast_to(col, cfg.grid_shape).astype(np.float32)
 
 
-def rock_testbed(difficulty: float, cfg: RockTestbedCfg, rng: np.random.Generator) -> np.ndarray:
-    """Packed rock bed (see :class:`RockTestbedCfg`)."""
+def rock_testbed(difficulty: float, cfg: RockTestbedConfig, rng: np.random.Generator) -> np.ndarray:
+    """Packed rock bed (see :class:`RockTestbedConfig`)."""
     p = cfg.resolve(difficulty)
     rows, cols = cfg.grid_shape
     res = cfg.resolution_m
@@ -356,8 +357,8 @@ def rock_testbed(difficulty: float, cfg: RockTestbedCfg, rng: np.random.Generato
     return np.clip(h, 0.0, cfg.max_height_m + 3.0 * max(cfg.roughness_range_m)).astype(np.float32)
 
 
-def outdoor(difficulty: float, cfg: OutdoorCfg, rng: np.random.Generator) -> np.ndarray:
-    """Gentle undulating ground with heavy-tailed rock sizes (see :class:`OutdoorCfg`)."""
+def outdoor(difficulty: float, cfg: OutdoorConfig, rng: np.random.Generator) -> np.ndarray:
+    """Gentle undulating ground with heavy-tailed rock sizes (see :class:`OutdoorConfig`)."""
     p = cfg.resolve(difficulty)
     rows, cols = cfg.grid_shape
     res = cfg.resolution_m
@@ -401,25 +402,25 @@ def outdoor(difficulty: float, cfg: OutdoorCfg, rng: np.random.Generator) -> np.
 # ---------------------------------------------------------------------------------------
 KindFn = Callable[[float, Any, np.random.Generator], np.ndarray]
 
-KINDS: dict[str, tuple[type[TerrainCfg], KindFn]] = {
-    "flat": (FlatCfg, flat),
-    "tilted_plane": (TiltedPlaneCfg, tilted_plane),
-    "step": (StepCfg, step),
-    "corridor": (CorridorCfg, corridor),
-    "rock_testbed": (RockTestbedCfg, rock_testbed),
-    "outdoor": (OutdoorCfg, outdoor),
+KINDS: dict[str, tuple[type[TerrainConfig], KindFn]] = {
+    "flat": (FlatConfig, flat),
+    "tilted_plane": (TiltedPlaneConfig, tilted_plane),
+    "step": (StepConfig, step),
+    "corridor": (CorridorConfig, corridor),
+    "rock_testbed": (RockTestbedConfig, rock_testbed),
+    "outdoor": (OutdoorConfig, outdoor),
 }
 
 
-def make_cfg(kind: str, **overrides: Any) -> TerrainCfg:
+def make_cfg(kind: str, **overrides: Any) -> TerrainConfig:
     """The config of ``kind`` with ``overrides`` applied; unknown kinds or fields raise ConfigError."""
     if kind not in KINDS:
         raise ConfigError(f"unknown terrain kind {kind!r}; choose one of {', '.join(KINDS)}")
     cfg_cls, _ = KINDS[kind]
-    names = {f.name for f in dataclasses.fields(cfg_cls)}
-    bad = sorted(set(overrides) - names)
+    bad = unknown_keys(cfg_cls, overrides)
     if bad:
-        raise ConfigError(f"{kind} has no option(s) {', '.join(bad)}; its options are {', '.join(sorted(names))}")
+        raise ConfigError(f"{kind} has no option(s) {', '.join(bad)}; its options are "
+                          f"{', '.join(sorted(field_names(cfg_cls)))}")
     fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
     return cfg_cls(**fixed)
 
@@ -542,3 +543,13 @@ def _check_range(value: Range, name: str, positive: bool = False) -> None:
 def _is_finite_number(value: Any) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool) \
         and math.isfinite(float(value))
+
+
+# Deprecated aliases (the old "...Cfg" names; one suffix for configs since issue 9).
+TerrainCfg = TerrainConfig
+FlatCfg = FlatConfig
+TiltedPlaneCfg = TiltedPlaneConfig
+StepCfg = StepConfig
+CorridorCfg = CorridorConfig
+RockTestbedCfg = RockTestbedConfig
+OutdoorCfg = OutdoorConfig

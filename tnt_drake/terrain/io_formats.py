@@ -39,7 +39,7 @@ from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.optional import require
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.scan import import_scan
+from tnt_drake.terrain.scan import check_image_size, import_scan
 
 IMAGE_SUFFIXES = (".png", ".bmp")
 TIFF_SUFFIXES = (".tif", ".tiff")
@@ -53,7 +53,7 @@ CLASS_PASSABLE, CLASS_IMPASSABLE, CLASS_UNKNOWN = 0, 1, 2
 
 
 @dataclass(frozen=True)
-class ImportOptions:
+class ImportConfig:
     """How to read a file that does not say everything itself.
 
     ``None`` means the format's own value or default: the image encoding's scale, the
@@ -74,9 +74,9 @@ class ImportOptions:
 DEFAULT_RESOLUTION_M = 0.008
 
 
-def read_elevation(path: str | os.PathLike[str], options: ImportOptions | None = None) -> ElevationMap:
+def read_elevation(path: str | os.PathLike[str], options: ImportConfig | None = None) -> ElevationMap:
     """Read any supported map file (see the module docstring) as an :class:`ElevationMap`."""
-    opts = options or ImportOptions()
+    opts = options or ImportConfig()
     path = Path(path)
     if not path.exists():
         raise MapFormatError(f"map file not found: {path}")
@@ -98,11 +98,10 @@ def read_elevation(path: str | os.PathLike[str], options: ImportOptions | None =
 # ---- heightmap images ------------------------------------------------------------------
 
 
-def read_heightmap_image(path: Path, opts: ImportOptions) -> ElevationMap:
+def read_heightmap_image(path: Path, opts: ImportConfig) -> ElevationMap:
     """8-bit (scan encoding), 16-bit or float greyscale image -> heights (module docstring)."""
     from PIL import Image, UnidentifiedImageError
 
-    from tnt_drake.terrain.scan import check_image_size
 
     try:
         with Image.open(path) as img:
@@ -196,7 +195,7 @@ def _is_geotiff(path: Path) -> bool:
         return True
 
 
-def read_geotiff(path: Path, opts: ImportOptions) -> ElevationMap:
+def read_geotiff(path: Path, opts: ImportConfig) -> ElevationMap:
     """A GeoTIFF DEM's band 1 as heights: geotransform -> resolution and origin, nodata -> NaN."""
     rasterio = require("rasterio", "geo", f"reading the GeoTIFF {path.name}")
     try:
@@ -258,13 +257,13 @@ def read_geotiff(path: Path, opts: ImportOptions) -> ElevationMap:
 # ---- point clouds ----------------------------------------------------------------------
 
 
-def read_point_cloud(path: Path, opts: ImportOptions) -> ElevationMap:
+def read_point_cloud(path: Path, opts: ImportConfig) -> ElevationMap:
     """Bin a PLY or PCD cloud's points into cells; z per cell by ``opts.reduce``."""
     points = _read_ply(path) if path.suffix.lower() == ".ply" else _read_pcd(path)
     return bin_points(points, opts, source=path)
 
 
-def bin_points(points: np.ndarray, opts: ImportOptions, source: Path | None = None) -> ElevationMap:
+def bin_points(points: np.ndarray, opts: ImportConfig, source: Path | None = None) -> ElevationMap:
     """Points [N, 3] (x, y, z in metres) -> heights: the max or mean z of the points in each cell.
 
     The grid starts at ``opts.origin_xy`` (default: the cloud's min x, y) and spans every
@@ -468,13 +467,13 @@ def _make_map(heights: np.ndarray, res: float, origin: tuple[float, float], meta
         raise MapFormatError(f"{path}: {exc}" if path else str(exc)) from exc
 
 
-def _resolution(opts: ImportOptions, saved: dict[str, Any]) -> float:
+def _resolution(opts: ImportConfig, saved: dict[str, Any]) -> float:
     if opts.resolution_m is not None:
         return _positive(opts.resolution_m, "--resolution-m")
     return _positive(saved.get("resolution_m", DEFAULT_RESOLUTION_M), "resolution_m")
 
 
-def _origin(opts: ImportOptions, saved: dict[str, Any]) -> tuple[float, float]:
+def _origin(opts: ImportConfig, saved: dict[str, Any]) -> tuple[float, float]:
     raw = opts.origin_xy if opts.origin_xy is not None else saved.get("origin_xy", (0.0, 0.0))
     x, y = raw
     return _finite(x, "--origin"), _finite(y, "--origin")
@@ -495,3 +494,6 @@ def _positive(value: Any, what: str) -> float:
     if out <= 0:
         raise InvalidInputError(f"{what} must be > 0, got {value!r}")
     return out
+
+
+ImportOptions = ImportConfig  # deprecated alias (one suffix for configs since issue 9)

@@ -31,6 +31,15 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import InvalidInputError
+from tnt_drake.terrain.io_formats import (
+        CLASS_IMPASSABLE,
+        CLASS_PASSABLE,
+        CLASS_UNKNOWN,
+        TIFF_SUFFIXES,
+        _out,
+        _write_geotiff,
+        _write_png16,
+    )
 
 
 @dataclass(frozen=True)
@@ -97,15 +106,6 @@ def write_costmap(costmap: Any, path: str | os.PathLike[str], unknown: np.ndarra
     Here, above the terrain layer whose raster writers it uses (terrain must not import
     traversability).
     """
-    from tnt_drake.terrain.io_formats import (
-        CLASS_IMPASSABLE,
-        CLASS_PASSABLE,
-        CLASS_UNKNOWN,
-        TIFF_SUFFIXES,
-        _out,
-        _write_geotiff,
-        _write_png16,
-    )
 
     path = _out(path)
     cost, imp, unk = cost_classes(costmap, unknown)

@@ -22,25 +22,22 @@ from tnt_drake.errors import ConfigError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.traversability.geometric import geometric_costmap
 from tnt_drake.traversability.impassable import impassable_terms
+from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
+from tnt_drake.traversability.tnt import tnt_costmap
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 
 def _geometric(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
-    from tnt_drake.traversability.geometric import geometric_costmap
-
     return geometric_costmap(emap, policy=policy)
 
 
 def _quasi_static(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
-    from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
-
     return quasi_static_costmap(emap, policy=policy)
 
 
 def _tnt(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
-    from tnt_drake.traversability.tnt import tnt_costmap
-
     return tnt_costmap(emap, policy=policy)
 
 

@@ -50,7 +50,9 @@ import numpy as np
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.models.checkpoints import load_model_file, resolve_model_path
 from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
+from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS, load_encoder
 from tnt_drake.paths import TRAVERSABILITY_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
@@ -172,15 +174,11 @@ def speed_scaled_weights(weights: ChannelWeights, state: Any, reference_speed_mp
 # ---- the estimator ------------------------------------------------------------------------------
 @lru_cache(maxsize=4)
 def _cached_encoder(path: str, mtime_ns: int) -> Any:
-    from tnt_drake.models.tnt.map_encoder import load_encoder
-
     return load_encoder(path)[0]
 
 
 def get_encoder(path: str | Path | None = None) -> Any:
     """The encoder at ``path`` (default the shipped ``models/encoder.pt``), loaded once per file version."""
-    from tnt_drake.models.checkpoints import load_model_file, resolve_model_path
-    from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS
 
     p = resolve_model_path(Path(path) if path is not None else DEFAULT_WEIGHTS)
     if not p.is_file():

@@ -19,56 +19,84 @@ Shapes are batched: ``step(state[K, 12], u[K, 2]) -> state[K, 12]`` in torch.
 
 from __future__ import annotations
 
-from enum import IntEnum
 from typing import Protocol, runtime_checkable
 
 import torch
 
-NX = 12
-NU = 2
+from tnt_drake.vehicle.state import CONTROL_NAMES, NU, NX, STATE_NAMES, S, U  # noqa: F401
 
-
-class S(IntEnum):
-    """Named state indices: ``state[..., S.YAW]``."""
-
-    X = 0
-    Y = 1
-    Z = 2
-    ROLL = 3
-    PITCH = 4
-    YAW = 5
-    VX = 6
-    VY = 7
-    VZ = 8
-    WX = 9
-    WY = 10
-    WZ = 11
-
-
-class U(IntEnum):
-    """Named control indices: ``u[..., U.THROTTLE]``."""
-
-    THROTTLE = 0
-    STEERING = 1
-
-
-STATE_NAMES: tuple[str, ...] = tuple(s.name.lower() for s in S)
-CONTROL_NAMES: tuple[str, ...] = tuple(c.name.lower() for c in U)
+# The state and control layout lives in the torch-free vehicle.state (re-exported here).
 
 
 @runtime_checkable
 class Dynamics(Protocol):
-    """A discrete-time vehicle model ``x_{t+1} = step(x_t, u_t)`` with period ``dt``."""
+    """A discrete-time vehicle model ``x_{t+1} = step(x_t, u_t)`` with period ``dt``: what
+    MPPI and its guidance need of every model (kinematic, quasi-static 6-DoF, TAL, WM-VCT).
+
+    Optional members, used when a model has them (looked up with ``getattr``):
+
+    * ``rollout(state0[B, 12], controls[B, T, 2]) -> states[B, T+1, 12]``: a whole-horizon
+      rollout equal to iterating :meth:`step` (:func:`rollout` uses it);
+    * ``planar_step(xyyaw[K, 3], u[K, 2]) -> xyyaw[K, 3]``: the planar part of a step alone
+      (the guidance's pure-pursuit tracker);
+    * ``params``: the :class:`~tnt_drake.vehicle.params.VehicleParams` it was built with
+      (guidance's wheelbase and speed; default V4W);
+    * ``field``: the height :class:`~tnt_drake.costfield.field.GridField` (the fused kernel).
+    """
 
     dt: float
     nx: int
     nu: int
 
-    def set_map(self, emap) -> None:  # noqa: ANN001 - ElevationMap; avoids an import cycle
+    def set_map(self, emap) -> None:  # noqa: ANN001 - an ElevationMap (terrain is a lower layer; kept untyped)
         """Called once per elevation-map update (learned models encode the map here)."""
 
     def step(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Advance a batch: ``state[K, 12]``, ``u[K, 2]`` -> ``state[K, 12]``."""
+
+
+@runtime_checkable
+class PlanarModel(Protocol):
+    """What trajectory refinement needs of a model's planar motion (one definition of the
+    exact-arc Ackermann step, evaluated by four backends); :class:`~tnt_drake.vehicle.model.KinematicAckermann`.
+
+    ``xyyaw[K, 3]`` (x, y, yaw) and ``u[K, 2]`` (throttle, steering) -> the next ``xyyaw``.
+    """
+
+    dt: float
+    nx: int
+    nu: int
+
+    def planar_step(self, xyyaw: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """torch, batched."""
+
+    def planar_step_with_jacobians(self, xyyaw, u):  # noqa: ANN001, ANN201 - numpy arrays
+        """numpy: ``(next[K, 3], d next / d xyyaw [K, 3, 3], d next / d u [K, 3, 2])``."""
+
+    def planar_step_autodiff(self, xyyaw, u):  # noqa: ANN001, ANN201 - Drake AutoDiffXd arrays
+        """Drake AutoDiffXd in, AutoDiffXd out."""
+
+    def casadi_planar_step(self, xyyaw, u):  # noqa: ANN001, ANN201 - CasADi symbols
+        """CasADi symbols in, a CasADi expression out."""
+
+
+@runtime_checkable
+class TerrainModel(PlanarModel, Protocol):
+    """A planar model plus the quasi-static z, roll, pitch that the terrain gives each planar
+    pose: what the refiner, the start state and the dense check need;
+    :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF`. ``x, y, yaw`` are arrays [R]."""
+
+    def attitude_numpy(self, x, y, yaw):  # noqa: ANN001, ANN201 - numpy arrays
+        """``(z, roll, pitch)``, numpy."""
+
+    def attitude_from_planar_with_jacobian(self, x, y, yaw):  # noqa: ANN001, ANN201 - numpy arrays
+        """``(zrp[R, 3], J[R, 3, 3])``: (z, roll, pitch) and its Jacobian wrt (x, y, yaw), numpy."""
+
+    def attitude_from_planar_autodiff(self, x, y, yaw):  # noqa: ANN001, ANN201 - Drake AutoDiffXd arrays
+        """``(z, roll, pitch)`` ``[R, 3]`` as AutoDiffXd."""
+
+    def casadi_attitude_from_planar(self, x, y, yaw):  # noqa: ANN001, ANN201 - CasADi symbols
+        """``(z, roll, pitch)`` as CasADi expressions."""
 
 
 def rollout(dynamics: Dynamics, state0: torch.Tensor, controls: torch.Tensor, out: torch.Tensor | None = None

@@ -19,22 +19,17 @@ analytic models do.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import torch
 from torch import nn
 
+from tnt_drake.angles import wrap_angle  # noqa: F401  (also re-exported here)
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.vehicle.dynamics import NU, NX, S
 
 POSE_DIMS = 6
 ANGLE_IDX = (S.ROLL, S.PITCH, S.YAW)
-
-
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    """Angles wrapped to [-pi, pi) (differentiable almost everywhere)."""
-    return torch.remainder(a + math.pi, 2.0 * math.pi) - math.pi
 
 
 def pose_increment(p0: torch.Tensor, p1: torch.Tensor) -> torch.Tensor:

@@ -2,7 +2,7 @@
 
 One step maps (state, command, terrain) to the next 12-dim state:
 
-1. **Terrain, once per map update**: :class:`~tnt_drake.models.kinodynamics.terrain_features.MapEncoder`
+1. **Terrain, once per map update**: :class:`~tnt_drake.models.kinodynamics.terrain_features.TerrainFeatureEncoder`
    turns the whole elevation map into a feature grid (pooled height + C isotropic CNN
    features at about 1.6 cm cells).
 2. **Per sample per step**: P lookup points on a grid in the vehicle's *heading frame*
@@ -28,20 +28,21 @@ Rollouts (:meth:`TALNet.rollout`) apply the step repeatedly; yaw stays continuou
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kinodynamics.common import Normalizer, apply_increment, check_step_inputs, mlp, wrap_angle
 from tnt_drake.models.kinodynamics.terrain_features import (
     INPUT_HEIGHT_SCALE_M,
     FeatureAtlas,
-    MapEncoder,
+    TerrainFeatureEncoder,
     map_heights_tensor,
 )
 from tnt_drake.paths import MODELS_DIR
@@ -98,8 +99,7 @@ class TALConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TALConfig:
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
+        unknown = unknown_keys(cls, d)
         if unknown:
             raise ModelFileError(f"TAL config has unknown field(s) {', '.join(unknown)}; the file is from another "
                                  "version")
@@ -120,7 +120,7 @@ class TALNet(nn.Module):
         super().__init__()
         cfg = config or TALConfig()
         self.config = cfg
-        self.encoder = MapEncoder(cfg.cell_m, cfg.cnn_channels, cfg.feat_channels, cfg.kernel_radius,
+        self.encoder = TerrainFeatureEncoder(cfg.cell_m, cfg.cnn_channels, cfg.feat_channels, cfg.kernel_radius,
                                   cfg.blur_sigma_m)
         points = cfg.token_points()
         # Lookup points: the vehicle centre (for the terrain height under it) then the tokens.

@@ -114,7 +114,7 @@ def pool_stride(resolution_m: float, cell_m: float, shape: tuple[int, int]) -> i
     return stride
 
 
-class MapEncoder(nn.Module):
+class TerrainFeatureEncoder(nn.Module):
     """Isotropic CNN: filled heights ``[1, 1, H, W]`` -> feature grid ``[1, 1 + C, h, w]``.
 
     Args:

@@ -44,7 +44,7 @@ OUT_STD_FLOOR = 1e-4
 
 
 @dataclass(frozen=True)
-class TALTrainOptions:
+class TALTrainConfig:
     """TAL-specific training options.
 
     Attributes:
@@ -149,7 +149,7 @@ def fit_tal_normalizers(net: TALNet, split: KinoSplit, max_rows: int = 8192) -> 
     net.out_norm.fit(torch.cat(changes), min_std=OUT_STD_FLOOR)
 
 
-def train_tal(train: KinoSplit, val: KinoSplit, cfg: TrainConfig, opts: TALTrainOptions = TALTrainOptions(),
+def train_tal(train: KinoSplit, val: KinoSplit, cfg: TrainConfig, opts: TALTrainConfig = TALTrainConfig(),
               model_config: TALConfig | None = None, checkpoint: Any = None, resume: bool = False,
               stop_after: int | None = None, stream: TextIO | None = None) -> tuple[TALNet, TrainResult]:
     """Train a TAL model (seeded by ``cfg.seed``); returns the best net (by validation loss) and the run."""
@@ -248,3 +248,6 @@ def count_parameters(net: torch.nn.Module) -> int:
 
 
 TRAINERS: dict[str, Callable[..., Any]] = {"tal": train_tal, "wmvct": train_wmvct}
+
+
+TALTrainOptions = TALTrainConfig  # deprecated alias (one suffix for configs since issue 9)

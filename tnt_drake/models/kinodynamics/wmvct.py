@@ -19,13 +19,14 @@ Twist, as in :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF`: ``vx = v``, ``vy
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
@@ -85,7 +86,7 @@ class WMVCTConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> WMVCTConfig:
-        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        unknown = unknown_keys(cls, d)
         if unknown:
             raise ModelFileError(f"WM-VCT config has unknown field(s) {', '.join(unknown)}; the file is from "
                                  "another version")

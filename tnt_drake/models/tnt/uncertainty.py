@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
@@ -181,7 +182,7 @@ class UncertaintyConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> UncertaintyConfig:
-        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        unknown = unknown_keys(cls, d)
         if unknown:
             raise ModelFileError(f"uncertainty config has unknown field(s) {', '.join(unknown)}; the file is from "
                                  "another version")
