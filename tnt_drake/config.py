@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Iterable
 from typing import Any, TypeVar
 
@@ -56,8 +57,8 @@ def from_table(cls: type[T], table: Any, where: str) -> T:
 
 
 def is_number(value: Any) -> bool:
-    """A finite int or float (not a bool)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    """A finite real number (int, float, numpy scalar; not a bool)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def check_number(obj: object, name: str, *, prefix: str = "", gt: float | None = None, ge: float | None = None,
@@ -67,7 +68,7 @@ def check_number(obj: object, name: str, *, prefix: str = "", gt: float | None =
     value = getattr(obj, name)
     if value is None and allow_none:
         return
-    ok = is_number(value) and (not integer or isinstance(value, int))
+    ok = is_number(value) and (not integer or isinstance(value, numbers.Integral))
     bounds = []
     for op, bound, text in ((gt, "gt", ">"), (ge, "ge", ">="), (lt, "lt", "<"), (le, "le", "<=")):
         if op is None:

@@ -27,7 +27,6 @@ but large enough that ``exp(-penalty / lambda)`` is 0 for any sensible temperatu
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 
 from tnt_drake.checks import finite_pair
+from tnt_drake.config import check_number, field_names
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.astar import cost_to_go as compute_ctg
 from tnt_drake.planners.grid import DEFAULT_COARSE_CELLS_LONG_AXIS, coarsen_costmap
@@ -81,11 +81,8 @@ class CostWeights:
     terminal_dist_per_m: float = 1.0
 
     def __post_init__(self) -> None:
-        for name, value in self.__dict__.items():
-            if value is None:
-                continue
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"cost weight {name} must be a finite number >= 0, got {value!r}")
+        for name in field_names(type(self)):
+            check_number(self, name, ge=0, allow_none=True, prefix="weights")
 
 
 class RunningTerm(Protocol):

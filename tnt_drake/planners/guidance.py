@@ -34,7 +34,8 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.config import check_bool, check_choice, check_number
+from tnt_drake.errors import InvalidInputError
 from tnt_drake.planners.astar import DEFAULT_W_TRAV, plan_astar
 from tnt_drake.planners.fused import pure_pursuit as fused_pure_pursuit
 from tnt_drake.vehicle.dynamics import NU, NX, S, U, rollout
@@ -73,23 +74,14 @@ class GuidanceConfig:
     astar_grid: str = "fine"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.enabled, bool):
-            raise ConfigError(f"guidance.enabled must be true or false, got {self.enabled!r}")
-        checks = [
-            ("guide_fraction", 0.0 <= self.guide_fraction < 1.0, "in [0, 1)"),
-            ("lookahead_m", self.lookahead_m > 0, "> 0"),
-            ("speed", 0.0 < self.speed <= 1.0, "in (0, 1]"),
-            ("slow_radius_m", self.slow_radius_m > 0, "> 0"),
-            ("grad_lr", self.grad_lr > 0, "> 0"),
-        ]
-        for name, ok, what in checks:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and ok):
-                raise ConfigError(f"guidance.{name} must be a finite number {what}, got {value!r}")
-        if isinstance(self.grad_steps, bool) or not isinstance(self.grad_steps, int) or self.grad_steps < 0:
-            raise ConfigError(f"guidance.grad_steps must be an integer >= 0, got {self.grad_steps!r}")
-        if self.astar_grid not in ("fine", "coarse"):
-            raise ConfigError(f"guidance.astar_grid must be 'fine' or 'coarse', got {self.astar_grid!r}")
+        check_bool(self, "enabled", prefix="guidance")
+        check_number(self, "guide_fraction", ge=0.0, lt=1.0, prefix="guidance")
+        check_number(self, "lookahead_m", gt=0, prefix="guidance")
+        check_number(self, "speed", gt=0.0, le=1.0, prefix="guidance")
+        check_number(self, "slow_radius_m", gt=0, prefix="guidance")
+        check_number(self, "grad_lr", gt=0, prefix="guidance")
+        check_number(self, "grad_steps", ge=0, integer=True, prefix="guidance")
+        check_choice(self, "astar_grid", ("fine", "coarse"), prefix="guidance")
 
     def plan_path(self, costmap: Any, start_xy: Sequence[float], goal_xy: Sequence[float],
                   w_trav: float = DEFAULT_W_TRAV) -> np.ndarray:

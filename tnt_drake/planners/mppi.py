@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from tnt_drake.config import from_table
+from tnt_drake.config import check_bool, check_choice, check_number, from_table
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.costs import CostModel, as_goal_xy
 from tnt_drake.planners.fused import NotFusable, fuse
@@ -109,14 +109,10 @@ class MPPIConfig:
 
     def __post_init__(self) -> None:
         for name in ("num_samples", "horizon", "iterations", "iterations_per_command"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"mppi.{name} must be a positive integer, got {v!r}")
+            check_number(self, name, ge=1, integer=True, prefix="mppi")
         if self.num_samples < 2:
             raise ConfigError(f"mppi.num_samples must be >= 2 (sample 0 is the nominal), got {self.num_samples}")
-        if not (isinstance(self.temperature, (int, float)) and math.isfinite(self.temperature)
-                and self.temperature > 0):
-            raise ConfigError(f"mppi.temperature (lambda) must be a finite number > 0, got {self.temperature!r}")
+        check_number(self, "temperature", gt=0, prefix="mppi")
         sigma = self.sigma
         if isinstance(sigma, (int, float)):
             sigma = (float(sigma), float(sigma))
@@ -127,24 +123,14 @@ class MPPIConfig:
         if len(sigma) != NU or not all(math.isfinite(s) and s > 0 for s in sigma):
             raise ConfigError(f"mppi.sigma must be {NU} finite numbers > 0 (throttle, steering), got {self.sigma!r}")
         object.__setattr__(self, "sigma", sigma)
-        beta = self.noise_correlation
-        if not (isinstance(beta, (int, float)) and not isinstance(beta, bool) and 0.0 <= beta < 1.0):
-            raise ConfigError(f"mppi.noise_correlation must be a number in [0, 1), got {beta!r}")
-        if not isinstance(self.fused, bool):
-            raise ConfigError(f"mppi.fused must be true or false, got {self.fused!r}")
-        if not isinstance(self.evaluate_command, bool):
-            raise ConfigError(f"mppi.evaluate_command must be true or false, got {self.evaluate_command!r}")
-        if not (isinstance(self.control_cost, (int, float)) and not isinstance(self.control_cost, bool)
-                and math.isfinite(self.control_cost) and self.control_cost >= 0):
-            raise ConfigError(f"mppi.control_cost must be a finite number >= 0, got {self.control_cost!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"mppi.seed must be an integer >= 0, got {self.seed!r}")
-        if self.shift_fill not in ("repeat", "zero"):
-            raise ConfigError(f"mppi.shift_fill must be 'repeat' or 'zero', got {self.shift_fill!r}")
-        if isinstance(self.n_vis_rollouts, bool) or not isinstance(self.n_vis_rollouts, int) or self.n_vis_rollouts < 0:
-            raise ConfigError(f"mppi.n_vis_rollouts must be an integer >= 0, got {self.n_vis_rollouts!r}")
-        if self.dtype not in _DTYPES:
-            raise ConfigError(f"mppi.dtype must be one of {', '.join(_DTYPES)}, got {self.dtype!r}")
+        check_number(self, "noise_correlation", ge=0.0, lt=1.0, prefix="mppi")
+        check_bool(self, "fused", prefix="mppi")
+        check_bool(self, "evaluate_command", prefix="mppi")
+        check_number(self, "control_cost", ge=0, prefix="mppi")
+        check_number(self, "seed", ge=0, integer=True, prefix="mppi")
+        check_choice(self, "shift_fill", ("repeat", "zero"), prefix="mppi")
+        check_number(self, "n_vis_rollouts", ge=0, integer=True, prefix="mppi")
+        check_choice(self, "dtype", tuple(_DTYPES), prefix="mppi")
         resolve_device(self.device)
         g = self.guidance
         if isinstance(g, dict):
