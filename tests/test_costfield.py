@@ -283,3 +283,26 @@ def test_bad_query_inputs_raise_invalid_input():
         field.value_grad_hess(np.zeros(3), np.zeros(4))
     with pytest.raises(InvalidInputError, match="bicubic"):
         field.with_interp("bilinear").casadi_function()
+
+
+@pytest.mark.parametrize("shape", [(2, 2), (2, 5), (3, 3), (4, 7), (31, 17)])
+def test_coefficients_and_table_match_scipy_and_einsum(shape):
+    """The tridiagonal natural-spline solve is scipy's make_interp_spline (uniform knots,
+    natural ends) and the separable power-basis table is the einsum of its definition."""
+    from scipy.interpolate import make_interp_spline
+
+    from tnt_drake.costfield.field import CUBIC_BASIS, LINEAR_BASIS, _natural_cubic_coefficients, power_basis_table
+
+    v = np.random.default_rng(3).normal(size=shape)
+    h, w = shape
+    ref = make_interp_spline(np.arange(h, dtype=float), v, k=3, t=np.arange(-3.0, h + 3.0), bc_type="natural",
+                             axis=0).c
+    ref = make_interp_spline(np.arange(w, dtype=float), ref.T, k=3, t=np.arange(-3.0, w + 3.0), bc_type="natural",
+                             axis=0).c.T
+    coef = _natural_cubic_coefficients(v)
+    np.testing.assert_allclose(coef, ref, rtol=0, atol=1e-12)
+    for c, basis in ((coef, CUBIC_BASIS), (v, LINEAR_BASIS)):
+        s = basis.shape[0]
+        win = np.lib.stride_tricks.sliding_window_view(c, (s, s))
+        want = np.einsum("pa,ijab,qb->ijpq", basis, win, basis).reshape(-1, s * s)
+        np.testing.assert_allclose(power_basis_table(c, basis), want, rtol=0, atol=1e-12)

@@ -76,6 +76,14 @@ def test_plan_default_needs_no_arguments(tmp_path: Path, capsys, monkeypatch) ->
         assert info["mppi_iterations"] >= info["mppi_steps"] >= 1
 
 
+def test_plan_figure_writes_the_matplotlib_png(tmp_path: Path, capsys) -> None:
+    out = tmp_path / "fig"
+    code, _stdout, err = run_cli(capsys, "plan", "--planner", "astar", "--figure", "--out", str(out), "--quiet")
+    assert code == 0, err
+    png = (out / "plan.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
 def test_start_equal_to_goal_is_fine(tmp_path: Path, capsys) -> None:
     path = save_map(tmp_path, np.zeros((40, 60)))
     code, _, err = run_cli(capsys, "plan", str(path), "--start", "0.5,0.4", "--goal", "0.5,0.4", "--out",

@@ -76,6 +76,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--costmap", default=None, help="override the preset's costmap (geometric, quasi-static)")
     p.add_argument("--out", default="out/plan", help="output folder (default out/plan)")
     p.add_argument("--seed", type=int, default=0, help="random seed for sampling planners")
+    p.add_argument("--figure", action="store_true",
+                   help="write plan.png as the matplotlib figure (metric axes, colour bars, legend; about 1 s slower "
+                   "than the default raster picture)")
     p.add_argument("--html", action="store_true", help="also write DIR/plan.html, a Meshcat scene that opens offline")
     p.add_argument("--color-by", choices=("traversability", "elevation"), default="traversability",
                    help="initial terrain colouring of the HTML scene (both layers are in it)")
@@ -139,7 +142,10 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _write_outputs(args: argparse.Namespace, emap, result, traj, out: Path, say) -> int:
-    from tnt_drake.viz.plot import plot_plan
+    if getattr(args, "figure", False):
+        from tnt_drake.viz.plot import plot_plan
+    else:  # PIL raster: no matplotlib import or figure (issue 13: about 1.3 s of the command's CPU)
+        from tnt_drake.viz.raster import write_plan_png as plot_plan
     start_xy, goal_xy = result.start_xy, result.goal_xy
     paths = [("A* guide", result.astar_xy, "deepskyblue")]
     if result.preset.mppi is not None or result.preset.refine is not None:

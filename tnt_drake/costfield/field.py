@@ -11,10 +11,12 @@ interpolations are offered, both tensor-product B-splines on **uniform integer k
 
 * ``"bicubic"`` (default, C2): ``f(u, w) = sum_ab C[a, b] B3(w - a + 1) B3(u - b + 1)``
   with the cardinal cubic B-spline ``B3`` and coefficients ``C`` of shape [H + 2, W + 2]
-  (one ring of extra coefficients). ``C`` is computed once, at construction, by
-  :func:`scipy.interpolate.make_interp_spline` along rows then columns with an explicit
-  uniform knot vector and ``bc_type="natural"``: the spline interpolates every grid
-  value and has zero second derivative across the grid's edges. Why this choice:
+  (one ring of extra coefficients). ``C`` is computed once, at construction, by a
+  tridiagonal solve along rows then columns (:func:`_natural_cubic_coefficients`; the
+  same spline as :func:`scipy.interpolate.make_interp_spline` with the uniform knot
+  vector and ``bc_type="natural"``, to round-off, tested, without importing
+  ``scipy.interpolate``): the spline interpolates every grid value and has zero second
+  derivative across the grid's edges. Why this choice:
 
   - uniform knots make every evaluation a fixed 4 x 4 stencil found by ``floor`` (no
     knot search), which is what makes the batched torch lookups fast and lets CasADi
@@ -74,7 +76,6 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from scipy.interpolate import make_interp_spline
 
 from tnt_drake.errors import InvalidInputError
 
@@ -164,9 +165,21 @@ def power_basis_table(coef: np.ndarray, basis: np.ndarray) -> np.ndarray:
     """
     s = basis.shape[0]
     rows, cols = coef.shape[0] - s + 1, coef.shape[1] - s + 1
-    win = np.lib.stride_tricks.sliding_window_view(coef, (s, s))  # [rows, cols, s, s]
-    table = np.einsum("pa,ijab,qb->ijpq", basis, win, basis, optimize=True)
-    return np.ascontiguousarray(table.reshape(rows * cols, s * s))
+    # Separable: A[p, q] = sum_a M[p, a] sum_b M[q, b] P[a, b], as weighted sums of shifted
+    # slices of ``coef`` into contiguous planes, transposed once at the end (about 15x the
+    # speed of the 4-operand einsum on a 360 x 360 map; the same numbers to round-off).
+    along_y = np.zeros((s, rows, coef.shape[1]))
+    for p in range(s):
+        for a in range(s):
+            if basis[p, a] != 0.0:
+                along_y[p] += basis[p, a] * coef[a:a + rows]
+    planes = np.zeros((s, s, rows, cols))
+    for p in range(s):
+        for q in range(s):
+            for b in range(s):
+                if basis[q, b] != 0.0:
+                    planes[p, q] += basis[q, b] * along_y[p, :, b:b + cols]
+    return np.ascontiguousarray(planes.transpose(2, 3, 0, 1)).reshape(rows * cols, s * s)
 
 
 def _evaluate(ops, xy, lo, hi, cell_max, table, table_stride, s, inv_res, weight, order):
@@ -227,13 +240,47 @@ def _evaluate(ops, xy, lo, hi, cell_max, table, table_stride, s, inv_res, weight
     return v, g, h
 
 
+def _natural_cubic_along_axis0(f: np.ndarray) -> np.ndarray:
+    """[n + 2, ...] coefficients of the natural interpolating cubic B-spline on the uniform
+    knots -3 .. n + 2 through the values ``f[n, ...]`` at 0 .. n - 1 (along axis 0).
+
+    At the integer m the spline is ``(c[m] + 4 c[m + 1] + c[m + 2]) / 6``, and its second
+    derivative ``c[m] - 2 c[m + 1] + c[m + 2]``. The natural end conditions give
+    ``c[1] = f[0]``, ``c[n] = f[n - 1]`` and ``c[0] = 2 c[1] - c[2]`` (likewise at the far end),
+    which leaves the (1, 4, 1) tridiagonal system for ``c[2] .. c[n - 1]``, solved by the
+    Thomas algorithm (diagonally dominant: stable without pivoting), vectorised over the
+    other axes.
+    """
+    n = f.shape[0]
+    c = np.empty((n + 2, *f.shape[1:]))
+    c[1], c[n] = f[0], f[n - 1]
+    m = n - 2  # interior unknowns c[2] .. c[n - 1]
+    if m > 0:
+        rhs = 6.0 * f[1:n - 1]
+        rhs[0] -= f[0]
+        rhs[m - 1] -= f[n - 1]
+        # forward sweep with the constant diagonal 4 and off-diagonals 1
+        cp = np.empty(m)
+        cp[0] = 0.25
+        for i in range(1, m):
+            cp[i] = 1.0 / (4.0 - cp[i - 1])
+        d = np.empty_like(rhs)
+        d[0] = rhs[0] * 0.25
+        for i in range(1, m):
+            d[i] = (rhs[i] - d[i - 1]) * cp[i]
+        x = c[2:n]
+        x[m - 1] = d[m - 1]
+        for i in range(m - 2, -1, -1):
+            x[i] = d[i] - cp[i] * x[i + 1]
+    c[0] = 2.0 * c[1] - c[2]
+    c[n + 1] = 2.0 * c[n] - c[n - 1]
+    return c
+
+
 def _natural_cubic_coefficients(values: np.ndarray) -> np.ndarray:
     """[H + 2, W + 2] coefficients of the natural interpolating bicubic on uniform knots."""
-    h, w = values.shape
-    ky = np.arange(-3.0, h + 3.0)  # knots -3 .. H+2: H + 2 basis functions on [0, H - 1]
-    kx = np.arange(-3.0, w + 3.0)
-    c = make_interp_spline(np.arange(h, dtype=float), values, k=3, t=ky, bc_type="natural", axis=0).c
-    c = make_interp_spline(np.arange(w, dtype=float), c.T, k=3, t=kx, bc_type="natural", axis=0).c.T
+    c = _natural_cubic_along_axis0(np.asarray(values, dtype=np.float64))
+    c = _natural_cubic_along_axis0(np.ascontiguousarray(c.T)).T
     return np.ascontiguousarray(c)
 
 
