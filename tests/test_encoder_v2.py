@@ -128,3 +128,24 @@ def test_a_map_smaller_than_the_receptive_field_gives_a_finite_map_of_its_size(n
     tiny = ElevationMap(rocks((12, 12)), RES)
     out = net.predict(tiny)
     assert out.shape == (14, 12, 12) and np.isfinite(out).all()
+
+
+@pytest.mark.parametrize("stride", [2, 4])
+def test_strided_blur_equals_the_blur_then_subsampled(stride):
+    from tnt_drake.models.encoder import _gaussian_blur, _gaussian_blur_strided
+
+    x = torch.from_numpy(np.stack([rocks((83, 67)), rocks((83, 67), seed=1)]))[None].to(torch.float64)
+    want = _gaussian_blur(x, 0.5 * stride)[:, :, ::stride, ::stride]
+    torch.testing.assert_close(_gaussian_blur_strided(x, 0.5 * stride, stride), want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("unknown", [False, True])
+def test_selected_channels_equal_the_full_prediction(net, unknown):
+    h = rocks()
+    if unknown:
+        h[20:50, 30:90] = np.nan
+    sel = [9, 0, 1, 4, 13]  # learned and exact channels, out of order
+    with torch.no_grad():
+        full = net.predict_normalised(h, RES)
+        part = net.predict_normalised(h, RES, channels=sel)
+    torch.testing.assert_close(part, full[sel], rtol=0, atol=1e-6)

@@ -287,6 +287,20 @@ def _gaussian_blur(x: torch.Tensor, sigma_cells: float) -> torch.Tensor:
     return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
 
 
+def _gaussian_blur_strided(x: torch.Tensor, sigma_cells: float, stride: int) -> torch.Tensor:
+    """``_gaussian_blur(x, sigma_cells)[:, :, ::stride, ::stride]``, computing only the kept
+    cells (strided convolutions: stride^2 times less work; the same sums, tested equal)."""
+    radius = max(1, int(math.ceil(2.5 * sigma_cells)))
+    t = torch.arange(-radius, radius + 1, dtype=x.dtype)
+    k = torch.exp(-0.5 * (t / sigma_cells) ** 2)
+    k = k / k.sum()
+    c = x.shape[1]
+    x = F.pad(x, (radius, radius, 0, 0), mode="replicate")
+    x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c, stride=(1, stride))
+    x = F.pad(x, (0, 0, radius, radius), mode="replicate")
+    return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c, stride=(stride, 1))
+
+
 class MapEncoderV2(nn.Module):
     """``e(E)``, version 2: what the TNT issue asks of an encoder without artefacts.
 
@@ -370,11 +384,15 @@ class MapEncoderV2(nn.Module):
         cfg = self.config
         s = self.working_stride(resolution_m)
         filled = fill_unknown(heights).astype(np.float32)
-        x = torch.from_numpy(np.stack([filled, known.astype(np.float32)]))[None].to(torch.float64)
-        if s > 1:
-            x = _gaussian_blur(x, 0.5 * s)
-        x = x[:, :, ::s, ::s]
-        hgt, mask = x[:, :1], x[:, 1:]
+        # Only the stride-s cells of the low-passed map are used: blurred there alone. A
+        # map with every cell known has the mask 1 everywhere, which a normalised blur keeps
+        # (1 in float32): not blurred at all.
+        all_known = bool(known.all())
+        planes = [filled] if all_known else [filled, known.astype(np.float32)]
+        x = torch.from_numpy(np.stack(planes))[None].to(torch.float64)
+        x = _gaussian_blur_strided(x, 0.5 * s, s) if s > 1 else x
+        hgt = x[:, :1]
+        mask = torch.ones_like(hgt) if all_known else x[:, 1:]
         local = hgt - _gaussian_blur(hgt, cfg.local_sigma_m / (s * resolution_m))
         rp = roll_pitch_map(ElevationMap(filled, resolution_m), LABEL_HEADINGS, stride=s, magnitude=True)
         angles = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)]).to(torch.float64)[None]
@@ -394,10 +412,13 @@ class MapEncoderV2(nn.Module):
         learned = self(x)[0]
         a_idx = list(ANALYTIC_INDEX)
         exact = (angles - self.label_mean[a_idx, None, None]) / self.label_std[a_idx, None, None]
-        full = torch.empty((N_CHANNELS, *learned.shape[-2:]), dtype=learned.dtype)
-        full = full.index_copy(0, torch.tensor(LEARNED_INDEX), learned).index_copy(0, torch.tensor(a_idx), exact)
-        if channels is not None:
-            full = full[_channel_index(channels)]
+        if channels is None:
+            full = torch.empty((N_CHANNELS, *learned.shape[-2:]), dtype=learned.dtype)
+            full = full.index_copy(0, torch.tensor(LEARNED_INDEX), learned).index_copy(0, torch.tensor(a_idx), exact)
+        else:  # the selected channels only, gathered from the learned and the exact ones
+            sel = _channel_index(channels).tolist()
+            full = torch.stack([exact[a_idx.index(c)] if c in a_idx else learned[LEARNED_INDEX.index(c)]
+                                for c in sel])
         if affine is not None:
             scale, offset = affine
             full = torch.addcmul(offset.view(-1, 1, 1), full, scale.view(-1, 1, 1))
