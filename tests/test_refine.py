@@ -137,6 +137,47 @@ def test_block_values_and_jacobians_agree_across_float_dual_and_casadi():
             np.testing.assert_allclose(np.asarray(jca), jac[i::p], atol=1e-9, err_msg=block.name)
 
 
+def test_compiled_blocks_give_the_dual_values_and_jacobians():
+    """The Drake backend's compiled CasADi blocks (drake_evaluator = 'casadi', the default)
+    evaluate what the numpy Duals evaluate: rows and Jacobians, and a cost block's sum and
+    gradient."""
+    from tnt_drake.planners.refine_drake import BlockEvaluator, CompiledBlock
+
+    rng = np.random.default_rng(2)
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
+    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
+    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=7), cost_field=cost)
+    tr = problem.transcribe(8.0)
+    X = np.column_stack([rng.uniform(0.3, 2.5, 7), rng.uniform(0.3, 1.6, 7), rng.uniform(-1, 1, 7)])
+    z = tr.pack(X, rng.uniform(-0.9, 0.9, (6, 2)), 4.0)
+    for blocks, is_cost in ((tr.costs, True), (tr.constraints, False)):
+        for block in blocks:
+            ev = BlockEvaluator(block, tr)
+            vals = z[ev.vars_idx]
+            f_dual, jac_dual = ev.value_and_jacobian(vals)
+            f_c, jac_c = CompiledBlock(ev, tr, cost=is_cost)(vals)
+            if is_cost:
+                f_dual, jac_dual = np.array([f_dual.sum()]), jac_dual.sum(axis=0, keepdims=True)
+            np.testing.assert_allclose(f_c, f_dual, rtol=1e-9, atol=1e-9, err_msg=block.name)
+            np.testing.assert_allclose(jac_c, jac_dual, rtol=1e-8, atol=1e-8, err_msg=block.name)
+
+
+@pytest.mark.parametrize("evaluator", ["casadi", "numpy"])
+def test_drake_evaluators_reach_the_same_optimum(flat_model, evaluator):
+    cx, cy, sigma = 1.5, 1.05, 0.2
+    blob = height_field(lambda x, y: np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * sigma**2)))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.4)
+    goal = (float(ws.states[-1, 0]), 1.0)
+    ref = refine(RefineProblem(flat_model, start, goal, cfg("casadi", "ipopt"), cost_field=blob), ws)
+    res = refine(RefineProblem(flat_model, start, goal, cfg("drake", "snopt", drake_evaluator=evaluator),
+                               cost_field=blob), ws)
+    assert res.status == "ok" and ref.status == "ok", (res.reason, ref.reason)
+    assert res.cost == pytest.approx(ref.cost, rel=1e-4)
+    with pytest.raises(ConfigError, match="drake_evaluator"):
+        RefineConfig(drake_evaluator="python")
+
+
 def test_warm_start_resampling_known_answers():
     t = np.array([0.0, 1.0, 2.0, 4.0])
     states = np.array([[0, 0, 0], [1, 2, 0.5], [2, 4, 1.0], [4, 8, 2.0]], dtype=float)

@@ -91,6 +91,7 @@ from tnt_drake.vehicle.params import VehicleParams
 BACKENDS = ("drake", "casadi")
 SOLVERS = ("auto", "ipopt", "snopt")
 HESSIANS = ("exact", "limited-memory")
+DRAKE_EVALUATORS: tuple[str, ...] = ("casadi", "numpy")
 NX_PLANAR = 3  # x, y, yaw: the transcription's pose (z, roll, pitch follow from it)
 
 
@@ -139,6 +140,15 @@ class RefineConfig:
             derivatives) or ``"limited-memory"`` (L-BFGS: no Hessian evaluations, which
             are most of the exact solve's time, at the price of more iterations). Drake's
             IPOPT is always limited-memory (Drake gives no Hessian); SNOPT is quasi-Newton.
+        drake_evaluator: how the Drake backend evaluates its nonlinear blocks:
+            ``"numpy"`` (numpy forward-mode Duals in Python callbacks, the default) or
+            ``"casadi"`` (each block's outputs and Jacobian as one compiled
+            ``casadi.Function`` of its variables, evaluated in place through CasADi's buffer
+            interface: the same spline and model as the CasADi backend, the same iterates to
+            round-off). Measured (issue 13, load 7-9): the block evaluations take about half
+            the time, but Drake's own AutoDiff conversions and SNOPT dominate, so a solve is
+            1.1x faster on the 11 benchmark problems and no faster in ``tnt-drake plan``
+            (the functions are built per solve); hence not the default.
     """
 
     knots: int = 40
@@ -162,6 +172,7 @@ class RefineConfig:
     lethal_cost: float = 1.0
     check_tolerance: float = 1e-3
     hessian: str = "exact"
+    drake_evaluator: str = "numpy"
 
     def __post_init__(self) -> None:
         if isinstance(self.knots, bool) or not isinstance(self.knots, (int, np.integer)) or self.knots < 3:
@@ -188,6 +199,9 @@ class RefineConfig:
         if not (isinstance(self.max_duration_factor, (int, float)) and self.max_duration_factor >= 1.0
                 and math.isfinite(self.max_duration_factor)):
             raise ConfigError(f"refine.max_duration_factor must be a finite number >= 1, got {self.max_duration_factor!r}")
+        if self.drake_evaluator not in DRAKE_EVALUATORS:
+            raise ConfigError(f"refine.drake_evaluator must be one of {', '.join(DRAKE_EVALUATORS)}, got "
+                              f"{self.drake_evaluator!r}")
         if self.hessian not in HESSIANS:
             raise ConfigError(f"refine.hessian must be one of {', '.join(HESSIANS)}, got {self.hessian!r}")
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):

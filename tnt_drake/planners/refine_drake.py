@@ -91,9 +91,58 @@ class DualLookups:
 def _chain_to_inputs(jac: np.ndarray, grad: np.ndarray) -> np.ndarray:
     """``jac @ grad``; Drake's solvers pass the identity as ``grad`` (derivatives wrt the
     binding's own variables), so that common case skips the dense product."""
-    if grad.shape[0] == grad.shape[1] and np.array_equal(grad, np.eye(grad.shape[0])):
+    n = grad.shape[0]
+    if n == grad.shape[1] and np.count_nonzero(grad) == n and (np.diagonal(grad) == 1.0).all():
         return jac
     return jac @ grad
+
+
+class CompiledBlock:
+    """A block's outputs ``F[R * p]`` (row-major, as :meth:`BlockEvaluator.value_and_jacobian`)
+    and their Jacobian in its own variables, as ONE compiled ``casadi.Function`` built from
+    the same row function on CasADi columns (:class:`~tnt_drake.planners.refine_casadi.CasadiLookups`:
+    the same bicubic spline and vehicle model as the CasADi backend). A cost block gives
+    ``(sum F, d sum F / dz_b)`` instead. One call evaluates the whole block in CasADi's
+    virtual machine: no Python arithmetic per evaluation.
+    """
+
+    def __init__(self, ev: BlockEvaluator, tr: Transcription, cost: bool):
+        import casadi as ca
+
+        from tnt_drake.planners.refine_casadi import CasadiLookups, _take_mx
+
+        r, m = ev.local.shape
+        zb = ca.MX.sym("zb", ev.nb)
+        outs = ev.block.fn([_take_mx(zb, ev.local[:, j]) for j in range(m)], CasadiLookups(tr))
+        cols = [o if isinstance(o, ca.MX) and o.shape[0] == r else ca.repmat(ca.MX(o), r, 1) for o in outs]
+        f = ca.vec(ca.horzcat(*cols).T)  # row r, output i at r * p + i
+        self.n_f = 1 if cost else int(f.shape[0])
+        self.nb = ev.nb
+        if cost:
+            total = ca.sum1(f)
+            fun = ca.Function(f"{ev.block.name}_cost", [zb], [total, ca.densify(ca.gradient(total, zb))])
+        else:
+            fun = ca.Function(f"{ev.block.name}_rows", [zb], [f, ca.densify(ca.jacobian(f, zb))])
+        self.fun = fun
+        # Evaluated through CasADi's buffer interface: inputs and outputs are these numpy
+        # arrays, written in place (converting a returned DM Jacobian to numpy cost more
+        # than evaluating it).
+        self._in = np.zeros(ev.nb)
+        self._f = np.zeros(self.n_f)
+        self._jac = np.zeros(self.n_f * ev.nb)  # column-major [n_f, nb] (densified)
+        self._buf, self._eval = fun.buffer()
+        self._buf.set_arg(0, memoryview(self._in))
+        self._buf.set_res(0, memoryview(self._f))
+        self._buf.set_res(1, memoryview(self._jac))
+
+    def __call__(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(F [n_f], dF/dz_b [n_f, nb])`` at ``vals`` (fresh arrays)."""
+        self._in[:] = vals
+        self._eval()
+        return self._f.copy(), self._jac.reshape(self.nb, self.n_f).T.copy()
+
+    def values(self, vals: np.ndarray) -> np.ndarray:
+        return self(vals)[0]
 
 
 class BlockEvaluator:
@@ -111,6 +160,11 @@ class BlockEvaluator:
         self.float_lookups = FloatLookups(tr.problem, tr.step_model)
         self.dual_lookups = DualLookups(tr)
         self.n_calls = 0
+        self.compiled: CompiledBlock | None = None  # set by compile(): callbacks evaluate it instead
+
+    def compile(self, tr: Transcription, cost: bool) -> None:
+        """Evaluate this block through a compiled CasADi function (:class:`CompiledBlock`)."""
+        self.compiled = CompiledBlock(self, tr, cost)
 
     @property
     def nb(self) -> int:
@@ -153,22 +207,27 @@ class BlockEvaluator:
     def constraint(self, zb: np.ndarray) -> np.ndarray:
         self.n_calls += 1
         if not is_autodiff(zb):
-            return self.values(np.asarray(zb, dtype=np.float64))
+            vals = np.asarray(zb, dtype=np.float64)
+            return self.compiled.values(vals) if self.compiled is not None else self.values(vals)
         from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
         vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
         grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
-        f, jac = self.value_and_jacobian(vals)
+        f, jac = self.compiled(vals) if self.compiled is not None else self.value_and_jacobian(vals)
         return np.asarray(InitializeAutoDiff(f, _chain_to_inputs(jac, grad))).reshape(-1)
 
     def cost(self, zb: np.ndarray) -> Any:
         self.n_calls += 1
         if not is_autodiff(zb):
-            return float(self.values(np.asarray(zb, dtype=np.float64)).sum())
+            vals = np.asarray(zb, dtype=np.float64)
+            return float((self.compiled.values(vals) if self.compiled is not None else self.values(vals)).sum())
         from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
 
         vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
         grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
+        if self.compiled is not None:  # (sum, gradient) straight from the compiled function
+            total, g = self.compiled(vals)
+            return AutoDiffXd(float(total[0]), _chain_to_inputs(g.reshape(1, -1), grad)[0])
         f, jac = self.value_and_jacobian(vals)
         return AutoDiffXd(float(f.sum()), _chain_to_inputs(jac.sum(axis=0, keepdims=True), grad)[0])
 
@@ -178,8 +237,10 @@ class BlockEvaluator:
         return jac, f0
 
 
-def build_program(tr: Transcription, z0: np.ndarray) -> tuple[Any, Any, list[BlockEvaluator]]:
-    """The MathematicalProgram of ``tr``: ``(prog, z variables, evaluators)``."""
+def build_program(tr: Transcription, z0: np.ndarray, compiled: bool = False
+                  ) -> tuple[Any, Any, list[BlockEvaluator]]:
+    """The MathematicalProgram of ``tr``: ``(prog, z variables, evaluators)``; with
+    ``compiled`` the nonlinear blocks evaluate compiled CasADi functions (:class:`CompiledBlock`)."""
     from pydrake.solvers import MathematicalProgram
 
     prog = MathematicalProgram()
@@ -193,6 +254,8 @@ def build_program(tr: Transcription, z0: np.ndarray) -> tuple[Any, Any, list[Blo
             a, b = ev.linear_form()
             prog.AddLinearCost(a.sum(axis=0), float(b.sum()), zb)
         else:
+            if compiled:
+                ev.compile(tr, cost=True)
             prog.AddCost(ev.cost, zb, description=block.name)  # one gradient row, dense in its own variables
         evaluators.append(ev)
     for block in tr.constraints:
@@ -204,6 +267,8 @@ def build_program(tr: Transcription, z0: np.ndarray) -> tuple[Any, Any, list[Blo
             a, b = ev.linear_form()
             prog.AddLinearConstraint(a, lo - b, hi - b, zb)
         else:
+            if compiled:
+                ev.compile(tr, cost=False)
             binding = prog.AddConstraint(ev.constraint, lo, hi, zb, description=block.name)
             binding.evaluator().SetGradientSparsityPattern(ev.sparsity())
         evaluators.append(ev)
@@ -234,7 +299,7 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
     if not nlp.available() or not nlp.enabled():
         raise ConfigError(f"Drake's {solver.upper()} solver is not available in this pydrake build; "
                           "use refine.solver = 'ipopt' / 'snopt' or backend = 'casadi'")
-    prog, z, _ = build_program(tr, z0)
+    prog, z, _ = build_program(tr, z0, compiled=config.drake_evaluator == "casadi")
     opts = SolverOptions()
     sid = nlp.solver_id()
     limit = max(1e-3, time_left_s - (time.perf_counter() - t0))
@@ -270,4 +335,4 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
                         setup)
 
 
-__all__ = ["SNOPT_INFO", "BlockEvaluator", "DualLookups", "build_program", "solve_drake"]
+__all__ = ["SNOPT_INFO", "BlockEvaluator", "CompiledBlock", "DualLookups", "build_program", "solve_drake"]
