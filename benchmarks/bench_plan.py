@@ -65,6 +65,11 @@ def main(argv: list[str] | None = None) -> int:
     walls: dict[str, list[float]] = {k: [] for k in trees}
     infos: dict[str, list[dict]] = {k: [] for k in trees}
     with tempfile.TemporaryDirectory() as tmp:
+        for tree in trees.values():
+            # bytecode compiled, as in an installed package: with PYTHONDONTWRITEBYTECODE set (as on
+            # the shared machine) every run would otherwise compile the project's modules afresh
+            subprocess.run([sys.executable, "-m", "compileall", "-q", str(tree / "tnt_drake")], check=False,
+                           capture_output=True)
         for tree in trees.values():  # warm-up: numba caches, OS file cache
             run_plan(tree, Path(tmp) / "warm")
         for _ in range(args.repeats):
@@ -84,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         f"average {load0:.1f} at start, {load1:.1f} at end",
         f"- each run a fresh process with defaults (preset tnt_mppi_drake, terrain/testbed_medium.npz); median of "
         f"{args.repeats} interleaved runs after one warm-up run per tree (wall and every stage, from trajectory.json's "
-        "info)",
+        "info); each tree's `tnt_drake` byte-compiled first (`compileall`), as an installed package is",
         "",
         "| tree | wall s (median) | costmap s | A* s | MPPI s | MPPI iterations | refinement s | imports s |",
         "|---|---|---|---|---|---|---|---|",

@@ -41,6 +41,10 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
     "drake/snopt (default)": ("drake", "snopt", {}),
     "drake/snopt, tol 1e-4": ("drake", "snopt", {"solver_tolerance": 1e-4}),
     "drake/snopt, N = 30": ("drake", "snopt", {"knots": 30}),
+    "drake/snopt, tol 1e-4, compiled CasADi blocks": ("drake", "snopt",
+                                                      {"solver_tolerance": 1e-4, "drake_evaluator": "casadi"}),
+    "casadi/ipopt L-BFGS, tol 1e-4, N = 30": ("casadi", "ipopt", {"hessian": "limited-memory", "solver_tolerance": 1e-4,
+                                                                  "knots": 30}),
 }
 
 

@@ -63,12 +63,18 @@ def timeit(fn, repeats: int) -> float:
 
 
 def plain_pipeline(est: TntEstimator):
-    """The costmap as computed before issue 13, for the side-by-side row: an NCHW copy of the
-    encoder, all 14 channels upsampled and denormalised, then the weighted sum."""
+    """The costmap through the all-channel path, for the side-by-side column: the encoder's
+    ``predict`` (all 14 channels upsampled to the map and denormalised), then normalised and
+    weighted (:meth:`TntEstimator.costmap_from_channels`). For a v1 encoder, the path of
+    before issue 13 (an NCHW copy of the encoder)."""
     import copy
 
     import torch.nn.functional as F
 
+    from tnt_drake.models.encoder import MapEncoderV2
+
+    if isinstance(est.encoder, MapEncoderV2):
+        return lambda emap: est.costmap_from_channels(emap, est.encoder.predict(emap), UnknownPolicy())
     net = copy.deepcopy(est.encoder).to(memory_format=torch.contiguous_format).eval()
 
     def run(emap: ElevationMap):
@@ -81,11 +87,38 @@ def plain_pipeline(est: TntEstimator):
     return run
 
 
+def baseline_estimator(tree: Path, est: TntEstimator) -> TntEstimator:
+    """A TntEstimator whose encoder is ``tree``'s encoder code (``tnt_drake/models/encoder.py``
+    of another checkout, loaded under another name) holding the same weights: the costmap
+    as that tree's encoder computed it, for a before/after row in the same loop."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("baseline_encoder", tree / "tnt_drake" / "models" / "encoder.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["baseline_encoder"] = mod
+    spec.loader.exec_module(mod)
+    enc = est.encoder
+    old = (mod.MapEncoderV2 if type(enc).__name__ == "MapEncoderV2" else mod.MapEncoder)(enc.config)
+    old.load_state_dict(enc.state_dict())
+    old.eval()
+    base = TntEstimator(est.encoder_path, est.weights)
+    object.__setattr__(base, "_baseline_encoder", old)
+    return base
+
+
+class _BaselineTnt(TntEstimator):
+    @property
+    def encoder(self):
+        return self.__dict__["_baseline_encoder"]
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", default="2,1")
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tnt.md"))
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="another checkout: its encoder code (same weights) timed side by side as 'baseline tree'")
     args = ap.parse_args(argv)
     load0 = os.getloadavg()[0]
     maps = build_maps()
@@ -96,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
         nets[kind] = (load_uncertainty(kind)[0] if UNC_PATHS[kind].is_file()
                       else UncertaintyNet(UncertaintyConfig(kind=kind)).eval())
     est = TntEstimator(ENC_PATH) if shipped else None
+    base_est = None
+    if est is not None and args.baseline is not None:
+        base_est = baseline_estimator(args.baseline.resolve(), est)
+        base_est.__class__ = _BaselineTnt
     t_load = float("nan")
     if shipped:
         from tnt_drake.traversability.tnt import _cached_encoder, get_encoder
@@ -120,11 +157,19 @@ def main(argv: list[str] | None = None) -> int:
                 t_tnt = timeit(tnt, args.repeats)
                 t_plain = timeit(lambda e=emap, f=plain: f(e), args.repeats)
                 diff = float(np.abs(tnt().cost - plain(emap).cost).max())
+                t_base = diff_base = float("nan")
+                if base_est is not None:
+                    def base_tnt(e=emap):
+                        base_est._last = None
+                        return base_est.costmap(e, UnknownPolicy())
+                    t_base = timeit(base_tnt, args.repeats)
+                    t_tnt = min(t_tnt, timeit(tnt, args.repeats))  # again, after: load drifts
+                    diff_base = float(np.abs(tnt().cost - base_tnt().cost).max())
             else:
-                t_tnt = t_plain = diff = float("nan")
+                t_tnt = t_plain = diff = t_base = diff_base = float("nan")
             t_geo = timeit(lambda e=emap: geometric_costmap(e), max(3, args.repeats // 3))
             t_qs = timeit(lambda e=emap: quasi_static_costmap(e), max(3, args.repeats // 3))
-            rows.append((threads, name, t_enc, t_tnt, t_geo, t_qs, t_plain, diff))
+            rows.append((threads, name, t_enc, t_tnt, t_geo, t_qs, t_plain, diff, t_base, diff_base))
             sys.stderr.write(f"threads {threads} {name}: encoder {1e3 * t_enc:.1f} ms, tnt {1e3 * t_tnt:.1f} ms, "
                              f"geometric {1e3 * t_geo:.1f} ms, quasi-static {1e3 * t_qs:.1f} ms\n")
     torch.set_num_threads(1)  # the `tnt-drake label` default
@@ -149,18 +194,20 @@ def main(argv: list[str] | None = None) -> int:
         "Target: encoder <= 10 ms for a 320 x 260 output. Ratio = peer time / tnt costmap time. The encoder column "
         "runs at the row's thread count; the tnt costmap runs its encoder pass at `TntEstimator.threads` (1) "
         "whatever the caller's setting, and the rest of the pipeline at the row's count.", "",
-        "The tnt costmap computes and upsamples only the channels of non-zero weight, normalises them on the "
-        "head's grid before upsampling (an affine map per channel commutes with bilinear upsampling) and runs "
-        "the convolutions channels-last; 'plain pipeline' is the same costmap computed as before (NCHW, all 14 "
-        "channels upsampled, then denormalised and normalised), timed in the same loop; max |diff| is the "
-        "largest difference between the two costmaps.", "",
+        "The tnt costmap computes and upsamples only the channels of non-zero weight and normalises them on "
+        "the working grid before upsampling (an affine map per channel commutes with bilinear upsampling); the "
+        "v2 encoder low-passes the map only at its stride grid. 'plain pipeline' is the same costmap through "
+        "the encoder's all-channel `predict` (14 channels upsampled and denormalised, then normalised), timed in "
+        "the same loop; 'baseline tree' (with `--baseline`) is the costmap by another checkout's encoder code "
+        "with the same weights, in the same loop; max |diff| is the largest difference from the tnt costmap.", "",
         "| torch threads | map | encoder ms | tnt costmap ms | plain pipeline ms (ratio) | max abs diff | "
-        "geometric ms (ratio) | quasi-static ms (ratio) |",
-        "|---|---|---|---|---|---|---|---|",
+        "baseline tree ms (ratio) | max abs diff | geometric ms (ratio) | quasi-static ms (ratio) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for threads, name, t_enc, t_tnt, t_geo, t_qs, t_plain, diff in rows:
+    for threads, name, t_enc, t_tnt, t_geo, t_qs, t_plain, diff, t_base, diff_base in rows:
         lines.append(f"| {threads} | {name} | {1e3 * t_enc:.1f} | {1e3 * t_tnt:.1f} | {1e3 * t_plain:.1f} "
-                     f"({t_plain / t_tnt:.2f}) | {diff:.1e} | {1e3 * t_geo:.1f} "
+                     f"({t_plain / t_tnt:.2f}) | {diff:.1e} | {1e3 * t_base:.1f} ({t_base / t_tnt:.2f}) | "
+                     f"{diff_base:.1e} | {1e3 * t_geo:.1f} "
                      f"({t_geo / t_tnt:.2f}) | {1e3 * t_qs:.1f} ({t_qs / t_tnt:.2f}) |")
     lines += ["", "## Labelling (training-time cost, 1 thread)", "",
               f"- `label_map` of the 320 x 260 @ 8 mm map at stride 4 (80 x 65 cells x 5 headings = 26,000 patches "
@@ -171,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_text("\n".join(lines))
     figures = {"load_average": f"{load0:.1f} -> {load1:.1f}", "rows": [
         {"threads": r[0], "map": r[1], "encoder_predict_ms": 1e3 * r[2], "tnt_costmap_ms": 1e3 * r[3],
-         "plain_pipeline_ms": 1e3 * r[6], "ratio_plain_over_tnt": r[6] / r[3], "max_abs_diff": r[7]} for r in rows]}
+         "plain_pipeline_ms": 1e3 * r[6], "ratio_plain_over_tnt": r[6] / r[3], "max_abs_diff": r[7],
+         "baseline_tree_ms": 1e3 * r[8], "max_abs_diff_baseline": r[9]} for r in rows]}
     args.out.with_suffix(".json").write_text(json.dumps(figures, indent=2) + "\n")
     sys.stderr.write(f"wrote {args.out}\n")
     return 0
