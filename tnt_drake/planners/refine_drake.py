@@ -109,6 +109,7 @@ class CompiledBlock:
     def __init__(self, ev: BlockEvaluator, tr: Transcription, cost: bool):
         import casadi as ca
 
+        # lazy: casadi and the CasADi backend load only when drake_evaluator = "casadi" is used
         from tnt_drake.planners.refine_casadi import CasadiLookups, _take_mx
 
         r, m = ev.local.shape
