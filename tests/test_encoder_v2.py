@@ -6,16 +6,26 @@ quasi-static values. Tested with seeded random weights, so no trained file is ne
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 import torch
 
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import save_model_file
-from tnt_drake.models.encoder import ANALYTIC_INDEX, EncoderConfig, MapEncoder, MapEncoderV2, load_encoder
+from tnt_drake.models.checkpoints import ModelFileError, save_model_file
+from tnt_drake.models.encoder import (
+    ANALYTIC_INDEX,
+    EncoderConfig,
+    MapEncoder,
+    MapEncoderV2,
+    augment_labelled_crop,
+    load_encoder,
+)
 from tnt_drake.terrain import ElevationMap
-from tnt_drake.traversability.labels import CHANNELS, LABEL_HEADINGS
+from tnt_drake.traversability.labels import CHANNELS, LABEL_HEADINGS, LABEL_VERSION
 from tnt_drake.traversability.quasi_static import roll_pitch_map
 
 RES = 0.008
@@ -104,11 +114,77 @@ def test_v2_file_round_trip_and_v1_files_still_load(net, tmp_path):
     assert isinstance(loaded, MapEncoderV2)
     emap = ElevationMap(rocks(), RES)
     np.testing.assert_allclose(loaded.predict(emap), net.predict(emap), atol=1e-6)
-    # A v1 file (its config has no arch key, as files before v2) still loads as v1.
+    # A v1-architecture file of the current label format (its config has no arch key, as
+    # files before v2) still loads as v1.
     v1_cfg = {k: v for k, v in EncoderConfig().to_dict().items() if k not in ("arch", "local_sigma_m", "dilations")}
     v1 = MapEncoder(EncoderConfig())
     old = save_model_file(tmp_path / "v1.pt", "encoder", v1_cfg, v1.state_dict(), {})
     assert isinstance(load_encoder(old)[0], MapEncoder)
+
+
+def test_weights_of_another_label_format_or_channel_count_are_refused_naming_both(net, tmp_path):
+    cfg = net.config.to_dict()
+    # files from before the label fields were trained on label format 1 (five headings, one command)
+    legacy = save_model_file(tmp_path / "legacy.pt", "encoder",
+                             {k: v for k, v in cfg.items() if k not in ("label_version", "label_channels")},
+                             net.state_dict(), {})
+    with pytest.raises(ModelFileError, match=f"label format version 1 with 14 channels.*version {LABEL_VERSION} with 14"):
+        load_encoder(legacy)
+    other = save_model_file(tmp_path / "c15.pt", "encoder", {**cfg, "label_channels": 15}, net.state_dict(), {})
+    with pytest.raises(ModelFileError, match=f"version {LABEL_VERSION} with 15 channels.*version {LABEL_VERSION} with 14"):
+        load_encoder(other)
+
+
+def test_cli_exits_2_on_encoder_weights_of_another_label_format(net, tmp_path):
+    models = tmp_path / "models"
+    models.mkdir()
+    cfg = {k: v for k, v in net.config.to_dict().items() if k != "label_version"}
+    save_model_file(models / "encoder.pt", "encoder", cfg, net.state_dict(), {})
+    from tnt_drake.models.manifest import main as write_manifest
+
+    assert write_manifest([str(models)]) == 0  # a checked folder: the refusal is the label format's
+    emap = tmp_path / "m.npz"
+    ElevationMap(rocks((60, 60)), RES).save(emap)
+    env = {**os.environ, "TNT_DRAKE_MODELS": str(models)}
+    res = subprocess.run([sys.executable, "-m", "tnt_drake.cli.main", "export-costmap", "--format", "nav2", "--out",
+                          str(tmp_path / "out"), "--costmap", "tnt", str(emap)], env=env, capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 2, res.stderr
+    assert "label format version 1" in res.stderr and f"version {LABEL_VERSION}" in res.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
+
+
+def test_augmented_crops_keep_each_label_on_its_map_cell():
+    """Mirror and quarter turns of a (heights, labels) crop: label (i, j) stays on map cell
+    (i * s, j * s). Heights encode their own (row, col); labels are the heights at the stride grid."""
+    s = 4
+    rows, cols = np.mgrid[0:23, 0:31]
+    h = (rows * 1000 + cols).astype(np.float64)
+    lab = torch.from_numpy(np.stack([h[::s, ::s], -h[::s, ::s]]))
+    for mirror in (False, True):
+        for k in range(4):
+            h2, lab2 = augment_labelled_crop(h, lab, s, mirror, k)
+            np.testing.assert_array_equal(lab2[0].numpy(), h2[::s, ::s])
+            np.testing.assert_array_equal(lab2[1].numpy(), -h2[::s, ::s])
+            assert h2.shape == ((lab2.shape[1] - 1) * s + 1, (lab2.shape[2] - 1) * s + 1)
+
+
+def test_labels_of_a_quarter_turned_map_are_the_turned_labels():
+    """The label headings (every 45 deg) are closed under quarter turns, so labelling a
+    rotated map gives the rotated labels: what makes rotation augmentation valid."""
+    from tnt_drake.models.training import seeded
+    from tnt_drake.models.uncertainty import UncertaintyConfig, UncertaintyNet
+    from tnt_drake.traversability.labels import label_map
+
+    tiny = dict(patch_rows=6, patch_cols=10, channels=(4, 4, 8, 8, 8, 8, 8), strides=(1, 1, 2, 1, 1, 1, 1),
+                hidden=(16, 16))
+    with seeded(0):
+        dvel = UncertaintyNet(UncertaintyConfig(kind="dvel", **tiny)).eval()
+        dpose = UncertaintyNet(UncertaintyConfig(kind="dpose", **tiny)).eval()
+    h = rocks((41, 41), seed=2)[:, :]  # odd, (n - 1) * stride + 1 on both axes
+    lab = label_map(ElevationMap(h, 0.03), dvel, dpose, stride=4)
+    lab_turned = label_map(ElevationMap(np.ascontiguousarray(np.rot90(h)), 0.03), dvel, dpose, stride=4)
+    np.testing.assert_allclose(lab_turned, np.rot90(lab, 1, (1, 2)), rtol=2e-3, atol=2e-5)
 
 
 def test_bad_inputs(net):

@@ -17,6 +17,7 @@ from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.labels import (
     CHANNELS,
     LABEL_HEADINGS,
+    LABEL_SPEEDS,
     label_folder,
     label_map,
     label_path,
@@ -48,7 +49,34 @@ def _rough_map(seed: int = 0, shape=(24, 30), res: float = 0.03) -> ElevationMap
 def test_channels_are_the_fourteen_of_the_paper():
     assert len(CHANNELS) == 14 and CHANNELS[:2] == ("roll", "pitch")
     assert set(CHANNELS[2:6]) == {"dv_mu", "dv_sigma", "domega_mu", "domega_sigma"}
-    assert np.allclose(LABEL_HEADINGS, [-math.pi / 2, -math.pi / 4, 0.0, math.pi / 4, math.pi / 2])
+    # eight headings every 45 deg: closed under quarter turns and mirror images (rotation augmentation)
+    assert np.allclose(LABEL_HEADINGS, [k * math.pi / 4 for k in range(8)])
+    assert np.allclose(LABEL_SPEEDS, [0.24, 0.39, 0.54])
+
+
+def _at_speeds(net, patches):
+    """(mu [S, B, n], sigma [S, B, n]) by plain predict() with each label speed repeated: the reference."""
+    mus, sigs = [], []
+    for v in LABEL_SPEEDS:
+        cmd = torch.tensor([[v, 0.0]]).expand(patches.shape[0], 2)
+        m, s_ = net.predict(patches, cmd)
+        mus.append(m)
+        sigs.append(s_)
+    return torch.stack(mus), torch.stack(sigs)
+
+
+def test_predict_at_commands_equals_predict_per_command():
+    dvel, _ = _nets()
+    p = torch.from_numpy(np.random.default_rng(3).random((7, 6, 10)).astype(np.float32) * 0.1)
+    cmds = torch.tensor([[v, 0.0] for v in LABEL_SPEEDS])
+    mu, sig = dvel.predict_at_commands(p, cmds, batch=3)
+    mu_ref, sig_ref = _at_speeds(dvel, p)
+    np.testing.assert_allclose(mu, mu_ref, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(sig, sig_ref, rtol=1e-5, atol=1e-6)
+    # the command matters (the speed average does something)
+    assert not torch.allclose(mu[0], mu[-1])
+    with pytest.raises(InvalidInputError):
+        dvel.predict_at_commands(p, torch.zeros(0, 2))
 
 
 def test_flat_map_level_and_constant_uncertainty():
@@ -58,11 +86,11 @@ def test_flat_map_level_and_constant_uncertainty():
     assert lab.shape == (14, 6, 8) and lab.dtype == np.float32
     np.testing.assert_allclose(lab[:2], 0.0, atol=1e-6)
     flat_patch = torch.zeros(1, 6, 10)
-    mu_v, sig_v = dvel.predict(flat_patch)
+    mu_v, sig_v = _at_speeds(dvel, flat_patch)  # [S, 1, 2]
     for c in range(2, 14):
         assert np.ptp(lab[c]) < 1e-5, CHANNELS[c]
-    np.testing.assert_allclose(lab[2], abs(float(mu_v[0, 0])), rtol=1e-5)
-    np.testing.assert_allclose(lab[3], float(sig_v[0, 0]), rtol=1e-5)
+    np.testing.assert_allclose(lab[2], float(mu_v[:, 0, 0].abs().mean()), rtol=1e-5)
+    np.testing.assert_allclose(lab[3], float(sig_v[:, 0, 0].mean()), rtol=1e-5)
     assert (lab[3::2] > 0).all()  # sigma channels
 
 
@@ -88,12 +116,13 @@ def test_uncertainty_channels_average_over_headings():
     lab = label_map(emap, dvel, dpose, stride=stride)
     for (i, j) in [(0, 0), (2, 3), (4, 5)]:
         m, n = i * stride, j * stride
-        p = patches_at_cells(emap, np.full(5, m), np.full(5, n), torch.tensor(LABEL_HEADINGS),
+        k = len(LABEL_HEADINGS)
+        p = patches_at_cells(emap, np.full(k, m), np.full(k, n), torch.tensor(LABEL_HEADINGS),
                              dvel.config.patch_spec).heights
-        mu_v, sig_v = dvel.predict(p)
-        mu_p, sig_p = dpose.predict(p)
-        expect = np.concatenate([np.stack([mu_v.abs().mean(0), sig_v.mean(0)], 1).reshape(-1),
-                                 np.stack([mu_p.abs().mean(0), sig_p.mean(0)], 1).reshape(-1)])
+        mu_v, sig_v = _at_speeds(dvel, p)  # [S, K, n]: mean over speeds and headings
+        mu_p, sig_p = _at_speeds(dpose, p)
+        expect = np.concatenate([np.stack([mu_v.abs().mean((0, 1)), sig_v.mean((0, 1))], 1).reshape(-1),
+                                 np.stack([mu_p.abs().mean((0, 1)), sig_p.mean((0, 1))], 1).reshape(-1)])
         np.testing.assert_allclose(lab[2:, i, j], expect, rtol=1e-4, atol=1e-6)
     # a single heading gives a different map (the averaging does something)
     one = label_map(emap, dvel, dpose, stride=stride, headings=[0.0])

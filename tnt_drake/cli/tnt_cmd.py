@@ -211,8 +211,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "label", help="14-channel TNT labels of every map of a dataset",
         description="Label every map of a dataset folder (DIR/terrains/*.npz, or DIR/*.npz) with the 14 TNT channels "
-                    "(roll, pitch; mu and sigma of dv, domega, dx, dy, droll, dpitch), averaged over five headings, "
-                    "into DIR/labels/. Re-running skips maps already labelled with the same nets.")
+                    "(roll, pitch; mu and sigma of dv, domega, dx, dy, droll, dpitch), averaged over eight headings and "
+                    "three forward commands (0.24-0.54 m/s), into DIR/labels/. Re-running skips maps already labelled with the same nets.")
     p.add_argument("--data", required=True, type=Path, help="dataset folder (or folder of .npz maps)")
     p.add_argument("--stride", type=int, default=4, help="label every N-th row and column (default 4)")
     p.add_argument("--dvel", type=Path, default=None, help="dvel model file (default models/dvel.pt)")

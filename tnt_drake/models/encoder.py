@@ -53,7 +53,7 @@ from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
-from tnt_drake.traversability.labels import CHANNELS, N_CHANNELS, LabelFile
+from tnt_drake.traversability.labels import CHANNELS, LABEL_VERSION, N_CHANNELS, LabelFile
 
 KIND = "encoder"
 DEFAULT_WEIGHTS = MODELS_DIR / "encoder.pt"
@@ -70,6 +70,11 @@ class EncoderConfig:
             ``channels[2], channels[1], channels[0]``, for the additive skips).
         height_scale_m: heights are divided by this.
         out_size: (H, W) of the output grid, or None for the input map's own grid.
+        label_version, label_channels: the label format (:data:`~tnt_drake.traversability.labels.LABEL_VERSION`)
+            and channel count the net was trained on. A file recording others than the
+            code's cannot be used (its channels mean something else): loading it raises
+            :class:`ModelFileError` naming both. Files from before these fields read as
+            version 1 with 14 channels.
     """
 
     cell_m: float = 0.016
@@ -79,6 +84,8 @@ class EncoderConfig:
     arch: str = "v1"
     local_sigma_m: float = 0.15
     dilations: tuple[int, ...] = (1, 2, 4, 8, 1)
+    label_version: int = LABEL_VERSION
+    label_channels: int = N_CHANNELS
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -110,6 +117,13 @@ class EncoderConfig:
         if unknown:
             raise ModelFileError(f"encoder config has unknown field(s) {', '.join(unknown)}; the file is from "
                                  "another version")
+        d = {"label_version": 1, "label_channels": N_CHANNELS, **d}  # files from before the fields: version 1
+        if (int(d["label_version"]), int(d["label_channels"])) != (LABEL_VERSION, N_CHANNELS):
+            raise ModelFileError(
+                f"the encoder weights were trained on label format version {int(d['label_version'])} with "
+                f"{int(d['label_channels'])} channels; this tnt-drake uses label format version {LABEL_VERSION} with "
+                f"{N_CHANNELS} channels: relabel (`tnt-drake label`) and retrain (`tnt-drake train encoder`), or use "
+                "the tnt-drake version that made the file")
         return cls(**d)
 
 
@@ -504,6 +518,26 @@ def evaluate_encoder(net: MapEncoder, maps: list[LabelledMap]) -> dict[str, Any]
             "mean_r2": float((1.0 - mse / var).mean())}
 
 
+def augment_labelled_crop(heights: np.ndarray, labels: torch.Tensor, stride: int, mirror: bool, quarter_turns: int
+                          ) -> tuple[np.ndarray, torch.Tensor]:
+    """A crop (heights ``[H, W]``, labels ``[C, h, w]`` on its stride grid) mirrored (rows
+    reversed, y -> -y) and then turned by ``quarter_turns`` x 90 degrees (``np.rot90``).
+
+    Label (i, j) sits on map cell (i * stride, j * stride); the heights are first cut to
+    ``(h - 1) * stride + 1`` rows and ``(w - 1) * stride + 1`` columns so that it still
+    does after the flip and the turn.
+    """
+    n_r, n_c = labels.shape[1:]
+    h = heights[: (n_r - 1) * stride + 1, : (n_c - 1) * stride + 1]
+    lab = labels
+    if mirror:
+        h, lab = h[::-1], lab.flip(1)
+    k = int(quarter_turns) % 4
+    if k:
+        h, lab = np.rot90(h, k), torch.rot90(lab, k, (1, 2))
+    return np.ascontiguousarray(h), lab.contiguous()
+
+
 def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val: list[LabelledMap],
                             train_cfg: TrainConfig, crop: int | None = 64, crops_per_map: int = 2,
                             checkpoint: str | Path | None = None, resume: bool = False,
@@ -514,11 +548,11 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
     with seeded(train_cfg.seed):
         net = build_encoder(config)
     net.set_label_stats(torch.cat([ex.labels.reshape(N_CHANNELS, -1) for ex in train], 1))
-    # v2 trains with shift (random crops) and mirror augmentation: mirroring the map's rows
-    # (y -> -y) maps the label headings {0, +-45, +-90 deg} onto themselves and turns each
-    # left slip into a right one, so the heading-averaged magnitudes are unchanged. Rotations
-    # would need heading-resolved labels (the labels average east-facing headings only).
-    mirror = config.arch == "v2"
+    # v2 trains with shift (random crops), mirror and 90-degree rotation augmentation: the
+    # label headings (every 45 deg) map onto themselves under y -> -y and under quarter
+    # turns, and a mirror turns each left slip into a right one, so the heading-averaged
+    # magnitudes of a mirrored or rotated map are the mirrored or rotated labels.
+    augment = config.arch == "v2"
 
     def batches(gen: torch.Generator) -> list[tuple[np.ndarray, float, torch.Tensor, int]]:
         order = torch.randperm(len(train) * max(1, crops_per_map), generator=gen) % len(train)
@@ -526,11 +560,9 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
         for i in order.tolist():
             ex = train[i]
             h, lab = _crop(ex, crop, gen)
-            if mirror and bool(torch.rand((), generator=gen) < 0.5):
-                n_r = lab.shape[1]
-                # Label row i sits on map row i * stride: mirror the crop so that stays true.
-                h = np.ascontiguousarray(h[: (n_r - 1) * ex.stride + 1][::-1])
-                lab = lab.flip(1)
+            if augment:
+                h, lab = augment_labelled_crop(h, lab, ex.stride, bool(torch.rand((), generator=gen) < 0.5),
+                                               int(torch.randint(0, 4, (), generator=gen)))
             out.append((h, ex.resolution_m, lab, ex.stride))
         return out
 
@@ -583,7 +615,7 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     sys.stderr.write(f"train encoder: {', '.join(f'{k} {len(v)}' for k, v in maps.items())} maps, label stride "
                      f"{strides}\n")
     arch = getattr(args, "arch", "v1")
-    config = EncoderConfig(arch="v2", cell_m=0.032, channels=(24,)) if arch == "v2" else EncoderConfig()
+    config = EncoderConfig(arch="v2", cell_m=0.032, channels=(24,)) if arch == "v2" else EncoderConfig()  # current labels
     net, result = train_encoder_on_labels(config, maps["train"], maps["val"], train_cfg, args.crop,
                                           args.crops_per_map, args.work_dir / "encoder-last.pt", args.resume)
     test = maps["test"] or maps["val"]
@@ -616,7 +648,9 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
         "the weights. Load with `tnt_drake.models.encoder.load_encoder()`; `net.predict(emap) -> [14, H, W]`."), {
         "Data": {"maps folder": str(args.data), **{f"{k} maps": len(v) for k, v in maps.items()},
                  "label stride (cells)": strides,
-                 "labels": f"`tnt-drake label --data {args.data} --stride {strides[0]}` (models/dvel.pt, models/dpose.pt)"},
+                 "labels": f"`tnt-drake label --data {args.data} --stride {strides[0]}` (label format version "
+                           f"{LABEL_VERSION}: heading mean over 8 headings, command mean over 3 forward speeds; "
+                           "nets: the dvel and dpose files recorded in the label files)"},
         "Command": f"`{command}`",
         "Model": {"config": config.to_dict(), "parameters": sum(p.numel() for p in net.parameters()),
                   "file bytes": file_size_bytes(path)},

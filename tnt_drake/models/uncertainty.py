@@ -262,6 +262,44 @@ class UncertaintyNet(nn.Module):
         mu_n, sig_n = self.forward_normalised(patches, cmd)
         return self.target_mean + self.target_std * mu_n, self.target_std * sig_n
 
+    @torch.no_grad()
+    def predict_at_commands(self, patches: torch.Tensor, cmds: torch.Tensor, batch: int = 16384
+                            ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(mu [S, B, n], sigma [S, B, n])``, physical units: every patch ``[B, R, C]`` at each
+        of the ``S`` commands ``cmds [S, 2]`` (v m/s, omega rad/s), eval mode, no autograd.
+
+        Equal to :meth:`predict` with each command repeated ``B`` times; the convolutions
+        (which do not see the command) run once per patch, only the FC head once per command.
+        """
+        cfg = self.config
+        cmds = torch.as_tensor(cmds, dtype=torch.float32)
+        if cmds.ndim != 2 or cmds.shape[1] != 2 or cmds.shape[0] == 0:
+            raise InvalidInputError(f"cmds must be [S >= 1, 2] (v, omega), got {tuple(cmds.shape)}")
+        if patches.ndim != 3 or tuple(patches.shape[1:]) != (cfg.patch_rows, cfg.patch_cols):
+            raise InvalidInputError(f"{cfg.kind} needs patches [B, {cfg.patch_rows}, {cfg.patch_cols}], got "
+                                    f"{tuple(patches.shape)}")
+        was = self.training
+        self.eval()
+        try:
+            n, s_n = self.n_out, cmds.shape[0]
+            c = cmds / self.cmd_scale
+            mus, sigs = [], []
+            for i in range(0, patches.shape[0], batch):
+                x = patches[i:i + batch].to(torch.float32)
+                x = (x - self._centre_height(x)[:, None, None]) * (1.0 / cfg.height_scale_m)
+                feat = self.conv(x[:, None]).flatten(1)  # [b, F], once for all commands
+                b = feat.shape[0]
+                inp = torch.cat([feat.expand(s_n, b, -1), c[:, None, :].expand(s_n, b, 2)], dim=2)
+                out = self.fc(inp.reshape(s_n * b, -1)).reshape(s_n, b, 2 * n)
+                mus.append(self.target_mean + self.target_std * out[..., :n])
+                sigs.append(self.target_std * positive_sigma(out[..., n:], cfg.sigma_floor))
+            if not mus:
+                z = patches.new_zeros((s_n, 0, n), dtype=torch.float32)
+                return z, z.clone()
+            return torch.cat(mus, 1), torch.cat(sigs, 1)
+        finally:
+            self.train(was)
+
     def nll_normalised(self, patches: torch.Tensor, targets: torch.Tensor, cmd: torch.Tensor | None = None
                        ) -> torch.Tensor:
         """Mean Gaussian NLL in normalised units (the training loss; the physical NLL differs by
