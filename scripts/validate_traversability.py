@@ -18,8 +18,12 @@ Probe results are cached in ``--cache`` (keyed by the map's hash and the probe s
 
 Predictors, all on the same grid with unknown cells costed from the filled heights
 (``UnknownPolicy("fill")``, so only the terrain estimate is compared): ``tnt`` (shipped
-encoder and ``traversability/default.toml``), ``quasi-static`` (roll/pitch) and
-``geometric`` (slope / roughness / step). A probe run crosses its cell and the next
+encoder and ``traversability/default.toml``, or ``--weights``), ``tnt-labels`` (the same
+14 channels computed directly by the labeller, :func:`tnt_drake.traversability.labels.label_map`
+with the shipped dvel / dpose nets at the encoder's working stride, upsampled as the
+encoder upsamples, normalised and weighted as ``tnt``: what the encoder learns to
+reproduce, so ``tnt`` - ``tnt-labels`` is what the encoder costs), ``quasi-static``
+(roll/pitch) and ``geometric`` (slope / roughness / step). A probe run crosses its cell and the next
 ~0.25 m, so each predictor's score for a probe cell is the mean of its cost over the
 square of half-width ``--window-m`` (default 0.25 m) around the cell.
 
@@ -49,7 +53,7 @@ from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.registry import build_costmap
 
-PREDICTORS = ("tnt", "quasi-static", "geometric")
+PREDICTORS = ("tnt", "tnt-labels", "quasi-static", "geometric")
 HEADINGS_DEG = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
 
 
@@ -71,7 +75,25 @@ def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
         from tnt_drake.traversability.tnt import tnt_costmap
 
         return tnt_costmap(emap, UnknownPolicy("fill"), weights=TNT_WEIGHTS[0]).cost
+    if name == "tnt-labels":
+        return direct_labels_cost(emap)
     return build_costmap(name, emap, UnknownPolicy("fill")).cost
+
+
+def direct_labels_cost(emap: ElevationMap) -> np.ndarray:
+    """The ``tnt`` cost of the labeller's own channels (module docstring: ``tnt-labels``)."""
+    import torch
+
+    from tnt_drake.models.encoder import stride_grid_to_map
+    from tnt_drake.models.uncertainty import load_uncertainty
+    from tnt_drake.traversability.labels import label_map
+    from tnt_drake.traversability.tnt import TntEstimator
+
+    est = TntEstimator(weights=TNT_WEIGHTS[0])
+    s = est.encoder.working_stride(emap.resolution_m)
+    lab = label_map(emap, load_uncertainty("dvel")[0], load_uncertainty("dpose")[0], stride=s)
+    full = stride_grid_to_map(torch.from_numpy(lab), s, emap.shape).numpy()
+    return est.costmap_from_channels(emap, full, UnknownPolicy("fill")).cost
 
 
 def probe_cached(emap: ElevationMap, cfg: ProbeConfig, cache: Path, workers: int) -> dict[str, np.ndarray]:
@@ -260,18 +282,21 @@ def main(argv: list[str] | None = None) -> int:
         maps_ = [r for _, r in res]
         g_lo, g_hi = bootstrap_diff(maps_, "tnt", "geometric", seed=args.seed)
         q_lo, q_hi = bootstrap_diff(maps_, "tnt", "quasi-static", seed=args.seed)
+        l_lo, l_hi = bootstrap_diff(maps_, "tnt", "tnt-labels", seed=args.seed)
         lines += ["", f"TNT {'beats' if verdict else 'does NOT beat'} the geometric baseline on pooled AUROC here "
                       f"({pooled['tnt']['auroc']:.3f} vs {pooled['geometric']['auroc']:.3f}; quasi-static "
                       f"{pooled['quasi-static']['auroc']:.3f}). Bootstrap 95 % interval (1000 resamples of the runs) "
                       f"of AUROC(tnt) - AUROC(geometric): [{g_lo:+.3f}, {g_hi:+.3f}]; of AUROC(tnt) - "
-                      f"AUROC(quasi-static): [{q_lo:+.3f}, {q_hi:+.3f}]."]
+                      f"AUROC(quasi-static): [{q_lo:+.3f}, {q_hi:+.3f}]; of AUROC(tnt) - AUROC(tnt-labels) (what the "
+                      f"encoder costs against its own directly computed labels): [{l_lo:+.3f}, {l_hi:+.3f}]."]
         summary["groups"][group] = {  # type: ignore[index]
             "maps": [name for name, _ in res], "runs": pooled["tnt"]["runs"],
             "auroc": {p: round(float(pooled[p]["auroc"]), 4) for p in PREDICTORS},
             "spearman": {p: round(float(pooled[p]["spearman"]), 4) for p in PREDICTORS},
             "channel_auroc": {c: round(float(chan[c]["auroc"]), 4) for c in CHANNELS},
             "paired_95ci": {"tnt-geometric": [round(g_lo, 4), round(g_hi, 4)],
-                            "tnt-quasi-static": [round(q_lo, 4), round(q_hi, 4)]}}
+                            "tnt-quasi-static": [round(q_lo, 4), round(q_hi, 4)],
+                            "tnt-tnt_labels": [round(l_lo, 4), round(l_hi, 4)]}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     sys.stderr.write(f"wrote {args.out}\n")
