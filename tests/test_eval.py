@@ -173,7 +173,7 @@ def test_aggregate_and_table():
     assert s["compute_median_s"] == pytest.approx(0.02) and s["wall_compute_median_s"] == pytest.approx(0.03)
     assert s["late_fraction"] == pytest.approx(0.5)
     table = markdown_table(summarise(eps))
-    assert "| p | 2/4 |" in table and "15.0 ± 7.1" in table
+    assert "| p | 2/4 (50 %) |" in table and "15.0 ± 7.1" in table
 
 
 def test_mcnemar_exact_known_values():
@@ -270,19 +270,19 @@ def test_closed_loop_config_rejects_bad_values():
 
 def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     out = tmp_path / "ev"
-    args = ["evaluate", "--planners", "astar", "--courses", "1", "--timeout-s", "2", "--out", str(out)]
+    args = ["evaluate", "--planners", "astar", "--courses", "1", "--seeds", "1", "--timeout-s", "2", "--out", str(out)]
     assert cli_main(args) == 0
     err = capsys.readouterr().err
-    assert "1 to run, 0 already finished" in err and "1/1 astar on c000" in err
+    assert "1 to run, 0 already finished" in err and "1/1 astar on c0" in err and " r0: " in err
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [r["row"] for r in rows] == ["episode", "planner"]
-    assert rows[0]["planner"] == "astar" and rows[0]["course"].startswith("c000-")
+    assert rows[0]["planner"] == "astar" and rows[0]["course"].startswith("c0") and rows[0]["repeat"] == "0"
     assert rows[0]["outcome"] in ("goal_reached", "timeout", "stuck", "rollover", "out_of_map")
     assert float(rows[0]["time_s"]) <= 2.0 + 1e-6
     assert "| astar |" in (out / "table.md").read_text()
     for png in ("success.png", "time.png", "attitude.png"):
         assert (out / png).stat().st_size > 1000
-    episode = next((out / "episodes").glob("astar__c000-*.json"))
+    episode = next((out / "episodes").glob("astar__c0*__r0.json"))
     stamp = episode.stat().st_mtime_ns
     # second run: nothing to do, the finished episode is kept as it is
     assert cli_main(args + ["--no-plots"]) == 0

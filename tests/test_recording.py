@@ -39,12 +39,12 @@ def read_mcap(path):
 
 def test_evaluate_record_writes_one_readable_mcap_per_episode(tmp_path, capsys):
     out = tmp_path / "ev"
-    args = ["evaluate", "--planners", "astar", "--courses", "1", "--timeout-s", "1.5", "--out", str(out),
-            "--no-plots", "--record"]
+    args = ["evaluate", "--planners", "astar", "--courses", "1", "--seeds", "1", "--timeout-s", "1.5", "--out",
+            str(out), "--no-plots", "--record"]
     assert cli_main(args) == 0, capsys.readouterr().err
     episode = json.loads(next((out / "episodes").glob("astar__c000-*.json")).read_text())
     files = sorted((out / "recordings").glob("*.mcap"))
-    assert [f.stem for f in files] == [f"astar__{episode['course']['course_id']}"]
+    assert [f.stem for f in files] == [f"astar__{episode['course']['course_id']}__r0"]
     assert not list((out / "recordings").glob(".tmp-*"))
     header, schemas, msgs = read_mcap(files[0])
     assert header.profile == "ros2"

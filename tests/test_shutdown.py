@@ -433,8 +433,8 @@ def test_sigterm_evaluate_keeps_finished_episodes_and_resumes(tmp_path: Path) ->
     import json
 
     # No grace: the running episodes are abandoned (with 10 s they would all finish: short episodes).
-    args = ["evaluate", "--planners", "astar", "--courses", "3", "--timeout-s", "3", "--no-latency", "--no-plots",
-            "--workers", "2", "--grace-s", "0"]
+    args = ["evaluate", "--planners", "astar", "--courses", "3", "--seeds", "1", "--timeout-s", "3", "--no-latency",
+            "--no-plots", "--workers", "2", "--grace-s", "0"]
     out, err = tmp_path / "ev", tmp_path / "err.txt"
     proc = _start([*args, "--out", str(out)], err)
     episodes = out / "episodes"

@@ -1,5 +1,11 @@
 """``tnt-drake evaluate``: closed-loop comparison of planner presets on held-out courses
-(the paper's Table I), written as CSV, a Markdown table and plots; resumable."""
+(the paper's Table I), written as CSV, a Markdown table and plots; resumable.
+
+Courses: ``--courses N`` generated held-out courses (``--difficulties``, ``--no-shipped``),
+``--maps FILE...`` (a user's maps, real scans included: one course each by the stated
+rule), ``--courses-file FILE`` (starts and goals given), in any combination. Every start
+and goal is settled in the simulator first; rejected courses are listed in
+``OUT/courses.md`` and on stderr. ``--seeds N`` repeats of every course."""
 
 from __future__ import annotations
 
@@ -26,7 +32,27 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--planners", default=DEFAULT_PLANNERS,
                    help=f"comma-separated preset names (planners/NAME.toml; default {DEFAULT_PLANNERS})")
-    p.add_argument("--courses", type=int, default=8, help="number of courses (default 8)")
+    p.add_argument("--courses", type=int, default=None,
+                   help="number of generated held-out courses (default 8, or 0 with --maps / --courses-file)")
+    p.add_argument("--difficulties", default=None,
+                   help="comma-separated generator difficulties the generated courses cycle through "
+                        "(default 0.25,0.35,0.45 = easy, medium, hard)")
+    p.add_argument("--no-shipped", action="store_true",
+                   help="every generated course a fresh terrain (default: every fourth is a map shipped in terrain/)")
+    p.add_argument("--maps", nargs="+", metavar="FILE", default=None,
+                   help="a user's map files (.npz, 8-bit scans such as the rock-bed .bmp, images, GeoTIFF, clouds): "
+                        "one course each, start 0.4 m inside the west edge, goal 0.4 m inside the east edge, at "
+                        "seeded y's where the vehicle settles level; unknown cells are filled for the simulator "
+                        "with the nearest known height")
+    p.add_argument("--courses-file", metavar="FILE", default=None,
+                   help="TOML (or JSON) list of [[course]] tables: map (relative to the file), start [x, y, yaw], "
+                        "goal [x, y], optional id")
+    p.add_argument("--seeds", type=int, default=3,
+                   help="repeats per course, each with its own simulator perturbation and sampler seed (default 3)")
+    p.add_argument("--wall-budget-factor", type=float, default=1.0,
+                   help="the session's own wall-time step budget is this times the step budget (default 1); > 1 on "
+                        "a shared machine keeps others' jobs from making the planner hold, while lateness is still "
+                        "judged on --clock")
     p.add_argument("--course-seed", type=int, default=0, help="which set of courses (default 0)")
     p.add_argument("--out", required=True, help="output folder (created; an existing run is resumed)")
     p.add_argument("--workers", type=int, default=1, help="parallel episodes (spawned processes; default 1)")
@@ -68,22 +94,60 @@ def parse_planners(text: str) -> list[str]:
 def run_evaluate(args: argparse.Namespace) -> int:
     from tnt_drake.errors import InvalidInputError
     from tnt_drake.eval.closed_loop import ClosedLoopConfig, load_episodes, run_evaluation
-    from tnt_drake.eval.courses import check_held_out, courses_table, make_courses, training_terrains
+    from tnt_drake.eval.courses import (
+        check_held_out,
+        courses_table,
+        generated_courses,
+        load_courses_file,
+        map_courses,
+        training_terrains,
+    )
     from tnt_drake.eval.report import write_report
 
     check_backend(args.backend, args.address)
     planners = parse_planners(args.planners)
-    if args.courses <= 0:
-        raise InvalidInputError(f"--courses must be >= 1, got {args.courses}")
+    user = bool(args.maps) or args.courses_file is not None
+    n_generated = (0 if user else 8) if args.courses is None else args.courses
+    if n_generated < 0 or (n_generated == 0 and not user):
+        raise InvalidInputError(f"--courses must be >= 1 (or give --maps / --courses-file), got {args.courses}")
     if args.workers <= 0:
         raise InvalidInputError(f"--workers must be >= 1, got {args.workers}")
+    if args.seeds <= 0:
+        raise InvalidInputError(f"--seeds must be >= 1, got {args.seeds}")
+    difficulties = None
+    if args.difficulties is not None:
+        try:
+            difficulties = [float(v) for v in args.difficulties.split(",") if v.strip()]
+        except ValueError as exc:
+            raise InvalidInputError(f"--difficulties must be comma-separated numbers in [0, 1], got "
+                                    f"{args.difficulties!r}") from exc
+        if not difficulties or not all(0.0 <= d <= 1.0 for d in difficulties):
+            raise InvalidInputError(f"--difficulties must be comma-separated numbers in [0, 1], got {args.difficulties!r}")
     config = ClosedLoopConfig(timeout_s=args.timeout_s, step_budget_fraction=args.step_budget_fraction,
-                              clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map)
-    courses = make_courses(args.courses, args.course_seed)
-    check_held_out(courses, *training_terrains())
+                              clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map,
+                              wall_budget_factor=args.wall_budget_factor)
+    courses, rejected = [], []
+    if args.maps:  # user input first: its errors (exit 2) before any slow work
+        c, r = map_courses(args.maps, args.course_seed)
+        courses += c
+        rejected += r
+    if args.courses_file is not None:
+        c, r = load_courses_file(args.courses_file)
+        courses += c
+        rejected += r
+    if n_generated:
+        c, r = generated_courses(n_generated, args.course_seed, difficulties, shipped=not args.no_shipped)
+        courses = c + courses
+        rejected = r + rejected
+    training = training_terrains()
+    check_held_out(courses, *training)
+    for cid, why in rejected:
+        sys.stderr.write(f"[evaluate] rejected course {cid}: {why}\n")
+    if not courses:
+        raise InvalidInputError("no course is left to drive: every one was rejected (see above)")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "courses.md").write_text(courses_table(courses))
+    (out / "courses.md").write_text(courses_table(courses, rejected, training[1]))
     errors: list[dict[str, Any]] = []
     if not args.report_only:
         if args.record:
@@ -92,13 +156,15 @@ def run_evaluate(args: argparse.Namespace) -> int:
             require("mcap", "ros", "--record")  # fail before any episode runs
         res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers,
                              record_dir=out / "recordings" if args.record else None, backend=args.backend,
-                             address=args.address)
+                             address=args.address, repeats=args.seeds)
         errors = res["errors"]
     ids = {c.course_id for c in courses}
-    episodes = [e for e in load_episodes(out) if e["planner"] in planners and e["course"]["course_id"] in ids]
+    episodes = [e for e in load_episodes(out) if e["planner"] in planners and e["course"]["course_id"] in ids
+                and int(e.get("repeat", 0)) < args.seeds]
     if not episodes:
         raise InvalidInputError(f"no finished episodes for these planners and courses in {out}")
-    write_report(out, episodes, planners, clock=config.clock, plots=not args.no_plots)
+    write_report(out, episodes, planners, clock=config.clock, plots=not args.no_plots,
+                 header=f"Courses rejected by the start picker: {len(rejected)} (listed in courses.md). ")
     sys.stdout.write((out / "table.md").read_text())
     sys.stderr.write(f"[evaluate] wrote {out / 'results.csv'}, {out / 'table.md'}"
                      f"{'' if args.no_plots else ' and plots'}\n")

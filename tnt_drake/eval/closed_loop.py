@@ -26,8 +26,16 @@ fewer iterations within it, which the recorded wall times show.
 Episodes end on a simulator event (``goal_reached``, ``rollover``, ``stuck``,
 ``out_of_map``, ``numerical``) or at ``timeout_s`` of simulated time (``timeout``).
 
-:func:`run_evaluation` runs planners x courses episodes on spawned worker processes, one
-JSON file per finished episode (atomic write), skipping finished ones on a rerun.
+:func:`run_evaluation` runs planners x courses x repeats episodes on spawned worker processes
+(or Ray), one JSON file per finished episode (atomic write), skipping finished ones on a
+rerun: a killed run loses only the episodes in flight.
+
+**Repeats.** Repeat ``r`` of a course has its own seed (:func:`episode_seed`, the same for
+every planner: common random numbers, so planners pair per course and repeat). The seed
+perturbs the simulator (the start pose is jittered by ``start_jitter_m`` and
+``start_yaw_jitter_deg``, as the probe jitters its runs; a jittered start that does not
+settle is redrawn, and after a few tries the course's settled start is used) and seeds the
+planner's sampler and the simulated sensors.
 """
 
 from __future__ import annotations
@@ -37,6 +45,7 @@ import math
 import sys
 import time
 import traceback
+import zlib
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
@@ -51,7 +60,7 @@ from tnt_drake.eval.courses import Course
 from tnt_drake.eval.metrics import episode_metrics
 
 CLOCKS = ("cpu", "wall")
-RECORD_VERSION = 1
+RECORD_VERSION = 2  # 2: repeats (episode files PLANNER__COURSE__rN.json), seeds keyed by course id, start jitter
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,8 @@ class ClosedLoopConfig:
         goal_radius_m: the episode succeeds when the chassis is this close to the goal.
         local_maps: plan on robot-centred local maps (True) or on the whole world map.
         map_noise_std_m: height noise of the simulated mapper (m).
+        start_jitter_m, start_yaw_jitter_deg: std of the seeded start perturbation of an
+            episode (position in x and y, and yaw); 0 drives the course's start as it is.
     """
 
     timeout_s: float = 40.0
@@ -78,6 +89,9 @@ class ClosedLoopConfig:
     goal_radius_m: float = 0.2
     local_maps: bool = True
     map_noise_std_m: float = 0.0
+    start_jitter_m: float = 0.02
+    start_yaw_jitter_deg: float = 4.0
+    wall_budget_factor: float = 1.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.timeout_s, (int, float)) and math.isfinite(self.timeout_s) and self.timeout_s > 0):
@@ -90,6 +104,12 @@ class ClosedLoopConfig:
             raise InvalidInputError(f"goal radius must be > 0, got {self.goal_radius_m!r}")
         if not self.map_noise_std_m >= 0:
             raise InvalidInputError(f"map noise must be >= 0, got {self.map_noise_std_m!r}")
+        if not (isinstance(self.wall_budget_factor, (int, float)) and 1.0 <= self.wall_budget_factor <= 20.0):
+            raise InvalidInputError(f"wall budget factor must lie in [1, 20], got {self.wall_budget_factor!r}")
+        for name in ("start_jitter_m", "start_yaw_jitter_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise InvalidInputError(f"{name} must be a finite number >= 0, got {v!r}")
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopConfig:
@@ -118,7 +138,35 @@ def late_ticks(compute_s: float, period_s: float) -> int:
     return max(0, math.ceil(compute_s / period_s - 1e-5) - 1)
 
 
-def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedLoopConfig(), seed: int = 0,
+START_TRIES = 4  # jittered starts tried before the course's own (settled) start is used
+
+
+def _perturbed_reset(sim: Any, start: Sequence[float], config: ClosedLoopConfig, seed: int
+                     ) -> tuple[Any, tuple[float, float, float], int]:
+    """Reset ``sim`` at the course's start jittered by the episode seed (:class:`ClosedLoopConfig`);
+    a jittered start off the map or one that does not settle is redrawn, up to
+    :data:`START_TRIES` times, then the start itself is used. Returns (observation, start used,
+    jittered draws tried)."""
+    from tnt_drake.errors import OutOfMapError
+
+    sx, sy, syaw = (float(v) for v in start)
+    if config.start_jitter_m > 0 or config.start_yaw_jitter_deg > 0:
+        rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
+        for k in range(START_TRIES):
+            dx, dy, dyaw = rng.normal(0.0, 1.0, 3) * (config.start_jitter_m, config.start_jitter_m,
+                                                       math.radians(config.start_yaw_jitter_deg))
+            pose = (sx + float(dx), sy + float(dy), syaw + float(dyaw))
+            try:
+                obs = sim.reset(*pose, seed=seed)
+            except OutOfMapError:
+                continue
+            if obs.event is None:
+                return obs, pose, k + 1
+        return sim.reset(sx, sy, syaw, seed=seed), (sx, sy, syaw), START_TRIES
+    return sim.reset(sx, sy, syaw, seed=seed), (sx, sy, syaw), 0
+
+
+def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedLoopConfig(), seed: int = 0,
                 progress: Callable[[str], None] | None = None, recorder: Any | None = None) -> dict[str, Any]:
     """Drive ``planner`` (a preset name) over ``course``; return the episode record (JSON-able):
     outcome, the 20 Hz trajectory (``t`` [N+1], ``pose`` [N+1, 6], ``cmd`` [N, 2] acting in
@@ -131,16 +179,18 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
     from tnt_drake.sim.world import state_vector
 
     t_start = time.perf_counter()
+    preset = planner  # a preset name, or a PlannerPreset (e.g. a K / T variant while tuning)
+    planner = planner if isinstance(planner, str) else planner.name
     emap = course.load_map()
     sim_cfg = SimConfig()
     dt = sim_cfg.control_period_s
     sim = VehicleSim(emap, config=sim_cfg)
-    sx, sy, syaw = course.start
     gx, gy = course.goal
-    obs = sim.reset(sx, sy, syaw, seed=seed)
+    obs, start_used, start_tries = _perturbed_reset(sim, course.start, config, seed)
     record: dict[str, Any] = {
         "version": RECORD_VERSION, "planner": planner, "course": course.to_dict(), "seed": int(seed),
         "config": asdict(config), "control_period_s": dt, "map_update_hz": sim_cfg.map_update_hz,
+        "start_used": list(start_used), "start_tries": start_tries,
     }
     if obs.event is not None:  # the course's start is bad for this vehicle: not the planner's failure
         if recorder is not None:
@@ -153,7 +203,7 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
     sim.set_goal(gx, gy, config.goal_radius_m)
     if recorder is not None:
         recorder.start(emap, {"planner": planner, "course": course.course_id, "seed": seed})
-    session = PlannerSession(planner, (gx, gy), step_budget_s=config.step_budget_fraction * dt,
+    session = PlannerSession(preset, (gx, gy), step_budget_s=config.step_budget_fraction * dt * config.wall_budget_factor,
                              goal_radius_m=config.goal_radius_m, seed=seed)
 
     def cut_map() -> Any:
@@ -246,13 +296,17 @@ def run_episode(planner: str, course: Course, config: ClosedLoopConfig = ClosedL
 
 
 # ---- many episodes ---------------------------------------------------------------------------------
-def episode_key(planner: str, course: Course) -> str:
-    return f"{planner}__{course.course_id}"
+def episode_key(planner: str, course: Course | str, repeat: int = 0) -> str:
+    """The episode's file stem: ``PLANNER__COURSE__rN``."""
+    cid = course if isinstance(course, str) else course.course_id
+    return f"{planner}__{cid}__r{int(repeat)}"
 
 
-def episode_seed(course_index: int, course_seed: int) -> int:
-    """Sim and sampler seed of an episode: the same for every planner on a course (common random numbers)."""
-    return int(np.random.SeedSequence(int(course_seed), spawn_key=(11, int(course_index))).generate_state(1)[0])
+def episode_seed(course_id: str, repeat: int, course_seed: int = 0) -> int:
+    """Sim and sampler seed of repeat ``repeat`` on a course: the same for every planner
+    (common random numbers), keyed by the course id (so adding courses changes no seed)."""
+    key = zlib.crc32(str(course_id).encode())
+    return int(np.random.SeedSequence(int(course_seed), spawn_key=(11, key, int(repeat))).generate_state(1)[0])
 
 
 def _episode_task(task: dict[str, Any]) -> dict[str, Any]:
@@ -266,14 +320,17 @@ def _episode_task(task: dict[str, Any]) -> dict[str, Any]:
         if task.get("record_dir"):
             from tnt_drake.eval.recording import McapEpisodeRecorder
 
-            path = Path(task["record_dir"]) / f"{episode_key(task['planner'], course)}.mcap"
+            path = Path(task["record_dir"]) / f"{episode_key(task['planner'], course, task.get('repeat', 0))}.mcap"
             with McapEpisodeRecorder(path) as rec:
-                return run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]), task["seed"],
-                                   recorder=rec)
-        return run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]), task["seed"])
+                record = run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]),
+                                     task["seed"], recorder=rec)
+        else:
+            record = run_episode(task["planner"], course, ClosedLoopConfig.from_dict(task["config"]), task["seed"])
     except Exception as exc:  # noqa: BLE001 - report and go on with the other episodes
-        return {"planner": task["planner"], "course": task["course"], "outcome": "error",
-                "detail": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+        return {"planner": task["planner"], "course": task["course"], "repeat": task.get("repeat", 0),
+                "outcome": "error", "detail": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+    record["repeat"] = int(task.get("repeat", 0))
+    return record
 
 
 def _atomic_write_json(path: Path, obj: Any) -> None:
@@ -296,12 +353,14 @@ def load_episodes(out: Path) -> list[dict[str, Any]]:
 def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path,
                    config: ClosedLoopConfig = ClosedLoopConfig(), course_seed: int = 0, workers: int = 1,
                    log: Callable[[str], None] | None = None, record_dir: Path | None = None,
-                   backend: str = "local", address: str | None = None) -> dict[str, Any]:
-    """Run every planner on every course (resumable); return ``{"ran", "skipped", "errors"}``.
+                   backend: str = "local", address: str | None = None, repeats: int = 1) -> dict[str, Any]:
+    """Run every planner on every course ``repeats`` times (resumable); return ``{"ran", "skipped", "errors"}``.
 
     ``out/run.json`` fixes the run's settings: a rerun into the same folder must use the
-    same closed-loop config and course seed (more planners or courses are fine).
-    ``record_dir``: also write one MCAP log per episode run there (``PLANNER__COURSE.mcap``).
+    same closed-loop config and course seed (more planners, courses or repeats are fine);
+    a finished episode whose course differs from the course of the same id now (another
+    start or goal) is refused, not mixed in.
+    ``record_dir``: also write one MCAP log per episode run there (``PLANNER__COURSE__rN.mcap``).
     ``backend``, ``address``: where episodes run (:func:`tnt_drake.data.workers.run_tasks`).
     """
     from tnt_drake.api.presets import load_preset
@@ -317,6 +376,10 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
         load_preset(name)  # unknown preset -> ConfigError before any work starts
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise InvalidInputError(f"workers must be a positive integer, got {workers!r}")
+    if isinstance(repeats, bool) or not isinstance(repeats, int) or repeats < 1:
+        raise InvalidInputError(f"repeats (seeds per course) must be a positive integer, got {repeats!r}")
+    if len({c.course_id for c in courses}) != len(courses):
+        raise InvalidInputError("two courses share an id; course ids key the episode files")
     check_backend(backend, address)
     out = Path(out)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
@@ -324,23 +387,34 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
     run_file = out / "run.json"
     if run_file.is_file():
         old = json.loads(run_file.read_text())
-        if old.get("config") != settings["config"] or old.get("course_seed") != settings["course_seed"]:
+        if (old.get("config") != settings["config"] or old.get("course_seed") != settings["course_seed"]
+                or old.get("version") != RECORD_VERSION):
             raise ConfigError(f"{out} holds a run with other settings ({old.get('config')}, course seed "
                               f"{old.get('course_seed')}); use a new --out folder or the same settings")
     else:
         _atomic_write_json(run_file, settings)
     tasks, skipped = [], 0
-    index_of = {c.course_id: i for i, c in enumerate(courses)}
     for course in courses:
-        for planner in planners:
-            if (out / "episodes" / f"{episode_key(planner, course)}.json").is_file():
-                skipped += 1
-                continue
-            tasks.append({"planner": planner, "course": course.to_dict(), "config": asdict(config),
-                          "seed": episode_seed(index_of[course.course_id], course_seed),
-                          "record_dir": str(record_dir) if record_dir is not None else None})
+        want = json.loads(json.dumps(course.to_dict()))
+        for repeat in range(repeats):
+            for planner in planners:
+                done_file = out / "episodes" / f"{episode_key(planner, course, repeat)}.json"
+                if done_file.is_file():
+                    try:
+                        have = json.loads(done_file.read_text()).get("course")
+                    except (OSError, json.JSONDecodeError) as exc:
+                        raise ConfigError(f"cannot read episode record {done_file} ({exc}); delete it to rerun "
+                                          "that episode") from exc
+                    if have != want:
+                        raise ConfigError(f"{done_file} was driven on another course {course.course_id} "
+                                          f"({have}, now {want}); use a new --out folder")
+                    skipped += 1
+                    continue
+                tasks.append({"planner": planner, "course": course.to_dict(), "config": asdict(config),
+                              "repeat": repeat, "seed": episode_seed(course.course_id, repeat, course_seed),
+                              "record_dir": str(record_dir) if record_dir is not None else None})
     total = len(tasks)
-    say(f"[evaluate] {len(planners)} planner(s) x {len(courses)} course(s): {total} to run, "
+    say(f"[evaluate] {len(planners)} planner(s) x {len(courses)} course(s) x {repeats} repeat(s): {total} to run, "
         f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
     errors: list[dict[str, Any]] = []
     done = [0]
@@ -350,13 +424,15 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
         done[0] += 1
         bar.update(1)
         cid = rec["course"]["course_id"]
+        rep = int(rec.get("repeat", 0))
         if rec["outcome"] == "error":
             errors.append(rec)
-            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: ERROR {rec['detail']} | {bar.stats()}")
+            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid} r{rep}: ERROR {rec['detail']} | "
+                f"{bar.stats()}")
             return
-        _atomic_write_json(out / "episodes" / f"{rec['planner']}__{cid}.json", rec)
+        _atomic_write_json(out / "episodes" / f"{episode_key(rec['planner'], cid, rep)}.json", rec)
         m = rec["metrics"]
-        say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid}: {rec['outcome']} at {rec['time_s']:.1f} s "
+        say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid} r{rep}: {rec['outcome']} at {rec['time_s']:.1f} s "
             f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall) | "
             f"{bar.stats()}")
 

@@ -12,7 +12,10 @@ Per episode (from the driven 20 Hz trajectory):
   ``late_fraction``: share of calls whose command came late.
 
 Per planner (:func:`aggregate`): success rate with a Wilson 95 % interval over the valid
-episodes (a simulator blow-up or a bad start is neither success nor failure); traversal
+episodes (a simulator blow-up or a bad start is neither success nor failure) and, since the
+repeats of one course are not independent, a **course-clustered** bootstrap 95 % interval
+(:func:`clustered_ci`: courses resampled with their repeats; percentile method,
+``scipy.stats.bootstrap``) over courses x repeats; traversal
 time (mean +- std) over the successful episodes; the stability metrics (mean +- std
 across episodes) over all valid episodes; pooled step compute median / p99; failure causes
 of the valid episodes, and the invalid ones by kind.
@@ -64,19 +67,76 @@ def mcnemar_exact(b: int, c: int) -> float:
     return min(1.0, float(stats.binomtest(int(min(b, c)), int(n), 0.5, alternative="two-sided").pvalue))
 
 
-def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
-    """Planners ``a`` and ``b`` on the courses both drove (valid episodes): how often only one
-    of them succeeded, and the exact McNemar p-value of that split."""
-    def wins(name: str) -> dict[str, bool]:
-        return {e["course"]["course_id"]: e["outcome"] == "goal_reached"
-                for e in episodes if e["planner"] == name and e.get("valid", True)}
+def _key(e: dict[str, Any]) -> tuple[str, int]:
+    return e["course"]["course_id"], int(e.get("repeat", 0))
 
-    sa, sb = wins(a), wins(b)
-    common = sorted(set(sa) & set(sb))
-    only_a = sum(sa[c] and not sb[c] for c in common)
-    only_b = sum(sb[c] and not sa[c] for c in common)
-    return {"a": a, "b": b, "n_common": len(common), "only_a": only_a, "only_b": only_b,
-            "both": sum(sa[c] and sb[c] for c in common), "p_value": mcnemar_exact(only_a, only_b)}
+
+def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dict[str, Any]:
+    """Planners ``a`` and ``b`` on the (course, repeat) pairs both drove (valid episodes; the
+    same seeds): how often only one of them succeeded and the exact McNemar p-value of that
+    split (``p_value``; it treats the repeats as independent), and, per course, the
+    difference of their success fractions over the repeats, tested with the Wilcoxon
+    signed-rank test over courses (``p_courses``; the course is the unit, which the repeats
+    of one course are not). ``time_ratio``: mean traversal time of ``a`` over ``b``'s on the
+    pairs both succeeded on (NaN if none)."""
+    def by_key(name: str) -> dict[tuple[str, int], dict[str, Any]]:
+        return {_key(e): e for e in episodes if e["planner"] == name and e.get("valid", True)}
+
+    ea, eb = by_key(a), by_key(b)
+    common = sorted(set(ea) & set(eb))
+    sa = {k: ea[k]["outcome"] == "goal_reached" for k in common}
+    sb = {k: eb[k]["outcome"] == "goal_reached" for k in common}
+    only_a = sum(sa[k] and not sb[k] for k in common)
+    only_b = sum(sb[k] and not sa[k] for k in common)
+    both = [k for k in common if sa[k] and sb[k]]
+    courses = sorted({k[0] for k in common})
+    diffs = np.array([np.mean([sa[k] for k in common if k[0] == c]) - np.mean([sb[k] for k in common if k[0] == c])
+                      for c in courses], float)
+    timed = [k for k in both if ea[k].get("time_s") is not None and eb[k].get("time_s") is not None]
+    ta = [ea[k]["time_s"] for k in timed]
+    tb = [eb[k]["time_s"] for k in timed]
+    return {"a": a, "b": b, "n_common": len(common), "n_courses": len(courses), "only_a": only_a, "only_b": only_b,
+            "both": len(both), "p_value": mcnemar_exact(only_a, only_b),
+            "courses_a_better": int(np.sum(diffs > 0)), "courses_b_better": int(np.sum(diffs < 0)),
+            "mean_diff": float(diffs.mean()) if diffs.size else float("nan"),
+            "p_courses": wilcoxon_p(diffs),
+            "time_ratio": float(np.mean(ta) / np.mean(tb)) if timed else float("nan")}
+
+
+def wilcoxon_p(diffs: Sequence[float]) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of paired differences (zeros dropped,
+    ``scipy.stats.wilcoxon``, exact for small samples without ties); 1.0 when every
+    difference is 0."""
+    d = np.asarray(diffs, float)
+    d = d[d != 0]
+    if d.size == 0:
+        return 1.0
+    return float(stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
+
+
+def clustered_ci(values_by_cluster: Sequence[Sequence[float]], seed: int = 0, n_resamples: int = 2000
+                 ) -> tuple[float, float]:
+    """95 % percentile-bootstrap interval of the mean over all values, resampling whole
+    clusters (courses, each with its repeats); (nan, nan) with no values, the point itself
+    when it cannot vary (one cluster, or every value equal)."""
+    groups = [np.asarray(g, float) for g in values_by_cluster if len(g)]
+    if not groups:
+        return float("nan"), float("nan")
+    allv = np.concatenate(groups)
+    point = float(allv.mean())
+    if len(groups) == 1 or np.ptp(allv) == 0:
+        return point, point
+    sums = np.array([g.sum() for g in groups])
+    counts = np.array([g.size for g in groups], float)
+    idx = np.arange(len(groups))
+
+    def ratio(i: np.ndarray, axis: int = -1) -> np.ndarray:
+        i = np.asarray(i, int)
+        return np.sum(sums[i], axis=axis) / np.sum(counts[i], axis=axis)
+
+    res = stats.bootstrap((idx,), ratio, n_resamples=n_resamples, method="percentile", vectorized=True,
+                          random_state=np.random.default_rng(seed))
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -139,9 +199,14 @@ def aggregate(episodes: Sequence[dict[str, Any]], clock: str = "cpu") -> dict[st
     ok = [e for e in valid if e["outcome"] == "goal_reached"]
     n, k = len(valid), len(ok)
     lo, hi = wilson_interval(k, n)
+    by_course: dict[str, list[float]] = {}
+    for e in valid:
+        by_course.setdefault(e["course"]["course_id"], []).append(float(e["outcome"] == "goal_reached"))
+    clo, chi = clustered_ci(list(by_course.values()))
     out: dict[str, Any] = {
-        "n_episodes": len(episodes), "n_valid": n, "n_success": k,
+        "n_episodes": len(episodes), "n_valid": n, "n_success": k, "n_courses": len(by_course),
         "success_rate": k / n if n else float("nan"), "success_ci_lo": lo, "success_ci_hi": hi,
+        "success_cluster_ci_lo": clo, "success_cluster_ci_hi": chi,
     }
     out["time_mean_s"], out["time_std_s"] = _mean_std(e["time_s"] for e in ok)
     for key in STABILITY_KEYS:

@@ -13,10 +13,21 @@ from typing import Any
 
 from tnt_drake.eval.metrics import STABILITY_KEYS, aggregate, paired_comparison
 
-EPISODE_COLUMNS = ("row", "planner", "course", "outcome", "failure_cause", "success", "time_s", "final_distance_m",
+# The paper's comparisons: each TNT preset against its no-TNT twin (same model).
+TWINS = (("tnt_tal_mppi", "tal_mppi"), ("tnt_mppi", "qs_mppi"))
+
+
+def course_group(course: dict[str, Any]) -> str:
+    """easy / medium / hard / shipped / map (:attr:`tnt_drake.eval.courses.Course.group`)."""
+    from tnt_drake.eval.courses import Course
+
+    return Course.from_dict(course).group
+
+EPISODE_COLUMNS = ("row", "planner", "course", "group", "repeat", "seed", "outcome", "failure_cause", "success", "time_s", "final_distance_m",
                    *STABILITY_KEYS, "max_abs_roll_rad", "max_abs_pitch_rad", "path_length_m",
                    "compute_median_s", "compute_p99_s", "late_fraction", "n_calls", "wall_s", "detail")
-PLANNER_COLUMNS = ("n_episodes", "n_valid", "n_success", "success_rate", "success_ci_lo", "success_ci_hi",
+PLANNER_COLUMNS = ("n_episodes", "n_valid", "n_success", "n_courses", "success_rate", "success_ci_lo", "success_ci_hi",
+                   "success_cluster_ci_lo", "success_cluster_ci_hi",
                    "time_mean_s", "time_std_s", *(f"{k}_{s}" for k in STABILITY_KEYS for s in ("mean", "std")),
                    "compute_median_s", "compute_p99_s", "wall_compute_median_s", "wall_compute_p99_s",
                    "late_fraction", "map_update_median_s", "failures", "invalid")
@@ -44,9 +55,10 @@ def write_csv(path: Path, episodes: Sequence[dict[str, Any]], summary: dict[str,
     w = csv.writer(buf)
     cols = list(EPISODE_COLUMNS) + [c for c in PLANNER_COLUMNS if c not in EPISODE_COLUMNS]
     w.writerow(cols)
-    for e in sorted(episodes, key=lambda e: (e["planner"], e["course"]["course_id"])):
+    for e in sorted(episodes, key=lambda e: (e["planner"], e["course"]["course_id"], int(e.get("repeat", 0)))):
         m = e["metrics"]
         row = {"row": "episode", "planner": e["planner"], "course": e["course"]["course_id"],
+               "group": course_group(e["course"]), "repeat": int(e.get("repeat", 0)), "seed": e.get("seed", ""),
                "outcome": e["outcome"], "failure_cause": e.get("failure_cause") or "", "success": int(e["outcome"] == "goal_reached"), "time_s": e["time_s"],
                "final_distance_m": e.get("final_distance_m", float("nan")), "wall_s": e.get("wall_s", float("nan")),
                "detail": e.get("detail", ""), **{k: m[k] for k in m if k in cols}}
@@ -63,16 +75,24 @@ def _pm(mean: float, std: float, scale: float = 1.0, digits: int = 2) -> str:
     return f"{mean * scale:.{digits}f} ± {std * scale:.{digits}f}"
 
 
+def _ci(s: dict[str, Any]) -> str:
+    lo, hi = s.get("success_cluster_ci_lo", float("nan")), s.get("success_cluster_ci_hi", float("nan"))
+    if isinstance(lo, float) and math.isnan(lo):
+        return f"{s['success_ci_lo']:.2f}-{s['success_ci_hi']:.2f} (Wilson)"
+    return f"{lo:.2f}-{hi:.2f}"
+
+
 def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
     """The paper's Table I (success, time, roll, pitch and the per-step changes), then the
     planning-time and failure columns that the paper lacks."""
     deg = 180.0 / math.pi
-    head = ("| planner | success | 95 % CI | time [s] (successes) | roll [deg] | pitch [deg] | Δroll [deg/step] "
+    head = ("| planner | success | 95 % CI (courses) | time [s] (successes) | roll [deg] | pitch [deg] | Δroll [deg/step] "
             "| Δpitch [deg/step] | Δthrottle [/step] | Δsteering [/step] |")
     lines = [head, "|" + "---|" * 10]
     for p, s in summary.items():
         lines.append(
-            f"| {p} | {s['n_success']}/{s['n_valid']} | {s['success_ci_lo']:.2f}-{s['success_ci_hi']:.2f} "
+            f"| {p} | {s['n_success']}/{s['n_valid']} ({100 * s['success_rate']:.0f} %) "
+            f"| {_ci(s)} "
             f"| {_pm(s['time_mean_s'], s['time_std_s'], digits=1)} "
             f"| {_pm(s['mean_abs_roll_rad_mean'], s['mean_abs_roll_rad_std'], deg, 1)} "
             f"| {_pm(s['mean_abs_pitch_rad_mean'], s['mean_abs_pitch_rad_std'], deg, 1)} "
@@ -93,17 +113,26 @@ def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def paired_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str]) -> str:
-    """Every pair of planners on their common courses: only-A / only-B successes and the exact
-    McNemar p-value (the planners drive the same courses with the same seeds, so the paired
-    test separates them with fewer courses than two independent success intervals would)."""
-    lines = ["| A | B | courses | both succeed | only A | only B | McNemar exact p |", "|" + "---|" * 7]
-    for i, a in enumerate(planners):
-        for b in planners[i + 1:]:
-            r = paired_comparison(episodes, a, b)
-            if r["n_common"]:
-                lines.append(f"| {a} | {b} | {r['n_common']} | {r['both']} | {r['only_a']} | {r['only_b']} "
-                             f"| {r['p_value']:.3g} |")
+def paired_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str],
+                 pairs: Sequence[tuple[str, str]] | None = None) -> str:
+    """Pairs of planners (every pair, or ``pairs``) on their common (course, repeat) episodes:
+    only-A / only-B successes with the exact McNemar p-value (repeats counted as independent),
+    the courses on which A's / B's success fraction over the repeats was higher with the
+    Wilcoxon signed-rank p-value over courses (the course as the unit), and A's mean traversal
+    time over B's where both succeeded. (The planners drive the same courses with the same
+    seeds, so the paired tests separate them with fewer courses than two independent success
+    intervals would.)"""
+    lines = ["| A | B | episodes | both succeed | only A | only B | McNemar exact p | courses | A better "
+             "| B better | mean diff | Wilcoxon p (courses) | time A / B |", "|" + "---|" * 13]
+    todo = list(pairs) if pairs is not None else [(a, b) for i, a in enumerate(planners) for b in planners[i + 1:]]
+    for a, b in todo:
+        r = paired_comparison(episodes, a, b)
+        if r["n_common"]:
+            ratio = "-" if math.isnan(r["time_ratio"]) else f"{r['time_ratio']:.2f}"
+            lines.append(f"| {a} | {b} | {r['n_common']} | {r['both']} | {r['only_a']} | {r['only_b']} "
+                         f"| {r['p_value']:.3g} | {r['n_courses']} | {r['courses_a_better']} "
+                         f"| {r['courses_b_better']} | {100 * r['mean_diff']:+.0f} pts | {r['p_courses']:.3g} "
+                         f"| {ratio} |")
     return "\n".join(lines) + "\n"
 
 
@@ -211,11 +240,28 @@ def write_report(out_dir: Path, episodes: Sequence[dict[str, Any]], planners: Se
     summary = summarise(episodes, planners, clock)
     write_csv(out_dir / "results.csv", episodes, summary)
     n_courses = len({e["course"]["course_id"] for e in episodes})
-    text = (f"# Closed-loop evaluation\n\n{header}{len(episodes)} episodes on {n_courses} course(s). Success = goal "
-            "reached; time over successful runs; attitude and changes are per-episode means over the 20 Hz "
-            f"trajectory, then mean ± std over valid episodes. Step compute uses the {clock} clock.\n\n"
-            + markdown_table(summary)
-            + "\nPaired success comparison (same courses, same seeds):\n\n" + paired_table(episodes, list(summary)))
+    repeats = sorted({int(e.get("repeat", 0)) for e in episodes})
+    groups = list(dict.fromkeys(course_group(e["course"]) for e in sorted(episodes, key=lambda e: e["course"]["course_id"])))
+    names = list(summary)
+    per_group = {g: len({e["course"]["course_id"] for e in episodes if course_group(e["course"]) == g}) for g in groups}
+    group_text = ", ".join(f"{g} {n}" for g, n in per_group.items())
+    text = (f"# Closed-loop evaluation\n\n{header}{len(episodes)} episodes on {n_courses} course(s) "
+            f"({group_text}) "
+            f"x {len(repeats)} repeat(s). Success = goal reached; its 95 % interval resamples courses with their "
+            "repeats (bootstrap); time over successful runs; attitude and changes are per-episode means over the "
+            f"20 Hz trajectory, then mean ± std over valid episodes. Step compute uses the {clock} clock.\n\n"
+            "## All courses\n\n" + markdown_table(summary))
+    twins = [(a, b) for a, b in TWINS if a in names and b in names]
+    if twins:
+        text += "\nThe paper's comparisons (each TNT preset against its no-TNT twin):\n\n" + \
+            paired_table(episodes, names, twins)
+    text += "\nPaired success comparison, every pair (same courses, same seeds):\n\n" + paired_table(episodes, names)
+    if len(groups) > 1:
+        for g in groups:
+            sub = [e for e in episodes if course_group(e["course"]) == g]
+            text += f"\n## {g} courses\n\n" + markdown_table(summarise(sub, planners, clock))
+            if twins:
+                text += "\n" + paired_table(sub, names, twins)
     (out_dir / "table.md").write_text(text)
     if plots and summary:
         plot_summary(out_dir, episodes, summary)

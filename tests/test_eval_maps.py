@@ -1,0 +1,322 @@
+"""Closed-loop evaluation on a user's maps (issue 15): courses by rule and from a file, settled
+starts, repeats and their seeds, clustered intervals and paired tests, resume after a kill,
+and every bad input named."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tnt_drake.cli.main import main as cli_main
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.eval import closed_loop as cl
+from tnt_drake.eval.courses import (
+    MAX_START_TILT_RAD,
+    Course,
+    load_courses_file,
+    load_user_map,
+    map_courses,
+    settle_check,
+)
+from tnt_drake.eval.metrics import clustered_ci, paired_comparison, wilcoxon_p
+from tnt_drake.terrain.elevation_map import ElevationMap
+
+ROOT = Path(__file__).resolve().parents[1]
+RES = 0.02
+
+
+def _flat(path: Path, w_m: float = 2.4, h_m: float = 1.2, holes: bool = False) -> Path:
+    """A flat map (0.02 m cells); ``holes``: a NaN block in the middle and a NaN column strip."""
+    h = np.zeros((round(h_m / RES), round(w_m / RES)), np.float32)
+    if holes:
+        h[20:30, 50:70] = np.nan
+        h[:, 100:103] = np.nan
+    ElevationMap(h, RES).save(path)
+    return path
+
+
+def _plane(path: Path, deg: float, w_m: float = 2.4, h_m: float = 1.2) -> Path:
+    """A plane rising to the north (slope ``deg``): a vehicle facing east or west rolls by ``deg``."""
+    ny, nx = round(h_m / RES), round(w_m / RES)
+    y = (np.arange(ny) + 0.5) * RES
+    h = np.tile((math.tan(math.radians(deg)) * y)[:, None], (1, nx)).astype(np.float32)
+    ElevationMap(h, RES).save(path)
+    return path
+
+
+# ---- maps, rule and settling --------------------------------------------------------------------
+
+
+def test_user_map_unknown_cells_are_filled_and_the_rule_places_start_and_goal(tmp_path):
+    path = _flat(tmp_path / "holes.npz", holes=True)
+    emap = load_user_map(path)
+    assert not emap.unknown.any()  # filled for the simulator (nearest known height: 0 here)
+    assert float(np.nanmax(np.abs(emap.heights))) == 0.0
+    courses, rejected = map_courses([path])
+    assert rejected == []
+    (c,) = courses
+    assert c.course_id == "m00-holes" and c.group == "map" and c.map_file == str(path.resolve())
+    assert c.start[0] == pytest.approx(0.4) and c.goal[0] == pytest.approx(2.0) and c.start[2] == 0.0
+    assert 0.45 <= c.start[1] <= 0.75 and 0.45 <= c.goal[1] <= 0.75  # the side margins of a 1.2 m wide map
+    assert Course.from_dict(json.loads(json.dumps(c.to_dict()))) == c
+    assert map_courses([path]) == (courses, [])  # deterministic
+
+
+def test_settle_check_known_answers(tmp_path):
+    from tnt_drake.sim import VehicleSim
+
+    sim = VehicleSim(load_user_map(_plane(tmp_path / "p15.npz", 15.0)))
+    ok, why = settle_check(sim, 1.2, 0.6, 0.0)  # across the 15 deg slope: settles at ~15 deg roll
+    assert not ok and "settled at 15 deg tilt" in why
+    assert settle_check(sim, 1.2, 0.6, 0.0, max_tilt_rad=math.radians(20))[0]
+    ok, why = settle_check(sim, 0.05, 0.6, 0.0)  # the footprint hangs off the map
+    assert not ok and "edge" in why
+    flat = VehicleSim(load_user_map(_flat(tmp_path / "f.npz")))
+    assert settle_check(flat, 1.2, 0.6, 0.3) == (True, "")
+
+
+def test_a_course_that_cannot_settle_is_rejected_and_reported(tmp_path, capsys):
+    steep = _plane(tmp_path / "steep.npz", 14.0, w_m=2.4, h_m=1.2)  # 14 deg > the 10 deg start limit
+    assert MAX_START_TILT_RAD == pytest.approx(math.radians(10))
+    # a rejected course is reported (west-east and east-west tried; the map is too short
+    # south-north); with nothing left to drive, exit 2
+    rc = cli_main(["evaluate", "--planners", "astar", "--maps", str(steep), "--out", str(tmp_path / "ev")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "rejected course m00-steep" in err and "no course is left" in err
+    assert "west-east: no start settled" in err and "east-west: no start settled" in err
+    assert "south-north" not in err
+
+
+def test_courses_file(tmp_path):
+    _flat(tmp_path / "flat.npz")
+    _plane(tmp_path / "steep.npz", 14.0)
+    (tmp_path / "c.toml").write_text(
+        '[[course]]\nid = "a"\nmap = "flat.npz"\nstart = [0.5, 0.6]\ngoal = [1.9, 0.9]\n'
+        '[[course]]\nmap = "flat.npz"\nstart = [1.9, 0.6, 3.0]\ngoal = [0.5, 0.6]\n'
+        '[[course]]\nid = "tilted"\nmap = "steep.npz"\nstart = [1.2, 0.6, 0.0]\ngoal = [2.0, 0.6]\n')
+    courses, rejected = load_courses_file(tmp_path / "c.toml")
+    assert [c.course_id for c in courses] == ["a", "c01-flat"]
+    assert courses[0].start[2] == pytest.approx(math.atan2(0.3, 1.4))  # [x, y]: facing the goal
+    assert courses[1].start == (1.9, 0.6, 3.0)
+    assert [r[0] for r in rejected] == ["tilted"] and "did not settle" in rejected[0][1]
+
+
+# ---- bad input: exit 2, naming the file and the course ----------------------------------------------
+
+
+def _bad_courses_file(tmp_path: Path, start: str, goal: str) -> Path:
+    _flat(tmp_path / "flat.npz")
+    f = tmp_path / "bad.toml"
+    f.write_text(f'[[course]]\nid = "offside"\nmap = "flat.npz"\nstart = {start}\ngoal = {goal}\n')
+    return f
+
+
+@pytest.mark.parametrize("case", ["missing", "too_small", "no_known_cell", "start_off_map", "goal_off_map",
+                                  "start_at_edge", "courses_file_missing", "courses_file_map_missing"])
+def test_bad_maps_and_courses_exit_2_naming_file_and_course(tmp_path, capsys, case):
+    if case == "missing":
+        args, names = ["--maps", str(tmp_path / "nope.npz")], ["nope.npz", "m00-nope"]
+    elif case == "too_small":
+        small = _flat(tmp_path / "small.npz", 0.8, 0.8)
+        args, names = ["--maps", str(small)], ["small.npz", "m00-small", "too small"]
+    elif case == "no_known_cell":
+        ElevationMap(np.full((60, 120), np.nan, np.float32), RES).save(tmp_path / "void.npz")
+        args, names = ["--maps", str(tmp_path / "void.npz")], ["void.npz", "m00-void", "no cell is known"]
+    elif case == "start_off_map":
+        f = _bad_courses_file(tmp_path, "[5.0, 0.6, 0.0]", "[1.0, 0.6]")
+        args, names = ["--courses-file", str(f)], ["bad.toml", "offside", "start (5, 0.6) lies off map"]
+    elif case == "goal_off_map":
+        f = _bad_courses_file(tmp_path, "[0.5, 0.6, 0.0]", "[1.0, -0.3]")
+        args, names = ["--courses-file", str(f)], ["bad.toml", "offside", "goal (1, -0.3) lies off map"]
+    elif case == "start_at_edge":
+        f = _bad_courses_file(tmp_path, "[0.02, 0.6, 0.0]", "[1.0, 0.6]")
+        args, names = ["--courses-file", str(f)], ["bad.toml", "offside", "does not fit"]
+    elif case == "courses_file_missing":
+        args, names = ["--courses-file", str(tmp_path / "none.toml")], ["none.toml"]
+    else:
+        f = tmp_path / "c.toml"
+        f.write_text('[[course]]\nid = "k"\nmap = "gone.npz"\nstart = [0.5, 0.6]\ngoal = [1.9, 0.6]\n')
+        args, names = ["--courses-file", str(f)], ["gone.npz", "course k"]
+    out = tmp_path / "ev"
+    assert cli_main(["evaluate", "--planners", "astar", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "Traceback" not in err[0]
+    for name in names:
+        assert name in err[0], (name, err[0])
+    assert not (out / "episodes").exists()
+
+
+@pytest.mark.parametrize("extra, message", [(["--seeds", "0"], "--seeds"), (["--difficulties", "0.3,x"], "--difficulties"),
+                                            (["--difficulties", "1.5"], "--difficulties"),
+                                            (["--wall-budget-factor", "0.5"], "wall budget factor")])
+def test_bad_repeat_and_course_options_exit_2(tmp_path, capsys, extra, message):
+    assert cli_main(["evaluate", "--planners", "astar", *extra, "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error:") and message in err
+
+
+# ---- repeats: seeds, perturbed starts -----------------------------------------------------------------
+
+
+def test_episode_seeds_are_common_to_planners_and_differ_per_repeat_and_course():
+    s = {(c, r): cl.episode_seed(c, r) for c in ("m00-a", "m01-b") for r in range(3)}
+    assert len(set(s.values())) == 6
+    assert cl.episode_seed("m00-a", 1) == s[("m00-a", 1)]  # deterministic, no planner in the key
+    assert cl.episode_seed("m00-a", 1, course_seed=1) != s[("m00-a", 1)]
+    assert cl.episode_key("astar", "m00-a", 2) == "astar__m00-a__r2"
+
+
+def test_perturbed_start_is_seeded_and_falls_back_to_the_settled_start(tmp_path):
+    from tnt_drake.sim import VehicleSim
+
+    sim = VehicleSim(load_user_map(_flat(tmp_path / "f.npz")))
+    cfg = cl.ClosedLoopConfig()
+    _, a, ka = cl._perturbed_reset(sim, (1.0, 0.6, 0.0), cfg, seed=5)
+    _, b, _ = cl._perturbed_reset(sim, (1.0, 0.6, 0.0), cfg, seed=5)
+    _, c, _ = cl._perturbed_reset(sim, (1.0, 0.6, 0.0), cfg, seed=6)
+    assert a == b and a != c and ka == 1
+    assert math.dist(a[:2], (1.0, 0.6)) < 5 * cfg.start_jitter_m and abs(a[2]) < math.radians(5 * 4.0)
+    _, d, kd = cl._perturbed_reset(sim, (1.0, 0.6, 0.0), cl.ClosedLoopConfig(start_jitter_m=0, start_yaw_jitter_deg=0), 5)
+    assert d == (1.0, 0.6, 0.0) and kd == 0
+    # jittered draws 50 m wide all land off the map, so the given start is used
+    _, e, ke = cl._perturbed_reset(sim, (0.4, 0.6, 0.0), cl.ClosedLoopConfig(start_jitter_m=50.0), 5)
+    assert ke == cl.START_TRIES and e == (0.4, 0.6, 0.0)
+
+
+# ---- statistics over courses x repeats -----------------------------------------------------------------
+
+
+def test_clustered_ci_known_answers():
+    assert clustered_ci([[1, 0, 1]]) == (pytest.approx(2 / 3), pytest.approx(2 / 3))  # one course: no spread
+    assert clustered_ci([[1, 1], [1, 1, 1]]) == (1.0, 1.0)
+    assert all(math.isnan(v) for v in clustered_ci([]))
+    # two courses, one always succeeds, one never: resampled means are 0, 1/2, 1 -> (0, 1)
+    assert clustered_ci([[1, 1, 1], [0, 0, 0]]) == (0.0, 1.0)
+    lo, hi = clustered_ci([[1, 1, 0]] * 10 + [[0, 0, 0]] * 10, seed=1)
+    assert 0.1 < lo < 1 / 3 < hi < 0.55
+    assert clustered_ci([[1, 1, 0]] * 10 + [[0, 0, 0]] * 10, seed=1) == (lo, hi)  # seeded
+
+
+def test_wilcoxon_known_answers():
+    assert wilcoxon_p([0, 0, 0]) == 1.0
+    assert wilcoxon_p([1, 1, 1, 1, 1]) == pytest.approx(2 / 32)  # exact: all 5 signs positive
+    assert wilcoxon_p([1, -1]) == pytest.approx(1.0)
+
+
+def test_paired_comparison_over_courses_and_repeats():
+    def rec(planner, course, repeat, ok, t=10.0):
+        return {"planner": planner, "course": {"course_id": course}, "repeat": repeat, "valid": True,
+                "outcome": "goal_reached" if ok else "stuck", "time_s": t}
+
+    eps = []
+    for c in range(6):  # a succeeds on every repeat, b on one of three: a is better on all 6 courses
+        for r in range(3):
+            eps += [rec("a", f"c{c}", r, True, 8.0), rec("b", f"c{c}", r, r == 0, 10.0)]
+    res = paired_comparison(eps, "a", "b")
+    assert (res["n_common"], res["n_courses"], res["both"], res["only_a"], res["only_b"]) == (18, 6, 6, 12, 0)
+    assert res["courses_a_better"] == 6 and res["courses_b_better"] == 0
+    assert res["mean_diff"] == pytest.approx(2 / 3)
+    assert res["p_courses"] == pytest.approx(2 / 64)  # exact Wilcoxon, 6 positive differences
+    assert res["p_value"] == pytest.approx(2 * 0.5**12)  # McNemar 12-0
+    assert res["time_ratio"] == pytest.approx(0.8)
+
+
+# ---- resume: a killed run loses only the episodes in flight --------------------------------------------
+
+
+def test_an_interrupted_run_keeps_every_finished_episode(tmp_path, monkeypatch):
+    """A run that dies after its first result (in-process stand-in for a kill, with the second
+    episode in flight) has saved that one whole; the rerun runs only the other two and leaves
+    the saved one as it was."""
+    import tnt_drake.data.workers as workers
+
+    courses, _ = map_courses([_flat(tmp_path / "f.npz")])
+    cfg = cl.ClosedLoopConfig(timeout_s=0.3, latency=False)
+    real = workers.run_tasks
+
+    def dies_after_one(fn, tasks, n, on_result, **kw):
+        def cb(i, rec):
+            on_result(i, rec)
+            raise KeyboardInterrupt  # the run dies here
+        return real(fn, tasks, n, cb, **kw)
+
+    monkeypatch.setattr(workers, "run_tasks", dies_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        cl.run_evaluation(["astar"], courses, tmp_path / "ev", cfg, repeats=3, log=lambda _m: None)
+    (kept,) = (tmp_path / "ev" / "episodes").glob("*.json")
+    assert kept.name == "astar__m00-f__r0.json"
+    stamp = kept.stat().st_mtime_ns
+    monkeypatch.setattr(workers, "run_tasks", real)
+    lines = []
+    res = cl.run_evaluation(["astar"], courses, tmp_path / "ev", cfg, repeats=3, log=lines.append)
+    assert res["ran"] == 2 and res["skipped"] == 1 and "2 to run, 1 already finished" in lines[0]
+    assert kept.stat().st_mtime_ns == stamp
+    eps = cl.load_episodes(tmp_path / "ev")
+    assert sorted(e["repeat"] for e in eps) == [0, 1, 2]
+    assert len({e["seed"] for e in eps}) == 3 and len({tuple(e["start_used"]) for e in eps}) == 3
+
+
+def test_a_finished_episode_from_another_course_definition_is_refused(tmp_path):
+    from tnt_drake.errors import ConfigError
+
+    (c,) = map_courses([_flat(tmp_path / "f.npz")])[0]
+    cfg = cl.ClosedLoopConfig(timeout_s=0.3, latency=False)
+    cl.run_evaluation(["astar"], [c], tmp_path / "ev", cfg, log=lambda _m: None)
+    moved = Course(c.course_id, c.terrain, None, None, (0.5, 0.6, 0.0), c.goal, c.map_file, c.map_sha256)
+    with pytest.raises(ConfigError, match="another course"):
+        cl.run_evaluation(["astar"], [moved], tmp_path / "ev", cfg, log=lambda _m: None)
+    with pytest.raises(InvalidInputError, match="share an id"):
+        cl.run_evaluation(["astar"], [c, moved], tmp_path / "ev2", cfg, log=lambda _m: None)
+
+
+def test_a_map_changed_since_its_course_was_made_is_refused(tmp_path):
+    from tnt_drake.errors import ConfigError
+
+    path = _flat(tmp_path / "f.npz")
+    (c,) = map_courses([path])[0]
+    _flat(path, holes=True)
+    with pytest.raises(ConfigError, match="changed since the course was made"):
+        c.load_map()
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="process groups and SIGKILL as on Linux")
+def test_sigkill_loses_at_most_the_episodes_in_flight(tmp_path):
+    """SIGKILL (no handler runs) to the whole process group mid-run: every episode saved before
+    is kept whole, at most ``workers`` are lost, and the rerun completes the set."""
+    _flat(tmp_path / "f.npz")
+    args = [sys.executable, "-m", "tnt_drake.cli.main", "evaluate", "--planners", "astar", "--maps",
+            str(tmp_path / "f.npz"), "--seeds", "6", "--timeout-s", "1.5", "--no-latency", "--no-plots",
+            "--workers", "2", "--out", str(tmp_path / "ev")]
+    proc = subprocess.Popen(args, cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    episodes = tmp_path / "ev" / "episodes"
+    deadline = time.monotonic() + 240
+    while not (episodes.is_dir() and len(list(episodes.glob("*.json"))) >= 2):
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before it could be killed"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    kept = sorted(episodes.glob("*.json"))
+    assert 2 <= len(kept) < 6
+    for f in kept:
+        json.loads(f.read_text())  # whole, not torn
+    res = subprocess.run(args, cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300, check=False)
+    assert res.returncode == 0, res.stderr
+    assert f"{6 - len(kept)} to run, {len(kept)} already finished" in res.stderr
+    assert len(list(episodes.glob("*.json"))) == 6 and not list(episodes.glob(".tmp-*"))
