@@ -183,7 +183,8 @@ def test_fuzz_no_ok_trajectory_exceeds_a_limit(planner, scale, row0, col0, sx, g
 # ---- UTM-sized coordinates ----------------------------------------------------------------------------------
 SMALL = ElevationMap(np.array(MEDIUM.heights)[40:125, 0:230], MEDIUM.resolution_m)
 FAST_PRESETS = ["astar", "mppi", "tnt_mppi"]
-SLOW_PRESETS = ["astar_fine", "astar_tnt", "mppi_6dof", "qs_mppi", "mppi_geometric", "tal_mppi", "wmvct_mppi", "tnt_mppi_drake", "tnt_mppi_casadi",
+SLOW_PRESETS = ["astar_fine", "astar_tnt", "mppi_6dof", "qs_mppi", "mppi_geometric", "tal_mppi", "tnt_tal_mppi", "wmvct_mppi",
+                "tnt_mppi_drake", "tnt_mppi_casadi",
                 "tnt_mppi_drake_ipopt"]
 
 

@@ -287,6 +287,7 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
         t=[float(v) for v in ts], pose=pose_a.tolist(), cmd=[list(c) for c in cmds],
         calls=calls, maps=maps, status_counts=dict(Counter(calls["status"])), map_errors=dict(map_errors),
         final_distance_m=float(math.hypot(pose_a[-1, 0] - gx, pose_a[-1, 1] - gy)),
+        session_stats={k: int(v) for k, v in session.stats.items()},  # steps, deadline_hits, late_steps, held, ...
     )
     step_times = calls["cpu_s"] if config.clock == "cpu" else calls["wall_s"]
     record["metrics"] = episode_metrics(np.asarray(ts), pose_a, np.asarray(cmds, float).reshape(-1, 2), step_times,
