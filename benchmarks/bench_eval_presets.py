@@ -117,7 +117,7 @@ def main() -> None:
     meta = {"command": "python benchmarks/bench_eval_presets.py " + " ".join(
                 f"--{k.replace('_', '-')} {' '.join(map(str, v)) if isinstance(v, list) else v}"
                 for k, v in vars(args).items()),
-            "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "cpus": os.cpu_count(),
+            "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"), "cpus": os.cpu_count(),
             "nice": os.nice(0), "n_courses": len(courses), "sim_s": args.sim_s,
             "wall_budget_factor": args.wall_budget_factor, "courses": [c.course_id for c in courses]}
     write_md(out, rows, meta)
