@@ -217,11 +217,12 @@ class _SlowSession:
     def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed):
         self.n = 0
         self.last_error = None
+        self.stats = {"steps": 0}
 
     def update_map(self, emap, pose):
         _burn(self.map_cpu_s)
 
-    def step(self, state):
+    def step(self, state, t_s=None):
         from tnt_drake.api.session import Command
 
         self.n += 1

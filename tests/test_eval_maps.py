@@ -192,6 +192,41 @@ def test_perturbed_start_is_seeded_and_falls_back_to_the_settled_start(tmp_path)
     assert ke == cl.START_TRIES and e == (0.4, 0.6, 0.0)
 
 
+class _StallingSession:
+    """Drives for 0.5 s of simulated time, then answers "stalled" (and records the clock it is given)."""
+
+    stall_progress_m, stall_time_s = 0.05, 5.0
+
+    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed):
+        self.last_error, self.stats, self.clock = None, {"steps": 0}, []
+
+    def update_map(self, emap, pose):
+        pass
+
+    def step(self, state, t_s=None):
+        from tnt_drake.api.session import Command
+
+        self.clock.append(t_s)
+        if t_s < 0.5:
+            return Command(0.3, 0.0, 0.0, False, "ok")
+        return Command(0.0, 0.0, 0.0, False, "stalled")
+
+
+def test_a_stalled_planner_ends_the_episode_and_the_stall_clock_is_simulated_time(tmp_path, monkeypatch):
+    import tnt_drake.api.session as session_mod
+
+    made = []
+    monkeypatch.setattr(session_mod, "PlannerSession", lambda *a, **k: made.append(_StallingSession(*a, **k))
+                        or made[-1])
+    (c,) = map_courses([_flat(tmp_path / "f.npz")])[0]
+    rec = cl.run_episode("astar", c, cl.ClosedLoopConfig(timeout_s=20.0, latency=False), seed=0)
+    assert rec["outcome"] == "stalled" and rec["failure_cause"] == "stalled" and rec["valid"]
+    assert rec["time_s"] == pytest.approx(0.5 + 0.05 * cl.STALL_END_TICKS, abs=0.051)  # 1 s after the first "stalled"
+    assert made[0].clock[:3] == pytest.approx([0.0, 0.05, 0.1])  # the simulated clock, not the wall clock
+    rec = cl.run_episode("astar", c, cl.ClosedLoopConfig(timeout_s=2.0, latency=False, end_on_stall=False), seed=0)
+    assert rec["outcome"] == "timeout"
+
+
 # ---- statistics over courses x repeats -----------------------------------------------------------------
 
 

@@ -24,7 +24,8 @@ Note the session's own step budget is always wall time: on a loaded machine MPPI
 fewer iterations within it, which the recorded wall times show.
 
 Episodes end on a simulator event (``goal_reached``, ``rollover``, ``stuck``,
-``out_of_map``, ``numerical``) or at ``timeout_s`` of simulated time (``timeout``).
+``out_of_map``, ``numerical``), 1 s after the planner gave up (``stalled``: the session's
+stall clock runs on simulated time), or at ``timeout_s`` of simulated time (``timeout``).
 
 :func:`run_evaluation` runs planners x courses x repeats episodes on spawned worker processes
 (or Ray), one JSON file per finished episode (atomic write), skipping finished ones on a
@@ -92,6 +93,7 @@ class ClosedLoopConfig:
     start_jitter_m: float = 0.02
     start_yaw_jitter_deg: float = 4.0
     wall_budget_factor: float = 1.0
+    end_on_stall: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.timeout_s, (int, float)) and math.isfinite(self.timeout_s) and self.timeout_s > 0):
@@ -138,6 +140,7 @@ def late_ticks(compute_s: float, period_s: float) -> int:
     return max(0, math.ceil(compute_s / period_s - 1e-5) - 1)
 
 
+STALL_END_TICKS = 20  # an episode ends this many ticks (1 s) after the planner answered "stalled"
 START_TRIES = 4  # jittered starts tried before the course's own (settled) start is used
 
 
@@ -233,6 +236,7 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
     next_call = 0
     n_ticks = int(math.ceil(config.timeout_s / dt - 1e-9))
     outcome, detail = "timeout", f"no event in {config.timeout_s:g} s of simulated time"
+    stalled_ticks = 0
     for k in range(n_ticks):
         # mapping thread
         if pending_map is not None and k >= pending_map[0]:
@@ -248,7 +252,7 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
         # control thread
         if k >= next_call:
             with _Timer() as tm:
-                cmd = session.step(state_vector(obs))
+                cmd = session.step(state_vector(obs), t_s=float(obs.t))  # stall clock: simulated time
             late = late_ticks(tm.get(config.clock), dt) if config.latency else 0
             for key, val in (("tick", k), ("cpu_s", tm.cpu), ("wall_s", tm.wall), ("late_ticks", late),
                              ("deadline_hit", bool(cmd.deadline_hit)), ("status", cmd.status)):
@@ -271,6 +275,15 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
             ev = sim.event
             outcome, detail = ev.kind, ev.detail
             break
+        if config.end_on_stall and calls["status"] and calls["status"][-1] == "stalled":
+            stalled_ticks += 1
+            if stalled_ticks >= STALL_END_TICKS:  # the planner gave up and stopped the vehicle: a failure
+                outcome = "stalled"
+                detail = (f"the planner stopped the vehicle (no progress of {session.stall_progress_m:g} m toward "
+                          f"the goal in {session.stall_time_s:g} s of simulated time)")
+                break
+        else:
+            stalled_ticks = 0
     cause = None if outcome == "goal_reached" else outcome
     if outcome == "timeout" and calls["status"] and calls["status"][-1] in ("no_path", "hold", "no_map"):
         detail += f"; the planner's last answer was {calls['status'][-1]!r}"
@@ -287,7 +300,7 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
         t=[float(v) for v in ts], pose=pose_a.tolist(), cmd=[list(c) for c in cmds],
         calls=calls, maps=maps, status_counts=dict(Counter(calls["status"])), map_errors=dict(map_errors),
         final_distance_m=float(math.hypot(pose_a[-1, 0] - gx, pose_a[-1, 1] - gy)),
-        session_stats={k: int(v) for k, v in session.stats.items()},  # steps, deadline_hits, late_steps, held, ...
+        session_stats={k: int(v) for k, v in getattr(session, "stats", {}).items()},  # steps, deadline_hits, late_steps, held, ...
     )
     step_times = calls["cpu_s"] if config.clock == "cpu" else calls["wall_s"]
     record["metrics"] = episode_metrics(np.asarray(ts), pose_a, np.asarray(cmds, float).reshape(-1, 2), step_times,
