@@ -355,3 +355,33 @@ def test_sigkill_loses_at_most_the_episodes_in_flight(tmp_path):
     assert res.returncode == 0, res.stderr
     assert f"{6 - len(kept)} to run, {len(kept)} already finished" in res.stderr
     assert len(list(episodes.glob("*.json"))) == 6 and not list(episodes.glob(".tmp-*"))
+
+
+def test_generated_courses_replace_rejections_by_kind_and_skip_a_shipped_map_that_never_settles(monkeypatch):
+    """Known answer with a stand-in for make_course: d=0.45 courses with an index divisible by 5
+    and every testbed_hard course are rejected. The mix of indices 0..11 (3 easy, 3 medium,
+    3 hard, 3 shipped) is kept, each rejection replaced by the next index of its kind, and
+    testbed_hard is tried once only."""
+    import tnt_drake.eval.courses as cmod
+
+    tried = []
+
+    def fake(i, course_seed=0, settle=False, difficulties=None, shipped=True):
+        g = cmod._index_group(i, course_seed, difficulties, shipped)
+        tried.append(i)
+        name = g[1] if isinstance(g, tuple) else f"d{g:g}"
+        if name == "testbed_hard" or (g == 0.45 and i % 5 == 0):
+            raise cmod.CourseRejected(f"c{i:03d}-{name}", "no start settled")
+        seed, diff = (None, None) if isinstance(g, tuple) else (cmod.EVAL_TERRAIN_SEEDS[i], g)
+        return Course(f"c{i:03d}-{name}", name if seed is None else "rock_testbed", seed, diff, (0.4, 0.6, 0.0),
+                      (2.7, 0.6))
+
+    monkeypatch.setattr(cmod, "make_course", fake)
+    courses, rejected = cmod.generated_courses(12, 0)
+    ids = [c.course_id for c in courses]
+    assert [r[0] for r in rejected] == ["c005-d0.45", "c011-testbed_hard"]
+    assert "c014-d0.45" in ids and "c015-testbed_medium" in ids  # the replacements: next hard, next shipped
+    groups = [c.group for c in courses]
+    assert {g: groups.count(g) for g in set(groups)} == {"easy": 3, "medium": 3, "hard": 3, "shipped": 3}
+    assert 23 not in tried  # testbed_hard again at index 23: skipped
+    assert tried == sorted(tried) and max(tried) == 15

@@ -347,9 +347,10 @@ def make_course(index: int, course_seed: int = 0, settle: bool = False,
 
 
 def _index_group(index: int, course_seed: int, difficulties: Sequence[float] | None, shipped: bool) -> Any:
+    """A generated course's difficulty, or ``("shipped", map name)``."""
     diffs = tuple(GENERATED_DIFFICULTIES if difficulties is None else difficulties)
     if shipped and index % SHIPPED_EVERY == SHIPPED_EVERY - 1:
-        return SHIPPED_COURSES[(index // SHIPPED_EVERY + course_seed) % len(SHIPPED_COURSES)]
+        return "shipped", SHIPPED_COURSES[(index // SHIPPED_EVERY + course_seed) % len(SHIPPED_COURSES)]
     return float(diffs[index % len(diffs)])
 
 
@@ -358,32 +359,39 @@ def generated_courses(n: int, course_seed: int = 0, difficulties: Sequence[float
                       ) -> tuple[list[Course], list[tuple[str, str]]]:
     """``n`` courses whose starts and goals settle in the simulator, and the rejected ones as
     (course id, reason). The mix is that of course indices 0 .. n-1 (so many of each
-    difficulty, so many shipped maps); indices are tried in order and a rejected course is
-    replaced by the next index of its kind (a difficulty, or the same shipped map), so a
-    rejection does not shift the mix toward easier terrain. At most ``max_tries`` indices
-    (default 3 n + 30) are tried."""
+    difficulty, so many shipped-map courses); indices are tried in order and a rejected
+    course is replaced by the next index of its kind (the same difficulty, or any shipped
+    map), so a rejection does not shift the generated mix toward easier terrain. A shipped
+    map rejected once is not tried again (it is the same terrain; ``testbed_hard`` settles
+    nowhere). At most ``max_tries`` indices (default 3 n + 30) are tried."""
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n <= 0:
         raise InvalidInputError(f"number of courses must be a positive integer, got {n!r}")
     if n > COURSES_PER_SEED:
         raise InvalidInputError(f"at most {COURSES_PER_SEED} courses per course seed, got {n}")
+    def kind(i: int) -> Any:
+        g = _index_group(i, course_seed, difficulties, shipped)
+        return "shipped" if isinstance(g, tuple) else g
+
     want: dict[Any, int] = {}
     for i in range(int(n)):
-        g = _index_group(i, course_seed, difficulties, shipped)
-        want[g] = want.get(g, 0) + 1
+        want[kind(i)] = want.get(kind(i), 0) + 1
     courses: list[Course] = []
     rejected: list[tuple[str, str]] = []
+    bad_maps: set[str] = set()
     limit = min(COURSES_PER_SEED, 3 * int(n) + 30 if max_tries is None else int(max_tries))
     for i in range(limit):
         if len(courses) == n:
             break
-        g = _index_group(i, course_seed, difficulties, shipped)
-        if want.get(g, 0) == 0:
+        g, k = _index_group(i, course_seed, difficulties, shipped), kind(i)
+        if want.get(k, 0) == 0 or (isinstance(g, tuple) and g[1] in bad_maps):
             continue
         try:
             courses.append(make_course(i, course_seed, settle=True, difficulties=difficulties, shipped=shipped))
-            want[g] -= 1
+            want[k] -= 1
         except CourseRejected as exc:
             rejected.append((exc.course_id, exc.reason))
+            if isinstance(g, tuple):
+                bad_maps.add(g[1])
     if len(courses) < n:
         raise ConfigError(f"only {len(courses)} of {n} courses settled in the simulator within {limit} tried "
                           f"({len(rejected)} rejected); ask for fewer courses")
