@@ -42,8 +42,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--maps", nargs="+", metavar="FILE", default=None,
                    help="a user's map files (.npz, 8-bit scans such as the rock-bed .bmp, images, GeoTIFF, clouds): "
                         "one course each, start 0.4 m inside the west edge, goal 0.4 m inside the east edge, at "
-                        "seeded y's where the vehicle settles level; unknown cells are filled for the simulator "
-                        "with the nearest known height")
+                        "seeded y's where the vehicle settles level (then east-west, south-north, north-south if none "
+                        "settles); unknown cells are filled for the simulator with the nearest known height")
     p.add_argument("--courses-file", metavar="FILE", default=None,
                    help="TOML (or JSON) list of [[course]] tables: map (relative to the file), start [x, y, yaw], "
                         "goal [x, y], optional id")
