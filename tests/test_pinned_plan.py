@@ -1,10 +1,18 @@
-"""``tnt-drake plan``'s trajectory for a fixed seed, pinned to 1e-6 m across the issue-9 renovation.
+"""``tnt-drake plan``'s trajectory for a fixed seed, pinned to 1e-6 m.
 
-``tests/data/pinned_plan_seed0.json`` was written by ``tnt-drake plan --seed 0`` (all defaults:
-``terrain/testbed_medium.npz``, ``tnt_mppi_drake``) on main at 335793a, before the renovation.
-On that tree ``guidance.astar_grid`` was ignored and MPPI was always guided by the coarse
-``[astar]`` path (the bug issue 9 fixes), so the same plan is the default preset with
-``astar_grid = "coarse"``: that is what this test runs, so the pin holds before and after the fix.
+``tests/data/pinned_plan_seed0.json`` is ``tnt-drake plan --seed 0`` with all defaults
+(``terrain/testbed_medium.npz``, ``tnt_mppi_drake``).
+
+History of the pin (it changes only with a stated reason):
+
+* Recorded on main at 335793a, before the issue-9 renovation. That tree ignored
+  ``guidance.astar_grid`` (MPPI was always guided by the coarse ``[astar]`` path), so across
+  the renovation the test ran the default preset with ``astar_grid = "coarse"``; the
+  renovated tree, and the speed work merged on it, reproduced it to 1e-6 m (checked at
+  9e8d8bf).
+* Re-recorded with the defaults as they are (the fine guide the preset names) when the
+  retrained models and label format 2 landed: a new encoder and channel weights give a
+  new ``tnt`` costmap, hence a new plan.
 """
 
 from __future__ import annotations
@@ -21,12 +29,9 @@ PINNED = Path(__file__).parent / "data" / "pinned_plan_seed0.json"
 
 
 def test_plan_trajectory_is_pinned(tmp_path: Path, capsys) -> None:
-    text = (PLANNERS_DIR / "tnt_mppi_drake.toml").read_text(encoding="utf-8")
-    assert 'astar_grid = "fine"' in text
-    preset = tmp_path / "tnt_mppi_drake.toml"  # same name: the trajectory records the preset name
-    preset.write_text(text.replace('astar_grid = "fine"', 'astar_grid = "coarse"'), encoding="utf-8")
+    assert 'astar_grid = "fine"' in (PLANNERS_DIR / "tnt_mppi_drake.toml").read_text(encoding="utf-8")
     out = tmp_path / "out"
-    code = main(["plan", "--planner", str(preset), "--seed", "0", "--out", str(out), "--quiet"])
+    code = main(["plan", "--seed", "0", "--out", str(out), "--quiet"])
     _, err = capsys.readouterr()
     assert code == 0, err
     got = json.loads((out / "trajectory.json").read_text())
