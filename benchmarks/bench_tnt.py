@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from tnt_drake.models.tnt.labels import label_map
+from tnt_drake.models.tnt.labels import LABEL_HEADINGS, LABEL_SPEEDS, label_map
 from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS as ENC_PATH
 from tnt_drake.models.tnt.map_encoder import MapEncoder, load_encoder
 from tnt_drake.models.tnt.uncertainty import DEFAULT_WEIGHTS as UNC_PATHS
@@ -211,8 +211,9 @@ def main(argv: list[str] | None = None) -> int:
                      f"{diff_base:.1e} | {1e3 * t_geo:.1f} "
                      f"({t_geo / t_tnt:.2f}) | {1e3 * t_qs:.1f} ({t_qs / t_tnt:.2f}) |")
     lines += ["", "## Labelling (training-time cost, 1 thread)", "",
-              f"- `label_map` of the 320 x 260 @ 8 mm map at stride 4 (80 x 65 cells x 5 headings = 26,000 patches "
-              f"per net, plus roll/pitch): {t_label:.2f} s",
+              f"- `label_map` of the 320 x 260 @ 8 mm map at stride 4 (80 x 65 cells x {len(LABEL_HEADINGS)} headings = "
+              f"{80 * 65 * len(LABEL_HEADINGS):,} patches per net, each at {len(LABEL_SPEEDS)} commands, plus "
+              f"roll/pitch): {t_label:.2f} s",
               f"- one uncertainty net, {patches.shape[1]} x {patches.shape[2]} patches in batches of 16,384: "
               f"{16384 / t_net:,.0f} patches/s", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
