@@ -272,11 +272,9 @@ def test_an_interrupted_run_keeps_every_finished_episode(tmp_path, monkeypatch):
     """A run that dies after its first result (in-process stand-in for a kill, with the second
     episode in flight) has saved that one whole; the rerun runs only the other two and leaves
     the saved one as it was."""
-    import tnt_drake.data.workers as workers
-
     courses, _ = map_courses([_flat(tmp_path / "f.npz")])
     cfg = cl.ClosedLoopConfig(timeout_s=0.3, latency=False)
-    real = workers.run_tasks
+    real = cl.run_tasks
 
     def dies_after_one(fn, tasks, n, on_result, **kw):
         def cb(i, rec):
@@ -284,13 +282,13 @@ def test_an_interrupted_run_keeps_every_finished_episode(tmp_path, monkeypatch):
             raise KeyboardInterrupt  # the run dies here
         return real(fn, tasks, n, cb, **kw)
 
-    monkeypatch.setattr(workers, "run_tasks", dies_after_one)
+    monkeypatch.setattr(cl, "run_tasks", dies_after_one)
     with pytest.raises(KeyboardInterrupt):
         cl.run_evaluation(["astar"], courses, tmp_path / "ev", cfg, repeats=3, log=lambda _m: None)
     (kept,) = (tmp_path / "ev" / "episodes").glob("*.json")
     assert kept.name == "astar__m00-f__r0.json"
     stamp = kept.stat().st_mtime_ns
-    monkeypatch.setattr(workers, "run_tasks", real)
+    monkeypatch.setattr(cl, "run_tasks", real)
     lines = []
     res = cl.run_evaluation(["astar"], courses, tmp_path / "ev", cfg, repeats=3, log=lines.append)
     assert res["ran"] == 2 and res["skipped"] == 1 and "2 to run, 1 already finished" in lines[0]

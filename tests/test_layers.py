@@ -160,23 +160,12 @@ def test_data_package_imports_neither_torch_nor_mujoco() -> None:
     assert out.stdout.strip() == "[]", out.stdout + out.stderr
 
 
-# Files that other branches were editing while issue 9 moved code (their lazy imports are
-# annotated after those branches merge); every other module follows the rule.
-LAZY_NOT_YET_ANNOTATED = {
-    "tnt_drake/cli/evaluate_cmd.py", "tnt_drake/cli/plan_cmd.py", "tnt_drake/eval/closed_loop.py",
-    "tnt_drake/eval/courses.py", "tnt_drake/eval/recording.py", "tnt_drake/eval/report.py",
-    "tnt_drake/models/tnt/map_encoder.py", "tnt_drake/traversability/costmap.py", "tnt_drake/viz/meshcat_scene.py",
-}
-
-
 def test_function_level_imports_say_why() -> None:
     """Project imports go at module top; one inside a function (a heavy or optional dependency,
     a command loaded on demand) carries a ``# lazy: why`` comment on it or above its block."""
     unexplained = []
     for path in sorted(ROOT.rglob("*.py")):
         rel = path.relative_to(ROOT.parent).as_posix()
-        if rel in LAZY_NOT_YET_ANNOTATED:
-            continue
         lines = path.read_text(encoding="utf-8").split("\n")
         tree = ast.parse("\n".join(lines))
         top = {id(n) for n in tree.body}

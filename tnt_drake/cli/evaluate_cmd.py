@@ -16,6 +16,8 @@ from typing import Any
 
 from tnt_drake import shutdown
 from tnt_drake.data.workers import add_backend_arguments, check_backend
+from tnt_drake.errors import InvalidInputError
+from tnt_drake.optional import require
 
 DEFAULT_PLANNERS = "astar,tnt_mppi,mppi_geometric"
 
@@ -76,8 +78,8 @@ def register(subparsers: Any) -> None:
 
 
 def parse_planners(text: str) -> list[str]:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.api.presets import load_preset
-    from tnt_drake.errors import InvalidInputError
 
     names = [s.strip() for s in str(text).split(",") if s.strip()]
     if not names:
@@ -92,7 +94,7 @@ def parse_planners(text: str) -> list[str]:
 
 
 def run_evaluate(args: argparse.Namespace) -> int:
-    from tnt_drake.errors import InvalidInputError
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.eval.closed_loop import ClosedLoopConfig, load_episodes, run_evaluation
     from tnt_drake.eval.courses import (
         check_held_out,
@@ -151,8 +153,6 @@ def run_evaluate(args: argparse.Namespace) -> int:
     errors: list[dict[str, Any]] = []
     if not args.report_only:
         if args.record:
-            from tnt_drake.optional import require
-
             require("mcap", "ros", "--record")  # fail before any episode runs
         res = run_evaluation(planners, courses, out, config, course_seed=args.course_seed, workers=args.workers,
                              record_dir=out / "recordings" if args.record else None, backend=args.backend,

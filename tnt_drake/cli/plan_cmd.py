@@ -9,7 +9,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from tnt_drake.cli.map_io_cmd import add_map_input_options, load_map_input
+from tnt_drake.cli.map_io_cmd import add_map_input_options, load_map_input, map_messages
 from tnt_drake.errors import InvalidInputError, NoPathError
 from tnt_drake.paths import DEFAULT_MAP
 
@@ -93,6 +93,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # lazy: the models package loads only when plan runs (main imports this module for every command)
     from tnt_drake.models.checkpoints import MODELS_ENV
 
     before = os.environ.get(MODELS_ENV)
@@ -106,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.api.planning import plan
 
     def say(msg: str) -> None:
@@ -117,6 +119,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.bag_out is not None and Path(args.bag_out).exists():
         raise InvalidInputError(f"--bag-out {args.bag_out} exists already; a bag is written into a new folder")
     if args.models is not None:
+        # lazy: the models package loads only when plan runs (main imports this module for every command)
         from tnt_drake.models.checkpoints import MODELS_ENV
 
         if not Path(args.models).is_dir():
@@ -143,8 +146,10 @@ def _run(args: argparse.Namespace) -> int:
 
 def _write_outputs(args: argparse.Namespace, emap, result, traj, out: Path, say) -> int:
     if getattr(args, "figure", False):
+        # lazy: matplotlib loads only for --figure
         from tnt_drake.viz.plot import plot_plan
     else:  # PIL raster: no matplotlib import or figure (issue 13: about 1.3 s of the command's CPU)
+        # lazy: the PIL raster loads only when a plan is written
         from tnt_drake.viz.raster import write_plan_png as plot_plan
     start_xy, goal_xy = result.start_xy, result.goal_xy
     paths = [("A* guide", result.astar_xy, "deepskyblue")]
@@ -157,6 +162,7 @@ def _write_outputs(args: argparse.Namespace, emap, result, traj, out: Path, say)
     png = plot_plan(emap, result.costmap, paths, start_xy, goal_xy, out / "plan.png", title=title)
     js = traj.save_json(out / "trajectory.json")
     if args.html:
+        # lazy: Drake's Meshcat loads only for --html
         from tnt_drake.viz.meshcat_scene import write_plan_html
 
         html = write_plan_html(emap, result.costmap, traj, out / "plan.html", astar_xy=result.astar_xy,
@@ -164,7 +170,7 @@ def _write_outputs(args: argparse.Namespace, emap, result, traj, out: Path, say)
                                start_xy=start_xy, goal_xy=goal_xy)
         say(f"wrote {html}")
     if args.bag_out is not None:
-        from tnt_drake.cli.map_io_cmd import map_messages
+        # lazy: the ROS conversions (rosbags) load only for --bag-out
         from tnt_drake.ros import convert
         from tnt_drake.ros.bags import write_bag
 

@@ -56,9 +56,13 @@ from typing import Any
 import numpy as np
 
 from tnt_drake import shutdown
-from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.data.progress import Progress
+from tnt_drake.data.shards import atomic_write_bytes
+from tnt_drake.data.workers import check_backend, run_tasks
+from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.eval.courses import Course
 from tnt_drake.eval.metrics import episode_metrics
+from tnt_drake.runtime import configure_threads
 
 CLOCKS = ("cpu", "wall")
 RECORD_VERSION = 2  # 2: repeats (episode files PLANNER__COURSE__rN.json), seeds keyed by course id, start jitter
@@ -150,8 +154,6 @@ def _perturbed_reset(sim: Any, start: Sequence[float], config: ClosedLoopConfig,
     a jittered start off the map or one that does not settle is redrawn, up to
     :data:`START_TRIES` times, then the start itself is used. Returns (observation, start used,
     jittered draws tried)."""
-    from tnt_drake.errors import OutOfMapError
-
     sx, sy, syaw = (float(v) for v in start)
     if config.start_jitter_m > 0 or config.start_yaw_jitter_deg > 0:
         rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
@@ -177,6 +179,8 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
 
     ``recorder``: optional log hook (:class:`tnt_drake.eval.recording.McapEpisodeRecorder`),
     told of the start, each map update, planning call and tick, and the end; it only watches."""
+    # lazy: the planner stack (torch) and MuJoCo load only where an episode runs (listing courses,
+    # reading episodes and writing the report need neither)
     from tnt_drake.api.session import PlannerSession
     from tnt_drake.sim import SimConfig, VehicleSim
     from tnt_drake.sim.world import state_vector
@@ -326,12 +330,11 @@ def episode_seed(course_id: str, repeat: int, course_seed: int = 0) -> int:
 def _episode_task(task: dict[str, Any]) -> dict[str, Any]:
     """Worker entry point: one episode; an unexpected exception becomes an ``error`` record
     (not saved, so that a rerun tries again)."""
-    from tnt_drake.runtime import configure_threads
-
     configure_threads(1)
     course = Course.from_dict(task["course"])
     try:
         if task.get("record_dir"):
+            # lazy: the MCAP recorder (and the ROS conversions it draws) loads only with --record
             from tnt_drake.eval.recording import McapEpisodeRecorder
 
             path = Path(task["record_dir"]) / f"{episode_key(task['planner'], course, task.get('repeat', 0))}.mcap"
@@ -348,8 +351,6 @@ def _episode_task(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def _atomic_write_json(path: Path, obj: Any) -> None:
-    from tnt_drake.data.shards import atomic_write_bytes
-
     atomic_write_bytes(path, json.dumps(obj).encode())
 
 
@@ -377,9 +378,8 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
     ``record_dir``: also write one MCAP log per episode run there (``PLANNER__COURSE__rN.mcap``).
     ``backend``, ``address``: where episodes run (:func:`tnt_drake.data.workers.run_tasks`).
     """
+    # lazy: the presets pull in the planner stack (torch), needed only once a run starts
     from tnt_drake.api.presets import load_preset
-    from tnt_drake.data.progress import Progress
-    from tnt_drake.data.workers import check_backend, run_tasks
 
     say = log or (lambda msg: sys.stderr.write(msg + "\n"))
     if not planners:

@@ -43,9 +43,13 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.atomic import file_sha256
+from tnt_drake.data.terrains import check_simulable
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError, TntError
 from tnt_drake.paths import TERRAIN_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.generate import generate
+from tnt_drake.terrain.io_formats import read_elevation
 from tnt_drake.vehicle.attitude import roll_pitch_signed, wheel_offsets_world
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
@@ -141,10 +145,6 @@ def load_user_map(path: str | Path, expect_sha256: str | None = None, course_id:
 
     Raises :class:`InvalidInputError` naming the file (and the course, when given) if the file
     is missing, unreadable, has no known cell, or changed since the course was made."""
-    from tnt_drake.atomic import file_sha256
-    from tnt_drake.data.terrains import check_simulable
-    from tnt_drake.terrain.io_formats import read_elevation
-
     p = Path(path)
     where = f"map {p}" + (f" (course {course_id})" if course_id else "")
     if not p.is_file():
@@ -181,8 +181,6 @@ def settle_check(sim: Any, x: float, y: float, yaw: float, max_tilt_rad: float =
 
 def load_course_map(terrain: str, seed: int | None, difficulty: float | None) -> ElevationMap:
     if seed is not None:
-        from tnt_drake.terrain.generate import generate
-
         return generate(terrain, seed=int(seed), difficulty=float(difficulty))
     path = TERRAIN_DIR / f"{terrain}.npz"
     if not path.is_file():
@@ -294,6 +292,7 @@ def rule_start_goal(emap: ElevationMap, rng: np.random.Generator, course_id: str
     if not settle:  # the quasi-static rule alone (west to east), as before settling was added
         sx, gx = x0 + EDGE_MARGIN_M, x1 - EDGE_MARGIN_M
         return (sx, _pick_y(emap, sx, 0.0, rng, ahead_m=(0.0, 0.1, 0.2)), 0.0), (gx, _pick_y(emap, gx, 0.0, rng))
+    # lazy: MuJoCo loads only where a start is settled in the simulator
     from tnt_drake.sim import VehicleSim
 
     sim = VehicleSim(emap)
@@ -405,8 +404,6 @@ def map_courses(paths: Sequence[str | Path], course_seed: int = 0
 
     Course ids are ``m{k:02d}-{file stem}``. Exit-2 errors (missing file, no known cell, a
     map too small for a course) name the file and the course."""
-    from tnt_drake.atomic import file_sha256
-
     if not paths:
         raise InvalidInputError("--maps needs at least one map file")
     courses, rejected = [], []
@@ -438,7 +435,7 @@ def load_courses_file(path: str | Path) -> tuple[list[Course], list[tuple[str, s
     in the simulator rejects the course (returned as (id, reason))."""
     import tomllib
 
-    from tnt_drake.atomic import file_sha256
+    # lazy: MuJoCo loads only where a start is settled in the simulator
     from tnt_drake.sim import VehicleSim
     from tnt_drake.sim.events import out_of_map_cause
 

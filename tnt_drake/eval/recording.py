@@ -32,6 +32,8 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.optional import require
+from tnt_drake.planners.trajectory import Trajectory
+from tnt_drake.ros import convert
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 COMMAND_MSG = "tnt_drake_msgs/msg/Command"
@@ -54,8 +56,6 @@ class McapEpisodeRecorder:
         require("mcap", "ros", "recording an episode as MCAP")
         from mcap.writer import Writer
         from rosbags.typesys import get_types_from_msg
-
-        from tnt_drake.ros import convert
 
         self._convert = convert
         self.store = convert.typestore()
@@ -94,8 +94,6 @@ class McapEpisodeRecorder:
         return int(round(float(t_s) * 1e9))
 
     def _path(self, t_s: float, xy: np.ndarray, yaw: np.ndarray | None = None, z: np.ndarray | None = None) -> Any:
-        from tnt_drake.planners.trajectory import Trajectory
-
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         if yaw is None:
             d = np.diff(xy, axis=0)

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from tnt_drake.eval.courses import Course
 from tnt_drake.eval.metrics import STABILITY_KEYS, aggregate, paired_comparison
 
 # The paper's comparisons: each TNT preset against its no-TNT twin (same model).
@@ -19,8 +20,6 @@ TWINS = (("tnt_tal_mppi", "tal_mppi"), ("tnt_mppi", "qs_mppi"))
 
 def course_group(course: dict[str, Any]) -> str:
     """easy / medium / hard / shipped / map (:attr:`tnt_drake.eval.courses.Course.group`)."""
-    from tnt_drake.eval.courses import Course
-
     return Course.from_dict(course).group
 
 EPISODE_COLUMNS = ("row", "planner", "course", "group", "repeat", "seed", "outcome", "failure_cause", "success", "time_s", "final_distance_m",
@@ -198,8 +197,6 @@ def plot_paths(path: Path, episodes: Sequence[dict[str, Any]], max_courses: int 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-
-    from tnt_drake.eval.courses import Course
 
     courses = sorted({e["course"]["course_id"]: e["course"] for e in episodes}.values(),
                      key=lambda c: c["course_id"])[:max_courses]

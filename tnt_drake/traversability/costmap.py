@@ -21,6 +21,7 @@ import numpy as np
 
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain.grid_frame import GridFrame
+from tnt_drake.traversability.impassable import NAV2_LETHAL, NAV2_MAX_COST, NAV2_UNKNOWN
 
 
 @dataclass(frozen=True)
@@ -68,8 +69,6 @@ class Costmap(GridFrame):
 
     def nav2_codes(self) -> np.ndarray:
         """uint8 [H, W] in Nav2's costmap_2d convention: 0..252 cost, 254 lethal, 255 unknown."""
-        from tnt_drake.traversability.impassable import NAV2_LETHAL, NAV2_MAX_COST, NAV2_UNKNOWN
-
         codes = np.rint(self.cost * NAV2_MAX_COST).astype(np.uint8)
         codes[self.impassable] = NAV2_LETHAL
         codes[self.unknown] = NAV2_UNKNOWN

@@ -62,6 +62,7 @@ from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.attitude import roll_pitch_signed, wheel_offsets_world
 from tnt_drake.vehicle.params import V4W, VehicleParams
+from tnt_drake.viz.plot import COST_CMAP_TOP, IMPASSABLE_RGB, UNKNOWN_RGB, class_rgb
 
 ColorBy = Literal["elevation", "traversability"]
 COLOR_MODES: tuple[str, ...] = ("elevation", "traversability")
@@ -81,7 +82,6 @@ VEHICLE_PATH = f"{ROOT}/vehicle"
 # Same colormaps as the 2-D plot (tnt_drake.viz.plot), so both pictures read alike.
 ELEVATION_CMAP = "terrain"
 COST_CMAP = "magma_r"
-UNKNOWN_RGB = (0.55, 0.55, 0.55)
 LETHAL_RGB = (0.0, 0.0, 0.0)
 
 ASTAR_RGBA = Rgba(1.0, 0.45, 0.0, 1.0)
@@ -214,8 +214,6 @@ def elevation_colors(mesh: TerrainMesh, emap: ElevationMap, cmap: str = ELEVATIO
 def cost_colors(mesh: TerrainMesh, costmap: Costmap, cmap: str = COST_CMAP) -> np.ndarray:
     """[3, N] RGB per mesh vertex: worst class within the vertex's stride window (impassable
     black, then unknown grey, then the highest cost), as :func:`tnt_drake.viz.plot.class_rgb`."""
-    from tnt_drake.viz.plot import class_rgb
-
     size = mesh.stride
 
     def worst(a: np.ndarray) -> np.ndarray:
@@ -497,8 +495,6 @@ class PlanScene:
 
 def class_legend_html(costmap: Costmap) -> str:
     """A fixed legend box for the traversability layer: each class's colour and share."""
-    from tnt_drake.viz.plot import COST_CMAP_TOP, IMPASSABLE_RGB, UNKNOWN_RGB
-
     def css(rgb: Sequence[float]) -> str:
         return "rgb({},{},{})".format(*(int(round(255 * c)) for c in rgb[:3]))
 

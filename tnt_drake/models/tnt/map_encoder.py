@@ -47,9 +47,21 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tnt_drake.data.dataset import split_terrains
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
-from tnt_drake.models.tnt.labels import CHANNELS, LABEL_VERSION, N_CHANNELS, LabelFile
+from tnt_drake.geometry.roll_pitch import roll_pitch_map
+from tnt_drake.models.cards import write_model_card
+from tnt_drake.models.checkpoints import ModelFileError, file_size_bytes, load_frozen_net, save_model_file
+from tnt_drake.models.tnt.labels import (
+    CHANNELS,
+    LABEL_HEADINGS,
+    LABEL_VERSION,
+    N_CHANNELS,
+    LabelFile,
+    label_path,
+    load_labels,
+    map_files,
+)
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
@@ -389,9 +401,6 @@ class MapEncoderV2(nn.Module):
         The working grid is the map's stride-s grid; heights are low-passed (Gaussian, sigma
         s / 2 cells: anti-aliasing) before they are taken there.
         """
-        from tnt_drake.geometry.roll_pitch import roll_pitch_map
-        from tnt_drake.models.tnt.labels import LABEL_HEADINGS
-
         known = ~np.isnan(heights)
         if not known.any():
             raise InvalidInputError("the map has no known cell; the encoder needs heights")
@@ -603,8 +612,6 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
 
 def load_labelled_maps(root: str | Path, names: list[str]) -> list[LabelledMap]:
     """Maps ``names`` (stems) of a folder and their label files (:func:`~tnt_drake.models.tnt.labels.map_files`)."""
-    from tnt_drake.models.tnt.labels import label_path, load_labels, map_files
-
     by_stem = {f.stem: f for f in map_files(root)}
     out = []
     for name in names:
@@ -618,11 +625,6 @@ def load_labelled_maps(root: str | Path, names: list[str]) -> list[LabelledMap]:
 
 def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date: str) -> int:
     """The body of ``tnt-drake train encoder`` (options: :func:`tnt_drake.cli.train_tnt_cmd.add_encoder_args`)."""
-    from tnt_drake.data.dataset import split_terrains
-    from tnt_drake.models.cards import write_model_card
-    from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
-    from tnt_drake.models.tnt.labels import map_files
-
     if args.crop < 8 or args.crops_per_map < 1:
         raise ConfigError("--crop must be >= 8 label cells and --crops-per-map >= 1")
     torch.set_num_threads(args.threads)
