@@ -93,6 +93,32 @@ def test_world_to_grid_and_world_to_cell_invert_cell_center():
     assert float(gc) == pytest.approx(3.5) and float(gr) == pytest.approx(2.0)
 
 
+def test_cell_index_is_world_to_cell_in_numpy_and_torch():
+    """One cell-index rule: the torch form (batched, as the MPPI lethal mask uses it) gives
+    the same cells as ``world_to_cell``, on cell edges and off the map too."""
+    import torch
+
+    from tnt_drake.planners.costs import CellMask
+    from tnt_drake.terrain.grid_frame import cell_index
+
+    emap = _map()
+    res, (ox, oy) = emap.resolution_m, emap.origin_xy
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.3, 1.3, size=(4, 50, 2)) * np.asarray(emap.size_xy_m) + (ox, oy)
+    xy[0, :10, 0] = ox + np.arange(10) * res  # exactly on cell edges
+    r, c = emap.world_to_cell(xy[..., 0], xy[..., 1])
+    tr, tc = cell_index(torch.from_numpy(xy[..., 0]), torch.from_numpy(xy[..., 1]), (ox, oy), res,
+                        floor=torch.floor)
+    np.testing.assert_array_equal(tr.long().numpy(), r)
+    np.testing.assert_array_equal(tc.long().numpy(), c)
+    mask = rng.random(emap.shape) < 0.5
+    inside = (r >= 0) & (r < emap.shape[0]) & (c >= 0) & (c < emap.shape[1])
+    expect = np.zeros(r.shape, dtype=bool)
+    expect[inside] = mask[r[inside], c[inside]]
+    got = CellMask(mask, res, (ox, oy)).at(torch.from_numpy(xy)).numpy()
+    np.testing.assert_array_equal(got, expect)
+
+
 def test_bounds_contains_and_check_point():
     emap = _map()
     x0, x1, y0, y1 = emap.bounds

@@ -194,8 +194,7 @@ def start_tilt(emap: ElevationMap, x: float, y: float, yaw: float, params: Vehic
     dxs, dys = wheel_offsets_world(np.asarray(yaw, float), params)
     h = []
     for dx, dy in zip(dxs, dys, strict=True):
-        j = int(math.floor((x + float(dx) - emap.origin_xy[0]) / emap.resolution_m))
-        i = int(math.floor((y + float(dy) - emap.origin_xy[1]) / emap.resolution_m))
+        i, j = (int(v) for v in emap.world_to_cell(x + float(dx), y + float(dy)))
         if not (0 <= i < emap.shape[0] and 0 <= j < emap.shape[1]):
             return float("nan")
         h.append(float(emap.heights[i, j]))

@@ -39,6 +39,7 @@ from tnt_drake.config import check_number, field_names
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.astar import cost_to_go as compute_ctg
 from tnt_drake.planners.grid import DEFAULT_COARSE_CELLS_LONG_AXIS, coarsen_costmap
+from tnt_drake.terrain.grid_frame import cell_index
 from tnt_drake.vehicle.dynamics import S
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
@@ -117,8 +118,9 @@ def as_goal_xy(goal_xy: Any) -> tuple[float, float]:
 class CellMask:
     """A boolean grid looked up at world points by nearest cell (torch, batched).
 
-    Same indexing as the maps: the cell containing ``(x, y)`` is column
-    ``floor((x - origin_x) / res)``, row ``floor((y - origin_y) / res)``. Points off the
+    Same indexing as the maps (:func:`~tnt_drake.terrain.grid_frame.cell_index`): the cell
+    containing ``(x, y)`` is column ``floor((x - origin_x) / res)``, row
+    ``floor((y - origin_y) / res)``. Points off the
     grid read ``outside`` (default False: off-map is :class:`MapBoundsTerm`'s business).
     """
 
@@ -141,8 +143,7 @@ class CellMask:
 
     def at(self, xy: torch.Tensor) -> torch.Tensor:
         """``xy[..., 2]`` world points -> bool ``[...]``."""
-        col = torch.floor((xy[..., 0] - self.ox) / self.res)
-        row = torch.floor((xy[..., 1] - self.oy) / self.res)
+        row, col = cell_index(xy[..., 0], xy[..., 1], (self.ox, self.oy), self.res, floor=torch.floor)
         inside = (col >= 0) & (col < self.w) & (row >= 0) & (row < self.h)
         idx = torch.where(inside, row * self.w + col, torch.full_like(col, self.h * self.w))
         return self.flat[idx.long()]

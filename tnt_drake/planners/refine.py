@@ -99,6 +99,7 @@ from tnt_drake.planners.refine_transcription import (
     evaluate_block,
 )
 from tnt_drake.planners.trajectory import Trajectory
+from tnt_drake.terrain.grid_frame import cell_index
 from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.params import VehicleParams
 
@@ -416,8 +417,7 @@ class RefineProblem:
             note("map", float(np.max(np.maximum.reduce([x0 - xs, xs - x1, y0 - ys, ys - y1]))))
         if self.lethal is not None and np.asarray(self.lethal.lethal).any():
             lm = self.lethal
-            col = np.floor((X[:, 0] - lm.origin_xy[0]) / lm.resolution_m).astype(int)
-            row = np.floor((X[:, 1] - lm.origin_xy[1]) / lm.resolution_m).astype(int)
+            row, col = (a.astype(int) for a in cell_index(X[:, 0], X[:, 1], lm.origin_xy, lm.resolution_m))
             h, w = lm.lethal.shape
             inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
             hit = np.zeros(len(X), dtype=bool)

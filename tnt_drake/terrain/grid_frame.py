@@ -3,11 +3,27 @@
 One definition of the frame math of DESIGN.md: cell (row i, column j) has its centre at
 ``(origin_x + (j + 0.5) * resolution, origin_y + (i + 0.5) * resolution)``; row 0 is the
 southern edge. Subclasses provide ``shape``, ``resolution_m`` and ``origin_xy``.
+:func:`cell_index` is the cell-index rule for code that holds only an origin and a
+resolution, or torch tensors.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+from typing import Any
+
 import numpy as np
+
+
+def cell_index(x: Any, y: Any, origin_xy: Sequence[float], resolution_m: float,
+               floor: Callable[[Any], Any] = np.floor) -> tuple[Any, Any]:
+    """(row, col) of the cell containing world (x, y), still as floats: ``floor`` of the
+    offset from the origin in cells (may be off the map). Any array type: numpy arrays by
+    default, torch tensors (batched, on their device) with ``floor=torch.floor``.
+    :meth:`GridFrame.world_to_cell` is this, cast to int64."""
+    col = floor((x - origin_xy[0]) / resolution_m)
+    row = floor((y - origin_xy[1]) / resolution_m)
+    return row, col
 
 
 class GridFrame:
@@ -49,10 +65,9 @@ class GridFrame:
 
     def world_to_cell(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Integer (row, col) of the cell containing world (x, y) (may be off the map)."""
-        ox, oy = self.origin_xy
-        col = np.floor((np.asarray(x, dtype=float) - ox) / self.resolution_m).astype(np.int64)
-        row = np.floor((np.asarray(y, dtype=float) - oy) / self.resolution_m).astype(np.int64)
-        return row, col
+        row, col = cell_index(np.asarray(x, dtype=float), np.asarray(y, dtype=float), self.origin_xy,
+                              self.resolution_m)
+        return row.astype(np.int64), col.astype(np.int64)
 
     def contains(self, x: np.ndarray | float, y: np.ndarray | float) -> np.ndarray:
         """True where world (x, y) lies on the map (inside its outer edges)."""

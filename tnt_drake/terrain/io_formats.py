@@ -39,6 +39,7 @@ from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.optional import require
 from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.grid_frame import cell_index
 from tnt_drake.terrain.scan import check_image_size, import_scan
 
 IMAGE_SUFFIXES = (".png", ".bmp")
@@ -283,8 +284,7 @@ def bin_points(points: np.ndarray, opts: ImportConfig, source: Path | None = Non
         ox, oy = (_finite(v, "--origin") for v in opts.origin_xy)
     else:
         ox, oy = float(pts[:, 0].min()), float(pts[:, 1].min())
-    cols = np.floor((pts[:, 0] - ox) / res).astype(np.int64)
-    rows = np.floor((pts[:, 1] - oy) / res).astype(np.int64)
+    rows, cols = (a.astype(np.int64) for a in cell_index(pts[:, 0], pts[:, 1], (ox, oy), res))
     keep = (cols >= 0) & (rows >= 0)
     if not keep.any():
         raise MapFormatError(f"{where}no point lies east and north of the origin ({ox}, {oy})")
