@@ -7,7 +7,8 @@ things repeat in all of them, and live here once:
 * **From a table** (:func:`from_table`): ``cls(**table)`` after checking that every key is
   a field of ``cls``; any error names where the table came from (``"preset x.toml
   [refine]"``), the key, and the allowed keys. :func:`unknown_keys` is the check alone, for
-  readers that raise their own error type (model files, dataset manifests).
+  readers that raise their own error type or message (model files, dataset manifests,
+  channel-weight files).
 * **Field checks** in ``__post_init__``: :func:`check_number` (finite, a bound, optionally
   an integer or None), :func:`check_positive` (several fields at once), :func:`check_choice`
   and :func:`check_bool`. They raise :class:`~tnt_drake.errors.ConfigError` whose message
@@ -31,9 +32,11 @@ def field_names(cls: type) -> set[str]:
     return {f.name for f in dataclasses.fields(cls)}
 
 
-def unknown_keys(cls: type, table: Any) -> list[str]:
-    """The keys of ``table`` that are not fields of dataclass ``cls``, sorted."""
-    return sorted(set(table) - field_names(cls))
+def unknown_keys(cls: type | Iterable[str], table: Any) -> list[str]:
+    """The keys of ``table`` that are not fields of dataclass ``cls``, sorted. ``cls`` may
+    instead be the allowed names themselves (a table that is no dataclass: channel names)."""
+    allowed = field_names(cls) if isinstance(cls, type) else set(cls)
+    return sorted(set(table) - allowed)
 
 
 def from_table(cls: type[T], table: Any, where: str) -> T:

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import load_model_file, resolve_model_path
 from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
@@ -93,7 +94,7 @@ class ChannelWeights:
     @classmethod
     def from_mapping(cls, weights: Mapping[str, Any], name: str = "custom", description: str = "") -> ChannelWeights:
         """Weights by channel name (unlisted channels weigh 0); ConfigError on an unknown name or a non-number."""
-        unknown = sorted(set(weights) - set(CHANNELS))
+        unknown = unknown_keys(CHANNELS, weights)
         if unknown:
             raise ConfigError(f"{name}: unknown channel(s) {', '.join(unknown)}; channels are {', '.join(CHANNELS)}")
         vals = []
@@ -114,7 +115,7 @@ class ChannelWeights:
             data = tomllib.loads(path.read_text())
         except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise ConfigError(f"cannot read channel-weights file {path}: {exc}") from exc
-        unknown = sorted(set(data) - set(_TOP_KEYS))
+        unknown = unknown_keys(_TOP_KEYS, data)
         if unknown:
             raise ConfigError(f"{path}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(_TOP_KEYS)}")
         weights = data.get("weights")

@@ -38,7 +38,7 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tnt_drake.config import unknown_keys
 from tnt_drake.data.dataset import split_terrains
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.roll_pitch import roll_pitch_map
@@ -125,7 +126,7 @@ class EncoderConfig:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EncoderConfig:
-        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        unknown = unknown_keys(cls, d)
         if unknown:
             raise ModelFileError(f"encoder config has unknown field(s) {', '.join(unknown)}; the file is from "
                                  "another version")
