@@ -38,7 +38,7 @@ import torch
 from scipy import ndimage
 
 from tnt_drake.terrain import ElevationMap
-from tnt_drake.traversability import DEFAULT_HEADINGS, HeightGrid, PatchSpec, iter_cell_patches, roll_pitch_map
+from tnt_drake.traversability import DEFAULT_HEADINGS, HeightGrid, PatchConfig, iter_cell_patches, roll_pitch_map
 from tnt_drake.vehicle.attitude import roll_pitch_signed, wheel_offsets_world
 from tnt_drake.vehicle.params import V4W
 
@@ -122,7 +122,7 @@ def peer_gather(grid: HeightGrid, headings):
 
 
 # ---- (ii) peer ----------------------------------------------------------------------------
-def peer_patches(filled: np.ndarray, rows: np.ndarray, heading: float, spec: PatchSpec):
+def peer_patches(filled: np.ndarray, rows: np.ndarray, heading: float, spec: PatchConfig):
     """Footprint patches for cells (rows x all columns) at one heading with map_coordinates."""
     shape = spec.shape_for(RES)
     by, bx = spec.body_offsets(shape)
@@ -135,7 +135,7 @@ def peer_patches(filled: np.ndarray, rows: np.ndarray, heading: float, spec: Pat
     return out.reshape(pr.shape)
 
 
-def run_patches(grid: HeightGrid, spec: PatchSpec, with_known: bool, max_chunk: int) -> float:
+def run_patches(grid: HeightGrid, spec: PatchConfig, with_known: bool, max_chunk: int) -> float:
     total = 0.0
     for _, _, p in iter_cell_patches(grid, DEFAULT_HEADINGS, spec, max_chunk_samples=max_chunk,
                                      with_known=with_known):
@@ -191,7 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     # (ii) full footprint patches.
     patch_rows = []
     peer_rows = np.arange(0, SIZE, max(1, SIZE // args.peer_rows))[: args.peer_rows]
-    for spec, label, reps in ((PatchSpec(), "footprint at map resolution", 1), (PatchSpec(size=(10, 16)), "coarse", 2)):
+    for spec, label, reps in ((PatchConfig(), "footprint at map resolution", 1), (PatchConfig(size=(10, 16)), "coarse", 2)):
         shape = spec.shape_for(RES)
         t_peer, peer_out = best_of(lambda spec=spec: peer_patches(filled, peer_rows, math.pi / 4, spec), reps)
         # The peer agrees with ours on the same cells.

@@ -249,9 +249,9 @@ def test_loader_patch_futures_and_local_maps_on_a_plane(tmp_path: Path) -> None:
     data = CollectedData.open(root)
     ds = TransitionDataset(data, split="all", horizon=3)
     assert ds.rows.tolist() == list(range(12 - 3))  # row t needs rows t..t+3 in the episode
-    from tnt_drake.geometry.patches import PatchSpec
+    from tnt_drake.geometry.patches import PatchConfig
 
-    by, bx = PatchSpec.from_vehicle(V4W).body_offsets((38, 60))
+    by, bx = PatchConfig.from_vehicle(V4W).body_offsets((38, 60))
     east = ds[0]  # facing +x: the patch rises along its columns, slope x body-forward offset
     np.testing.assert_allclose(east["patch"].numpy(), np.broadcast_to(0.1 * bx, (38, 60)), atol=1e-5)
     assert float(east["patch_z0"]) == pytest.approx(0.1, abs=1e-5) and float(east["patch_known"]) == 1.0

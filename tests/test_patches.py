@@ -13,7 +13,7 @@ from tnt_drake.errors import ConfigError, InvalidInputError, MapFormatError, Out
 from tnt_drake.terrain import ElevationMap, fill_unknown
 from tnt_drake.traversability import (
     HeightGrid,
-    PatchSpec,
+    PatchConfig,
     iter_cell_patches,
     patches_at_cells,
     patches_at_poses,
@@ -49,7 +49,7 @@ def test_patch_at_integer_offsets_equals_raw_cells():
     h = emap.heights.astype(np.float64)
     grid = HeightGrid.from_map(emap, dtype=torch.float64)
     # 3 x 5 samples spaced one cell apart, centred on the cell: offsets -1..1 rows, -2..2 cols.
-    spec = PatchSpec(length_m=5 * RES, width_m=3 * RES, size=(3, 5))
+    spec = PatchConfig(length_m=5 * RES, width_m=3 * RES, size=(3, 5))
     m, n = 17, 23
     p = patches_at_cells(grid, m, n, 0.0, spec).heights.numpy()
     np.testing.assert_allclose(p, h[m - 1:m + 2, n - 2:n + 3], atol=1e-12)
@@ -80,7 +80,7 @@ def test_patches_commute_with_rotating_the_map_by_90_degrees():
     m = np.array([10, 18, 25, 3])
     n = np.array([12, 22, 30, 40])
     yaw = np.array([0.3, -1.2, 2.0, math.pi / 4])
-    spec = PatchSpec(size=(9, 13))
+    spec = PatchConfig(size=(9, 13))
     a = patches_at_cells(emap, m, n, yaw, spec)
     b = patches_at_cells(rotated, n, h_rows - 1 - m, yaw + math.pi / 2, spec)
     np.testing.assert_allclose(a.heights.numpy(), b.heights.numpy(), atol=1e-5)
@@ -90,7 +90,7 @@ def test_patches_commute_with_rotating_the_map_by_90_degrees():
 def test_square_patch_at_heading_plus_90_is_the_rotated_patch():
     rng = np.random.default_rng(3)
     emap = random_map(rng)
-    spec = PatchSpec(length_m=0.2, width_m=0.2, size=(11, 11))
+    spec = PatchConfig(length_m=0.2, width_m=0.2, size=(11, 11))
     yaw = np.array([0.0, 0.7, -2.1])
     p0 = patches_at_cells(emap, 20, 25, yaw, spec).heights.numpy()
     p1 = patches_at_cells(emap, 20, 25, yaw + math.pi / 2, spec).heights.numpy()
@@ -105,7 +105,7 @@ def test_patch_of_a_plane_is_the_plane_in_body_coordinates():
     gx, gy = 0.3, -0.2
     rows, cols = np.meshgrid(np.arange(h), np.arange(w), indexing="ij")
     emap = ElevationMap((gx * (cols + 0.5) * RES + gy * (rows + 0.5) * RES).astype(np.float32), RES)
-    spec = PatchSpec()
+    spec = PatchConfig()
     x, y, yaw = 0.35, 0.31, 0.9
     p = patches_at_poses(emap, x, y, yaw, spec)
     by, bx = spec.body_offsets(spec.shape_for(RES))
@@ -121,7 +121,7 @@ def test_nan_cells_are_filled_and_counted_in_the_known_fraction():
     heights[10, 10] = np.nan  # surrounded by 0.0 -> filled with 0.0
     heights[12, 20] = np.nan  # surrounded by 0.1
     emap = ElevationMap(heights, RES)
-    spec = PatchSpec(length_m=5 * RES, width_m=5 * RES, size=(5, 5))  # samples on cell centres
+    spec = PatchConfig(length_m=5 * RES, width_m=5 * RES, size=(5, 5))  # samples on cell centres
     p = patches_at_cells(emap, [10, 12, 25], [10, 20, 25], 0.0, spec)
     np.testing.assert_allclose(p.known_fraction.numpy(), [24 / 25, 24 / 25, 1.0], atol=1e-6)
     filled = fill_unknown(heights)
@@ -136,7 +136,7 @@ def test_nan_cells_are_filled_and_counted_in_the_known_fraction():
 def test_off_map_samples_are_border_clamped_and_unknown():
     rng = np.random.default_rng(4)
     emap = random_map(rng, 20, 20, origin=(0.0, 0.0))
-    spec = PatchSpec(length_m=0.05, width_m=0.05, size=(3, 3))
+    spec = PatchConfig(length_m=0.05, width_m=0.05, size=(3, 3))
     far = patches_at_poses(emap, -5.0, 0.1, 0.0, spec)  # 5 m west of the map
     assert float(far.known_fraction) == 0.0
     np.testing.assert_allclose(far.heights.numpy()[:, 0], far.heights.numpy()[:, 2])  # all clamped to col 0
@@ -157,7 +157,7 @@ def test_batch_shapes_broadcast_and_iter_cell_patches_covers_every_cell():
     rng = np.random.default_rng(5)
     emap = random_map(rng, 12, 9)
     grid = HeightGrid.from_map(emap)
-    spec = PatchSpec(size=(4, 6))
+    spec = PatchConfig(size=(4, 6))
     p = patches_at_cells(grid, np.arange(12)[:, None], np.arange(9)[None, :], 0.5, spec)
     assert p.heights.shape == (12, 9, 4, 6) and p.known_fraction.shape == (12, 9)
     headings = [0.0, 1.0]
@@ -174,10 +174,10 @@ def test_batch_shapes_broadcast_and_iter_cell_patches_covers_every_cell():
 
 
 def test_patch_size_follows_resolution_and_spec():
-    assert PatchSpec().shape_for(0.01) == (30, 48)
-    assert PatchSpec().shape_for(0.008) == (38, 60)
-    assert PatchSpec().shape_for(1.0) == (2, 2)
-    assert PatchSpec(size=(40, 40)).shape_for(0.01) == (40, 40)
+    assert PatchConfig().shape_for(0.01) == (30, 48)
+    assert PatchConfig().shape_for(0.008) == (38, 60)
+    assert PatchConfig().shape_for(1.0) == (2, 2)
+    assert PatchConfig(size=(40, 40)).shape_for(0.01) == (40, 40)
 
 
 def test_bad_inputs_raise_typed_errors():
@@ -191,12 +191,12 @@ def test_bad_inputs_raise_typed_errors():
     with pytest.raises(InvalidInputError):
         patches_at_poses(emap, 0.0, 0.0, float("nan"))
     with pytest.raises(InvalidInputError):
-        list(iter_cell_patches(emap, [], PatchSpec(size=(2, 2))))
+        list(iter_cell_patches(emap, [], PatchConfig(size=(2, 2))))
     with pytest.raises(InvalidInputError):
-        list(iter_cell_patches(emap, [0.0], PatchSpec(size=(2, 2)), stride=0))
+        list(iter_cell_patches(emap, [0.0], PatchConfig(size=(2, 2)), stride=0))
     for bad in ({"length_m": 0.0}, {"width_m": -1.0}, {"size": (1, 5)}, {"size": (3,)}, {"size": (2.5, 3)}):
         with pytest.raises(ConfigError):
-            PatchSpec(**bad)
+            PatchConfig(**bad)
     with pytest.raises(MapFormatError):
         HeightGrid.from_map(ElevationMap(np.full((3, 3), np.nan, dtype=np.float32), RES))
 
@@ -217,8 +217,15 @@ def test_random_maps_with_holes_give_finite_patches(h, w, seed, hole_p, res):
     emap = ElevationMap(heights, res)
     x = rng.uniform(-0.5, w * res + 0.5, 7)
     y = rng.uniform(-0.5, h * res + 0.5, 7)
-    p = patches_at_poses(emap, x, y, rng.uniform(-4, 4, 7), PatchSpec(size=(3, 4)))
+    p = patches_at_poses(emap, x, y, rng.uniform(-4, 4, 7), PatchConfig(size=(3, 4)))
     assert torch.isfinite(p.heights).all()
     assert ((p.known_fraction >= 0) & (p.known_fraction <= 1)).all()
     lo, hi = np.nanmin(heights), np.nanmax(heights)
     assert (p.heights >= lo - 1e-6).all() and (p.heights <= hi + 1e-6).all()  # bilinear never overshoots
+
+
+def test_patch_spec_is_the_old_name_of_patch_config():
+    from tnt_drake.geometry.patches import PatchSpec
+    from tnt_drake.traversability import PatchSpec as exported
+
+    assert PatchSpec is PatchConfig and exported is PatchConfig

@@ -11,7 +11,7 @@ from tnt_drake.terrain import ElevationMap
 from tnt_drake.traversability import (
     DEFAULT_HEADINGS,
     HeightGrid,
-    PatchSpec,
+    PatchConfig,
     patches_at_cells,
     roll_pitch_at_poses,
     roll_pitch_from_patches,
@@ -127,7 +127,7 @@ def test_map_matches_per_pose_evaluation_and_stride():
 
 
 def test_from_patches_agrees_with_map_exactly_on_planes_and_closely_on_smooth_terrain():
-    spec = PatchSpec()
+    spec = PatchConfig()
     rows, cols = np.meshgrid(np.arange(22, H - 22, 5), np.arange(22, W - 22, 5), indexing="ij")
     rows, cols = rows.ravel(), cols.ravel()
     heads = torch.tensor(DEFAULT_HEADINGS, dtype=torch.float64)
@@ -170,8 +170,8 @@ def test_bad_inputs():
     with pytest.raises(InvalidInputError):
         roll_pitch_map(emap, headings=[0.0, float("inf")])
     with pytest.raises(InvalidInputError):
-        roll_pitch_from_patches(torch.zeros(3, 4, 4), PatchSpec(length_m=0.2, width_m=0.3))  # wheels outside
+        roll_pitch_from_patches(torch.zeros(3, 4, 4), PatchConfig(length_m=0.2, width_m=0.3))  # wheels outside
     with pytest.raises(InvalidInputError):
-        roll_pitch_from_patches(torch.zeros(3, 2, 2), PatchSpec())  # samples too coarse for the wheels
+        roll_pitch_from_patches(torch.zeros(3, 2, 2), PatchConfig())  # samples too coarse for the wheels
     with pytest.raises(InvalidInputError):
-        roll_pitch_from_patches(np.zeros((4, 4)), PatchSpec())
+        roll_pitch_from_patches(np.zeros((4, 4)), PatchConfig())

@@ -28,14 +28,14 @@ from torch.utils.data import Dataset
 
 from tnt_drake.data import shards as sh
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
 
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 DEFAULT_FRACTIONS: tuple[float, float, float] = (0.8, 0.1, 0.1)
 # The V4W footprint at the generated maps' 8 mm cells, fixed so batches collate across terrains.
-DEFAULT_PATCH = PatchSpec.from_vehicle(V4W, size=(38, 60))
+DEFAULT_PATCH = PatchConfig.from_vehicle(V4W, size=(38, 60))
 PATCH_SOURCES = ("world", "local")
 
 
@@ -254,7 +254,7 @@ class TransitionDataset(Dataset):
 
     def __init__(self, root: str | Path | CollectedData, split: str = "train", horizon: int = 25,
                  split_seed: int = 0, fractions: Sequence[float] = DEFAULT_FRACTIONS,
-                 patch: PatchSpec = DEFAULT_PATCH, patch_source: str = "world", with_local_map: bool = False,
+                 patch: PatchConfig = DEFAULT_PATCH, patch_source: str = "world", with_local_map: bool = False,
                  map_cache_size: int = 16) -> None:
         if split not in (*SPLITS, "all"):
             raise ConfigError(f"split must be one of {', '.join(SPLITS)} or all, got {split!r}")

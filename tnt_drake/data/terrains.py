@@ -31,7 +31,10 @@ DEFAULT_DIFFICULTY = 0.5
 
 @dataclass(frozen=True)
 class TerrainSpec:
-    """A parsed terrain spec: either ``kind`` (+ difficulty) or ``path``."""
+    """A parsed terrain spec: either ``kind`` (+ difficulty) or ``path``.
+
+    Not a config (hence not ``...Config``): one parsed terrain argument (``--terrain``, an
+    entry of ``collect``'s terrain list: ``KIND[:DIFFICULTY]`` or a map ``.npz`` path)."""
 
     text: str
     kind: str | None = None

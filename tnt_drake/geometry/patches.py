@@ -181,7 +181,7 @@ def sample_heights(emap: ElevationMap | HeightGrid, rows: TensorLike, cols: Tens
 
 # ---- patch geometry ----------------------------------------------------------------------
 @dataclass(frozen=True)
-class PatchSpec:
+class PatchConfig:
     """The footprint rectangle a patch covers and how finely it is sampled.
 
     Attributes:
@@ -207,7 +207,7 @@ class PatchSpec:
             object.__setattr__(self, "size", (int(size[0]), int(size[1])))
 
     @classmethod
-    def from_vehicle(cls, params: VehicleParams = V4W, size: tuple[int, int] | None = None) -> PatchSpec:
+    def from_vehicle(cls, params: VehicleParams = V4W, size: tuple[int, int] | None = None) -> PatchConfig:
         """The vehicle's footprint rectangle, optionally at a fixed output size."""
         return cls(params.footprint_length_m, params.footprint_width_m, size)
 
@@ -232,7 +232,10 @@ class PatchSpec:
         return row, col
 
 
-DEFAULT_SPEC = PatchSpec()
+PatchSpec = PatchConfig
+"""The former name of :class:`PatchConfig` (configs end in ``Config``, issue 9), kept for callers."""
+
+DEFAULT_SPEC = PatchConfig()
 """The V4W footprint at about one sample per map cell."""
 
 
@@ -250,7 +253,7 @@ class Patches:
 
 
 def _patches_grid(grid: HeightGrid, rows: torch.Tensor, cols: torch.Tensor, yaw: torch.Tensor,
-                  spec: PatchSpec, with_known: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+                  spec: PatchConfig, with_known: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Core: centres at grid (rows, cols) [N], headings yaw [N] -> heights [N, R, C], known [N]."""
     shape = spec.shape_for(grid.resolution_m)
     by, bx = spec.body_offsets(shape)
@@ -278,7 +281,7 @@ def _patches_grid(grid: HeightGrid, rows: torch.Tensor, cols: torch.Tensor, yaw:
 
 
 def patches_at_poses(emap: ElevationMap | HeightGrid, x: TensorLike, y: TensorLike, yaw: TensorLike,
-                     spec: PatchSpec = DEFAULT_SPEC, with_known: bool = True) -> Patches:
+                     spec: PatchConfig = DEFAULT_SPEC, with_known: bool = True) -> Patches:
     """Patches for world poses: centres (x, y) in metres, heading yaw (rad, CCW from +x).
 
     ``x``, ``y``, ``yaw`` broadcast to a batch shape B; the result is ``[*B, R, C]`` (and
@@ -294,7 +297,7 @@ def patches_at_poses(emap: ElevationMap | HeightGrid, x: TensorLike, y: TensorLi
 
 
 def patches_at_cells(emap: ElevationMap | HeightGrid, rows: TensorLike, cols: TensorLike, yaw: TensorLike,
-                     spec: PatchSpec = DEFAULT_SPEC, with_known: bool = True) -> Patches:
+                     spec: PatchConfig = DEFAULT_SPEC, with_known: bool = True) -> Patches:
     """``g(E, m, n, psi)``: patches centred on cell centres (row m, col n), heading psi.
 
     ``rows``, ``cols`` (integers on the map; :class:`OutOfMapError` otherwise) and ``yaw``
@@ -312,7 +315,7 @@ def patches_at_cells(emap: ElevationMap | HeightGrid, rows: TensorLike, cols: Te
     return _finish(grid, rt.reshape(-1), ct.reshape(-1), yawt.reshape(-1), spec, with_known, rt.shape)
 
 
-def _finish(grid: HeightGrid, rows: torch.Tensor, cols: torch.Tensor, yaw: torch.Tensor, spec: PatchSpec,
+def _finish(grid: HeightGrid, rows: torch.Tensor, cols: torch.Tensor, yaw: torch.Tensor, spec: PatchConfig,
             with_known: bool, batch: torch.Size) -> Patches:
     shape = spec.shape_for(grid.resolution_m)
     if rows.numel() == 0:
@@ -324,7 +327,7 @@ def _finish(grid: HeightGrid, rows: torch.Tensor, cols: torch.Tensor, yaw: torch
     return Patches(heights.reshape(*batch, *shape), known.reshape(batch))
 
 
-def iter_cell_patches(emap: ElevationMap | HeightGrid, headings: TensorLike, spec: PatchSpec = DEFAULT_SPEC,
+def iter_cell_patches(emap: ElevationMap | HeightGrid, headings: TensorLike, spec: PatchConfig = DEFAULT_SPEC,
                       stride: int = 1, max_chunk_samples: int = 8_000_000,
                       with_known: bool = True) -> Iterator[tuple[int, np.ndarray, Patches]]:
     """Patches for every (strided) cell and heading, in chunks of whole row blocks.

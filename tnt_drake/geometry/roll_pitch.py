@@ -30,7 +30,7 @@ from tnt_drake.errors import InvalidInputError
 from tnt_drake.geometry.patches import (
     DEFAULT_SPEC,
     HeightGrid,
-    PatchSpec,
+    PatchConfig,
     TensorLike,
     _grid_sample,
     _normalise,
@@ -124,7 +124,7 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
     return _attitude(list(hw.unbind(1)), params, magnitude)
 
 
-def roll_pitch_from_patches(patches: torch.Tensor, spec: PatchSpec = DEFAULT_SPEC, params: VehicleParams = V4W,
+def roll_pitch_from_patches(patches: torch.Tensor, spec: PatchConfig = DEFAULT_SPEC, params: VehicleParams = V4W,
                             magnitude: bool = False) -> RollPitch:
     """Quasi-static (roll, pitch) [*B] from patches ``[*B, R, C]`` (axes of :mod:`.patches`).
 

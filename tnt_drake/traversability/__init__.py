@@ -3,6 +3,7 @@ the :class:`Costmap` type every estimator returns."""
 
 from tnt_drake.geometry.patches import (
     HeightGrid,
+    PatchConfig,
     Patches,
     PatchSpec,
     iter_cell_patches,
@@ -33,6 +34,7 @@ __all__ = [
     "GeometricConfig",
     "GeometricTerms",
     "HeightGrid",
+    "PatchConfig",
     "PatchSpec",
     "Patches",
     "QuasiStaticConfig",

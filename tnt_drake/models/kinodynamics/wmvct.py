@@ -28,7 +28,7 @@ from torch import nn
 
 from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kinodynamics.common import Normalizer, check_step_inputs, mlp
 from tnt_drake.models.kinodynamics.terrain_features import INPUT_HEIGHT_SCALE_M
@@ -77,8 +77,8 @@ class WMVCTConfig:
             raise ConfigError(f"WM-VCT patch must be at least 4 x 4 samples, got {self.patch_rows} x {self.patch_cols}")
 
     @property
-    def patch_spec(self) -> PatchSpec:
-        return PatchSpec(self.patch_length_m, self.patch_width_m, (self.patch_rows, self.patch_cols))
+    def patch_spec(self) -> PatchConfig:
+        return PatchConfig(self.patch_length_m, self.patch_width_m, (self.patch_rows, self.patch_cols))
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -125,7 +125,7 @@ def load_wmvct(path: str | Path = DEFAULT_WEIGHTS) -> tuple[WMVCTNet, dict[str, 
     return load_frozen_net(path, KIND, WMVCTConfig, WMVCTNet, "WM-VCT")
 
 
-def terrain_patches(grid: HeightGrid, x: torch.Tensor, y: torch.Tensor, yaw: torch.Tensor, spec: PatchSpec
+def terrain_patches(grid: HeightGrid, x: torch.Tensor, y: torch.Tensor, yaw: torch.Tensor, spec: PatchConfig
                     ) -> tuple[torch.Tensor, torch.Tensor]:
     """Patches ``[B, R, C]`` relative to the centre height, and that height ``z0 [B]`` (grid dtype)."""
     patches = patches_at_poses(grid, x, y, yaw, spec, with_known=False).heights

@@ -52,7 +52,7 @@ from torch import nn
 
 from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.geometry.patches import HeightGrid, PatchSpec, patches_at_poses, sample_heights
+from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
 from tnt_drake.models.kinodynamics.common import wrap_angle
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
@@ -174,8 +174,8 @@ class UncertaintyConfig:
         return OUTPUTS[self.kind]
 
     @property
-    def patch_spec(self) -> PatchSpec:
-        return PatchSpec(self.length_m, self.width_m, (self.patch_rows, self.patch_cols))
+    def patch_spec(self) -> PatchConfig:
+        return PatchConfig(self.length_m, self.width_m, (self.patch_rows, self.patch_cols))
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -359,7 +359,7 @@ class GapSamples:
         return int(self.targets.shape[0])
 
 
-def _patches_for_rows(grid: HeightGrid, pose: np.ndarray, spec: PatchSpec) -> torch.Tensor:
+def _patches_for_rows(grid: HeightGrid, pose: np.ndarray, spec: PatchConfig) -> torch.Tensor:
     """Patches ``[N, R, C]`` at poses ``[N, 6]`` on one map, relative to the height under the centre."""
     x = torch.as_tensor(pose[:, S.X], dtype=grid.dtype)
     y = torch.as_tensor(pose[:, S.Y], dtype=grid.dtype)
@@ -401,7 +401,7 @@ def rollout(dynamics: Any, state0: torch.Tensor, controls: torch.Tensor) -> torc
     return torch.stack(out, dim=1)
 
 
-def gap_samples(data: Any, terrains: Sequence[int], kind: str, spec: PatchSpec, dynamics: Any = None,
+def gap_samples(data: Any, terrains: Sequence[int], kind: str, spec: PatchConfig, dynamics: Any = None,
                 row_step: int = 1, horizon: int = POSE_HORIZON, window: int = VEL_WINDOW,
                 rollout_batch: int = 4096) -> GapSamples:
     """Build the training samples of ``kind`` for the given terrains of a :class:`CollectedData`.
