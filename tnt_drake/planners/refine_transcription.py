@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from tnt_drake.config import from_table
+from tnt_drake.config import check_bool, check_number, from_table
 from tnt_drake.errors import ConfigError, InvalidInputError
 
 BACKENDS = ("drake", "casadi")
@@ -106,8 +106,7 @@ class RefineConfig:
     drake_evaluator: str = "numpy"
 
     def __post_init__(self) -> None:
-        if isinstance(self.knots, bool) or not isinstance(self.knots, (int, np.integer)) or self.knots < 3:
-            raise ConfigError(f"refine.knots must be an integer >= 3, got {self.knots!r}")
+        check_number(self, "knots", prefix="refine", integer=True, ge=3)
         if self.backend not in BACKENDS:
             raise ConfigError(f"refine.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.solver not in SOLVERS:
@@ -115,29 +114,22 @@ class RefineConfig:
         if self.backend == "casadi" and self.solver == "snopt":
             raise ConfigError("refine.solver = 'snopt' needs backend = 'drake' (the CasADi backend uses IPOPT)")
         for name in ("max_iterations", "cost_samples_per_interval"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise ConfigError(f"refine.{name} must be an integer >= 1, got {v!r}")
+            check_number(self, name, prefix="refine", integer=True, ge=1)
         positive = ("max_time_s", "solver_tolerance", "goal_tolerance_m", "check_tolerance")
         non_negative = ("w_time_per_s", "w_trav_per_s", "w_attitude_per_rad2_s", "w_smooth_per_step",
                         "attitude_margin_rad", "map_margin_m", "lethal_cost")
-        for name in positive + non_negative:
-            v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            if not ok or (v <= 0 if name in positive else v < 0):
-                what = "> 0" if name in positive else ">= 0"
-                raise ConfigError(f"refine.{name} must be a finite number {what}, got {v!r}")
-        if not (isinstance(self.max_duration_factor, (int, float)) and self.max_duration_factor >= 1.0
-                and math.isfinite(self.max_duration_factor)):
-            raise ConfigError(f"refine.max_duration_factor must be a finite number >= 1, got {self.max_duration_factor!r}")
+        for name in positive:
+            check_number(self, name, prefix="refine", gt=0)
+        for name in non_negative:
+            check_number(self, name, prefix="refine", ge=0)
+        check_number(self, "max_duration_factor", prefix="refine", ge=1)
         if self.hessian not in HESSIANS:
             raise ConfigError(f"refine.hessian must be one of {', '.join(HESSIANS)}, got {self.hessian!r}")
         if self.drake_evaluator not in DRAKE_EVALUATORS:
             raise ConfigError(f"refine.drake_evaluator must be one of {', '.join(DRAKE_EVALUATORS)}, got "
                               f"{self.drake_evaluator!r}")
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"refine.{name} must be true or false, got {getattr(self, name)!r}")
+            check_bool(self, name, prefix="refine")
 
     @property
     def solver_name(self) -> str:

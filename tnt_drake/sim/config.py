@@ -8,9 +8,9 @@ planners and the simulator read the same values; this holds only the world's num
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
+from tnt_drake.config import check_positive
 from tnt_drake.errors import ConfigError
 
 INTEGRATORS = ("implicitfast", "implicit", "euler", "rk4")
@@ -106,13 +106,9 @@ class SimConfig:
         ).split()
         names = {f.name for f in fields(self)}
         assert set(positive) <= names and set(non_negative) <= names  # keeps the lists in step with the fields
-        for name in positive:
-            _check(name, getattr(self, name), strict=True)
-        for name in non_negative:
-            _check(name, getattr(self, name), strict=False)
-        for name in ("wheel_hfield_max_cell_m", "chassis_hfield_max_cell_m"):
-            if getattr(self, name) is not None:
-                _check(name, getattr(self, name), strict=True)
+        check_positive(self, positive)
+        check_positive(self, non_negative, allow_zero=True)
+        check_positive(self, ("wheel_hfield_max_cell_m", "chassis_hfield_max_cell_m"), allow_none=True)
         if self.timestep_s > 0.005:
             raise ConfigError(f"timestep_s must be <= 0.005 s for stable wheel contacts, got {self.timestep_s}")
         ratio = self.control_period_s / self.timestep_s
@@ -132,10 +128,3 @@ class SimConfig:
     def substeps(self) -> int:
         """Physics steps per control period."""
         return int(round(self.control_period_s / self.timestep_s))
-
-
-def _check(name: str, value: object, strict: bool) -> None:
-    ok = isinstance(value, (int, float)) and math.isfinite(value) and (value > 0 if strict else value >= 0)
-    if not ok:
-        need = "a positive" if strict else "a non-negative"
-        raise ConfigError(f"SimConfig.{name} must be {need} finite number, got {value!r}")
