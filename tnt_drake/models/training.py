@@ -40,6 +40,7 @@ import torch
 from torch import nn
 
 from tnt_drake import shutdown
+from tnt_drake.config import check_number
 from tnt_drake.errors import ConfigError
 from tnt_drake.models.checkpoints import ModelFileError, load_model_file, load_state_checked, save_model_file
 from tnt_drake.shutdown import Interrupted
@@ -77,9 +78,7 @@ class TrainConfig:
         if isinstance(self.epochs, bool) or not isinstance(self.epochs, int) or self.epochs < 1:
             raise ConfigError(f"--epochs must be an integer >= 1, got {self.epochs!r}")
         for name in ("lr", "weight_decay", "grad_clip", "min_delta", "final_lr_fraction"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"{name} must be a finite number >= 0, got {v!r}")
+            check_number(self, name, ge=0)
         if self.lr <= 0:
             raise ConfigError(f"lr must be > 0, got {self.lr}")
         if not isinstance(self.patience, int) or self.patience < 1:
@@ -88,8 +87,7 @@ class TrainConfig:
             raise ConfigError(f"--max-minutes must be > 0, got {self.max_minutes!r}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ConfigError(f"--seed must be a non-negative integer, got {self.seed!r}")
-        if not isinstance(self.threads, int) or self.threads < 1:
-            raise ConfigError(f"threads must be an integer >= 1, got {self.threads!r}")
+        check_number(self, "threads", integer=True, ge=1)
 
 
 @dataclass

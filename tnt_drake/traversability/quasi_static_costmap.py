@@ -16,7 +16,7 @@ from typing import Literal
 import numpy as np
 import torch
 
-from tnt_drake.config import check_positive
+from tnt_drake.config import check_choice, check_positive
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid
 from tnt_drake.geometry.roll_pitch import DEFAULT_HEADINGS, roll_pitch_map
@@ -52,8 +52,7 @@ class QuasiStaticConfig:
             raise ConfigError(f"headings_rad must be a non-empty list of finite angles, got {self.headings_rad!r}")
         object.__setattr__(self, "headings_rad", heads)
         check_positive(self, ("roll_limit_rad", "pitch_limit_rad"), allow_none=True)
-        if self.combine not in ("max", "mean"):
-            raise ConfigError(f"combine must be 'max' or 'mean', got {self.combine!r}")
+        check_choice(self, "combine", ("max", "mean"))
 
 
 def quasi_static_costmap(emap: ElevationMap, config: QuasiStaticConfig = QuasiStaticConfig(),
