@@ -133,6 +133,9 @@ def test_weights_of_another_label_format_or_channel_count_are_refused_naming_bot
     other = save_model_file(tmp_path / "c15.pt", "encoder", {**cfg, "label_channels": 15}, net.state_dict(), {})
     with pytest.raises(ModelFileError, match=f"version {LABEL_VERSION} with 15 channels.*version {LABEL_VERSION} with 14"):
         load_encoder(other)
+    damaged = save_model_file(tmp_path / "bad.pt", "encoder", {**cfg, "label_version": "two"}, net.state_dict(), {})
+    with pytest.raises(ModelFileError, match="must be integers"):
+        load_encoder(damaged)
 
 
 def test_cli_exits_2_on_encoder_weights_of_another_label_format(net, tmp_path):

@@ -131,10 +131,15 @@ class EncoderConfig:
             raise ModelFileError(f"encoder config has unknown field(s) {', '.join(unknown)}; the file is from "
                                  "another version")
         d = {"label_version": 1, "label_channels": N_CHANNELS, **d}  # files from before the fields: version 1
-        if (int(d["label_version"]), int(d["label_channels"])) != (LABEL_VERSION, N_CHANNELS):
+        try:
+            version, channels = int(d["label_version"]), int(d["label_channels"])
+        except (TypeError, ValueError) as exc:
+            raise ModelFileError(f"encoder config: label_version and label_channels must be integers, got "
+                                 f"{d['label_version']!r} and {d['label_channels']!r}; the file is damaged") from exc
+        if (version, channels) != (LABEL_VERSION, N_CHANNELS):
             raise ModelFileError(
-                f"the encoder weights were trained on label format version {int(d['label_version'])} with "
-                f"{int(d['label_channels'])} channels; this tnt-drake uses label format version {LABEL_VERSION} with "
+                f"the encoder weights were trained on label format version {version} with "
+                f"{channels} channels; this tnt-drake uses label format version {LABEL_VERSION} with "
                 f"{N_CHANNELS} channels: relabel (`tnt-drake label`) and retrain (`tnt-drake train encoder`), or use "
                 "the tnt-drake version that made the file")
         return cls(**d)
