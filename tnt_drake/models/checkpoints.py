@@ -33,15 +33,19 @@ import os
 import pickle
 import zipfile
 from collections.abc import Mapping
+from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from torch import nn
 
 from tnt_drake.atomic import atomic_write, file_sha256
+from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.paths import MODELS_DIR
+
+T = TypeVar("T")
 
 FORMAT_NAME = "tnt-drake-model"
 FORMAT_VERSION = 1
@@ -233,6 +237,21 @@ def load_state_checked(module: nn.Module, state_dict: Mapping[str, torch.Tensor]
         raise ModelFileError(f"{source}: the weights do not fit the model described by its config "
                              f"({'; '.join(problems)}); the file is damaged or from another model version")
     module.load_state_dict(state_dict, strict=True)
+
+
+def config_to_file_dict(config: Any) -> dict[str, Any]:
+    """A model config dataclass as the plain dict stored in a model file (tuples as lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
+
+
+def config_from_file_dict(cls: type[T], d: Mapping[str, Any], what: str) -> T:
+    """``cls(**d)`` for the config dict of a model file; unknown keys (a file from another
+    version) raise :class:`ModelFileError` naming them (``what``: the config's name in it)."""
+    unknown = unknown_keys(cls, d)
+    if unknown:
+        raise ModelFileError(f"{what} config has unknown field(s) {', '.join(unknown)}; the file is from another "
+                             "version")
+    return cls(**d)
 
 
 def file_size_bytes(path: str | os.PathLike[str]) -> int:

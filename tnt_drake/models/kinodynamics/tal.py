@@ -28,16 +28,15 @@ Rollouts (:meth:`TALNet.rollout`) apply the step repeatedly; yaw stays continuou
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
-from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
+from tnt_drake.models.checkpoints import config_from_file_dict, config_to_file_dict, load_frozen_net
 from tnt_drake.models.kinodynamics.common import Normalizer, apply_increment, check_step_inputs, mlp, wrap_angle
 from tnt_drake.models.kinodynamics.terrain_features import (
     INPUT_HEIGHT_SCALE_M,
@@ -94,16 +93,11 @@ class TALConfig:
             raise ConfigError("TAL needs at least one lookup point (token_x_m and token_y_m non-empty)")
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        return config_to_file_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TALConfig:
-        unknown = unknown_keys(cls, d)
-        if unknown:
-            raise ModelFileError(f"TAL config has unknown field(s) {', '.join(unknown)}; the file is from another "
-                                 "version")
-        return cls(**d)
+        return config_from_file_dict(cls, d, "TAL")
 
     def token_points(self) -> torch.Tensor:
         """[P, 2] heading-frame lookup points (forward, left), metres."""

@@ -19,17 +19,16 @@ Twist, as in :class:`~tnt_drake.vehicle.model.QuasiStatic6DoF`: ``vx = v``, ``vy
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
-from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
-from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
+from tnt_drake.models.checkpoints import config_from_file_dict, config_to_file_dict, load_frozen_net
 from tnt_drake.models.kinodynamics.common import Normalizer, check_step_inputs, mlp
 from tnt_drake.models.kinodynamics.terrain_features import INPUT_HEIGHT_SCALE_M
 from tnt_drake.paths import MODELS_DIR
@@ -81,16 +80,11 @@ class WMVCTConfig:
         return PatchConfig(self.patch_length_m, self.patch_width_m, (self.patch_rows, self.patch_cols))
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+        return config_to_file_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> WMVCTConfig:
-        unknown = unknown_keys(cls, d)
-        if unknown:
-            raise ModelFileError(f"WM-VCT config has unknown field(s) {', '.join(unknown)}; the file is from "
-                                 "another version")
-        return cls(**d)
+        return config_from_file_dict(cls, d, "WM-VCT")
 
 
 class WMVCTNet(nn.Module):

@@ -38,7 +38,7 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,12 +47,18 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tnt_drake.config import unknown_keys
 from tnt_drake.data.dataset import split_terrains
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.roll_pitch import roll_pitch_map
 from tnt_drake.models.cards import write_model_card
-from tnt_drake.models.checkpoints import ModelFileError, file_size_bytes, load_frozen_net, save_model_file
+from tnt_drake.models.checkpoints import (
+    ModelFileError,
+    config_from_file_dict,
+    config_to_file_dict,
+    file_size_bytes,
+    load_frozen_net,
+    save_model_file,
+)
 from tnt_drake.models.tnt.labels import (
     CHANNELS,
     LABEL_HEADINGS,
@@ -122,27 +128,24 @@ class EncoderConfig:
                 raise ConfigError(f"encoder {name} must be > 0, got {v!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return config_to_file_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> EncoderConfig:
-        unknown = unknown_keys(cls, d)
-        if unknown:
-            raise ModelFileError(f"encoder config has unknown field(s) {', '.join(unknown)}; the file is from "
-                                 "another version")
-        d = {"label_version": 1, "label_channels": N_CHANNELS, **d}  # files from before the fields: version 1
+        # files from before the label fields were trained on label format 1
+        cfg = config_from_file_dict(cls, {"label_version": 1, "label_channels": N_CHANNELS, **d}, "encoder")
         try:
-            version, channels = int(d["label_version"]), int(d["label_channels"])
+            version, channels = int(cfg.label_version), int(cfg.label_channels)
         except (TypeError, ValueError) as exc:
             raise ModelFileError(f"encoder config: label_version and label_channels must be integers, got "
-                                 f"{d['label_version']!r} and {d['label_channels']!r}; the file is damaged") from exc
+                                 f"{cfg.label_version!r} and {cfg.label_channels!r}; the file is damaged") from exc
         if (version, channels) != (LABEL_VERSION, N_CHANNELS):
             raise ModelFileError(
                 f"the encoder weights were trained on label format version {version} with "
                 f"{channels} channels; this tnt-drake uses label format version {LABEL_VERSION} with "
                 f"{N_CHANNELS} channels: relabel (`tnt-drake label`) and retrain (`tnt-drake train encoder`), or use "
                 "the tnt-drake version that made the file")
-        return cls(**d)
+        return cfg
 
 
 class _Res(nn.Module):

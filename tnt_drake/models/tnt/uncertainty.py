@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,10 +50,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
-from tnt_drake.models.checkpoints import ModelFileError, load_frozen_net
+from tnt_drake.models.checkpoints import ModelFileError, config_from_file_dict, config_to_file_dict, load_frozen_net
 from tnt_drake.models.kinodynamics.common import wrap_angle
 from tnt_drake.models.training import TrainConfig, TrainResult, fit, seeded
 from tnt_drake.paths import MODELS_DIR
@@ -178,15 +177,11 @@ class UncertaintyConfig:
         return PatchConfig(self.length_m, self.width_m, (self.patch_rows, self.patch_cols))
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return config_to_file_dict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> UncertaintyConfig:
-        unknown = unknown_keys(cls, d)
-        if unknown:
-            raise ModelFileError(f"uncertainty config has unknown field(s) {', '.join(unknown)}; the file is from "
-                                 "another version")
-        return cls(**d)
+        return config_from_file_dict(cls, d, "uncertainty")
 
 
 class UncertaintyNet(nn.Module):
