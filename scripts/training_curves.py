@@ -33,14 +33,14 @@ def history_of(name: str, models: Path, work_dir: Path) -> tuple[list[dict[str, 
     weights = models / f"{name}.pt"
     if not weights.is_file():
         return None
-    meta: dict[str, Any] = torch.load(weights, map_location="cpu", weights_only=False).get("meta", {})
+    meta: dict[str, Any] = torch.load(weights, map_location="cpu", weights_only=True).get("meta", {})
     hist = (meta.get("training") or {}).get("history")
     if hist:
         return hist, f"{weights} (meta)"
     ckpt = work_dir / f"{name}-last.pt"
     if not ckpt.is_file():
         return None
-    hist = torch.load(ckpt, map_location="cpu", weights_only=False).get("training", {}).get("history") or []
+    hist = torch.load(ckpt, map_location="cpu", weights_only=True).get("training", {}).get("history") or []
     # the same run: as many epochs as the weights record, and its best (1-based) epoch the weights'
     best, run = meta.get("best_epoch"), meta.get("epochs_run")
     same = bool(hist) and run is not None and len(hist) == int(run) and best is not None and \

@@ -80,6 +80,9 @@ def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
     return build_costmap(name, emap, UnknownPolicy("fill")).cost
 
 
+_NETS: list[object] = []  # the shipped dvel and dpose nets, once loaded (direct_labels_cost)
+
+
 def direct_labels_cost(emap: ElevationMap) -> np.ndarray:
     """The ``tnt`` cost of the labeller's own channels (module docstring: ``tnt-labels``)."""
     import torch
@@ -91,7 +94,9 @@ def direct_labels_cost(emap: ElevationMap) -> np.ndarray:
 
     est = TntEstimator(weights=TNT_WEIGHTS[0])
     s = est.encoder.working_stride(emap.resolution_m)
-    lab = label_map(emap, load_uncertainty("dvel")[0], load_uncertainty("dpose")[0], stride=s)
+    if not _NETS:  # loaded once per run, not once per map
+        _NETS.extend(load_uncertainty(k)[0] for k in ("dvel", "dpose"))
+    lab = label_map(emap, *_NETS, stride=s)
     full = stride_grid_to_map(torch.from_numpy(lab), s, emap.shape).numpy()
     return est.costmap_from_channels(emap, full, UnknownPolicy("fill")).cost
 

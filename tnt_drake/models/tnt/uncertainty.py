@@ -244,15 +244,21 @@ class UncertaintyNet(nn.Module):
     def forward_normalised(self, patches: torch.Tensor, cmd: torch.Tensor | None = None
                            ) -> tuple[torch.Tensor, torch.Tensor]:
         """(mu, sigma) in normalised target units, ``patches [B, R, C]`` metres, ``cmd [B, 2]`` or None."""
+        feat = self._features(patches)
+        c = self._cmd(cmd, patches.shape[0], feat) / self.cmd_scale
+        out = self.fc(torch.cat([feat, c], dim=1))
+        n = self.n_out
+        return out[:, :n], positive_sigma(out[:, n:], self.config.sigma_floor)
+
+    def _features(self, patches: torch.Tensor) -> torch.Tensor:
+        """``[B, F]``: the convolutions' output for patches ``[B, R, C]`` (metres) relative to their
+        centre height, before the command joins (the part every command shares)."""
         cfg = self.config
         if patches.ndim != 3 or tuple(patches.shape[1:]) != (cfg.patch_rows, cfg.patch_cols):
             raise InvalidInputError(f"{cfg.kind} needs patches [B, {cfg.patch_rows}, {cfg.patch_cols}], got "
                                     f"{tuple(patches.shape)}")
         x = (patches - self._centre_height(patches)[:, None, None]) * (1.0 / cfg.height_scale_m)
-        c = self._cmd(cmd, patches.shape[0], x) / self.cmd_scale
-        out = self.fc(torch.cat([self.conv(x[:, None]).flatten(1), c], dim=1))
-        n = self.n_out
-        return out[:, :n], positive_sigma(out[:, n:], cfg.sigma_floor)
+        return self.conv(x[:, None]).flatten(1)
 
     def forward(self, patches: torch.Tensor, cmd: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         mu_n, sig_n = self.forward_normalised(patches, cmd)
@@ -271,9 +277,6 @@ class UncertaintyNet(nn.Module):
         cmds = torch.as_tensor(cmds, dtype=torch.float32)
         if cmds.ndim != 2 or cmds.shape[1] != 2 or cmds.shape[0] == 0:
             raise InvalidInputError(f"cmds must be [S >= 1, 2] (v, omega), got {tuple(cmds.shape)}")
-        if patches.ndim != 3 or tuple(patches.shape[1:]) != (cfg.patch_rows, cfg.patch_cols):
-            raise InvalidInputError(f"{cfg.kind} needs patches [B, {cfg.patch_rows}, {cfg.patch_cols}], got "
-                                    f"{tuple(patches.shape)}")
         was = self.training
         self.eval()
         try:
@@ -281,15 +284,14 @@ class UncertaintyNet(nn.Module):
             c = cmds / self.cmd_scale
             mus, sigs = [], []
             for i in range(0, patches.shape[0], batch):
-                x = patches[i:i + batch].to(torch.float32)
-                x = (x - self._centre_height(x)[:, None, None]) * (1.0 / cfg.height_scale_m)
-                feat = self.conv(x[:, None]).flatten(1)  # [b, F], once for all commands
+                feat = self._features(patches[i:i + batch].to(torch.float32))  # [b, F], once for all commands
                 b = feat.shape[0]
                 inp = torch.cat([feat.expand(s_n, b, -1), c[:, None, :].expand(s_n, b, 2)], dim=2)
                 out = self.fc(inp.reshape(s_n * b, -1)).reshape(s_n, b, 2 * n)
                 mus.append(self.target_mean + self.target_std * out[..., :n])
                 sigs.append(self.target_std * positive_sigma(out[..., n:], cfg.sigma_floor))
             if not mus:
+                self._features(patches)  # an empty batch: still check its shape
                 z = patches.new_zeros((s_n, 0, n), dtype=torch.float32)
                 return z, z.clone()
             return torch.cat(mus, 1), torch.cat(sigs, 1)
