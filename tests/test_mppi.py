@@ -37,6 +37,7 @@ from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
 from tnt_drake.vehicle.params import V4W, VehicleParams
+from tnt_drake.vehicle.pure_pursuit import steering_to
 
 RES = 0.05
 N = 60  # 3 m x 3 m maps
@@ -642,3 +643,23 @@ def test_any_guide_sampler_plugs_into_the_planner():
     assert sampler.calls == 2 and res.guide_controls.shape == (1, 10, 2)
     with pytest.raises(InvalidInputError, match="sampler"):
         pl.reset(state(0.5, 1.5), (2.5, 1.5), sampler=object())
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_guide_steers_by_the_one_pure_pursuit_law(compiled):
+    """The batched guide's first steering, torch and compiled, is the scalar law's
+    (tnt_drake.vehicle.pure_pursuit.steering_to, from the body centre) for the same pose and
+    target: one geometry for every tracker."""
+    path = [[0.5, 1.0], [1.5, 1.0], [2.0, 1.6]]
+    guide = PathGuide(path, GuidanceConfig(speed=0.6), dtype=torch.float64)
+    x, y, yaw = 0.7, 0.85, 0.4
+    x0 = torch.zeros(NX, dtype=torch.float64)
+    x0[S.X], x0[S.Y], x0[S.YAW] = x, y, yaw
+    ctrl, _ = guide.pure_pursuit(KinematicAckermann(), x0, horizon=3, compiled=compiled)
+    nearest = int(((guide.p - torch.tensor([x, y], dtype=torch.float64)) ** 2).sum(-1).argmin())
+    steers = []
+    for b, look in enumerate(guide.lookaheads_m):
+        target = guide.p[min(nearest + round(look / guide.ds), guide.n_points - 1)].numpy()
+        steers.append(steering_to(x, y, yaw, target, V4W, min_distance_m=1e-3))
+        assert float(ctrl[b, 0, 1]) == pytest.approx(steers[-1], abs=1e-9)
+    assert max(abs(s) for s in steers) > 0.2  # the pose is off the path: it really steers

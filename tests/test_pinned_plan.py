@@ -13,6 +13,10 @@ History of the pin (it changes only with a stated reason):
 * Re-recorded with the defaults as they are (the fine guide the preset names) when the
   retrained models and label format 2 landed: a new encoder and channel weights give a
   new ``tnt`` costmap, hence a new plan.
+* Re-recorded when MPPI's guide moved its pure pursuit from the rear axle to the body
+  centre, the one law every tracker uses (``tnt_drake.vehicle.pure_pursuit``): new guide
+  candidates, new MPPI samples, a new plan (refined J 6.236 against 6.178 before; seeds 1
+  and 2: 6.236 against 6.202 / 6.236).
 """
 
 from __future__ import annotations

@@ -360,7 +360,6 @@ def _pure_pursuit_kernel(p, pts, ahead, window, ds, speed, slow_radius, x0, y0, 
     n = pts.shape[0]
     last = n - 1
     lw = p[_L]
-    half_l = 0.5 * lw
     smax = p[_SMAX]
     start = 0  # the nearest path point to the start (the first of equals, as argmin)
     best = np.inf
@@ -389,8 +388,8 @@ def _pure_pursuit_kernel(p, pts, ahead, window, ds, speed, slow_radius, x0, y0, 
             ti = min(idx + ahead[b], last)
             c = math.cos(yaw)
             s = math.sin(yaw)
-            d0 = pts[ti, 0] - x + half_l * c  # from the rear axle
-            d1 = pts[ti, 1] - y + half_l * s
+            d0 = pts[ti, 0] - x  # from the body centre, as the one law (vehicle.pure_pursuit)
+            d1 = pts[ti, 1] - y
             dist = max(math.sqrt(d0 * d0 + d1 * d1), 1e-3)
             sin_a = (c * d1 - s * d0) / dist
             cos_a = (c * d0 + s * d1) / dist

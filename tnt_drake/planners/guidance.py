@@ -9,7 +9,8 @@ Pipeline, each time the planner optimises from a state ``x0``:
    target is the path point ``lookahead`` metres of arc length past the vehicle's
    projection on the path (progress never moves backwards), steering
    ``delta = atan2(2 L sin(alpha), l_d)`` (``alpha`` the target's bearing in the body
-   frame from the rear axle, ``l_d`` its distance from it, ``L`` the wheelbase), throttle ``speed`` scaled down in
+   frame from the body centre, ``l_d`` its distance from it, ``L`` the wheelbase: the one
+   law of :mod:`tnt_drake.vehicle.pure_pursuit`, batched), throttle ``speed`` scaled down in
    sharp turns (``max(cos alpha, 0.3)``) and linearly to 0 over the path's last
    ``slow_radius_m``. A few look-ahead distances (:data:`LOOKAHEAD_SCALES`) are tracked as
    one batch, giving B guide candidates; the tracker advances the planar pose with the
@@ -216,7 +217,6 @@ class PathGuide:
         controls = torch.empty(b, horizon, NU, dtype=x0.dtype, device=x0.device)
         poses = torch.empty(b, horizon + 1, 3, dtype=x0.dtype, device=x0.device)
         poses[:, 0] = pose
-        half_l = 0.5 * p.wheelbase_m
         # (window: a step moves at most max_speed * dt along the path; search that far ahead + slack)
         idx = self._nearest(pose[:, :2], None, 0)
         last = self.n_points - 1
@@ -224,11 +224,12 @@ class PathGuide:
             xy, yaw = pose[:, :2], pose[:, 2]
             idx = self._nearest(xy, idx, window)
             target = self.p[(idx + ahead).clamp_max(last)]
-            # Pure pursuit's geometry is the rear axle's (the state's x, y is the body centre).
+            # The one pure-pursuit law (tnt_drake.vehicle.pure_pursuit.steer_angle_to), batched:
+            # from the body centre (the state's x, y), look-ahead distance at least 1e-3 m.
             c, s_ = torch.cos(yaw), torch.sin(yaw)
-            d = target - xy + half_l * torch.stack([c, s_], -1)
+            d = target - xy
             dist = torch.linalg.vector_norm(d, dim=-1).clamp_min(1e-3)
-            # bearing of the target in the body frame, from the rear axle
+            # bearing of the target in the body frame
             sin_a = (c * d[:, 1] - s_ * d[:, 0]) / dist
             cos_a = (c * d[:, 0] + s_ * d[:, 1]) / dist
             delta = torch.atan2(2.0 * p.wheelbase_m * sin_a, dist)

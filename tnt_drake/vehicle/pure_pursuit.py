@@ -1,12 +1,18 @@
-"""The one pure-pursuit law (Coulter 1992) of the project's scalar trackers.
+"""The one pure-pursuit law (Coulter 1992) of every tracker in the project.
 
 ``delta = atan2(2 L sin(alpha), l_d)``: ``alpha`` is the target's bearing in the body frame
-of the reference point ``(x, y)``, ``l_d = max(distance to the target, min_distance_m)``,
-``L`` the wheelbase. Used by the A*-only presets' tracker in closed loop
-(:func:`track_path`, via :class:`~tnt_drake.api.session.PlannerSession`), the simulated
-teleoperator and the ground-truth probe. MPPI's guidance rolls the same law out for a
-whole batch, from the rear axle, in torch and numba (:mod:`tnt_drake.planners.guidance`,
-:mod:`tnt_drake.planners.fused`).
+from the body centre ``(x, y)`` (the state's position), ``l_d = max(distance to the
+target, min_distance_m)``, ``L`` the wheelbase. Used by the A*-only presets' tracker in
+closed loop (:func:`track_path`, via :class:`~tnt_drake.api.session.PlannerSession`), the
+simulated teleoperator and the ground-truth probe; MPPI's guidance rolls the same law out
+for a whole batch in torch and numba (:meth:`tnt_drake.planners.guidance.PathGuide.pure_pursuit`,
+:mod:`tnt_drake.planners.fused`; tests check both give this function's steering).
+
+Why the body centre, not the rear axle (whose circle the kinematic model's geometry makes
+exact): the recorded datasets and the probe's ground truth were driven with this law from
+the body centre, and moving the data drivers would make them irreproducible; the guide
+only seeds MPPI's samples, which the optimiser then improves, so the approximation costs
+the guide a little accuracy in tight turns and nothing in correctness.
 """
 
 from __future__ import annotations
