@@ -10,9 +10,11 @@ things repeat in all of them, and live here once:
   readers that raise their own error type or message (model files, dataset manifests,
   channel-weight files).
 * **Field checks** in ``__post_init__``: :func:`check_number` (finite, a bound, optionally
-  an integer or None), :func:`check_positive` (several fields at once), :func:`check_choice`
-  and :func:`check_bool`. They raise :class:`~tnt_drake.errors.ConfigError` whose message
-  starts with ``prefix.name`` (``"astar.w_trav must be ..."``).
+  an integer or None), :func:`check_numbers` (the same for every item of a tuple, with a
+  length and an order: ranges such as ``(lo, hi)``), :func:`check_positive` (several fields
+  at once), :func:`check_choice` and :func:`check_bool`. They raise
+  :class:`~tnt_drake.errors.ConfigError` whose message starts with ``prefix.name``
+  (``"astar.w_trav must be ..."``).
 """
 
 from __future__ import annotations
@@ -64,6 +66,17 @@ def is_number(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
+def _within(value: Any, gt: float | None, ge: float | None, lt: float | None, le: float | None) -> bool:
+    return ((gt is None or value > gt) and (ge is None or value >= ge) and (lt is None or value < lt)
+            and (le is None or value <= le))
+
+
+def _bounds_text(gt: float | None, ge: float | None, lt: float | None, le: float | None) -> str:
+    """``"> 0 and <= 1"`` (empty without bounds)."""
+    pairs = ((">", gt), (">=", ge), ("<", lt), ("<=", le))
+    return " and ".join(f"{text} {bound}" for text, bound in pairs if bound is not None)
+
+
 def check_number(obj: object, name: str, *, prefix: str = "", gt: float | None = None, ge: float | None = None,
                  lt: float | None = None, le: float | None = None, integer: bool = False,
                  allow_none: bool = False) -> None:
@@ -71,17 +84,44 @@ def check_number(obj: object, name: str, *, prefix: str = "", gt: float | None =
     value = getattr(obj, name)
     if value is None and allow_none:
         return
-    ok = is_number(value) and (not integer or isinstance(value, numbers.Integral))
-    bounds = []
-    for op, bound, text in ((gt, "gt", ">"), (ge, "ge", ">="), (lt, "lt", "<"), (le, "le", "<=")):
-        if op is None:
-            continue
-        bounds.append(f"{text} {op}")
-        if ok:
-            ok = {"gt": value > op, "ge": value >= op, "lt": value < op, "le": value <= op}[bound]
+    ok = is_number(value) and (not integer or isinstance(value, numbers.Integral)) and _within(value, gt, ge, lt, le)
     if not ok:
         what = "an integer" if integer else "a finite number"
-        need = f"{what} {' and '.join(bounds)}".strip()
+        need = f"{what} {_bounds_text(gt, ge, lt, le)}".strip()
+        raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be {need}, got {value!r}")
+
+
+def check_numbers(obj: object, name: str, *, prefix: str = "", length: int | None = None,
+                  gt: float | None = None, ge: float | None = None, lt: float | None = None,
+                  le: float | None = None, order: str | None = None) -> None:
+    """``obj.name`` must be a sequence of finite numbers: exactly ``length`` of them (without
+    ``length``: at least one), each within the given bounds, and with ``order="<"`` (or
+    ``"<="``) each item less than (or at most) the next.
+
+    A range ``(lo, hi)`` with ``0 < lo <= hi`` is ``length=2, gt=0, order="<="``. A tuple,
+    list or array passes; a string, a mapping or a single number does not. The field is not
+    converted (a ``__post_init__`` that wants a tuple of floats still makes one).
+    """
+    if order not in (None, "<", "<="):
+        raise ValueError(f"order must be None, '<' or '<=', got {order!r}")
+    value = getattr(obj, name)
+    ok = not isinstance(value, (str, bytes, dict))
+    if ok:
+        try:
+            items = tuple(value)
+        except TypeError:
+            ok = False
+    if ok:
+        ok = (len(items) == length if length is not None else len(items) >= 1) and all(
+            is_number(v) and _within(v, gt, ge, lt, le) for v in items)
+    if ok and order is not None:
+        ok = all(a < b if order == "<" else a <= b for a, b in zip(items, items[1:], strict=False))
+    if not ok:
+        count = f"{length} finite numbers" if length is not None else "one or more finite numbers"
+        bounds = _bounds_text(gt, ge, lt, le)
+        need = count + (f", each {bounds}" if bounds else "")
+        if order is not None:
+            need += ", increasing" if order == "<" else ", non-decreasing"
         raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be {need}, got {value!r}")
 
 
@@ -97,12 +137,13 @@ def check_positive(obj: object, names: Iterable[str], allow_none: bool = False, 
 
 
 def check_choice(obj: object, name: str, choices: Iterable[Any], *, prefix: str = "") -> None:
-    """``obj.name`` must be one of ``choices``."""
+    """``obj.name`` must be one of ``choices``: ``"mppi.dtype must be one of 'float32', 'float64',
+    got 'half'"``."""
     value = getattr(obj, name)
     choices = tuple(choices)
     if value not in choices:
-        listed = " or ".join(repr(c) for c in choices)
-        raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be {listed}, got {value!r}")
+        listed = ", ".join(repr(c) for c in choices)
+        raise ConfigError(f"{prefix + '.' if prefix else ''}{name} must be one of {listed}, got {value!r}")
 
 
 def check_bool(obj: object, name: str, *, prefix: str = "") -> None:
