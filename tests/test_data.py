@@ -361,6 +361,31 @@ def test_teleop_bad_inputs() -> None:
         TeleopConfig(mode_weights=(1.0, 1.0))
 
 
+@pytest.mark.parametrize("kwargs, field", [
+    ({"mode_weights": (1.0, 1.0)}, "mode_weights"),
+    ({"mode_weights": (-1.0,) + (1.0,) * (len(MODES) - 1)}, "mode_weights"),
+    ({"mode_weights": (0.0,) * len(MODES)}, "mode_weights"),
+    ({"segment_s": (4.0, 1.0)}, "segment_s"),
+    ({"segment_s": (0.0, 1.0)}, "segment_s"),
+    ({"speed_levels": ()}, "speed_levels"),
+    ({"speed_levels": (0.5, 1.2)}, "speed_levels"),
+    ({"backoff_m": -0.1}, "backoff_m"),
+    ({"min_rise_m": math.nan}, "min_rise_m"),
+    ({"side_slope_deg": (42.0, 18.0)}, "side_slope_deg"),
+    ({"side_slope_deg": (18.0, 90.0)}, "side_slope_deg"),
+    ({"p_repeat": 1.5}, "p_repeat"),
+    ({"p_aimed_start": -0.1}, "p_aimed_start"),
+])
+def test_teleop_config_names_the_bad_field(kwargs, field) -> None:
+    with pytest.raises(ConfigError, match=rf"TeleopConfig\.{field} must "):
+        TeleopConfig(**kwargs)
+
+
+def test_teleop_config_accepts_its_edges() -> None:
+    cfg = TeleopConfig(segment_s=[2.0, 2.0], speed_levels=[1.0], side_slope_deg=(0.0, 89.0), p_repeat=0, p_aimed_start=1)
+    assert cfg.segment_s == [2.0, 2.0]  # kept as given (lists from JSON overrides pass)
+
+
 def test_pure_pursuit_steers_towards_the_target() -> None:
     assert pure_pursuit_steering(0, 0, 0, (1.0, 0.0)) == pytest.approx(0.0)
     assert pure_pursuit_steering(0, 0, 0, (1.0, 0.5)) > 0.3  # target on the left: steer left
@@ -377,6 +402,17 @@ def test_collect_config_and_terrain_spec_errors(tmp_path: Path) -> None:
         CollectConfig(minutes=1, seed=-1)
     with pytest.raises(ConfigError, match="teleop"):
         CollectConfig(minutes=1, teleop={"warp_speed": 9})
+    for kwargs, field in (({"minutes": True}, "minutes"), ({"shard_minutes": -1.0}, "shard_minutes"),
+                          ({"seed": 1.5}, "seed"), ({"local_map_cells": 1}, "local_map_cells"),
+                          ({"local_map_cells": 32.5}, "local_map_cells"), ({"local_map_resolution_m": 0}, "local_map_resolution_m"),
+                          ({"map_noise_std_m": -0.001}, "map_noise_std_m"), ({"map_missing_fraction": 1.0}, "map_missing_fraction"),
+                          ({"max_episode_s": math.inf}, "max_episode_s")):
+        with pytest.raises(ConfigError, match=rf"CollectConfig\.{field} must "):
+            CollectConfig(**{"minutes": 1, **kwargs})
+    with pytest.raises(ConfigError, match="at least one --terrain"):
+        CollectConfig(minutes=1, terrains=())
+    whole = CollectConfig(minutes=1, local_map_cells=32.0, seed=np.int64(2))  # a whole float is a cell count, as before
+    assert whole.local_map_cells == 32 and type(whole.local_map_cells) is int and type(whole.seed) is int
     cfg = CollectConfig(minutes=2.5, shard_minutes=1.0)
     assert cfg.n_shards == 3 and [cfg.shard_minutes_of(k) for k in range(3)] == [1.0, 1.0, 0.5]
     assert CollectConfig(minutes=2.5, seed=1).fingerprint() != cfg.fingerprint()
@@ -683,6 +719,10 @@ def test_bad_collect_arguments_are_exit_2(tmp_path: Path, capsys) -> None:
     tiny = ElevationMap(np.zeros((10, 10), np.float32), 0.05).save(tmp_path / "tiny.npz")
     _expect_exit_2(["collect", "--minutes", "1", "--out", out, "--terrain", str(tiny)], capsys, "too small")
     _expect_exit_2(["collect", "--minutes", "-1", "--out", out], capsys, "minutes")
+    _expect_exit_2(["collect", "--minutes", "1", "--out", out, "--map-missing", "1"], capsys,
+                   "CollectConfig.map_missing_fraction must be a finite number >= 0 and < 1")
+    _expect_exit_2(["collect", "--minutes", "1", "--out", out, "--map-cells", "1"], capsys,
+                   "CollectConfig.local_map_cells must be an integer >= 2")
     _expect_exit_2(["collect", "--minutes", "1", "--out", out, "--workers", "0"], capsys, "workers")
     _expect_exit_2(["collect", "--minutes", "1", "--out", out, "--terrain", "moon:0.2"], capsys,
                    "unknown terrain kind")

@@ -264,6 +264,13 @@ def test_closed_loop_config_rejects_bad_values():
                    {"clock": "gpu"}, {"goal_radius_m": -1}):
         with pytest.raises(InvalidInputError):
             cl.ClosedLoopConfig(**kwargs)
+    for kwargs in ({"timeout_s": math.nan}, {"map_noise_std_m": -0.1}, {"wall_budget_factor": 0.5},
+                   {"wall_budget_factor": 21}, {"start_jitter_m": -1}, {"start_yaw_jitter_deg": math.inf}):
+        (field,) = kwargs
+        with pytest.raises(ConfigError, match=rf"ClosedLoopConfig\.{field} must "):
+            cl.ClosedLoopConfig(**kwargs)
+    with pytest.raises(ConfigError, match=r"ClosedLoopConfig\.clock must be one of 'cpu', 'wall', got 'gpu'"):
+        cl.ClosedLoopConfig(clock="gpu")
 
 
 # ---- end to end ----------------------------------------------------------------------------------------

@@ -157,7 +157,9 @@ def test_bad_maps_and_courses_exit_2_naming_file_and_course(tmp_path, capsys, ca
 
 @pytest.mark.parametrize("extra, message", [(["--seeds", "0"], "--seeds"), (["--difficulties", "0.3,x"], "--difficulties"),
                                             (["--difficulties", "1.5"], "--difficulties"),
-                                            (["--wall-budget-factor", "0.5"], "wall budget factor")])
+                                            (["--wall-budget-factor", "0.5"], "ClosedLoopConfig.wall_budget_factor"),
+                                            (["--step-budget-fraction", "0"], "ClosedLoopConfig.step_budget_fraction"),
+                                            (["--timeout-s", "nan"], "ClosedLoopConfig.timeout_s")])
 def test_bad_repeat_and_course_options_exit_2(tmp_path, capsys, extra, message):
     assert cli_main(["evaluate", "--planners", "astar", *extra, "--out", str(tmp_path / "x")]) == 2
     err = capsys.readouterr().err

@@ -105,6 +105,13 @@ def test_probe_bad_inputs(tmp_path: Path, capsys) -> None:
         ProbeConfig(speeds_mps=(5.0,))
     with pytest.raises(ConfigError, match="runs"):
         ProbeConfig(runs=0)
+    for kwargs, field in (({"stride_cells": 2.0}, "stride_cells"), ({"headings_deg": ()}, "headings_deg"),
+                          ({"headings_deg": (0.0, float("nan"))}, "headings_deg"), ({"speeds_mps": (0.0,)}, "speeds_mps"),
+                          ({"lead_m": 0.0}, "lead_m"), ({"timeout_factor": -1.0}, "timeout_factor"),
+                          ({"steering_noise": -0.01}, "steering_noise"), ({"seed": -1}, "seed")):
+        with pytest.raises(ConfigError, match=rf"ProbeConfig\.{field} must "):
+            ProbeConfig(**kwargs)
+    assert ProbeConfig(headings_deg=[0, 90], speeds_mps=np.array([0.5])).headings_deg == (0.0, 90.0)
     h = np.zeros((41, 100), np.float32)
     h[3, 3] = np.nan
     with pytest.raises(MapFormatError, match="NaN"):
@@ -121,6 +128,9 @@ def test_probe_bad_inputs(tmp_path: Path, capsys) -> None:
     assert cli_main(["probe", str(good), "--out", str(blocker / "o.npz"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot write" in err[0]
+    assert cli_main(["probe", str(good), "--out", str(tmp_path / "o.npz"), "--speeds", "9", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ProbeConfig.speeds_mps must be one or more finite numbers")
     res = probe_traversability(_strip(), ProbeConfig(stride_cells=41, headings_deg=(90.0,), runs=1))
     assert res.runs.sum() == 0 and np.isnan(res.fail_prob).all()  # heading 90 does not fit: no runs, NaN
     saved = save_probe(res, tmp_path / "empty")

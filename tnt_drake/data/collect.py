@@ -23,6 +23,7 @@ import datetime as _dt
 import hashlib
 import json
 import math
+import numbers
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -32,7 +33,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from tnt_drake import shutdown
-from tnt_drake.config import field_names, unknown_keys
+from tnt_drake.config import check_number, field_names, is_number, unknown_keys
 from tnt_drake.data import shards as sh
 from tnt_drake.data.lock import acquire_folder_lock
 from tnt_drake.data.progress import Progress
@@ -81,25 +82,20 @@ class CollectConfig:
     teleop: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.minutes, (int, float)) and math.isfinite(self.minutes) and self.minutes > 0):
-            raise ConfigError(f"--minutes must be a positive number of driving minutes, got {self.minutes!r}")
-        if not (math.isfinite(self.shard_minutes) and self.shard_minutes > 0):
-            raise ConfigError(f"--shard-minutes must be > 0, got {self.shard_minutes!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"--seed must be a non-negative integer, got {self.seed!r}")
+        p = "CollectConfig"
+        check_number(self, "minutes", prefix=p, gt=0)
+        check_number(self, "shard_minutes", prefix=p, gt=0)
+        check_number(self, "seed", prefix=p, integer=True, ge=0)
         if not self.terrains:
             raise ConfigError("give at least one --terrain")
-        if isinstance(self.local_map_cells, bool) or int(self.local_map_cells) != self.local_map_cells \
-                or self.local_map_cells < 2:
-            raise ConfigError(f"local map size must be an integer >= 2 cells, got {self.local_map_cells!r}")
-        if not (math.isfinite(self.local_map_resolution_m) and self.local_map_resolution_m > 0):
-            raise ConfigError(f"local map resolution must be > 0 m, got {self.local_map_resolution_m!r}")
-        if not (math.isfinite(self.map_noise_std_m) and self.map_noise_std_m >= 0):
-            raise ConfigError(f"map noise must be >= 0 m, got {self.map_noise_std_m!r}")
-        if not (0.0 <= self.map_missing_fraction < 1.0):
-            raise ConfigError(f"map missing fraction must lie in [0, 1), got {self.map_missing_fraction!r}")
-        if not (math.isfinite(self.max_episode_s) and self.max_episode_s > 0):
-            raise ConfigError(f"max episode length must be > 0 s, got {self.max_episode_s!r}")
+        cells = self.local_map_cells
+        if is_number(cells) and not isinstance(cells, numbers.Integral) and float(cells).is_integer():
+            object.__setattr__(self, "local_map_cells", int(cells))  # a whole float (360.0) was always accepted
+        check_number(self, "local_map_cells", prefix=p, integer=True, ge=2)
+        check_number(self, "local_map_resolution_m", prefix=p, gt=0)
+        check_number(self, "map_noise_std_m", prefix=p, ge=0)
+        check_number(self, "map_missing_fraction", prefix=p, ge=0, lt=1)
+        check_number(self, "max_episode_s", prefix=p, gt=0)
         object.__setattr__(self, "terrains", tuple(self.terrains))
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "local_map_cells", int(self.local_map_cells))

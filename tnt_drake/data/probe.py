@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from tnt_drake import shutdown
-from tnt_drake.config import unknown_keys
+from tnt_drake.config import check_number, check_numbers, unknown_keys
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.teleop import pure_pursuit_steering
@@ -85,26 +85,16 @@ class ProbeConfig:
     sim: dict[str, Any] = field(default_factory=lambda: {"settle_time_s": 0.5})
 
     def __post_init__(self) -> None:
-        if isinstance(self.stride_cells, bool) or not isinstance(self.stride_cells, (int, np.integer)) \
-                or self.stride_cells < 1:
-            raise ConfigError(f"--stride-cells must be a positive integer, got {self.stride_cells!r}")
-        if not self.headings_deg or not all(math.isfinite(h) for h in self.headings_deg):
-            raise ConfigError(f"--headings must be finite angles in degrees, got {self.headings_deg!r}")
-        if not self.speeds_mps or not all(math.isfinite(v) and 0 < v <= V4W.max_speed_mps for v in self.speeds_mps):
-            raise ConfigError(f"--speeds must lie in (0, {V4W.max_speed_mps}] m/s (the vehicle's top speed), "
-                              f"got {self.speeds_mps!r}")
-        if isinstance(self.runs, bool) or not isinstance(self.runs, (int, np.integer)) or self.runs < 1:
-            raise ConfigError(f"--runs must be a positive integer, got {self.runs!r}")
+        p = "ProbeConfig"
+        check_number(self, "stride_cells", prefix=p, integer=True, ge=1)
+        check_numbers(self, "headings_deg", prefix=p)
+        check_numbers(self, "speeds_mps", prefix=p, gt=0, le=V4W.max_speed_mps)  # the vehicle's top speed
+        check_number(self, "runs", prefix=p, integer=True, ge=1)
         for name in ("lead_m", "past_m", "timeout_factor"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ConfigError(f"probe {name} must be > 0, got {v!r}")
+            check_number(self, name, prefix=p, gt=0)
         for name in ("position_jitter_m", "yaw_jitter_deg", "speed_jitter", "steering_noise"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0):
-                raise ConfigError(f"probe {name} must be >= 0, got {v!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"--seed must be a non-negative integer, got {self.seed!r}")
+            check_number(self, name, prefix=p, ge=0)
+        check_number(self, "seed", prefix=p, integer=True, ge=0)
         object.__setattr__(self, "headings_deg", tuple(float(h) for h in self.headings_deg))
         object.__setattr__(self, "speeds_mps", tuple(float(v) for v in self.speeds_mps))
 

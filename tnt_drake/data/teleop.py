@@ -43,6 +43,7 @@ import numpy as np
 from scipy import ndimage
 
 from tnt_drake.angles import wrap_angle  # noqa: F401  (also re-exported here)
+from tnt_drake.config import check_number, check_numbers
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import fill_unknown
@@ -90,24 +91,18 @@ class TeleopConfig:
     give_up_progress_m: float = 0.15  # ... i.e. never left a circle of this radius
 
     def __post_init__(self) -> None:
-        if len(self.mode_weights) != len(MODES) or min(self.mode_weights) < 0 or sum(self.mode_weights) <= 0:
-            raise ConfigError(f"mode_weights needs {len(MODES)} non-negative weights ({', '.join(MODES)})")
-        lo, hi = self.segment_s
-        if not (0 < lo <= hi):
-            raise ConfigError(f"segment_s must be (min, max) with 0 < min <= max, got {self.segment_s}")
-        if not self.speed_levels or min(self.speed_levels) <= 0 or max(self.speed_levels) > 1:
-            raise ConfigError("speed_levels must be throttle values in (0, 1]")
+        p = "TeleopConfig"
+        check_numbers(self, "mode_weights", prefix=p, length=len(MODES), ge=0)
+        if sum(self.mode_weights) <= 0:
+            raise ConfigError(f"{p}.mode_weights must not all be 0 (one weight per mode: {', '.join(MODES)})")
+        check_numbers(self, "segment_s", prefix=p, length=2, gt=0, order="<=")  # (min, max) duration
+        check_numbers(self, "speed_levels", prefix=p, gt=0, le=1)  # throttle values
         for name in ("edge_margin_lengths", "edge_escape_lengths", "start_margin_lengths", "min_rise_m",
                      "max_rise_diameters", "rise_window_m", "backoff_m", "caution_tip_fraction", "climb_max_throttle"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"TeleopConfig.{name} must be a non-negative number, got {v!r}")
-        lo_s, hi_s = self.side_slope_deg
-        if not 0.0 <= lo_s < hi_s < 90.0:
-            raise ConfigError(f"TeleopConfig.side_slope_deg must be (low, high) degrees in [0, 90), got {self.side_slope_deg}")
+            check_number(self, name, prefix=p, ge=0)
+        check_numbers(self, "side_slope_deg", prefix=p, length=2, ge=0, lt=90, order="<")  # (low, high) degrees
         for name in ("p_aimed_start", "p_repeat"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ConfigError(f"TeleopConfig.{name} must lie in [0, 1]")
+            check_number(self, name, prefix=p, ge=0, le=1)
 
 
 @dataclass(frozen=True)

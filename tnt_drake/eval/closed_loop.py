@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from tnt_drake import shutdown
+from tnt_drake.config import check_choice, check_number
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_write_bytes
 from tnt_drake.data.workers import check_backend, run_tasks
@@ -100,22 +101,15 @@ class ClosedLoopConfig:
     end_on_stall: bool = True
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.timeout_s, (int, float)) and math.isfinite(self.timeout_s) and self.timeout_s > 0):
-            raise InvalidInputError(f"timeout must be a positive number of seconds, got {self.timeout_s!r}")
-        if not (0 < self.step_budget_fraction <= 1):
-            raise InvalidInputError(f"step budget fraction must lie in (0, 1], got {self.step_budget_fraction!r}")
-        if self.clock not in CLOCKS:
-            raise InvalidInputError(f"clock must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
-        if not self.goal_radius_m > 0:
-            raise InvalidInputError(f"goal radius must be > 0, got {self.goal_radius_m!r}")
-        if not self.map_noise_std_m >= 0:
-            raise InvalidInputError(f"map noise must be >= 0, got {self.map_noise_std_m!r}")
-        if not (isinstance(self.wall_budget_factor, (int, float)) and 1.0 <= self.wall_budget_factor <= 20.0):
-            raise InvalidInputError(f"wall budget factor must lie in [1, 20], got {self.wall_budget_factor!r}")
+        p = "ClosedLoopConfig"
+        check_number(self, "timeout_s", prefix=p, gt=0)
+        check_number(self, "step_budget_fraction", prefix=p, gt=0, le=1)
+        check_choice(self, "clock", CLOCKS, prefix=p)
+        check_number(self, "goal_radius_m", prefix=p, gt=0)
+        check_number(self, "map_noise_std_m", prefix=p, ge=0)
+        check_number(self, "wall_budget_factor", prefix=p, ge=1, le=20)
         for name in ("start_jitter_m", "start_yaw_jitter_deg"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise InvalidInputError(f"{name} must be a finite number >= 0, got {v!r}")
+            check_number(self, name, prefix=p, ge=0)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopConfig:
