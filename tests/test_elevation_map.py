@@ -310,7 +310,7 @@ def test_unknown_policy_all_unknown_lethal_blocks_everything():
     assert lethal.all() and (c == 1.0).all()
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [({"mode": "ignore"}, "must be one of"),
+@pytest.mark.parametrize(("kwargs", "match"), [({"mode": "ignore"}, r"UnknownPolicy\.mode must be one of"),
                                                ({"high_cost": 1.5}, r"\[0, 1\]"),
                                                ({"high_cost": -0.1}, r"\[0, 1\]")])
 def test_unknown_policy_rejects_bad_config(kwargs, match):

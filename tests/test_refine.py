@@ -82,6 +82,10 @@ def test_config_validation_and_preset_table():
                 {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}, {"hessian": "bfgs"}):
         with pytest.raises(ConfigError):
             RefineConfig(**bad)
+    with pytest.raises(ConfigError, match=r"refine\.backend must be one of 'drake', 'casadi', got 'acados'"):
+        RefineConfig(backend="acados")
+    with pytest.raises(ConfigError, match=r"refine\.hessian must be one of 'exact', 'limited-memory'"):
+        RefineConfig(hessian="bfgs")
     assert RefineConfig.from_table({"knots": 20, "backend": "casadi"}).knots == 20
     with pytest.raises(ConfigError, match="unknown key"):
         RefineConfig.from_table({"knotz": 20})

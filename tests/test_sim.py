@@ -325,7 +325,9 @@ def test_bad_starts_and_commands_raise_typed_errors():
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"timestep_s": 0.01}, "timestep_s"), ({"control_period_s": 0.051}, "multiple"), ({"cone": "round"}, "cone"),
+    [({"timestep_s": 0.01}, "timestep_s"), ({"control_period_s": 0.051}, "multiple"),
+     ({"cone": "round"}, "SimConfig.cone must be one of 'pyramidal', 'elliptic'"),
+     ({"integrator": "leapfrog"}, "SimConfig.integrator must be one of 'implicitfast', "),
      ({"torsional_friction": -1.0}, "torsional_friction"), ({"contact_solref": (0.002, 1.0)}, "time constant"),
      ({"wheel_hfield_max_cell_m": 0.0}, "wheel_hfield_max_cell_m")],
 )

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from tnt_drake.config import check_bool, check_number, from_table
+from tnt_drake.config import check_bool, check_choice, check_number, from_table
 from tnt_drake.errors import ConfigError, InvalidInputError
 
 BACKENDS = ("drake", "casadi")
@@ -107,10 +107,8 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         check_number(self, "knots", prefix="refine", integer=True, ge=3)
-        if self.backend not in BACKENDS:
-            raise ConfigError(f"refine.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        if self.solver not in SOLVERS:
-            raise ConfigError(f"refine.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        check_choice(self, "backend", BACKENDS, prefix="refine")
+        check_choice(self, "solver", SOLVERS, prefix="refine")
         if self.backend == "casadi" and self.solver == "snopt":
             raise ConfigError("refine.solver = 'snopt' needs backend = 'drake' (the CasADi backend uses IPOPT)")
         for name in ("max_iterations", "cost_samples_per_interval"):
@@ -123,11 +121,8 @@ class RefineConfig:
         for name in non_negative:
             check_number(self, name, prefix="refine", ge=0)
         check_number(self, "max_duration_factor", prefix="refine", ge=1)
-        if self.hessian not in HESSIANS:
-            raise ConfigError(f"refine.hessian must be one of {', '.join(HESSIANS)}, got {self.hessian!r}")
-        if self.drake_evaluator not in DRAKE_EVALUATORS:
-            raise ConfigError(f"refine.drake_evaluator must be one of {', '.join(DRAKE_EVALUATORS)}, got "
-                              f"{self.drake_evaluator!r}")
+        check_choice(self, "hessian", HESSIANS, prefix="refine")
+        check_choice(self, "drake_evaluator", DRAKE_EVALUATORS, prefix="refine")
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
             check_bool(self, name, prefix="refine")
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from tnt_drake.config import check_positive
+from tnt_drake.config import check_choice, check_positive
 from tnt_drake.errors import ConfigError
 
 INTEGRATORS = ("implicitfast", "implicit", "euler", "rk4")
@@ -93,10 +93,8 @@ class SimConfig:
     map_update_hz: float = 2.0
 
     def __post_init__(self) -> None:
-        if self.integrator not in INTEGRATORS:
-            raise ConfigError(f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}")
-        if self.cone not in CONES:
-            raise ConfigError(f"cone must be one of {', '.join(CONES)}, got {self.cone!r}")
+        check_choice(self, "integrator", INTEGRATORS, prefix="SimConfig")
+        check_choice(self, "cone", CONES, prefix="SimConfig")
         positive = (
             "timestep_s control_period_s settle_time_s stuck_window_s max_speed_mps max_qacc map_update_hz"
         ).split()

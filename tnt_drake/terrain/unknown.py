@@ -22,6 +22,7 @@ from typing import Literal
 import numpy as np
 from scipy import ndimage
 
+from tnt_drake.config import check_choice
 from tnt_drake.errors import ConfigError, MapFormatError
 
 UnknownMode = Literal["lethal", "high_cost", "fill"]
@@ -36,8 +37,7 @@ class UnknownPolicy:
     high_cost: float = 0.8  # cost floor for unknown cells in ``high_cost`` mode, in [0, 1]
 
     def __post_init__(self) -> None:
-        if self.mode not in UNKNOWN_MODES:
-            raise ConfigError(f"unknown-cell policy must be one of {', '.join(UNKNOWN_MODES)}, got {self.mode!r}")
+        check_choice(self, "mode", UNKNOWN_MODES, prefix="UnknownPolicy")
         if not (0.0 <= float(self.high_cost) <= 1.0):
             raise ConfigError(f"high_cost must lie in [0, 1], got {self.high_cost}")
 

@@ -47,6 +47,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tnt_drake.config import check_choice
 from tnt_drake.data.dataset import split_terrains
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.roll_pitch import roll_pitch_map
@@ -109,8 +110,7 @@ class EncoderConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
         object.__setattr__(self, "dilations", tuple(int(d) for d in self.dilations))
-        if self.arch not in ARCHS:
-            raise ConfigError(f"encoder arch must be one of {', '.join(ARCHS)}, got {self.arch!r}")
+        check_choice(self, "arch", ARCHS, prefix="EncoderConfig")
         if self.arch == "v2":
             if len(self.channels) != 1 or self.channels[0] < 1 or not self.dilations or min(self.dilations) < 1:
                 raise ConfigError("encoder v2 takes one width (channels=(C,)) and dilations >= 1")

@@ -50,6 +50,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tnt_drake.config import check_choice
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, config_from_file_dict, config_to_file_dict, load_frozen_net
@@ -153,8 +154,7 @@ class UncertaintyConfig:
             raise ConfigError(f"cmd_scale must be > 0, got {self.cmd_scale!r}")
         for name in ("channels", "strides", "hidden"):
             object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
-        if self.kind not in OUTPUTS:
-            raise ConfigError(f"uncertainty net kind must be one of {', '.join(OUTPUTS)}, got {self.kind!r}")
+        check_choice(self, "kind", tuple(OUTPUTS), prefix="UncertaintyConfig")
         if len(self.channels) != 7 or len(self.strides) != 7:
             raise ConfigError("the uncertainty net has 7 conv layers: give 7 channels and 7 strides")
         if len(self.hidden) != 2:
