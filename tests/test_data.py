@@ -375,6 +375,12 @@ def test_teleop_bad_inputs() -> None:
     ({"side_slope_deg": (18.0, 90.0)}, "side_slope_deg"),
     ({"p_repeat": 1.5}, "p_repeat"),
     ({"p_aimed_start": -0.1}, "p_aimed_start"),
+    ({"aimed_start_distance_m": (0.9, 0.35)}, "aimed_start_distance_m"),
+    ({"throttle_rate_per_s": 0.0}, "throttle_rate_per_s"),
+    ({"steering_rate_per_s": -1.0}, "steering_rate_per_s"),
+    ({"ease_rate_scale": math.nan}, "ease_rate_scale"),
+    ({"give_up_s": 0}, "give_up_s"),
+    ({"stuck_speed_mps": -0.01}, "stuck_speed_mps"),
 ])
 def test_teleop_config_names_the_bad_field(kwargs, field) -> None:
     with pytest.raises(ConfigError, match=rf"TeleopConfig\.{field} must "):
@@ -406,7 +412,7 @@ def test_collect_config_and_terrain_spec_errors(tmp_path: Path) -> None:
                           ({"seed": 1.5}, "seed"), ({"local_map_cells": 1}, "local_map_cells"),
                           ({"local_map_cells": 32.5}, "local_map_cells"), ({"local_map_resolution_m": 0}, "local_map_resolution_m"),
                           ({"map_noise_std_m": -0.001}, "map_noise_std_m"), ({"map_missing_fraction": 1.0}, "map_missing_fraction"),
-                          ({"max_episode_s": math.inf}, "max_episode_s")):
+                          ({"max_episode_s": math.inf}, "max_episode_s"), ({"fill_unknown": "yes"}, "fill_unknown")):
         with pytest.raises(ConfigError, match=rf"CollectConfig\.{field} must "):
             CollectConfig(**{"minutes": 1, **kwargs})
     with pytest.raises(ConfigError, match="at least one --terrain"):

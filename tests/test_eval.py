@@ -265,7 +265,8 @@ def test_closed_loop_config_rejects_bad_values():
         with pytest.raises(InvalidInputError):
             cl.ClosedLoopConfig(**kwargs)
     for kwargs in ({"timeout_s": math.nan}, {"map_noise_std_m": -0.1}, {"wall_budget_factor": 0.5},
-                   {"wall_budget_factor": 21}, {"start_jitter_m": -1}, {"start_yaw_jitter_deg": math.inf}):
+                   {"wall_budget_factor": 21}, {"start_jitter_m": -1}, {"start_yaw_jitter_deg": math.inf},
+                   {"latency": 1}, {"local_maps": "no"}, {"end_on_stall": None}):
         (field,) = kwargs
         with pytest.raises(ConfigError, match=rf"ClosedLoopConfig\.{field} must "):
             cl.ClosedLoopConfig(**kwargs)

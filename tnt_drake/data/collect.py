@@ -33,7 +33,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from tnt_drake import shutdown
-from tnt_drake.config import check_number, field_names, is_number, unknown_keys
+from tnt_drake.config import check_bool, check_number, field_names, is_number, unknown_keys
 from tnt_drake.data import shards as sh
 from tnt_drake.data.lock import acquire_folder_lock
 from tnt_drake.data.progress import Progress
@@ -96,6 +96,7 @@ class CollectConfig:
         check_number(self, "map_noise_std_m", prefix=p, ge=0)
         check_number(self, "map_missing_fraction", prefix=p, ge=0, lt=1)
         check_number(self, "max_episode_s", prefix=p, gt=0)
+        check_bool(self, "fill_unknown", prefix=p)
         object.__setattr__(self, "terrains", tuple(self.terrains))
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "local_map_cells", int(self.local_map_cells))

@@ -103,6 +103,12 @@ class TeleopConfig:
         check_numbers(self, "side_slope_deg", prefix=p, length=2, ge=0, lt=90, order="<")  # (low, high) degrees
         for name in ("p_aimed_start", "p_repeat"):
             check_number(self, name, prefix=p, ge=0, le=1)
+        check_numbers(self, "aimed_start_distance_m", prefix=p, length=2, ge=0, order="<=")  # (min, max)
+        for name in ("throttle_rate_per_s", "steering_rate_per_s", "aggressive_rate_scale", "ease_rate_scale",
+                     "give_up_s"):
+            check_number(self, name, prefix=p, gt=0)
+        for name in ("stuck_backoff_s", "stuck_speed_mps", "give_up_progress_m"):
+            check_number(self, name, prefix=p, ge=0)
 
 
 @dataclass(frozen=True)

@@ -56,7 +56,7 @@ from typing import Any
 import numpy as np
 
 from tnt_drake import shutdown
-from tnt_drake.config import check_choice, check_number
+from tnt_drake.config import check_bool, check_choice, check_number
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_write_bytes
 from tnt_drake.data.workers import check_backend, run_tasks
@@ -110,6 +110,8 @@ class ClosedLoopConfig:
         check_number(self, "wall_budget_factor", prefix=p, ge=1, le=20)
         for name in ("start_jitter_m", "start_yaw_jitter_deg"):
             check_number(self, name, prefix=p, ge=0)
+        for name in ("latency", "local_maps", "end_on_stall"):
+            check_bool(self, name, prefix=p)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopConfig:
