@@ -4,6 +4,7 @@ unknown-cell policy (fill_unknown, UnknownPolicy)."""
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 
 import numpy as np
@@ -311,8 +312,11 @@ def test_unknown_policy_all_unknown_lethal_blocks_everything():
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [({"mode": "ignore"}, r"UnknownPolicy\.mode must be one of"),
-                                               ({"high_cost": 1.5}, r"\[0, 1\]"),
-                                               ({"high_cost": -0.1}, r"\[0, 1\]")])
+                                               ({"high_cost": 1.5}, r"UnknownPolicy\.high_cost must .*<= 1"),
+                                               ({"high_cost": -0.1}, r"UnknownPolicy\.high_cost must .*>= 0"),
+                                               ({"high_cost": math.nan}, r"UnknownPolicy\.high_cost must "),
+                                               ({"high_cost": "0.8"}, r"UnknownPolicy\.high_cost must ")])
 def test_unknown_policy_rejects_bad_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         UnknownPolicy(**kwargs)
+

@@ -22,8 +22,8 @@ from typing import Literal
 import numpy as np
 from scipy import ndimage
 
-from tnt_drake.config import check_choice
-from tnt_drake.errors import ConfigError, MapFormatError
+from tnt_drake.config import check_choice, check_number
+from tnt_drake.errors import MapFormatError
 
 UnknownMode = Literal["lethal", "high_cost", "fill"]
 UNKNOWN_MODES: tuple[str, ...] = ("lethal", "high_cost", "fill")
@@ -38,8 +38,7 @@ class UnknownPolicy:
 
     def __post_init__(self) -> None:
         check_choice(self, "mode", UNKNOWN_MODES, prefix="UnknownPolicy")
-        if not (0.0 <= float(self.high_cost) <= 1.0):
-            raise ConfigError(f"high_cost must lie in [0, 1], got {self.high_cost}")
+        check_number(self, "high_cost", prefix="UnknownPolicy", ge=0, le=1)  # a cost floor in [0, 1]
 
     @property
     def unknown_passable(self) -> bool:

@@ -50,7 +50,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tnt_drake.config import check_choice
+from tnt_drake.config import check_choice, check_numbers
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.geometry.patches import HeightGrid, PatchConfig, patches_at_poses, sample_heights
 from tnt_drake.models.checkpoints import ModelFileError, config_from_file_dict, config_to_file_dict, load_frozen_net
@@ -145,13 +145,10 @@ class UncertaintyConfig:
     cmd_scale: tuple[float, ...] = (1.0, 1.0)
 
     def __post_init__(self) -> None:
+        check_numbers(self, "nominal_cmd", prefix="UncertaintyConfig", length=2)  # (v m/s, omega rad/s)
+        check_numbers(self, "cmd_scale", prefix="UncertaintyConfig", length=2, gt=0)
         for name in ("nominal_cmd", "cmd_scale"):
-            v = tuple(float(x) for x in getattr(self, name))
-            if len(v) != 2 or not all(math.isfinite(x) for x in v):
-                raise ConfigError(f"{name} must be two finite numbers (v, omega), got {getattr(self, name)!r}")
-            object.__setattr__(self, name, v)
-        if min(self.cmd_scale) <= 0:
-            raise ConfigError(f"cmd_scale must be > 0, got {self.cmd_scale!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in getattr(self, name)))
         for name in ("channels", "strides", "hidden"):
             object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
         check_choice(self, "kind", tuple(OUTPUTS), prefix="UncertaintyConfig")
