@@ -428,8 +428,9 @@ def write_report(path: Path, args, speeds: dict[int, dict], quality: list[dict],
         "",
         "## Notes",
         "",
-        "- The fused kernel walks every sample through every step in one compiled loop (planar step, the four "
-        "wheel heights, roll and pitch, the running cost, then the terminal cost); the reference path issues "
+        "- The fused kernel walks all samples through the steps in one compiled call, step-major in short "
+        "vectorised loops over the samples (planar step, the four wheel heights, roll and pitch, the running "
+        "cost, then the terminal cost); the reference path issues "
         "about 2,000 small torch calls per iteration and is bound by their dispatch. Both give the same numbers "
         "(tests/test_fused.py: states to 1e-4 and costs to 1e-5 relative in float32, round-off in float64).",
         "- With a load average above the 2 cores, timings are inflated for every row alike; compare the ratios "

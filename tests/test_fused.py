@@ -95,6 +95,40 @@ def test_float64_agreement_is_roundoff(testbed, dynamics, use_ctg, interp):
     assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-12
 
 
+def test_samples_outside_the_series_range_are_recomputed_exactly(testbed):
+    """The fused kernels step all samples with the sine / cosine series and the branch-free
+    arctangent, then redo exactly the samples outside their range: steering angles past
+    0.8 rad (a 1.1 rad lock; the series is still within ~1e-15 there, so this part checks
+    that the exact path runs and agrees) and slopes past 45 degrees under both axles (2 roll
+    past a quarter turn: without the exact redo the roll is off by pi / 2). Both must give
+    the reference's numbers."""
+    emap, costmap = testbed
+    dyn = QuasiStatic6DoF(emap, params=dataclasses.replace(QuasiStatic6DoF(emap).params, max_steer_rad=1.1))
+    cost = build_cost_model(costmap, GridField.from_costmap(costmap, interp="bilinear"), dyn.dt, goal_xy=GOAL)
+    x0, up = state(0.5, 0.8, 0.3, torch.float64), torch.tensor([0.1, 0.4], dtype=torch.float64)
+    u = controls(300, 30, torch.float64, seed=5)
+    assert float(u[..., 1].abs().max()) * 1.1 > 0.8  # some samples need the exact path
+    ref_states, ref_cost = reference(dyn, cost, x0, u, up)
+    fz = fuse(dyn, cost)
+    states, c = fz.rollout_cost(x0, u, up)
+    assert float((states - ref_states).abs().max()) < 1e-9
+    assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-12
+    assert float((fz.step(ref_states[:, 7], u[:, 7]) - ref_states[:, 8]).abs().max()) < 1e-10
+    # a 63-degree side slope: a roll of ~63 degrees, 2 roll past 90 (atan2 beyond the atan's range)
+    res = 0.02
+    yy = (np.arange(60) + 0.5) * res
+    steep = ElevationMap(np.repeat((2.0 * yy)[:, None], 60, axis=1), res, (0.0, 0.0))
+    dyn2 = QuasiStatic6DoF(steep)
+    u2 = controls(64, 8, torch.float64, seed=6) * 0.3
+    x2 = state(0.6, 0.6, 0.0, torch.float64)
+    ref2 = rollout(dyn2, x2, u2)
+    assert float(ref2[:, 1:, S.ROLL].abs().min()) > 0.8  # every step is past the branch-free range
+    fz2 = fuse(dyn2, cost)
+    states2, _ = fz2.rollout_cost(x2, u2, up)
+    assert float((states2 - ref2).abs().max()) < 1e-9
+    assert float((fz2.step(ref2[:, 3], u2[:, 3]) - ref2[:, 4]).abs().max()) < 1e-10
+
+
 def test_per_step_kernels_equal_model_and_cost(testbed):
     dyn, cost = models(testbed, "6dof", True)
     x0, u = state(*START, dtype=torch.float64), controls(200, 10, torch.float64, seed=5)

@@ -4,8 +4,11 @@ in one compiled (numba) loop.
 Why: the reference path (:func:`tnt_drake.planners.mppi.rollout` then
 :meth:`~tnt_drake.planners.costs.CostModel.rollout_cost`) issues about 2,000 small torch
 calls per MPPI iteration at K = 800, T = 20 and is bound by their dispatch, not by
-arithmetic. Here one call walks every sample through every step, placing the vehicle on the
-terrain and charging the running cost as it goes, and adds the terminal cost at the end.
+arithmetic. Here one call walks all samples through the steps, placing the vehicle on the
+terrain and charging the running cost as it goes, and adds the terminal cost at the end:
+step-major, in short loops over the samples (:func:`_step_samples`) that LLVM vectorises,
+with the helpers inlined (one sample at a time, the rollout was a chain of dependent
+operations; as calls, the helpers paid reference-count updates of their array arguments).
 
 What it computes is exactly the reference (tests check states to 1e-4 and costs to 1e-5
 relative on float32): the planar step of :func:`tnt_drake.vehicle.model._planar_step`, the
@@ -87,19 +90,40 @@ _EMPTY_FLAT = np.zeros(16)  # stands in for an absent table
 # ---- compiled pieces ----------------------------------------------------------------------
 # fastmath "contract" only (fused multiply-add): no reassociation, NaN and inf keep their meaning.
 _FM = {"contract"}
+# The helpers are inlined into the kernels (LLVM's own heuristics left the step and the field
+# lookups as calls, each with reference-count updates of its array arguments); numpy's error
+# model: no Python zero-division checks (the divisors are validated parameters or provably
+# nonzero), as for the kernels themselves.
+_KERNEL = {"cache": True, "nogil": True, "fastmath": _FM, "error_model": "numpy"}
+_INLINE = {**_KERNEL, "forceinline": True}
+# rows of the rollout kernel's per-sample work array
+(_WX, _WY, _WYAW, _WC, _WS, _WPX, _WPY, _WPYAW, _WPC, _WPS, _WV, _WWZ, _WFAR, _WZ, _WRN, _WPN, _WD, _WROLL, _WPITCH,
+ _WTOTAL, _WH) = range(21)
+_N_WORK = _WH + 4
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_INLINE)
+def _geometry(p, o):
+    """The field geometry packed at ``p[o:]``, as a tuple (read once before a loop of lookups:
+    a store in the loop would otherwise make LLVM reload every entry at every lookup)."""
+    return p[o], p[o + 1], p[o + 2], p[o + 3], p[o + 4], p[o + 5], p[o + 6], p[o + 7], int(p[o + 8]), int(p[o + 9])
+
+
+@njit(**_INLINE)
 def _field_value(table, p, o, x, y):
-    """:func:`tnt_drake.costfield.field._evaluate` at one point, order 0 (packed geometry at ``p[o:]``).
+    """:func:`_field_at` with the geometry packed at ``p[o:]``."""
+    return _field_at(table, _geometry(p, o), x, y)
+
+
+@njit(**_INLINE)
+def _field_at(table, geometry, x, y):
+    """:func:`tnt_drake.costfield.field._evaluate` at one point, order 0 (``geometry`` from :func:`_geometry`).
 
     ``table`` is the field's own float64 per-cell power-basis table [cells, s * s] (s = 4
     bicubic, 2 bilinear), flattened (float64 even for float32 rollouts: converting float32
     table entries made the lookup 2x slower).
     """
-    lox, loy, hix, hiy = p[o], p[o + 1], p[o + 2], p[o + 3]
-    cmx, cmy, inv_res, weight = p[o + 4], p[o + 5], p[o + 6], p[o + 7]
-    stride, s = int(p[o + 8]), int(p[o + 9])
+    lox, loy, hix, hiy, cmx, cmy, inv_res, weight, stride, s = geometry
     # inputs are finite (FusedRollout checks), so no NaN branches
     u = (min(max(x, lox), hix) - lox) * inv_res
     w = (min(max(y, loy), hiy) - loy) * inv_res
@@ -124,7 +148,7 @@ def _field_value(table, p, o, x, y):
     return v
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_INLINE)
 def _atan(x):
     """arctan(x) to 2e-16 (Cephes' atan: range reduction, rational approximation); about half
     the time of the library call here, on the critical path of every step."""
@@ -149,12 +173,20 @@ def _atan(x):
 _TAYLOR_BELOW = 0.8  # |angle| below which _sinc_cos's series are exact to < 1e-17
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_INLINE)
 def _sinc_cos(a):
     """(sin(a) / a, cos(a)) by their Taylor series to a^16 (both errors < 3e-18 for |a| <= 0.8),
     the library functions beyond (steering angles and half turns are well inside)."""
     if abs(a) > _TAYLOR_BELOW:
         return math.sin(a) / a, math.cos(a)
+    return _sinc_cos_series(a)
+
+
+@njit(**_INLINE)
+def _sinc_cos_series(a):
+    """:func:`_sinc_cos`'s series alone (for |a| <= _TAYLOR_BELOW), without a branch: a loop of
+    these over the samples is vectorised (with the library call in it, LLVM vectorises it too,
+    calling the library for every sample)."""
     z = a * a
     sc = 1.0 + z * (-1.0 / 6 + z * (1.0 / 120 + z * (-1.0 / 5040 + z * (1.0 / 362880 + z * (
         -1.0 / 39916800 + z * (1.0 / 6227020800 + z * (-1.0 / 1307674368000 + z / 355687428096000)))))))
@@ -163,30 +195,37 @@ def _sinc_cos(a):
     return sc, co
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
-def _sum_atan(a, b):
+@njit(**_INLINE)
+def _sum_atan(a, b, exact):
     """atan(a) + atan(b) = atan2(a + b, 1 - a b) exactly (both angles in (-pi/2, pi/2)); also
-    returns the cosine of the sum, (1 - a b) / sqrt((1 + a^2)(1 + b^2))."""
+    returns the cosine of the sum, (1 - a b) / sqrt((1 + a^2)(1 + b^2)), and 1 - a b.
+
+    ``exact`` False: the arctangent of (a + b) / (1 - a b) whatever the sign of 1 - a b
+    (right only where it is > 0, which the caller checks), without the library's atan2.
+    """
     n = a + b
     d = 1.0 - a * b
-    ang = _atan(n / d) if d > 0.0 else math.atan2(n, d)
-    return ang, d / math.sqrt(d * d + n * n)
+    ang = _atan(n / d) if d > 0.0 or not exact else math.atan2(n, d)
+    return ang, d / math.sqrt(d * d + n * n), d
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
-def _step(p, htable, x, y, yaw, cy, sy, roll_prev, pitch_prev, thr, st):
-    """One model step from (x, y, yaw) with (cy, sy) = (cos, sin)(yaw).
+@njit(**_INLINE)
+def _planar(p, x, y, yaw, cy, sy, thr, st, exact):
+    """The planar step from (x, y, yaw) with (cy, sy) = (cos, sin)(yaw).
 
-    Returns (x', y', z', roll', pitch', yaw', v, wz, wx, wy, cos yaw', sin yaw').
+    Returns (x', y', yaw', v, wz, cos yaw', sin yaw', the larger of |steering angle| and
+    |half turn|). ``exact`` False: the sine and cosine series whatever the angles (right
+    only where that last value is <= _TAYLOR_BELOW, which the caller checks).
     """
     dt = p[_DT]
     lw = p[_L]
     v = min(max(thr, -1.0), 1.0) * p[_VMAX]
     delta = min(max(st, -1.0), 1.0) * p[_SMAX]
-    sd, cd = _sinc_cos(delta)
+    sd, cd = _sinc_cos(delta) if exact else _sinc_cos_series(delta)
     wz = v * (delta * sd / cd) / lw  # tan(delta) = delta sinc(delta) / cos(delta)
     a = 0.5 * dt * wz  # half turn
-    sinc, ca = _sinc_cos(a)  # the model's sinc (its own series below 1e-2 agrees to 2e-17)
+    # the model's sinc (its own series below 1e-2 agrees to 2e-17)
+    sinc, ca = _sinc_cos(a) if exact else _sinc_cos_series(a)
     sa = a * sinc
     chord = v * dt * sinc
     ch = cy * ca - sy * sa  # cos(yaw + a)
@@ -198,28 +237,57 @@ def _step(p, htable, x, y, yaw, cy, sy, roll_prev, pitch_prev, thr, st):
     half_l = 0.5 * lw
     xn = x + chord * ch + half_l * (cn - cy)
     yn = y + chord * sh + half_l * (sn - sy)
-    yawn = yaw + dt * wz
-    if p[_SIXDOF] == 0.0:
-        return xn, yn, 0.0, 0.0, 0.0, yawn, v, wz, 0.0, 0.0, cn, sn
-    h1 = _field_value(htable, p, _HF, xn + cn * p[_WB] - sn * p[_WB + 1], yn + sn * p[_WB] + cn * p[_WB + 1])
-    h2 = _field_value(htable, p, _HF, xn + cn * p[_WB + 2] - sn * p[_WB + 3], yn + sn * p[_WB + 2] + cn * p[_WB + 3])
-    h3 = _field_value(htable, p, _HF, xn + cn * p[_WB + 4] - sn * p[_WB + 5], yn + sn * p[_WB + 4] + cn * p[_WB + 5])
-    h4 = _field_value(htable, p, _HF, xn + cn * p[_WB + 6] - sn * p[_WB + 7], yn + sn * p[_WB + 6] + cn * p[_WB + 7])
+    return xn, yn, yaw + dt * wz, v, wz, cn, sn, max(abs(delta), abs(a))
+
+
+@njit(**_INLINE)
+def _body_to_world(x, y, c, s, bx, by):
+    """The world (x, y) of the body point (bx, by) of the vehicle at (x, y) with (c, s) = (cos, sin)(yaw)."""
+    return x + c * bx - s * by, y + s * bx + c * by
+
+
+@njit(**_INLINE)
+def _wheel_height(p, htable, x, y, c, s, w):
+    """The terrain height under wheel ``w`` (0..3) of the vehicle at (x, y) with (c, s) = (cos, sin)(yaw)."""
+    xw, yw = _body_to_world(x, y, c, s, p[_WB + 2 * w], p[_WB + 2 * w + 1])
+    return _field_value(htable, p, _HF, xw, yw)
+
+
+@njit(**_INLINE)
+def _pose(p, h1, h2, h3, h4, exact):
+    """(z, roll, pitch) of the vehicle on the wheel heights h1..h4, and the smaller of the two
+    1 - a b of :func:`_sum_atan` (``exact`` False: right only where that is > 0)."""
     # roll = (atan a + atan b) / 2 (roll_pitch_signed): one arctangent per angle, and
     # cos(roll) = sqrt((1 + cos 2 roll) / 2) (|roll| < pi / 2) instead of a cosine.
     track = p[_TRACK]
-    r2, cr2 = _sum_atan((h1 - h4) / track, (h2 - h3) / track)
-    p2, cp2 = _sum_atan((h2 - h1) / lw, (h3 - h4) / lw)
+    lw = p[_L]
+    r2, cr2, dr = _sum_atan((h1 - h4) / track, (h2 - h3) / track, exact)
+    p2, cp2, dp = _sum_atan((h2 - h1) / lw, (h3 - h4) / lw, exact)
     roll = 0.5 * r2
     pitch = 0.5 * p2
     cos_r = math.sqrt(0.5 * (1.0 + cr2))
     cos_p = math.sqrt(0.5 * (1.0 + cp2))
     z = 0.25 * (h1 + h2 + h3 + h4) + p[_COM] / (cos_r * cos_p)
-    inv_dt = 1.0 / dt
+    return z, roll, pitch, min(dr, dp)
+
+
+@njit(**_INLINE)
+def _step(p, htable, x, y, yaw, cy, sy, roll_prev, pitch_prev, thr, st):
+    """One model step (:func:`_planar`, then :func:`_wheel_height` and :func:`_pose` on the 6-DoF model).
+
+    Returns (x', y', z', roll', pitch', yaw', v, wz, wx, wy, cos yaw', sin yaw').
+    """
+    xn, yn, yawn, v, wz, cn, sn, _ = _planar(p, x, y, yaw, cy, sy, thr, st, True)
+    if p[_SIXDOF] == 0.0:
+        return xn, yn, 0.0, 0.0, 0.0, yawn, v, wz, 0.0, 0.0, cn, sn
+    z, roll, pitch, _ = _pose(p, _wheel_height(p, htable, xn, yn, cn, sn, 0), _wheel_height(p, htable, xn, yn, cn, sn, 1),
+                              _wheel_height(p, htable, xn, yn, cn, sn, 2), _wheel_height(p, htable, xn, yn, cn, sn, 3),
+                              True)
+    inv_dt = 1.0 / p[_DT]
     return xn, yn, z, roll, pitch, yawn, v, wz, (roll - roll_prev) * inv_dt, (pitch - pitch_prev) * inv_dt, cn, sn
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_INLINE)
 def _running(p, ctable, lethal, px, py, x, y, roll, pitch, u0, u1, up0, up1):
     """Running cost of the step (px, py) -> (x, y, roll, pitch) under u after u_prev."""
     c = 0.0
@@ -260,7 +328,7 @@ def _running(p, ctable, lethal, px, py, x, y, roll, pitch, u0, u1, up0, up1):
     return c
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_INLINE)
 def _terminal(p, ctg, x, y):
     c = 0.0
     if p[_CTG_ON] > 0.0:
@@ -286,7 +354,7 @@ def _terminal(p, ctg, x, y):
     return c
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, forceinline=True)
 def _put(states, k, t, x, y, z, roll, pitch, yaw, vx, vy, wx, wy, wz):
     """states[k, t] = the 12-state (indexed element by element: no view, no reference count)."""
     states[k, t, 0] = x
@@ -303,42 +371,117 @@ def _put(states, k, t, x, y, z, roll, pitch, yaw, vx, vy, wx, wy, wz):
     states[k, t, 11] = wz
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_INLINE)
+def _step_samples(p, htable, w, controls, t):
+    """:func:`_step` of every sample (the work rows of :func:`_rollout_cost_kernel`) under
+    ``controls[:, t]``, in short branch-free loops over the samples that LLVM vectorises (the
+    planar step, each wheel's height, the attitude), where one sample's step at a time is one
+    long chain of dependent operations. The rare samples outside the series' range
+    (|steering angle| or |half turn| > 0.8 rad) or past a quarter turn of 2 roll / 2 pitch
+    are recomputed exactly after each loop: every sample gets :func:`_step`'s numbers.
+    The previous pose is left in the P rows; the new roll and pitch in RN, PN (0 planar).
+    """
+    k_n = w.shape[1]
+    sixdof = p[_SIXDOF] != 0.0
+    hgeom = _geometry(p, _HF)
+    w[_WPX : _WPS + 1] = w[_WX : _WS + 1]  # the step's start (rows in the same order)
+    for k in range(k_n):  # (few memory streams per loop: LLVM vectorises it)
+        xn, yn, yawn, v, wz, cn, sn, far = _planar(p, w[_WPX, k], w[_WPY, k], w[_WPYAW, k], w[_WPC, k], w[_WPS, k],
+                                                   controls[k, t, 0], controls[k, t, 1], False)
+        w[_WX, k], w[_WY, k], w[_WYAW, k], w[_WV, k], w[_WWZ, k], w[_WC, k], w[_WS, k] = xn, yn, yawn, v, wz, cn, sn
+        w[_WFAR, k] = far
+    if w[_WFAR].max() > _TAYLOR_BELOW:
+        for k in range(k_n):
+            if w[_WFAR, k] > _TAYLOR_BELOW:
+                xn, yn, yawn, v, wz, cn, sn, _ = _planar(p, w[_WPX, k], w[_WPY, k], w[_WPYAW, k], w[_WPC, k],
+                                                         w[_WPS, k], controls[k, t, 0], controls[k, t, 1], True)
+                w[_WX, k], w[_WY, k], w[_WYAW, k], w[_WV, k], w[_WWZ, k], w[_WC, k], w[_WS, k] = (
+                    xn, yn, yawn, v, wz, cn, sn)
+    if sixdof:
+        for i in range(4):  # (_wheel_height, the geometry read before the loop)
+            bx, by = p[_WB + 2 * i], p[_WB + 2 * i + 1]
+            for k in range(k_n):
+                xw, yw = _body_to_world(w[_WX, k], w[_WY, k], w[_WC, k], w[_WS, k], bx, by)
+                w[_WH + i, k] = _field_at(htable, hgeom, xw, yw)
+        n_steep = 0
+        for k in range(k_n):
+            z, rn, pn, d = _pose(p, w[_WH, k], w[_WH + 1, k], w[_WH + 2, k], w[_WH + 3, k], False)
+            w[_WZ, k], w[_WRN, k], w[_WPN, k], w[_WD, k] = z, rn, pn, d
+            n_steep += d <= 0.0
+        if n_steep > 0:
+            for k in range(k_n):
+                if w[_WD, k] <= 0.0:
+                    z, rn, pn, _ = _pose(p, w[_WH, k], w[_WH + 1, k], w[_WH + 2, k], w[_WH + 3, k], True)
+                    w[_WZ, k], w[_WRN, k], w[_WPN, k] = z, rn, pn
+
+
+@njit(**_KERNEL)
 def _rollout_cost_kernel(p, htable, ctable, lethal, ctg, state0, controls, u_prev, states, costs):
-    """states[K, T+1, 12] and costs[K] (running + terminal) of controls[K, T, 2] from state0[12]."""
+    """states[K, T+1, 12] and costs[K] (running + terminal) of controls[K, T, 2] from state0[12].
+
+    Step by step over all K samples (:func:`_step_samples`, then the running cost), where one
+    sample's whole rollout at a time was one long chain of dependent operations. Every
+    sample sees the operations of :func:`_step` and :func:`_running` in their order, so the
+    numbers are those of the per-step kernels.
+    """
     k_n, t_n = controls.shape[0], controls.shape[1]
     half_l = 0.5 * p[_L]
+    inv_dt = 1.0 / p[_DT]
+    sixdof = p[_SIXDOF] != 0.0
     x0, y0, yaw0 = state0[0], state0[1], state0[5]
     cy0, sy0 = math.cos(yaw0), math.sin(yaw0)
+    # per-sample quantities, one row each (float64 whatever the tensors' dtype)
+    w = np.zeros((_N_WORK, k_n))
     for k in range(k_n):
         for j in range(NX):
             states[k, 0, j] = state0[j]
-        x, y, yaw, cy, sy, roll, pitch = x0, y0, yaw0, cy0, sy0, state0[3], state0[4]
-        up0, up1 = u_prev[0], u_prev[1]
-        total = 0.0
-        for t in range(t_n):
+        w[_WX, k], w[_WY, k], w[_WYAW, k], w[_WC, k], w[_WS, k] = x0, y0, yaw0, cy0, sy0
+        w[_WROLL, k], w[_WPITCH, k] = state0[3], state0[4]
+    for t in range(t_n):
+        _step_samples(p, htable, w, controls, t)
+        for k in range(k_n):
+            xn, yn, rn, pn = w[_WX, k], w[_WY, k], w[_WRN, k], w[_WPN, k]
             u0 = controls[k, t, 0]
             u1 = controls[k, t, 1]
-            xn, yn, z, rn, pn, yawn, v, wz, wx, wy, cy, sy = _step(p, htable, x, y, yaw, cy, sy, roll, pitch, u0, u1)
-            total += _running(p, ctable, lethal, x, y, xn, yn, rn, pn, u0, u1, up0, up1)
-            _put(states, k, t + 1, xn, yn, z, rn, pn, yawn, v, wz * half_l, wx, wy, wz)
-            x, y, yaw, roll, pitch = xn, yn, yawn, rn, pn
-            up0, up1 = u0, u1
-        costs[k] = total + _terminal(p, ctg, x, y)
+            if t == 0:
+                up0, up1 = u_prev[0], u_prev[1]
+            else:
+                up0, up1 = controls[k, t - 1, 0], controls[k, t - 1, 1]
+            w[_WTOTAL, k] += _running(p, ctable, lethal, w[_WPX, k], w[_WPY, k], xn, yn, rn, pn, u0, u1, up0, up1)
+            if sixdof:
+                wx, wy = (rn - w[_WROLL, k]) * inv_dt, (pn - w[_WPITCH, k]) * inv_dt
+            else:
+                wx, wy = 0.0, 0.0
+            wz = w[_WWZ, k]
+            _put(states, k, t + 1, xn, yn, w[_WZ, k], rn, pn, w[_WYAW, k], w[_WV, k], wz * half_l, wx, wy, wz)
+            w[_WROLL, k], w[_WPITCH, k] = rn, pn
+    for k in range(k_n):
+        costs[k] = w[_WTOTAL, k] + _terminal(p, ctg, w[_WX, k], w[_WY, k])
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_KERNEL)
 def _step_kernel(p, htable, state, u, out):
-    """One step of K samples: state[K, 12], u[K, 2] -> out[K, 1, 12]."""
+    """One step of K samples: state[K, 12], u[K, 2] -> out[K, 1, 12] (:func:`_step_samples`)."""
+    k_n = state.shape[0]
     half_l = 0.5 * p[_L]
-    for k in range(state.shape[0]):
+    inv_dt = 1.0 / p[_DT]
+    sixdof = p[_SIXDOF] != 0.0
+    w = np.zeros((_N_WORK, k_n))
+    for k in range(k_n):
         yaw = state[k, 5]
-        xn, yn, z, rn, pn, yawn, v, wz, wx, wy, _, _ = _step(p, htable, state[k, 0], state[k, 1], yaw, math.cos(yaw),
-                                                             math.sin(yaw), state[k, 3], state[k, 4], u[k, 0], u[k, 1])
-        _put(out, k, 0, xn, yn, z, rn, pn, yawn, v, wz * half_l, wx, wy, wz)
+        w[_WX, k], w[_WY, k], w[_WYAW, k], w[_WC, k], w[_WS, k] = state[k, 0], state[k, 1], yaw, math.cos(yaw), math.sin(yaw)
+    _step_samples(p, htable, w, u.reshape((k_n, 1, NU)), 0)
+    for k in range(k_n):
+        rn, pn = w[_WRN, k], w[_WPN, k]
+        if sixdof:
+            wx, wy = (rn - state[k, 3]) * inv_dt, (pn - state[k, 4]) * inv_dt
+        else:
+            wx, wy = 0.0, 0.0
+        wz = w[_WWZ, k]
+        _put(out, k, 0, w[_WX, k], w[_WY, k], w[_WZ, k], rn, pn, w[_WYAW, k], w[_WV, k], wz * half_l, wx, wy, wz)
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_KERNEL)
 def _step_cost_kernel(p, ctable, lethal, prev, cur, u, u_prev, out):
     """Running cost of one step of K samples -> out[K]."""
     for k in range(cur.shape[0]):
@@ -346,7 +489,7 @@ def _step_cost_kernel(p, ctable, lethal, prev, cur, u, u_prev, out):
                           u[k, 0], u[k, 1], u_prev[k, 0], u_prev[k, 1])
 
 
-@njit(cache=True, nogil=True, fastmath=_FM)
+@njit(**_KERNEL)
 def _terminal_kernel(p, ctg, state, out):
     for k in range(state.shape[0]):
         out[k] = _terminal(p, ctg, state[k, 0], state[k, 1])
