@@ -492,8 +492,10 @@ def test_train_command_writes_weights_and_cards(tmp_path: Path, capsys) -> None:
         assert meta["dataset"]["split_terrains"] == {"train": 1, "val": 1, "test": 1}
         assert json.dumps(meta)  # provenance is plain JSON
         assert (tmp_path / "runs" / f"{name}-last.pt").is_file()
-    assert cli_main([*argv, "--resume", "--model", "tal"]) == 0
+    assert cli_main([*argv, "--resume", "--model", "tal", "--epochs", "2"]) == 0
     assert "resumed from" in capsys.readouterr().err
+    # the card of a resumed run says it was resumed, and after which epoch
+    assert "resumed: from the checkpoint after epoch 1 " in (out / "tal.md").read_text()
 
 
 def test_mirrored_drive_is_what_the_symmetric_analytic_model_predicts() -> None:

@@ -126,6 +126,11 @@ def _card(kind: str, out_dir: Path, meta: dict[str, Any], eval_result: dict[str,
                                         "lr", "threads", "mirror_augment")} | {"parameters": meta["parameters"],
                                                             "file size (bytes)": meta.get("file_bytes")},
     }
+    if tr.get("resumed_from_epoch"):
+        # a resumed run is the command above with --resume --work-dir, after an earlier part
+        # that ended at a stop or its budget; wall_s counts this part only
+        sections["Training"]["resumed"] = (f"from the checkpoint after epoch {tr['resumed_from_epoch']} "
+                                           "(this command with --resume and the same --work-dir); wall_s is this part's")
     if eval_result is not None:
         sections["Metrics (held-out test terrains)"] = (
             f"Open-loop rollouts from recorded states over recorded commands, {eval_result['rows']} start rows "
