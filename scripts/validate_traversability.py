@@ -173,6 +173,7 @@ def bootstrap_diff(samples: list[dict[str, object]], a: str, b: str, n: int = 10
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)  # recorded in the report as the command
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path("datasets/kino_v1"))
     ap.add_argument("--split-seed", type=int, default=0)
