@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from tnt_drake.costfield import GridField, chain_rule_autodiff
+from tnt_drake.costfield.field import grow_mask
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
@@ -247,6 +248,26 @@ def test_from_elevation_fills_unknown_and_from_costmap_sets_lethal():
     assert cf.value_np(cx[2, 3], cy[2, 3]) == pytest.approx(1.0)
     assert cf.value_np(cx[0, 0], cy[0, 0]) == pytest.approx(0.2)
     assert GridField.from_costmap(cm, lethal_value=None).value_np(cx[2, 3], cy[2, 3]) == pytest.approx(0.2)
+    # a grown lethal mask: the 8 neighbours of the lethal cell get the lethal value, nothing further
+    grown = GridField.from_costmap(cm, interp="bilinear", lethal_grow_cells=1)
+    assert grown is not cf  # (memoised apart from the ungrown field of the same costmap)
+    vals = np.array([[float(grown.value_np(cx[r, c], cy[r, c])) for c in range(5)] for r in range(4)])
+    want = np.full((4, 5), 0.2)
+    want[1:4, 2:5] = 1.0
+    np.testing.assert_allclose(vals, want, atol=1e-9)
+    with pytest.raises(InvalidInputError, match="lethal_grow_cells"):
+        GridField.from_costmap(cm, lethal_grow_cells=-1)
+
+
+def test_grow_mask_is_an_8_connected_dilation():
+    mask = np.zeros((7, 7), dtype=bool)
+    mask[3, 3] = True
+    assert (grow_mask(mask, 0) == mask).all()
+    assert grow_mask(mask, 1).sum() == 9 and grow_mask(mask, 1)[2:5, 2:5].all()
+    assert grow_mask(mask, 2).sum() == 25 and grow_mask(mask, 2)[1:6, 1:6].all()
+    edge = np.zeros((3, 4), dtype=bool)
+    edge[0, 0] = True  # at the border: grows inside the grid only
+    assert grow_mask(edge, 1).sum() == 4
 
 
 @pytest.mark.parametrize(

@@ -17,6 +17,10 @@ History of the pin (it changes only with a stated reason):
   centre, the one law every tracker uses (``tnt_drake.vehicle.pure_pursuit``): new guide
   candidates, new MPPI samples, a new plan (refined J 6.236 against 6.178 before; seeds 1
   and 2: 6.236 against 6.202 / 6.236).
+* Re-recorded when TAL trained on (epochs 8-23) and dpose, the labels, the encoder and the
+  fitted channel weights followed it: a new ``tnt`` costmap, hence a new plan (refined J
+  6.696 on the new costmap, not comparable with the numbers above). The faster fused MPPI
+  kernel merged just before gives the same numbers bit for bit (the pin did not move).
 """
 
 from __future__ import annotations

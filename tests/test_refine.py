@@ -79,7 +79,8 @@ def test_config_validation_and_preset_table():
     assert RefineConfig(backend="drake", solver="ipopt").label == "drake/ipopt"
     for bad in ({"knots": 2}, {"backend": "acados"}, {"solver": "knitro"}, {"backend": "casadi", "solver": "snopt"},
                 {"w_trav_per_s": -1.0}, {"max_time_s": 0.0}, {"max_iterations": 0}, {"allow_reverse": 1},
-                {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}, {"hessian": "bfgs"}):
+                {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}, {"hessian": "bfgs"},
+                {"lethal_inflation_cells": -1}, {"lethal_inflation_cells": 1.5}):
         with pytest.raises(ConfigError):
             RefineConfig(**bad)
     with pytest.raises(ConfigError, match=r"refine\.backend must be one of 'drake', 'casadi', got 'acados'"):

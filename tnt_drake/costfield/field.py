@@ -286,6 +286,21 @@ def _natural_cubic_coefficients(values: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(c)
 
 
+
+def grow_mask(mask: np.ndarray, cells: int) -> np.ndarray:
+    """``mask [H, W]`` (bool) grown by ``cells`` 8-connected steps: after each step a cell is
+    set if it or any of its 8 neighbours was (a binary dilation by a 3 x 3 square, repeated)."""
+    out = np.asarray(mask, dtype=bool)
+    for _ in range(cells):
+        padded = np.pad(out, 1)
+        h, w = out.shape
+        grown = np.zeros_like(out)
+        for di in range(3):
+            for dj in range(3):
+                grown |= padded[di : di + h, dj : dj + w]
+        out = grown
+    return out
+
 class GridField:
     """A continuous field over a regular grid (see the module docstring for the maths).
 
@@ -381,21 +396,27 @@ class GridField:
         interp: Interp = "bicubic",
         lethal_value: float | None = 1.0,
         out_of_map_weight: float = 0.0,
+        lethal_grow_cells: int = 0,
     ) -> GridField:
         """A field of a :class:`~tnt_drake.traversability.costmap.Costmap`'s cost.
 
         Lethal cells get ``lethal_value`` (default 1, the highest cost; None keeps their
         cost) since a continuous field cannot forbid a region; planners still check the
-        lethal mask themselves.
+        lethal mask themselves. ``lethal_grow_cells``: the lethal mask is first grown by this
+        many cells (8-connected: each step adds every cell touching a lethal one), a margin
+        in the field only.
         """
+        if lethal_grow_cells < 0:
+            raise InvalidInputError(f"lethal_grow_cells must be >= 0, got {lethal_grow_cells!r}")
+
         def build() -> GridField:
             values = np.array(costmap.cost, dtype=np.float64)
             if lethal_value is not None:
-                values[np.asarray(costmap.lethal, dtype=bool)] = float(lethal_value)
+                values[grow_mask(np.asarray(costmap.lethal, dtype=bool), int(lethal_grow_cells))] = float(lethal_value)
             return cls(values, costmap.resolution_m, costmap.origin_xy, interp=interp,
                        out_of_map_weight=out_of_map_weight, name=getattr(costmap, "name", "") or "cost")
 
-        return cls._memoised(costmap, ("cost", interp, lethal_value, out_of_map_weight), build)
+        return cls._memoised(costmap, ("cost", interp, lethal_value, out_of_map_weight, int(lethal_grow_cells)), build)
 
     @classmethod
     def from_elevation(

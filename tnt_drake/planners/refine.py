@@ -263,12 +263,14 @@ class CheckReport:
         return "; ".join(f"{k} off by {v:.3g}" for k, v in self.violations.items())
 
 
-def cost_field_of(costmap: Any, lethal_cost: float) -> Any:
-    """The bicubic cost field of ``costmap`` (lethal cells at ``lethal_cost``). GridField
-    memoises fields by the costmap's identity, so repeated refinements on one costmap share
-    one field object, which is what lets the CasADi backend reuse its compiled problem."""
+def cost_field_of(costmap: Any, lethal_cost: float, lethal_inflation_cells: int = 0) -> Any:
+    """The bicubic cost field of ``costmap`` (lethal cells, grown by ``lethal_inflation_cells``,
+    at ``lethal_cost``). GridField memoises fields by the costmap's identity, so repeated
+    refinements on one costmap share one field object, which is what lets the CasADi backend
+    reuse its compiled problem."""
 
-    return GridField.from_costmap(costmap, interp="bicubic", lethal_value=lethal_cost)
+    return GridField.from_costmap(costmap, interp="bicubic", lethal_value=lethal_cost,
+                                  lethal_grow_cells=lethal_inflation_cells)
 
 
 class RefineProblem:
@@ -335,7 +337,8 @@ class RefineProblem:
         """The usual construction: cost field = the bicubic field of ``costmap`` with lethal
         cells at ``config.lethal_cost``; lethal cells checked afterwards."""
         cfg = config or RefineConfig()
-        return cls(model, start, goal, cfg, cost_field=cost_field_of(costmap, cfg.lethal_cost), lethal=costmap)
+        field = cost_field_of(costmap, cfg.lethal_cost, cfg.lethal_inflation_cells)
+        return cls(model, start, goal, cfg, cost_field=field, lethal=costmap)
 
     def _map_box(self) -> tuple[float, float, float, float] | None:
         boxes = []

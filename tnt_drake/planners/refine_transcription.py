@@ -66,6 +66,11 @@ class RefineConfig:
         lethal_cost: cost-field value given to lethal cells when the field is built from
             a costmap (:meth:`RefineProblem.from_costmap`); a knot in a lethal cell also
             fails the acceptance check.
+        lethal_inflation_cells: the lethal cells are grown by this many cells (8-connected)
+            in the cost field only, not in the acceptance check. Why: the bicubic field
+            between knots flattens a lethal sliver one or two cells wide, so the refiner can
+            lay a path across it that the dense check then rejects (the default plan on
+            ``testbed_hard`` did, with the retrained TNT map); one cell of margin keeps it off.
         check_tolerance: tolerance of the acceptance check (m, rad, control units).
         hessian: IPOPT's Hessian in the CasADi backend: ``"exact"`` (CasADi's second
             derivatives) or ``"limited-memory"`` (L-BFGS: no Hessian evaluations, which
@@ -101,6 +106,7 @@ class RefineConfig:
     max_duration_factor: float = 3.0
     smooth_warm_start: bool = True
     lethal_cost: float = 1.0
+    lethal_inflation_cells: int = 1
     check_tolerance: float = 1e-3
     hessian: str = "exact"
     drake_evaluator: str = "numpy"
@@ -113,6 +119,7 @@ class RefineConfig:
             raise ConfigError("refine.solver = 'snopt' needs backend = 'drake' (the CasADi backend uses IPOPT)")
         for name in ("max_iterations", "cost_samples_per_interval"):
             check_number(self, name, prefix="refine", integer=True, ge=1)
+        check_number(self, "lethal_inflation_cells", prefix="refine", integer=True, ge=0)
         positive = ("max_time_s", "solver_tolerance", "goal_tolerance_m", "check_tolerance")
         non_negative = ("w_time_per_s", "w_trav_per_s", "w_attitude_per_rad2_s", "w_smooth_per_step",
                         "attitude_margin_rad", "map_margin_m", "lethal_cost")
