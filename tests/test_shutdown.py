@@ -389,12 +389,17 @@ def test_sigterm_label_then_train_checkpoints_and_resume_gives_the_same_weights(
     # label: SIGTERM after the first map, no grace (the map being labelled is abandoned)
     err = tmp_path / "label.txt"
     proc = _start(["label", "--data", str(data), "--stride", "4", "--grace-s", "0"], err)
-    _wait_for(lambda: bool(list((data / "labels").glob("*.npz"))) if (data / "labels").is_dir() else False,
-              what="the first label file")
+    def finished_labels() -> list[Path]:
+        # pathlib's "*" also matches the atomic writer's hidden ".tmp-*.npz" of a label being
+        # written, which a SIGTERM then removes: count finished label files only
+        folder = data / "labels"
+        return [f for f in folder.glob("*.npz") if not f.name.startswith(".")] if folder.is_dir() else []
+
+    _wait_for(lambda: bool(finished_labels()), what="the first label file")
     os.kill(proc.pid, signal.SIGTERM)
     rc, lines = _finish(proc, err)
     assert rc == 143 and "maps labelled" in lines[-1], lines
-    n_done = len(list((data / "labels").glob("*.npz")))
+    n_done = len(finished_labels())
     assert 1 <= n_done < 5 and f"{n_done}/5 maps labelled" in lines[-1]
     res = _run(_resume_args(lines[-1]))
     assert res.returncode == 0 and f"{5 - n_done} labelled, {n_done} already done" in res.stderr, res.stderr
