@@ -286,7 +286,6 @@ def _natural_cubic_coefficients(values: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(c)
 
 
-
 def grow_mask(mask: np.ndarray, cells: int) -> np.ndarray:
     """``mask [H, W]`` (bool) grown by ``cells`` 8-connected steps: after each step a cell is
     set if it or any of its 8 neighbours was (a binary dilation by a 3 x 3 square, repeated)."""
@@ -300,6 +299,7 @@ def grow_mask(mask: np.ndarray, cells: int) -> np.ndarray:
                 grown |= padded[di : di + h, dj : dj + w]
         out = grown
     return out
+
 
 class GridField:
     """A continuous field over a regular grid (see the module docstring for the maths).
