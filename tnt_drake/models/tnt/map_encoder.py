@@ -311,20 +311,13 @@ ANGLE_INPUT_SCALE_RAD = 0.5  # roll / pitch inputs are divided by this
 
 def _gaussian_blur(x: torch.Tensor, sigma_cells: float) -> torch.Tensor:
     """Separable Gaussian blur of ``x [B, C, h, w]`` (truncated at 2.5 sigma, edges replicated)."""
-    radius = max(1, int(math.ceil(2.5 * sigma_cells)))
-    t = torch.arange(-radius, radius + 1, dtype=x.dtype)
-    k = torch.exp(-0.5 * (t / sigma_cells) ** 2)
-    k = k / k.sum()
-    c = x.shape[1]
-    x = F.pad(x, (radius, radius, 0, 0), mode="replicate")
-    x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c)
-    x = F.pad(x, (0, 0, radius, radius), mode="replicate")
-    return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c)
+    return _gaussian_blur_strided(x, sigma_cells, 1)
 
 
 def _gaussian_blur_strided(x: torch.Tensor, sigma_cells: float, stride: int) -> torch.Tensor:
     """``_gaussian_blur(x, sigma_cells)[:, :, ::stride, ::stride]``, computing only the kept
-    cells (strided convolutions: stride^2 times less work; the same sums, tested equal)."""
+    cells (strided convolutions: stride^2 times less work; the same sums, tested equal).
+    Stride 1 is the whole blur."""
     radius = max(1, int(math.ceil(2.5 * sigma_cells)))
     t = torch.arange(-radius, radius + 1, dtype=x.dtype)
     k = torch.exp(-0.5 * (t / sigma_cells) ** 2)
