@@ -76,6 +76,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
+from scipy import ndimage
 
 from tnt_drake.costfield.autodiff import chain_rule_autodiff, is_autodiff, split_autodiff
 from tnt_drake.errors import InvalidInputError
@@ -288,17 +289,13 @@ def _natural_cubic_coefficients(values: np.ndarray) -> np.ndarray:
 
 def grow_mask(mask: np.ndarray, cells: int) -> np.ndarray:
     """``mask [H, W]`` (bool) grown by ``cells`` 8-connected steps: after each step a cell is
-    set if it or any of its 8 neighbours was (a binary dilation by a 3 x 3 square, repeated)."""
+    set if it or any of its 8 neighbours was (scipy's binary dilation by a 3 x 3 square,
+    repeated; outside the grid counts as unset). 0 cells: the mask unchanged (scipy's
+    ``iterations=0`` would mean "until nothing changes")."""
     out = np.asarray(mask, dtype=bool)
-    for _ in range(cells):
-        padded = np.pad(out, 1)
-        h, w = out.shape
-        grown = np.zeros_like(out)
-        for di in range(3):
-            for dj in range(3):
-                grown |= padded[di : di + h, dj : dj + w]
-        out = grown
-    return out
+    if cells <= 0:
+        return out.copy()
+    return ndimage.binary_dilation(out, structure=np.ones((3, 3), dtype=bool), iterations=int(cells))
 
 
 class GridField:
