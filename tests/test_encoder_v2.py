@@ -228,3 +228,47 @@ def test_selected_channels_equal_the_full_prediction(net, unknown):
         full = net.predict_normalised(h, RES)
         part = net.predict_normalised(h, RES, channels=sel)
     torch.testing.assert_close(part, full[sel], rtol=0, atol=1e-6)
+
+
+@pytest.mark.parametrize("shape", [(200, 260), (37, 53), (41, 9), (8, 8), (3, 40)])
+def test_the_compiled_costmap_pass_equals_the_torch_pipeline(net, tmp_path, monkeypatch, shape):
+    """The v2 ``tnt`` costmap (stride-grid channels, then one compiled upsample + clip + weighted
+    sum) equals the full pipeline (``predict`` of all 14 channels, normalised, weighted) to
+    1e-6, with unknown cells; a stride grid under 2 cells a side takes the torch path."""
+    from tnt_drake.traversability.tnt import ChannelWeights, TntEstimator
+
+    path = save_model_file(tmp_path / "encoder.pt", "encoder", net.config.to_dict(), net.state_dict())
+    weights = ChannelWeights.from_mapping({"roll": 0.5, "dv_mu": 1.0, "dy_mu": 2.0, "dpitch_sigma": 0.7})
+    h = rocks(shape, seed=3)
+    h[: shape[0] // 3, : shape[1] // 4] = np.nan
+    emap = ElevationMap(h, RES)
+    est = TntEstimator(path, weights)
+    full = est.encoder.predict(emap)
+    expect = TntEstimator(path, weights).costmap_from_channels(emap, full)
+    calls = []
+    working = type(est.encoder).working_grid_normalised
+
+    def spy(self, *a, **k):
+        calls.append(list(k.get("channels") or []))
+        return working(self, *a, **k)
+
+    monkeypatch.setattr(type(est.encoder), "working_grid_normalised", spy)
+    got = est.costmap(emap)
+    np.testing.assert_allclose(got.cost, expect.cost, rtol=0, atol=1e-6)
+    assert (got.lethal == expect.lethal).all()
+    assert len(calls) == 1
+    est.costmap(emap)  # the same map again: its channels are cached
+    assert len(calls) == 1
+    if min(shape) > 4:
+        assert calls[0] == sorted(CHANNELS.index(c) for c in ("roll", "dv_mu", "dy_mu", "dpitch_sigma"))
+        est.weights = ChannelWeights.from_mapping({"dv_mu": 1.0, "dx_sigma": 1.0})
+        other = est.costmap(emap)  # other weights: only the channel not seen yet
+        assert calls[1] == [CHANNELS.index("dx_sigma")]
+        np.testing.assert_allclose(other.cost, est.costmap_from_channels(emap, full).cost, rtol=0, atol=1e-6)
+
+
+def test_weighted_clipped_upsample_bad_input():
+    from tnt_drake.traversability.stride_cost_kernel import weighted_clipped_upsample
+
+    with pytest.raises(ValueError, match="values must be"):
+        weighted_clipped_upsample(np.zeros((2, 1, 5)), np.ones(2), 4, (4, 20))

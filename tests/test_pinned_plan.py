@@ -21,6 +21,11 @@ History of the pin (it changes only with a stated reason):
   fitted channel weights followed it: a new ``tnt`` costmap, hence a new plan (refined J
   6.696 on the new costmap, not comparable with the numbers above). The faster fused MPPI
   kernel merged just before gives the same numbers bit for bit (the pin did not move).
+* Re-recorded (session 5) for float32 round-off only: the v2 encoder's input low-pass and
+  local normalisation run in float32 (were float64), quasi-static roll / pitch magnitudes
+  sample each antipodal heading pair once, and the ``tnt`` costmap's last step is one
+  compiled pass. The costmap moved by ~1e-7, the plan by at most 5e-6 m (refined J
+  6.695668 against 6.695668).
 """
 
 from __future__ import annotations

@@ -186,6 +186,8 @@ def add_encoder_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--arch", choices=("v1", "v2"), default="v1",
                    help="v1: the shipped transposed-conv U-Net; v2: no lattice, local normalisation, exact roll/pitch "
                         "(tnt_drake.models.tnt.map_encoder.MapEncoderV2)")
+    p.add_argument("--width", type=int, default=None,
+                   help="channels of the v2 encoder's convolution stack (default 16; v2 only)")
 
 
 def train_encoder(args: argparse.Namespace) -> int:

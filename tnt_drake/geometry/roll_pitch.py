@@ -106,6 +106,17 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
     grid = as_height_grid(emap)
     stride = check_stride(stride)
     heads = headings_tensor(headings, grid)
+    if magnitude:
+        # The footprint is symmetric (wheels at (+-a, +-b)), so the pose turned by pi stands
+        # on the same four points with wheels 1<->3 and 2<->4 swapped: roll and pitch change
+        # sign only (atan is odd), and the magnitudes are equal. Each antipodal pair is
+        # sampled once (the label set's 8 headings cost 4; tested equal to round-off).
+        first = _first_of_antipodes(heads)
+        unique = sorted(set(first))
+        if len(unique) < len(first):
+            rp = roll_pitch_map(grid, heads[unique], stride, params, magnitude=True)
+            back = torch.tensor([unique.index(i) for i in first])
+            return RollPitch(rp.roll[back], rp.pitch[back])
     h, w = grid.shape
     rows = torch.arange(0, h, stride, dtype=grid.dtype, device=grid.device)
     cols = torch.arange(0, w, stride, dtype=grid.dtype, device=grid.device)
@@ -122,6 +133,21 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
     norm[..., 1] = gy[:, :, :, None]
     hw = _grid_sample(grid, norm.reshape(1, -1, 2), with_known=False)[0, 0].reshape(norm.shape[:-1])
     return _attitude(list(hw.unbind(1)), params, magnitude)
+
+
+def _first_of_antipodes(heads: torch.Tensor) -> list[int]:
+    """For each heading, the index of the first heading equal to it or to it plus pi (mod 2 pi)."""
+    vals = [float(v) for v in heads.reshape(-1)]
+    first: list[int] = []
+    for j, hj in enumerate(vals):
+        match = j
+        for i in range(j):
+            d = math.remainder(hj - vals[i], 2.0 * math.pi)  # in [-pi, pi]
+            if abs(d) < 1e-5 or abs(abs(d) - math.pi) < 1e-5:  # float32 headings: ~5e-7 rad round-off
+                match = first[i]
+                break
+        first.append(match)
+    return first
 
 
 def roll_pitch_from_patches(patches: torch.Tensor, spec: PatchConfig = DEFAULT_SPEC, params: VehicleParams = V4W,

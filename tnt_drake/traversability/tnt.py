@@ -220,6 +220,9 @@ class TntEstimator:
     # the last map's heights, resolution and its normalised channels computed so far {index: [H, W]}
     _last: tuple[np.ndarray, float, dict[int, torch.Tensor]] | None = field(default=None, init=False, repr=False)
     _last_channels: tuple[np.ndarray, float, np.ndarray] | None = field(default=None, init=False, repr=False)
+    # the same for the v2 encoder's stride-grid channels {index: [h', w']} (the compiled cost path)
+    _last_stride_grid: tuple[np.ndarray, float, dict[int, np.ndarray]] | None = field(default=None, init=False,
+                                                                                       repr=False)
 
     def __post_init__(self) -> None:
         self.weights = load_weights(self.weights)
@@ -303,19 +306,71 @@ class TntEstimator:
         norm = norm.clamp(0.0, 1.0)
         cost = torch.einsum("c,chw->hw", torch.from_numpy(wa[used]).to(norm.dtype), norm)
         cost = cost.clamp_(0.0, 1.0).numpy()  # rounding only: a convex combination of values in [0, 1]
-        policy = policy or UnknownPolicy()
-        cost, lethal = policy.apply(cost, emap.unknown)
-        return Costmap.on_grid_of(emap, cost, lethal, name="tnt", weights=w.name, weights_values=w.as_dict(),
-                                  encoder=str(self.encoder_path or "models/encoder.pt"), unknown_policy=policy.mode)
+        return self._costmap_result(emap, cost, w, policy)
 
     def costmap(self, emap: ElevationMap, policy: UnknownPolicy | None = None, state: Any = None) -> Costmap:
         """The ``tnt`` costmap of ``emap`` (cost in [0, 1]) for the robot ``state`` (None offline).
 
         Only the channels of non-zero weight are computed (and upsampled): the same costmap as
-        :meth:`costmap_from_channels` on all 14 (tested), at a fraction of the time."""
+        :meth:`costmap_from_channels` on all 14 (tested), at a fraction of the time. With a v2
+        encoder the channels stay on its stride grid and the upsampling, clipping and weighted
+        sum run as one compiled pass (:mod:`.stride_cost_kernel`; the same numbers to float32
+        round-off, tested)."""
         w = self.weights_for_state(state)
         used = np.flatnonzero(w.array)
+        fused = self._stride_grid_cost(emap, used, w)
+        if fused is not None:
+            return self._costmap_result(emap, fused, w, policy)
         return self._costmap_from_used(emap, self.normalised_channels(emap, used), used, w, policy)
+
+    def _stride_grid_cost(self, emap: ElevationMap, used: np.ndarray, w: ChannelWeights) -> np.ndarray | None:
+        """The cost ``[H, W]`` from the v2 encoder's stride-grid channels in one compiled pass, or
+        None where that path does not apply (a v1 encoder, a fixed output size, a stride-1 map,
+        a map under two stride cells a side)."""
+        enc = self.encoder
+        if not hasattr(enc, "working_grid_normalised") or enc.config.out_size is not None:
+            return None
+        if not isinstance(emap, ElevationMap):
+            raise InvalidInputError(f"the tnt costmap needs an ElevationMap, got {type(emap).__name__}")
+        if bool(emap.unknown.all()):
+            return None  # the encoder's own path says what is wrong (no known cell), before the resolution
+        s = enc.working_stride(emap.resolution_m)
+        h, w_cells = emap.shape
+        if s == 1 or -(-h // s) < 2 or -(-w_cells // s) < 2:
+            return None
+        last = self._last_stride_grid
+        if last is None or last[0] is not emap.heights or last[1] != emap.resolution_m:
+            last = self._last_stride_grid = (emap.heights, emap.resolution_m, {})
+        cached = last[2]
+        missing = sorted({int(i) for i in used if int(i) not in cached})
+        if missing:
+            idx = torch.tensor(missing)
+            lo = enc.label_lo[idx]
+            span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
+            affine = (enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span)  # as normalised_channels
+            was = enc.training
+            if was:
+                enc.eval()
+            try:
+                with _threads(self.threads), torch.no_grad():
+                    values, _ = enc.working_grid_normalised(emap.heights, emap.resolution_m, channels=missing,
+                                                            affine=affine)
+            finally:
+                if was:
+                    enc.train(True)
+            cached.update(zip(missing, values.numpy(), strict=True))
+        # lazy: numba loads only for the costmap's compiled pass (not on every import of the estimator)
+        from tnt_drake.traversability.stride_cost_kernel import weighted_clipped_upsample
+
+        wa = w.array / w.array.sum()
+        return weighted_clipped_upsample(np.stack([cached[int(i)] for i in used]), wa[used], s, emap.shape)
+
+    def _costmap_result(self, emap: ElevationMap, cost: np.ndarray, w: ChannelWeights,
+                        policy: UnknownPolicy | None) -> Costmap:
+        policy = policy or UnknownPolicy()
+        cost, lethal = policy.apply(cost, emap.unknown)
+        return Costmap.on_grid_of(emap, cost, lethal, name="tnt", weights=w.name, weights_values=w.as_dict(),
+                                  encoder=str(self.encoder_path or "models/encoder.pt"), unknown_policy=policy.mode)
 
 
 @lru_cache(maxsize=8)

@@ -307,6 +307,10 @@ ANALYTIC_CHANNELS: tuple[str, ...] = ("roll", "pitch")  # computed exactly by th
 LEARNED_INDEX: tuple[int, ...] = tuple(i for i, c in enumerate(CHANNELS) if c not in ANALYTIC_CHANNELS)
 ANALYTIC_INDEX: tuple[int, ...] = tuple(CHANNELS.index(c) for c in ANALYTIC_CHANNELS)
 ANGLE_INPUT_SCALE_RAD = 0.5  # roll / pitch inputs are divided by this
+# Width of the v2 stack. 16, not 24: on the 80 x 65 working grid of a 320 x 260 map the
+# stack's 3x3 convolutions are 2.2x faster (oneDNN blocks channels by 8, so 12 costs what 16
+# does), and the tnt costmap must stay within its time budget (issues 11 and 13).
+V2_DEFAULT_WIDTH = 16
 
 
 def _gaussian_blur(x: torch.Tensor, sigma_cells: float) -> torch.Tensor:
@@ -357,7 +361,7 @@ class MapEncoderV2(nn.Module):
 
     def __init__(self, config: EncoderConfig | None = None) -> None:
         super().__init__()
-        cfg = config or EncoderConfig(arch="v2", cell_m=0.032, channels=(24,))
+        cfg = config or EncoderConfig(arch="v2", cell_m=0.032, channels=(V2_DEFAULT_WIDTH,))
         if cfg.arch != "v2":
             raise ConfigError(f"MapEncoderV2 needs an arch='v2' config, got {cfg.arch!r}")
         self.config = cfg
@@ -370,6 +374,7 @@ class MapEncoderV2(nn.Module):
             self.register_buffer(name, torch.full((N_CHANNELS,), value))
 
     set_label_stats = MapEncoder.set_label_stats
+    _inference_layout = MapEncoder._inference_layout
     denormalise = MapEncoder.denormalise
     predict = MapEncoder.predict
 
@@ -414,15 +419,17 @@ class MapEncoderV2(nn.Module):
         # (1 in float32): not blurred at all.
         all_known = bool(known.all())
         planes = [filled] if all_known else [filled, known.astype(np.float32)]
-        x = torch.from_numpy(np.stack(planes))[None].to(torch.float64)
+        # float32 throughout: heights of a few metres keep ~0.1 um resolution, far below a cell's
+        # detail, and float32 convolutions cost 0.6x float64's here.
+        x = torch.from_numpy(np.stack(planes))[None]
         x = _gaussian_blur_strided(x, 0.5 * s, s) if s > 1 else x
         hgt = x[:, :1]
         mask = torch.ones_like(hgt) if all_known else x[:, 1:]
         local = hgt - _gaussian_blur(hgt, cfg.local_sigma_m / (s * resolution_m))
         rp = roll_pitch_map(ElevationMap(filled, resolution_m), LABEL_HEADINGS, stride=s, magnitude=True)
-        angles = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)]).to(torch.float64)[None]
-        net_in = torch.cat([local / cfg.height_scale_m, angles / ANGLE_INPUT_SCALE_RAD, mask], 1).to(torch.float32)
-        return net_in, angles[0].to(torch.float32), s
+        angles = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)])[None]
+        net_in = torch.cat([local / cfg.height_scale_m, angles / ANGLE_INPUT_SCALE_RAD, mask], 1)
+        return net_in, angles[0], s
 
     def predict_normalised(self, heights: np.ndarray, resolution_m: float,
                            out_size: tuple[int, int] | None = None,
@@ -433,8 +440,24 @@ class MapEncoderV2(nn.Module):
         stride-s cells). Differentiable w.r.t. the weights. ``channels`` and ``affine`` as
         in :meth:`MapEncoder.predict_normalised` (selection and a per-channel affine map,
         applied on the working grid before the upsampling, with which it commutes)."""
+        full, s = self.working_grid_normalised(heights, resolution_m, channels, affine)
+        h, w = np.shape(heights)
+        out = stride_grid_to_map(full, s, (h, w))
+        size = out_size or self.config.out_size
+        if size is not None and tuple(size) != (h, w):
+            out = F.interpolate(out[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
+        return out
+
+    def working_grid_normalised(self, heights: np.ndarray, resolution_m: float,
+                                channels: Sequence[int] | None = None,
+                                affine: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[torch.Tensor, int]:
+        """(``[C, h', w']`` normalised channels at the map's stride-s cells, s): what
+        :meth:`predict_normalised` upsamples (:func:`stride_grid_to_map`), same arguments."""
         x, angles, s = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
-        learned = self(x)[0]
+        if not torch.is_grad_enabled():
+            x = self._inference_layout(x)
+        # (contiguous NCHW again: the gathers and the upsampling below are slower on NHWC)
+        learned = self(x)[0].contiguous()
         a_idx = list(ANALYTIC_INDEX)
         exact = (angles - self.label_mean[a_idx, None, None]) / self.label_std[a_idx, None, None]
         if channels is None:
@@ -447,12 +470,7 @@ class MapEncoderV2(nn.Module):
         if affine is not None:
             scale, offset = affine
             full = torch.addcmul(offset.view(-1, 1, 1), full, scale.view(-1, 1, 1))
-        h, w = np.shape(heights)
-        out = stride_grid_to_map(full, s, (h, w))
-        size = out_size or self.config.out_size
-        if size is not None and tuple(size) != (h, w):
-            out = F.interpolate(out[None], size=tuple(size), mode="bilinear", align_corners=False)[0]
-        return out
+        return full, s
 
 
 def stride_grid_to_map(values: torch.Tensor, stride: int, shape: tuple[int, int]) -> torch.Tensor:
@@ -640,7 +658,12 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     sys.stderr.write(f"train encoder: {', '.join(f'{k} {len(v)}' for k, v in maps.items())} maps, label stride "
                      f"{strides}\n")
     arch = getattr(args, "arch", "v1")
-    config = EncoderConfig(arch="v2", cell_m=0.032, channels=(24,)) if arch == "v2" else EncoderConfig()  # current labels
+    width = getattr(args, "width", None)
+    if width is not None and arch != "v2":
+        raise ConfigError("--width sets the v2 encoder's width; the v1 encoder's widths are fixed (use --arch v2)")
+    # the stride-4 label grid of 8 mm maps is 3.2 cm
+    config = EncoderConfig(arch="v2", cell_m=0.032, channels=(width or V2_DEFAULT_WIDTH,)) if arch == "v2" \
+        else EncoderConfig()
     net, result = train_encoder_on_labels(config, maps["train"], maps["val"], train_cfg, args.crop,
                                           args.crops_per_map, args.work_dir / "encoder-last.pt", args.resume)
     test = maps["test"] or maps["val"]
@@ -648,7 +671,7 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     command = (f"tnt-drake train encoder --data {args.data} --out {args.out} --epochs {args.epochs} --max-minutes "
                f"{args.max_minutes:g} --seed {args.seed} --split-seed {args.split_seed} --lr {args.lr:g} "
                f"--patience {args.patience} --crop {args.crop} --crops-per-map {args.crops_per_map} "
-               f"--threads {args.threads}" + (f" --arch {arch}" if arch != "v1" else ""))
+               f"--threads {args.threads}" + (f" --arch {arch} --width {config.channels[0]}" if arch != "v1" else ""))
     meta = {"dataset": str(args.data), "command": command, "date": date, "test_metrics": metrics,
             "label_strides": strides, "maps": {k: len(v) for k, v in maps.items()},
             "best_epoch": result.best_epoch, "epochs_run": result.epochs_run, "stopped": result.stopped}

@@ -1,0 +1,68 @@
+"""The last step of the ``tnt`` costmap fused into one compiled pass (issue 13).
+
+The v2 encoder's channels live on the map's stride-s grid (cells ``(i s, j s)``). The cost
+of a cell is ``clip(sum_c w_c clip(n_c, 0, 1), 0, 1)`` of the channels ``n_c`` upsampled
+bilinearly to it (:func:`tnt_drake.models.tnt.map_encoder.stride_grid_to_map`: exact at the
+stride cells, bilinear between them, the last row / column held past the last one). In
+torch that is an upsampling of every used channel to the full grid, a clip and a weighted
+sum: three passes over ``C x H x W`` floats. Here each cell's value is computed once, with
+the channels read from the small stride grid, and nothing of size ``C x H x W`` is
+written. The numbers are the same to float32 round-off (tested against the torch path).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _weighted_clipped_upsample(values: np.ndarray, weights: np.ndarray, stride: int, out: np.ndarray) -> None:
+    c_n, hp, wp = values.shape
+    h, w = out.shape
+    # Column sources: j / s, held at the last stride column past it.
+    c0 = np.empty(w, np.int64)
+    fc = np.empty(w, np.float32)
+    for j in range(w):
+        q = j // stride
+        if q >= wp - 1:
+            c0[j] = wp - 2
+            fc[j] = 1.0
+        else:
+            c0[j] = q
+            fc[j] = (j - q * stride) / stride
+    row = np.empty((c_n, wp), np.float32)
+    for i in range(h):
+        q = i // stride
+        if q >= hp - 1:
+            r0, fr = hp - 2, np.float32(1.0)
+        else:
+            r0, fr = q, np.float32((i - q * stride) / stride)
+        for c in range(c_n):  # the two source rows blended once per output row
+            for k in range(wp):
+                row[c, k] = (1.0 - fr) * values[c, r0, k] + fr * values[c, r0 + 1, k]
+        for j in range(w):
+            a = c0[j]
+            f = fc[j]
+            acc = np.float32(0.0)
+            for c in range(c_n):
+                v = (1.0 - f) * row[c, a] + f * row[c, a + 1]
+                v = min(max(v, np.float32(0.0)), np.float32(1.0))
+                acc += weights[c] * v
+            out[i, j] = min(max(acc, np.float32(0.0)), np.float32(1.0))
+
+
+def weighted_clipped_upsample(values: np.ndarray, weights: np.ndarray, stride: int,
+                              shape: tuple[int, int]) -> np.ndarray:
+    """``clip(sum_c weights[c] clip(up(values[c]), 0, 1), 0, 1)`` on the ``shape`` grid, float32.
+
+    ``values [C, h', w']`` at map cells ``(i stride, j stride)`` with ``h', w' >= 2``;
+    ``up`` is :func:`~tnt_drake.models.tnt.map_encoder.stride_grid_to_map`'s bilinear rule.
+    """
+    v = np.ascontiguousarray(values, dtype=np.float32)
+    if v.ndim != 3 or v.shape[1] < 2 or v.shape[2] < 2 or stride < 1:
+        raise ValueError(f"values must be [C, >= 2, >= 2] on a stride >= 1 grid, got {v.shape} at stride {stride}")
+    wts = np.ascontiguousarray(weights, dtype=np.float32)
+    out = np.empty(shape, np.float32)
+    _weighted_clipped_upsample(v, wts, int(stride), out)
+    return out
