@@ -88,29 +88,46 @@ def plain_pipeline(est: TntEstimator):
     return run
 
 
-def baseline_estimator(tree: Path, est: TntEstimator) -> TntEstimator:
-    """A TntEstimator whose encoder is ``tree``'s encoder code (``tnt_drake/models/encoder.py``
-    of another checkout, loaded under another name) holding the same weights: the costmap
-    as that tree's encoder computed it, for a before/after row in the same loop."""
-    import importlib.util
+BASELINE_SNIPPET = r"""
+import json, statistics, sys, time
+import numpy as np, torch
+torch.set_num_threads(int(sys.argv[5]))
+from tnt_drake.terrain.elevation_map import ElevationMap
+from tnt_drake.terrain.unknown import UnknownPolicy
+from tnt_drake.traversability.tnt import TntEstimator
+d = np.load(sys.argv[1])
+emap = ElevationMap(d["heights"], float(d["resolution_m"]))
+est = TntEstimator(sys.argv[2], weights=sys.argv[3])
+def run():
+    for name in ("_last", "_last_channels", "_last_stride_grid"):  # whichever caches that tree has
+        if hasattr(est, name):
+            setattr(est, name, None)
+    return est.costmap(emap, UnknownPolicy())
+cost = run().cost
+ts = []
+for _ in range(int(sys.argv[4])):
+    t = time.perf_counter()
+    run()
+    ts.append(time.perf_counter() - t)
+np.save(sys.argv[6], cost)
+print(json.dumps({"median_s": statistics.median(ts)}))
+"""
 
-    spec = importlib.util.spec_from_file_location("baseline_encoder", tree / "tnt_drake" / "models" / "encoder.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["baseline_encoder"] = mod
-    spec.loader.exec_module(mod)
-    enc = est.encoder
-    old = (mod.MapEncoderV2 if type(enc).__name__ == "MapEncoderV2" else mod.MapEncoder)(enc.config)
-    old.load_state_dict(enc.state_dict())
-    old.eval()
-    base = TntEstimator(est.encoder_path, est.weights)
-    object.__setattr__(base, "_baseline_encoder", old)
-    return base
 
+def baseline_costmap(tree: Path, emap: ElevationMap, weights: Path, repeats: int, threads: int,
+                     work: Path) -> tuple[float, np.ndarray]:
+    """The ``tnt`` costmap of ``emap`` by another checkout's code (its whole ``tnt_drake``, in a
+    subprocess run in ``tree`` with ``PYTHONPATH=tree``), with this tree's encoder weights and channel weights:
+    (median seconds, cost). A before/after row, timed between two passes of this tree's."""
+    import subprocess
 
-class _BaselineTnt(TntEstimator):
-    @property
-    def encoder(self):
-        return self.__dict__["_baseline_encoder"]
+    m, out = work / "map.npz", work / "cost.npy"
+    np.savez(m, heights=emap.heights, resolution_m=emap.resolution_m)
+    env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONDONTWRITEBYTECODE": "1"}
+    res = subprocess.run([sys.executable, "-c", BASELINE_SNIPPET, str(m), str(ENC_PATH.resolve()),
+                          str(weights.resolve()), str(repeats), str(threads), str(out)],
+                         env=env, cwd=tree, capture_output=True, text=True, check=True)
+    return float(json.loads(res.stdout.strip().splitlines()[-1])["median_s"]), np.load(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/tnt.md"))
     ap.add_argument("--baseline", type=Path, default=None,
-                    help="another checkout: its encoder code (same weights) timed side by side as 'baseline tree'")
+                    help="another checkout: its whole costmap code (this tree's encoder and channel weights) timed "
+                         "between two passes of this tree's, as 'baseline tree'")
     args = ap.parse_args(argv)
     load0 = os.getloadavg()[0]
     maps = build_maps()
@@ -130,10 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         nets[kind] = (load_uncertainty(kind)[0] if UNC_PATHS[kind].is_file()
                       else UncertaintyNet(UncertaintyConfig(kind=kind)).eval())
     est = TntEstimator(ENC_PATH) if shipped else None
-    base_est = None
-    if est is not None and args.baseline is not None:
-        base_est = baseline_estimator(args.baseline.resolve(), est)
-        base_est.__class__ = _BaselineTnt
+    weights_file = Path(__file__).resolve().parents[1] / "traversability" / "default.toml"
     t_load = float("nan")
     if shipped:
         from tnt_drake.traversability.tnt import _cached_encoder, get_encoder
@@ -152,20 +167,21 @@ def main(argv: list[str] | None = None) -> int:
             t_enc = timeit(lambda e=emap: encoder.predict(e), args.repeats)
             if est is not None:
                 def tnt(e=emap):
-                    est._last = None  # no cache hit: time the whole pipeline
+                    est.clear_cache()  # no cache hit: time the whole pipeline
                     return est.costmap(e, UnknownPolicy())
                 plain = plain_pipeline(est)
                 t_tnt = timeit(tnt, args.repeats)
                 t_plain = timeit(lambda e=emap, f=plain: f(e), args.repeats)
                 diff = float(np.abs(tnt().cost - plain(emap).cost).max())
                 t_base = diff_base = float("nan")
-                if base_est is not None:
-                    def base_tnt(e=emap):
-                        base_est._last = None
-                        return base_est.costmap(e, UnknownPolicy())
-                    t_base = timeit(base_tnt, args.repeats)
+                if args.baseline is not None:
+                    import tempfile
+
+                    with tempfile.TemporaryDirectory() as work:
+                        t_base, base_cost = baseline_costmap(args.baseline.resolve(), emap, weights_file,
+                                                             args.repeats, threads, Path(work))
                     t_tnt = min(t_tnt, timeit(tnt, args.repeats))  # again, after: load drifts
-                    diff_base = float(np.abs(tnt().cost - base_tnt().cost).max())
+                    diff_base = float(np.abs(tnt().cost - base_cost).max())
             else:
                 t_tnt = t_plain = diff = t_base = diff_base = float("nan")
             t_geo = timeit(lambda e=emap: geometric_costmap(e), max(3, args.repeats // 3))
@@ -199,8 +215,9 @@ def main(argv: list[str] | None = None) -> int:
         "the working grid before upsampling (an affine map per channel commutes with bilinear upsampling); the "
         "v2 encoder low-passes the map only at its stride grid. 'plain pipeline' is the same costmap through "
         "the encoder's all-channel `predict` (14 channels upsampled and denormalised, then normalised), timed in "
-        "the same loop; 'baseline tree' (with `--baseline`) is the costmap by another checkout's encoder code "
-        "with the same weights, in the same loop; max |diff| is the largest difference from the tnt costmap.", "",
+        "the same loop; 'baseline tree' (with `--baseline`) is the costmap by another checkout's code (all of "
+        "its tnt_drake, in a subprocess) with this tree's encoder and channel weights, timed between two passes "
+        "of this tree's (the faster kept); max |diff| is the largest difference from the tnt costmap.", "",
         "| torch threads | map | encoder ms | tnt costmap ms | plain pipeline ms (ratio) | max abs diff | "
         "baseline tree ms (ratio) | max abs diff | geometric ms (ratio) | quasi-static ms (ratio) |",
         "|---|---|---|---|---|---|---|---|---|---|",

@@ -22,10 +22,11 @@ History of the pin (it changes only with a stated reason):
   6.696 on the new costmap, not comparable with the numbers above). The faster fused MPPI
   kernel merged just before gives the same numbers bit for bit (the pin did not move).
 * Re-recorded (session 5) for float32 round-off only: the v2 encoder's input low-pass and
-  local normalisation run in float32 (were float64), quasi-static roll / pitch magnitudes
-  sample each antipodal heading pair once, and the ``tnt`` costmap's last step is one
-  compiled pass. The costmap moved by ~1e-7, the plan by at most 5e-6 m (refined J
-  6.695668 against 6.695668).
+  local normalisation run in float32 (were float64) as two blur matrices (were padded
+  convolutions), quasi-static roll / pitch magnitudes sample each antipodal heading pair
+  once, the wheel heights under every pose come from a compiled loop (were
+  ``grid_sample``), and the ``tnt`` costmap's last step is one compiled pass. The costmap
+  moved by ~1e-6, the plan by at most 1e-5 m (refined J 6.6957 before and after).
 """
 
 from __future__ import annotations

@@ -175,3 +175,32 @@ def test_bad_inputs():
         roll_pitch_from_patches(torch.zeros(3, 2, 2), PatchConfig())  # samples too coarse for the wheels
     with pytest.raises(InvalidInputError):
         roll_pitch_from_patches(np.zeros((4, 4)), PatchConfig())
+
+
+@pytest.mark.parametrize("stride", [1, 3, 4])
+def test_compiled_wheel_sampling_equals_grid_sample_and_antipodes_share_magnitudes(stride):
+    """The CPU path of ``roll_pitch_map`` samples the wheels in a compiled loop; the reference is
+    ``grid_sample`` (the module's sampling rule). Same heights to float32 round-off, on rough
+    terrain and with wheels off the map (border clamp). Magnitudes sample each antipodal
+    heading pair once: equal to the magnitudes of the signed angles of every heading."""
+    from tnt_drake.geometry import roll_pitch as rp_mod
+    from tnt_drake.geometry.patches import HeightGrid, headings_tensor
+    from tnt_drake.vehicle.attitude import wheel_offsets_world
+
+    rng = np.random.default_rng(stride)
+    heights = np.cumsum(np.cumsum(rng.normal(0.0, 0.004, (61, 47)), 0), 1).astype(np.float32)
+    heights[5:9, 30:40] = np.nan
+    grid = HeightGrid.from_map(ElevationMap(heights, 0.02))
+    heads = headings_tensor([0.3, 1.0, -2.5, 3.1, 0.3 + math.pi], grid)
+    dxs, dys = wheel_offsets_world(heads, V4W)
+    want = rp_mod._wheel_heights_on_stride_grid(grid, heads, stride, dxs, dys)  # [K, 4, H', W']
+    from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
+
+    got = wheel_heights_stride_grid(grid.channels[0, 0].numpy(), stride, grid.shape,
+                                    (torch.stack(dys, -1) / 0.02).numpy(), (torch.stack(dxs, -1) / 0.02).numpy())
+    np.testing.assert_allclose(got, want.movedim(1, 0).numpy(), rtol=0, atol=2e-6)
+    signed = roll_pitch_map(grid, heads, stride)
+    mag = roll_pitch_map(grid, heads, stride, magnitude=True)
+    np.testing.assert_allclose(mag.roll.numpy(), signed.roll.abs().numpy(), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(mag.pitch.numpy(), signed.pitch.abs().numpy(), rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(mag.roll[4].numpy(), mag.roll[0].numpy())  # 0.3 + pi: the pair sampled once

@@ -117,10 +117,27 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
             rp = roll_pitch_map(grid, heads[unique], stride, params, magnitude=True)
             back = torch.tensor([unique.index(i) for i in first])
             return RollPitch(rp.roll[back], rp.pitch[back])
+    dxs, dys = wheel_offsets_world(heads, params)  # 4 x [K] metres
+    if grid.device.type == "cpu" and grid.dtype == torch.float32 and not heads.requires_grad:
+        # lazy: numba loads only where a roll / pitch map is computed
+        from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
+
+        res = grid.resolution_m
+        off_rows = (torch.stack(dys, dim=-1) / res).numpy()  # [K, 4] cells
+        off_cols = (torch.stack(dxs, dim=-1) / res).numpy()
+        hw = torch.from_numpy(wheel_heights_stride_grid(grid.channels[0, 0].numpy(), stride, grid.shape, off_rows,
+                                                        off_cols))
+        return _attitude(list(hw.unbind(0)), params, magnitude)
+    return _attitude(list(_wheel_heights_on_stride_grid(grid, heads, stride, dxs, dys).unbind(1)), params, magnitude)
+
+
+def _wheel_heights_on_stride_grid(grid: HeightGrid, heads: torch.Tensor, stride: int, dxs: list[torch.Tensor],
+                                  dys: list[torch.Tensor]) -> torch.Tensor:
+    """``[K, 4, H', W']`` wheel heights by ``grid_sample`` (any device and dtype; the reference
+    for the compiled CPU loop of :mod:`.wheel_sampling_kernel`)."""
     h, w = grid.shape
     rows = torch.arange(0, h, stride, dtype=grid.dtype, device=grid.device)
     cols = torch.arange(0, w, stride, dtype=grid.dtype, device=grid.device)
-    dxs, dys = wheel_offsets_world(heads, params)  # 4 x [K] metres
     res = grid.resolution_m
     # Offsets are constant per (heading, wheel), so the sample grid is separable: x depends
     # on (k, wheel, col) only and y on (k, wheel, row); write both into one [K, 4, H', W', 2].
@@ -131,8 +148,7 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
     norm = torch.empty((k, 4, rows.numel(), cols.numel(), 2), dtype=grid.dtype, device=grid.device)
     norm[..., 0] = gx[:, :, None, :]
     norm[..., 1] = gy[:, :, :, None]
-    hw = _grid_sample(grid, norm.reshape(1, -1, 2), with_known=False)[0, 0].reshape(norm.shape[:-1])
-    return _attitude(list(hw.unbind(1)), params, magnitude)
+    return _grid_sample(grid, norm.reshape(1, -1, 2), with_known=False)[0, 0].reshape(norm.shape[:-1])
 
 
 def _first_of_antipodes(heads: torch.Tensor) -> list[int]:

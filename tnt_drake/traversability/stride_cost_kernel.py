@@ -20,36 +20,35 @@ from numba import njit
 def _weighted_clipped_upsample(values: np.ndarray, weights: np.ndarray, stride: int, out: np.ndarray) -> None:
     c_n, hp, wp = values.shape
     h, w = out.shape
-    # Column sources: j / s, held at the last stride column past it.
-    c0 = np.empty(w, np.int64)
-    fc = np.empty(w, np.float32)
-    for j in range(w):
-        q = j // stride
-        if q >= wp - 1:
-            c0[j] = wp - 2
-            fc[j] = 1.0
-        else:
-            c0[j] = q
-            fc[j] = (j - q * stride) / stride
+    s = stride
+    nq = (w + s - 1) // s  # columns j = q s + k, phase k, per phase at most nq
     row = np.empty((c_n, wp), np.float32)
+    acc = np.empty((s, nq), np.float32)  # phase-major, so the inner loops run over contiguous q
+    one, zero = np.float32(1.0), np.float32(0.0)  # float32 constants keep the loops in float32 (vectorised)
     for i in range(h):
-        q = i // stride
+        q = i // s
         if q >= hp - 1:
-            r0, fr = hp - 2, np.float32(1.0)
+            r0, fr = hp - 2, np.float32(1.0)  # past the last stride row: held
         else:
-            r0, fr = q, np.float32((i - q * stride) / stride)
+            r0, fr = q, np.float32((i - q * s) / s)
         for c in range(c_n):  # the two source rows blended once per output row
             for k in range(wp):
-                row[c, k] = (1.0 - fr) * values[c, r0, k] + fr * values[c, r0 + 1, k]
+                row[c, k] = (one - fr) * values[c, r0, k] + fr * values[c, r0 + 1, k]
+        acc[:, :] = zero
+        for c in range(c_n):
+            wc = weights[c]
+            for k in range(s):
+                f = np.float32(k / s)
+                g = one - f
+                n_interp = min(wp - 1, (w - k + s - 1) // s)  # columns before the last stride column
+                for qq in range(n_interp):
+                    v = g * row[c, qq] + f * row[c, qq + 1]
+                    acc[k, qq] += wc * min(max(v, zero), one)
+                held = wc * min(max(row[c, wp - 1], zero), one)
+                for qq in range(n_interp, (w - k + s - 1) // s):  # at and past the last stride column
+                    acc[k, qq] += held
         for j in range(w):
-            a = c0[j]
-            f = fc[j]
-            acc = np.float32(0.0)
-            for c in range(c_n):
-                v = (1.0 - f) * row[c, a] + f * row[c, a + 1]
-                v = min(max(v, np.float32(0.0)), np.float32(1.0))
-                acc += weights[c] * v
-            out[i, j] = min(max(acc, np.float32(0.0)), np.float32(1.0))
+            out[i, j] = min(max(acc[j % s, j // s], zero), one)
 
 
 def weighted_clipped_upsample(values: np.ndarray, weights: np.ndarray, stride: int,

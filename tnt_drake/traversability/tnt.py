@@ -227,6 +227,10 @@ class TntEstimator:
     def __post_init__(self) -> None:
         self.weights = load_weights(self.weights)
 
+    def clear_cache(self) -> None:
+        """Forget the last map's channels (the next costmap computes everything: benchmarks)."""
+        self._last = self._last_channels = self._last_stride_grid = None
+
     @property
     def encoder(self) -> Any:
         return get_encoder(self.encoder_path)
