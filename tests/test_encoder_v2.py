@@ -292,3 +292,13 @@ def test_weighted_clipped_upsample_bad_input():
 
     with pytest.raises(ValueError, match="values must be"):
         weighted_clipped_upsample(np.zeros((2, 1, 5)), np.ones(2), 4, (4, 20))
+
+
+@pytest.mark.parametrize("flags", [["--width", "8"], ["--arch", "v2", "--width", "0"]])
+def test_train_encoder_width_only_for_v2_exits_2(tmp_path, capsys, flags):
+    from tnt_drake.cli.main import main
+
+    code = main(["train", "encoder", "--data", str(tmp_path), "--out", str(tmp_path / "out"), *flags])
+    err = capsys.readouterr().err
+    assert code == 2 and "--width" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()

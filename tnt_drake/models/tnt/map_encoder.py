@@ -663,6 +663,10 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     """The body of ``tnt-drake train encoder`` (options: :func:`tnt_drake.cli.train_tnt_cmd.add_encoder_args`)."""
     if args.crop < 8 or args.crops_per_map < 1:
         raise ConfigError("--crop must be >= 8 label cells and --crops-per-map >= 1")
+    arch, width = getattr(args, "arch", "v1"), getattr(args, "width", None)
+    if width is not None and (arch != "v2" or width < 1):
+        raise ConfigError(f"--width sets the v2 encoder's convolution width (an integer >= 1, got {width}); the v1 "
+                          "encoder's widths are fixed: use it with --arch v2")
     torch.set_num_threads(args.threads)
     stems = [f.stem for f in map_files(args.data)]
     splits = split_terrains(stems, args.split_seed)
@@ -673,10 +677,6 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     strides = sorted({ex.stride for v in maps.values() for ex in v})
     sys.stderr.write(f"train encoder: {', '.join(f'{k} {len(v)}' for k, v in maps.items())} maps, label stride "
                      f"{strides}\n")
-    arch = getattr(args, "arch", "v1")
-    width = getattr(args, "width", None)
-    if width is not None and arch != "v2":
-        raise ConfigError("--width sets the v2 encoder's width; the v1 encoder's widths are fixed (use --arch v2)")
     # the stride-4 label grid of 8 mm maps is 3.2 cm
     config = EncoderConfig(arch="v2", cell_m=0.032, channels=(width or V2_DEFAULT_WIDTH,)) if arch == "v2" \
         else EncoderConfig()
