@@ -198,6 +198,29 @@ def _threads(n: int) -> Iterator[None]:
         torch.set_num_threads(before)
 
 
+@contextmanager
+def _inference(enc: Any, threads: int) -> Iterator[None]:
+    """The encoder in eval mode, no grad, ``threads`` torch threads (all restored after)."""
+    was = enc.training
+    if was:  # (toggling every module's mode costs ~1 ms a call: only when needed)
+        enc.eval()
+    try:
+        with _threads(threads), torch.no_grad():
+            yield
+    finally:
+        if was:
+            enc.train(True)
+
+
+def _label_range_affine(enc: Any, channels: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(scale, offset) per channel taking the net's normalised output ``y`` to the label-range
+    normalisation: (mean + std y - lo) / (hi - lo) = (std / span) y + (mean - lo) / span."""
+    idx = torch.tensor(channels)
+    lo = enc.label_lo[idx]
+    span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
+    return enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span
+
+
 def normalise_channels(channels: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """``clip((c - lo) / (hi - lo), 0, 1)`` per channel: ``channels [C, H, W]``, ``lo, hi [C]`` -> float32."""
     x = torch.as_tensor(np.asarray(channels, dtype=np.float32))
@@ -269,20 +292,9 @@ class TntEstimator:
         missing = sorted({i for i in want if i not in cached})
         if missing:
             enc = self.encoder
-            idx = torch.tensor(missing)
-            lo = enc.label_lo[idx]
-            span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
-            # (mean + std * y - lo) / span = (std / span) * y + (mean - lo) / span
-            affine = (enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span)
-            was = enc.training
-            if was:  # (toggling every module's mode costs ~1 ms a call: only when needed)
-                enc.eval()
-            try:
-                with _threads(self.threads), torch.no_grad():
-                    ch = enc.predict_normalised(emap.heights, emap.resolution_m, channels=missing, affine=affine)
-            finally:
-                if was:
-                    enc.train(True)
+            with _inference(enc, self.threads):
+                ch = enc.predict_normalised(emap.heights, emap.resolution_m, channels=missing,
+                                            affine=_label_range_affine(enc, missing))
             cached.update(zip(missing, ch, strict=True))
             if missing == want:  # the usual case: all computed just now, in this order (no copy)
                 return ch
@@ -348,20 +360,9 @@ class TntEstimator:
         cached = last[2]
         missing = sorted({int(i) for i in used if int(i) not in cached})
         if missing:
-            idx = torch.tensor(missing)
-            lo = enc.label_lo[idx]
-            span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
-            affine = (enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span)  # as normalised_channels
-            was = enc.training
-            if was:
-                enc.eval()
-            try:
-                with _threads(self.threads), torch.no_grad():
-                    values, _ = enc.working_grid_normalised(emap.heights, emap.resolution_m, channels=missing,
-                                                            affine=affine)
-            finally:
-                if was:
-                    enc.train(True)
+            with _inference(enc, self.threads):
+                values, _ = enc.working_grid_normalised(emap.heights, emap.resolution_m, channels=missing,
+                                                        affine=_label_range_affine(enc, missing))
             cached.update(zip(missing, values.numpy(), strict=True))
         # lazy: numba loads only for the costmap's compiled pass (not on every import of the estimator)
         from tnt_drake.traversability.stride_cost_kernel import weighted_clipped_upsample
