@@ -27,6 +27,10 @@ History of the pin (it changes only with a stated reason):
   once, the wheel heights under every pose come from a compiled loop (were
   ``grid_sample``), and the ``tnt`` costmap's last step is one compiled pass. The costmap
   moved by ~1e-6, the plan by at most 1e-5 m (refined J 6.6957 before and after).
+* Re-recorded when TAL trained to the end of its schedule (epochs 24-40) and dpose, the
+  labels, a width-16 v2 encoder and refitted channel weights followed it: a new ``tnt``
+  costmap (and a new TAL), hence a new plan (refined J 6.880 on the new costmap, not
+  comparable with the numbers above).
 """
 
 from __future__ import annotations

@@ -70,7 +70,8 @@ class RefineConfig:
             in the cost field only, not in the acceptance check. Why: the bicubic field
             between knots flattens a lethal sliver one or two cells wide, so the refiner can
             lay a path across it that the dense check then rejects (the default plan on
-            ``testbed_hard`` did, with the retrained TNT map); one cell of margin keeps it off.
+            ``testbed_hard`` did, with the retrained TNT map); two cells of margin keep it off
+            (one did until the session-5 models: then ``testbed_hard`` crossed a sliver again).
         check_tolerance: tolerance of the acceptance check (m, rad, control units).
         hessian: IPOPT's Hessian in the CasADi backend: ``"exact"`` (CasADi's second
             derivatives) or ``"limited-memory"`` (L-BFGS: no Hessian evaluations, which
@@ -106,7 +107,7 @@ class RefineConfig:
     max_duration_factor: float = 3.0
     smooth_warm_start: bool = True
     lethal_cost: float = 1.0
-    lethal_inflation_cells: int = 1
+    lethal_inflation_cells: int = 2
     check_tolerance: float = 1e-3
     hessian: str = "exact"
     drake_evaluator: str = "numpy"
