@@ -117,17 +117,17 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
             rp = roll_pitch_map(grid, heads[unique], stride, params, magnitude=True)
             back = torch.tensor([unique.index(i) for i in first])
             return RollPitch(rp.roll[back], rp.pitch[back])
-    dxs, dys = wheel_offsets_world(heads, params)  # 4 x [K] metres
     if grid.device.type == "cpu" and grid.dtype == torch.float32 and not heads.requires_grad:
         # lazy: numba loads only where a roll / pitch map is computed
         from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
 
+        # (offsets in numpy: K headings are a handful of numbers, not worth 16 torch calls)
+        dxs_np, dys_np = wheel_offsets_world(heads.numpy().astype(np.float64), params)
         res = grid.resolution_m
-        off_rows = (torch.stack(dys, dim=-1) / res).numpy()  # [K, 4] cells
-        off_cols = (torch.stack(dxs, dim=-1) / res).numpy()
-        hw = torch.from_numpy(wheel_heights_stride_grid(grid.channels[0, 0].numpy(), stride, grid.shape, off_rows,
-                                                        off_cols))
+        hw = torch.from_numpy(wheel_heights_stride_grid(grid.channels[0, 0].numpy(), stride, grid.shape,
+                                                        np.stack(dys_np, -1) / res, np.stack(dxs_np, -1) / res))
         return _attitude(list(hw.unbind(0)), params, magnitude)
+    dxs, dys = wheel_offsets_world(heads, params)  # 4 x [K] metres
     return _attitude(list(_wheel_heights_on_stride_grid(grid, heads, stride, dxs, dys).unbind(1)), params, magnitude)
 
 

@@ -51,6 +51,7 @@ from torch import nn
 from tnt_drake.config import check_choice
 from tnt_drake.data.dataset import split_terrains
 from tnt_drake.errors import ConfigError, InvalidInputError
+from tnt_drake.geometry.patches import HeightGrid
 from tnt_drake.geometry.roll_pitch import roll_pitch_map
 from tnt_drake.models.cards import write_model_card
 from tnt_drake.models.checkpoints import (
@@ -442,7 +443,10 @@ class MapEncoderV2(nn.Module):
         hgt = x[:, :1]
         mask = torch.ones_like(hgt) if all_known else x[:, 1:]
         local = hgt - _gaussian_blur(hgt, cfg.local_sigma_m / (s * resolution_m))
-        rp = roll_pitch_map(ElevationMap(filled, resolution_m), LABEL_HEADINGS, stride=s, magnitude=True)
+        # (the filled map prepared for sampling directly: no second fill, no map validation)
+        grid = HeightGrid(torch.from_numpy(np.stack([np.pad(filled, 1, mode="edge"),
+                                                     np.pad(np.ones_like(filled), 1)])[None]), resolution_m, (0.0, 0.0))
+        rp = roll_pitch_map(grid, LABEL_HEADINGS, stride=s, magnitude=True)
         angles = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)])[None]
         net_in = torch.cat([local / cfg.height_scale_m, angles / ANGLE_INPUT_SCALE_RAD, mask], 1)
         return net_in, angles[0], s
