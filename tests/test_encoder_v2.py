@@ -209,28 +209,13 @@ def test_a_map_smaller_than_the_receptive_field_gives_a_finite_map_of_its_size(n
     assert out.shape == (14, 12, 12) and np.isfinite(out).all()
 
 
-def _blur_by_convolution(x: torch.Tensor, sigma_cells: float, stride: int) -> torch.Tensor:
-    """The reference: replicate padding, then separable depthwise convolutions (strided)."""
-    import torch.nn.functional as F
-
-    radius = max(1, int(math.ceil(2.5 * sigma_cells)))
-    t = torch.arange(-radius, radius + 1, dtype=x.dtype)
-    k = torch.exp(-0.5 * (t / sigma_cells) ** 2)
-    k = k / k.sum()
-    c = x.shape[1]
-    x = F.pad(x, (radius, radius, 0, 0), mode="replicate")
-    x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c, stride=(1, stride))
-    x = F.pad(x, (0, 0, radius, radius), mode="replicate")
-    return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c, stride=(stride, 1))
-
-
 @pytest.mark.parametrize("stride", [1, 2, 4])
 @pytest.mark.parametrize("sigma", [0.5, 2.0, 4.7])
 def test_the_blur_matrices_equal_padded_convolutions(stride, sigma):
-    from tnt_drake.models.tnt.map_encoder import _gaussian_blur, _gaussian_blur_strided
+    from tnt_drake.models.tnt.map_encoder import _blur_by_convolution, _gaussian_blur, _gaussian_blur_strided
 
     x = torch.from_numpy(np.stack([rocks((83, 67)), rocks((83, 67), seed=1)]))[None].to(torch.float64)
-    want = _blur_by_convolution(x, sigma, stride)
+    want = _blur_by_convolution(x, sigma, stride)  # the reference, and the path of maps over 640 cells a side
     torch.testing.assert_close(_gaussian_blur_strided(x, sigma, stride), want, rtol=0, atol=1e-12)
     torch.testing.assert_close(_gaussian_blur_strided(x, sigma, stride), _gaussian_blur(x, sigma)[:, :, ::stride, ::stride],
                                rtol=0, atol=1e-12)

@@ -327,11 +327,31 @@ def _gaussian_blur_strided(x: torch.Tensor, sigma_cells: float, stride: int) -> 
     The separable blur with replicated edges is linear in each axis, so it is one matrix per
     axis (:func:`_blur_matrix`): ``M_rows @ x @ M_cols^T``. Two small matrix products cost a
     fraction of the padded depthwise convolutions they replace (0.3 ms against 1.1 ms for a
-    320 x 260 map at stride 4; the same sums, tested against the convolutions)."""
+    320 x 260 map at stride 4; the same sums, tested against the convolutions). Dense
+    matrices grow as n^2 per axis, so maps over :data:`_BLUR_MATRIX_MAX_CELLS` a side take
+    the convolutions instead."""
     h, w = x.shape[-2:]
+    if max(h, w) > _BLUR_MATRIX_MAX_CELLS:
+        return _blur_by_convolution(x, sigma_cells, stride)
     m_rows = _blur_matrix(int(h), float(sigma_cells), int(stride), x.dtype)
     m_cols = _blur_matrix(int(w), float(sigma_cells), int(stride), x.dtype)
     return torch.matmul(torch.matmul(m_rows, x), m_cols.T)
+
+
+_BLUR_MATRIX_MAX_CELLS = 640  # beyond this the matrix products cost more than the convolutions
+
+
+def _blur_by_convolution(x: torch.Tensor, sigma_cells: float, stride: int) -> torch.Tensor:
+    """:func:`_gaussian_blur_strided` as replicate padding and separable depthwise convolutions."""
+    radius = max(1, int(math.ceil(2.5 * sigma_cells)))
+    t = torch.arange(-radius, radius + 1, dtype=x.dtype)
+    k = torch.exp(-0.5 * (t / sigma_cells) ** 2)
+    k = k / k.sum()
+    c = x.shape[1]
+    x = F.pad(x, (radius, radius, 0, 0), mode="replicate")
+    x = F.conv2d(x, k.view(1, 1, 1, -1).expand(c, 1, 1, -1), groups=c, stride=(1, stride))
+    x = F.pad(x, (0, 0, radius, radius), mode="replicate")
+    return F.conv2d(x, k.view(1, 1, -1, 1).expand(c, 1, -1, 1), groups=c, stride=(stride, 1))
 
 
 @lru_cache(maxsize=32)
@@ -437,7 +457,7 @@ class MapEncoderV2(nn.Module):
         all_known = bool(known.all())
         planes = [filled] if all_known else [filled, known.astype(np.float32)]
         # float32 throughout: heights of a few metres keep ~0.1 um resolution, far below a cell's
-        # detail, and float32 convolutions cost 0.6x float64's here.
+        # detail, and float32 arithmetic costs less than float64's.
         x = torch.from_numpy(np.stack(planes))[None]
         x = _gaussian_blur_strided(x, 0.5 * s, s) if s > 1 else x
         hgt = x[:, :1]
