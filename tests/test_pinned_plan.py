@@ -31,6 +31,9 @@ History of the pin (it changes only with a stated reason):
   labels, a width-16 v2 encoder and refitted channel weights followed it: a new ``tnt``
   costmap (and a new TAL), hence a new plan (refined J 6.880 on the new costmap, not
   comparable with the numbers above).
+* Re-recorded for round-off: the roll/pitch fast path computes its wheel offsets in float64
+  numpy (were float32 torch). Roll and pitch moved by ~1e-6 rad, which the refinement
+  amplified to at most 1.3e-4 m (J 6.880365 against 6.880362).
 """
 
 from __future__ import annotations
