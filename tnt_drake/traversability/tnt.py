@@ -254,6 +254,17 @@ class TntEstimator:
         """Forget the last map's channels (the next costmap computes everything: benchmarks)."""
         self._last = self._last_channels = self._last_stride_grid = None
 
+    def _cache_for(self, name: str, emap: ElevationMap) -> dict[int, Any]:
+        """The per-channel cache ``{index: values}`` held in attribute ``name`` for ``emap``, emptied
+        when the map changed. Heights are read-only arrays and the cache holds a reference to
+        the last one, so identity (plus the resolution) pins the content: no stale hit from a
+        recycled id."""
+        last = getattr(self, name)
+        if last is None or last[0] is not emap.heights or last[1] != emap.resolution_m:
+            last = (emap.heights, emap.resolution_m, {})
+            setattr(self, name, last)
+        return last[2]
+
     @property
     def encoder(self) -> Any:
         return get_encoder(self.encoder_path)
@@ -283,12 +294,7 @@ class TntEstimator:
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"the tnt costmap needs an ElevationMap, got {type(emap).__name__}")
         want = [int(i) for i in indices]
-        # Heights are read-only arrays, and the cache holds a reference to the last one, so
-        # identity (plus the resolution) pins the content: no stale hit from a recycled id.
-        last = self._last
-        if last is None or last[0] is not emap.heights or last[1] != emap.resolution_m:
-            last = self._last = (emap.heights, emap.resolution_m, {})
-        cached = last[2]
+        cached = self._cache_for("_last", emap)
         missing = sorted({i for i in want if i not in cached})
         if missing:
             enc = self.encoder
@@ -354,10 +360,7 @@ class TntEstimator:
         h, w_cells = emap.shape
         if s == 1 or -(-h // s) < 2 or -(-w_cells // s) < 2:
             return None
-        last = self._last_stride_grid
-        if last is None or last[0] is not emap.heights or last[1] != emap.resolution_m:
-            last = self._last_stride_grid = (emap.heights, emap.resolution_m, {})
-        cached = last[2]
+        cached = self._cache_for("_last_stride_grid", emap)
         missing = sorted({int(i) for i in used if int(i) not in cached})
         if missing:
             with _inference(enc, self.threads):
