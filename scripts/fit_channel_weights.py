@@ -2,7 +2,7 @@
 regression on training terrains, the regularisation chosen on validation terrains.
 
     python scripts/fit_channel_weights.py --data datasets/enc_v2_eval --train-terrains 16 \
-        --out traversability/default.toml
+        --out traversability/fitted.toml
 
 Data: the by-terrain split of :func:`tnt_drake.data.dataset.split_terrains` over
 ``DATA/terrains/*.npz``: the fit sees only **train** terrains, the choice of the L2 strength
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", type=Path, default=Path("runs/validate"))
-    ap.add_argument("--out", type=Path, default=Path("traversability/default.toml"))
+    ap.add_argument("--out", type=Path, default=Path("traversability/fitted.toml"))
     args = ap.parse_args(argv)
     terr = args.data / "terrains"
     ids = sorted(p.stem for p in terr.glob("*.npz"))

@@ -26,6 +26,7 @@ from tnt_drake.traversability.tnt import (
     WEIGHTS_DIR,
     ChannelWeights,
     TntEstimator,
+    blend_with_roll_pitch,
     load_weights,
     normalise_channels,
     speed_scaled_weights,
@@ -327,3 +328,25 @@ def test_costmap_computes_only_used_channels_and_equals_the_full_pipeline(encode
     other = est.costmap(emap)
     assert asked[1] == [CHANNELS.index("dv_sigma")]
     np.testing.assert_allclose(other.cost, est.costmap_from_channels(emap, full).cost, rtol=0, atol=1e-6)
+
+
+def test_blend_with_roll_pitch_ends_and_middle():
+    fitted = ChannelWeights.from_mapping({"dv_mu": 3.0, "droll_mu": 1.0})
+    zero, one, half = (np.array(blend_with_roll_pitch(fitted, a).values) for a in (0.0, 1.0, 0.5))
+    np.testing.assert_allclose(zero, np.array(fitted.values) / 4.0)
+    assert one[CHANNELS.index("roll")] == one[CHANNELS.index("pitch")] == 0.5 and one.sum() == 1.0
+    np.testing.assert_allclose(half, 0.5 * (zero + one), atol=1e-4)
+    for bad in (-0.1, 1.5, float("nan"), "0.5"):
+        with pytest.raises(ConfigError, match="alpha"):
+            blend_with_roll_pitch(fitted, bad)
+
+
+def test_shipped_planning_weights_are_the_recorded_blend_of_the_fitted_ones():
+    """default.toml is what scripts/select_tnt_weights.py wrote: fitted.toml blended toward
+    roll/pitch by the alpha its header records (one recipe, not hand-edited numbers)."""
+    import re
+
+    text = (WEIGHTS_DIR / "default.toml").read_text(encoding="utf-8")
+    alpha = float(re.search(r"alpha = ([0-9.]+) chosen", text).group(1))
+    expect = blend_with_roll_pitch(load_weights("fitted"), alpha)
+    np.testing.assert_allclose(load_weights("default").values, expect.values, atol=1e-9)

@@ -34,6 +34,10 @@ History of the pin (it changes only with a stated reason):
 * Re-recorded for round-off: the roll/pitch fast path computes its wheel offsets in float64
   numpy (were float32 torch). Roll and pitch moved by ~1e-6 rad, which the refinement
   amplified to at most 1.3e-4 m (J 6.880365 against 6.880362).
+* Re-recorded (session 6) when the planners' channel weights (``traversability/default.toml``)
+  became the closed-loop choice, the probe-fitted weights blended half-way toward roll and
+  pitch (``scripts/select_tnt_weights.py``; the probe fit moved to ``fitted.toml``): a new
+  ``tnt`` costmap, hence a new plan (refined J 5.727 on the new costmap).
 """
 
 from __future__ import annotations

@@ -135,3 +135,67 @@ def test_one_terrain_model_per_plan(monkeypatch) -> None:
     result = plan(emap, (0.3, 0.4, 0.0), (1.3, 0.4), planner=preset)
     assert result.trajectory.status in ("ok", "fallback")
     assert len(calls) == 1, f"{len(calls)} height fields built for one plan"
+
+
+# ---- tnt_weights: a preset picks the tnt costmap's channel weights ---------------------------------
+def test_a_presets_tnt_weights_choose_the_costmaps_channel_weights(tmp_path: Path) -> None:
+    """``tnt_weights`` (a scenario name, or a .toml path relative to the preset) reaches the
+    costmap: the cost is the one the weights give, not the default's."""
+    from tnt_drake.traversability.registry import build_costmap as registry_costmap
+
+    emap = ElevationMap.load(MEDIUM)
+    custom = tmp_path / "level.toml"
+    custom.write_text('description = "roll and pitch only"\n[weights]\nroll = 1.0\npitch = 1.0\n', encoding="utf-8")
+    (tmp_path / "named").mkdir()
+    named = _preset_file(tmp_path / "named", "tnt_mppi", 'costmap = "tnt"', 'costmap = "tnt"\ntnt_weights = "stability"')
+    relative = _preset_file(tmp_path, "tnt_mppi", 'costmap = "tnt"', 'costmap = "tnt"\ntnt_weights = "level.toml"')
+    default = pipeline.build_costmap(load_preset("tnt_mppi"), emap)
+    for path, weights in ((named, "stability"), (relative, str(custom))):
+        preset = load_preset(path)
+        cmap = pipeline.build_costmap(preset, emap)
+        assert cmap.meta["weights_values"] == registry_costmap("tnt", emap, tnt_weights=weights).meta["weights_values"]
+        assert np.array_equal(cmap.cost, registry_costmap("tnt", emap, tnt_weights=weights).cost)
+        assert np.abs(cmap.cost - default.cost).max() > 0.05, path.name
+    level = pipeline.build_costmap(load_preset(relative), emap)
+    assert set(level.meta["weights_values"]) >= {"roll", "pitch"}
+    assert {c for c, v in level.meta["weights_values"].items() if v > 0} == {"roll", "pitch"}
+
+
+@pytest.mark.parametrize("new, words", [
+    ('costmap = "quasi-static"\ntnt_weights = "stability"', ("tnt_weights", "quasi-static")),
+    ('costmap = "tnt"\ntnt_weights = "stabilty"', ("tnt_weights", "stabilty", "stability")),
+    ('costmap = "tnt"\ntnt_weights = "missing.toml"', ("tnt_weights", "missing.toml")),
+    ('costmap = "tnt"\ntnt_weights = 3', ("tnt_weights", "string")),
+])
+def test_bad_tnt_weights_are_refused_at_load_naming_the_preset(tmp_path: Path, new: str, words: tuple) -> None:
+    bad = _preset_file(tmp_path, "tnt_mppi", 'costmap = "tnt"', new)
+    with pytest.raises(ConfigError) as info:
+        load_preset(bad)
+    msg = str(info.value)
+    assert bad.name in msg and all(w in msg for w in words), msg
+
+
+def test_plan_exits_2_on_a_preset_with_unknown_tnt_weights(tmp_path: Path, capsys) -> None:
+    bad = _preset_file(tmp_path, "tnt_mppi", 'costmap = "tnt"', 'costmap = "tnt"\ntnt_weights = "nope"')
+    out = tmp_path / "out"
+    assert main(["plan", "--planner", str(bad), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "nope" in err and bad.name in err and "Traceback" not in err and not out.exists()
+
+
+def test_presets_by_name_from_the_planners_path_folders(tmp_path: Path, monkeypatch) -> None:
+    """``$TNT_DRAKE_PLANNERS_PATH`` adds folders of presets looked up by name after planners/;
+    a shipped name is never shadowed."""
+    from tnt_drake.api.presets import PRESETS_PATH_ENV, available_presets
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "my_tnt.toml").write_text((PLANNERS_DIR / "tnt_mppi.toml").read_text().replace(
+        'name = "tnt_mppi"', 'name = "my_tnt"').replace('num_samples = 800', 'num_samples = 96'))
+    (mine / "qs_mppi.toml").write_text('name = "qs_mppi"\ncostmap = "geometric"\n[astar]\n')
+    with pytest.raises(ConfigError, match="my_tnt"):
+        load_preset("my_tnt")
+    monkeypatch.setenv(PRESETS_PATH_ENV, f"{tmp_path / 'absent'}{__import__('os').pathsep}{mine}")
+    assert load_preset("my_tnt").mppi_spec.config.num_samples == 96
+    assert load_preset("qs_mppi").costmap == "quasi-static"  # the shipped one wins
+    assert {"my_tnt", "qs_mppi", "tnt_mppi"} <= set(available_presets())

@@ -53,7 +53,7 @@ def terrain_model(emap: ElevationMap, params: VehicleParams = V4W) -> QuasiStati
 # ---- stage 1: costmap ----------------------------------------------------------------------------
 def build_costmap(preset: PlannerPreset, emap: ElevationMap, params: VehicleParams = V4W) -> Costmap:
     """The preset's costmap (with its unknown-cell policy) on ``emap``."""
-    return _build_costmap(preset.costmap, emap, preset.unknown, params=params)
+    return _build_costmap(preset.costmap, emap, preset.unknown, params=params, tnt_weights=preset.tnt_weights)
 
 
 # ---- stage 2: global path and guide path --------------------------------------------------------

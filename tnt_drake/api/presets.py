@@ -6,6 +6,8 @@ whose keys are the fields of that stage's config dataclass::
     name = "tnt_mppi_drake"
     description = "..."
     costmap = "quasi-static"          # see tnt_drake.traversability.registry
+    tnt_weights = "stability"         # only with costmap = "tnt": channel weights, a scenario
+                                      # in traversability/ or a .toml path (relative: to the preset)
     [unknown]                         # tnt_drake.terrain.unknown.UnknownPolicy
     mode = "high_cost"
     [astar]                           # AStarConfig
@@ -29,6 +31,7 @@ written. :mod:`tnt_drake.api.pipeline` builds the stages from it.
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +45,7 @@ from tnt_drake.planners.mppi import MPPIConfig
 from tnt_drake.planners.refine_transcription import RefineConfig
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.registry import check_costmap_name
+from tnt_drake.traversability.tnt import load_weights
 
 build_dataclass = from_table  # the old name (tnt_drake.config.from_table is the kit's)
 
@@ -128,12 +132,23 @@ class PlannerPreset:
     mppi: dict[str, Any] | None = None
     refine: dict[str, Any] | None = None
     source: str = ""  # the file it came from
+    # the tnt costmap's channel weights (a scenario in traversability/ or a .toml path); None: default
+    tnt_weights: str | None = None
     mppi_spec: MPPITableConfig | None = field(init=False, default=None, compare=False, repr=False)
     refine_config: RefineConfig | None = field(init=False, default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         where = f"preset {self.file_name}"
         check_costmap_name(self.costmap)
+        if self.tnt_weights is not None:
+            if not isinstance(self.tnt_weights, str):
+                raise ConfigError(f"{where}: tnt_weights must be a string (a scenario name or a .toml path)")
+            if self.costmap != "tnt":
+                raise ConfigError(f"{where}: tnt_weights applies only to costmap = \"tnt\", not {self.costmap!r}")
+            try:
+                load_weights(self.tnt_weights)  # an unknown scenario or a bad file fails here, not mid-run
+            except ConfigError as exc:
+                raise ConfigError(f"{where}: tnt_weights: {exc}") from exc
         if self.mppi is not None:
             object.__setattr__(self, "mppi_spec", parse_mppi_table(self.mppi, f"{where} [mppi]"))
         if self.refine is not None:
@@ -145,18 +160,31 @@ class PlannerPreset:
         return Path(self.source).name if self.source else self.name
 
 
-TOP_LEVEL_KEYS = {"name", "description", "costmap", "unknown", "astar", "mppi", "refine"}
+TOP_LEVEL_KEYS = {"name", "description", "costmap", "tnt_weights", "unknown", "astar", "mppi", "refine"}
+
+
+# More folders of presets, looked up by name after planners/ (os.pathsep-separated): a user's
+# own presets (or a tuning script's candidates) by name, e.g. in `tnt-drake evaluate --planners`.
+PRESETS_PATH_ENV = "TNT_DRAKE_PLANNERS_PATH"
+
+
+def preset_folders(folder: Path = PLANNERS_DIR) -> list[Path]:
+    """Where preset names are looked up, in order: ``folder``, then ``$TNT_DRAKE_PLANNERS_PATH``'s
+    folders. The shipped folder comes first, so a user's file never shadows a shipped name."""
+    extra = [Path(p) for p in os.environ.get(PRESETS_PATH_ENV, "").split(os.pathsep) if p.strip()]
+    return [folder, *extra]
 
 
 def available_presets(folder: Path = PLANNERS_DIR) -> list[str]:
-    return sorted(p.stem for p in folder.glob("*.toml"))
+    return sorted({p.stem for d in preset_folders(folder) for p in d.glob("*.toml")})
 
 
 def load_preset(name_or_path: str | Path, folder: Path = PLANNERS_DIR) -> PlannerPreset:
     """Load a preset by name (``planners/NAME.toml``) or by path to a TOML file."""
     path = Path(name_or_path)
     if path.suffix != ".toml":
-        path = folder / f"{name_or_path}.toml"
+        found = [d / f"{name_or_path}.toml" for d in preset_folders(folder) if (d / f"{name_or_path}.toml").is_file()]
+        path = found[0] if found else folder / f"{name_or_path}.toml"
     if not path.is_file():
         raise ConfigError(f"unknown planner preset {str(name_or_path)!r}; available: {', '.join(available_presets(folder))}")
     try:
@@ -169,7 +197,7 @@ def load_preset(name_or_path: str | Path, folder: Path = PLANNERS_DIR) -> Planne
     unknown = sorted(set(data) - TOP_LEVEL_KEYS)
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(sorted(TOP_LEVEL_KEYS))}")
-    for key in ("name", "description", "costmap"):
+    for key in ("name", "description", "costmap", "tnt_weights"):
         if key in data and not isinstance(data[key], str):
             raise ConfigError(f"{where}: {key} must be a string")
     for key in ("mppi", "refine"):
@@ -177,10 +205,14 @@ def load_preset(name_or_path: str | Path, folder: Path = PLANNERS_DIR) -> Planne
             raise ConfigError(f"{where}: [{key}] must be a table")
     costmap = data.get("costmap", "quasi-static")
     check_costmap_name(costmap)
+    tnt_weights = data.get("tnt_weights")
+    if tnt_weights is not None and tnt_weights.endswith(".toml") and not Path(tnt_weights).is_absolute():
+        tnt_weights = str(path.parent / tnt_weights)  # a relative file is the preset's neighbour
     return PlannerPreset(
         name=data.get("name", path.stem),
         description=data.get("description", ""),
         costmap=costmap,
+        tnt_weights=tnt_weights,
         unknown=from_table(UnknownPolicy, data.get("unknown", {}), f"{where} [unknown]"),
         astar=from_table(AStarConfig, data.get("astar", {}), f"{where} [astar]"),
         mppi=data.get("mppi"),

@@ -88,7 +88,8 @@ def parse_planners(text: str) -> list[str]:
         raise InvalidInputError(f"--planners lists a preset twice: {text!r}")
     for name in names:
         if "/" in name or "\\" in name or name.endswith(".toml"):  # names key the episode files
-            raise InvalidInputError(f"--planners takes preset names (planners/NAME.toml), not paths: {name!r}")
+            raise InvalidInputError(f"--planners takes preset names (planners/NAME.toml, or a folder in "
+                                    f"$TNT_DRAKE_PLANNERS_PATH), not paths: {name!r}")
         load_preset(name)  # ConfigError naming the available presets
     return names
 

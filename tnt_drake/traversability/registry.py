@@ -67,8 +67,19 @@ def with_impassable(cmap: Costmap, emap: ElevationMap, params: VehicleParams = V
 
 
 def build_costmap(name: str, emap: ElevationMap, policy: UnknownPolicy | None = None,
-                  params: VehicleParams = V4W) -> Costmap:
+                  params: VehicleParams = V4W, tnt_weights: str | None = None) -> Costmap:
     """The costmap ``name`` of ``emap`` under the unknown-cell ``policy``, with the
-    impassable class added (:func:`with_impassable`)."""
+    impassable class added (:func:`with_impassable`).
+
+    ``tnt_weights``: the ``tnt`` costmap's channel weights (a scenario name in
+    ``traversability/`` or a ``.toml`` path; None: ``default``); an error for other costmaps.
+    """
     check_costmap_name(name)
-    return with_impassable(COSTMAPS[name](emap, policy or UnknownPolicy()), emap, params)
+    policy = policy or UnknownPolicy()
+    if tnt_weights is not None:
+        if name != "tnt":
+            raise ConfigError(f"tnt_weights ({tnt_weights!r}) applies only to the 'tnt' costmap, not {name!r}")
+        cmap = tnt_costmap(emap, policy=policy, weights=str(tnt_weights))
+    else:
+        cmap = COSTMAPS[name](emap, policy)
+    return with_impassable(cmap, emap, params)

@@ -148,6 +148,27 @@ def load_weights(spec: str | Path | ChannelWeights | Mapping[str, Any] = DEFAULT
     return ChannelWeights.from_toml(preset)
 
 
+# The analytic end of the planning weights' family: the quasi-static roll and pitch channels alone.
+ROLL_PITCH_WEIGHTS = {"roll": 0.5, "pitch": 0.5}
+
+
+def blend_with_roll_pitch(weights: ChannelWeights, alpha: float) -> ChannelWeights:
+    """``(1 - alpha) w / sum(w) + alpha (roll 0.5, pitch 0.5)``, rounded to 4 decimals.
+
+    The family the planners' weights (``traversability/default.toml``) are chosen from in
+    closed loop (``scripts/select_tnt_weights.py``): ``weights`` are the probe-fitted ones
+    (``fitted.toml``), which give roll and pitch no weight; ``alpha`` moves toward the
+    quasi-static channels.
+    """
+    if not (isinstance(alpha, (int, float)) and 0.0 <= float(alpha) <= 1.0):
+        raise ConfigError(f"blend factor alpha must be in [0, 1], got {alpha!r}")
+    w = np.asarray(weights.values, dtype=np.float64)
+    rp = np.array([ROLL_PITCH_WEIGHTS.get(c, 0.0) for c in CHANNELS])
+    vals = np.round((1.0 - alpha) * w / w.sum() + alpha * rp / rp.sum(), 4)
+    return ChannelWeights(tuple(vals.tolist()), f"{weights.name}+{alpha:g}rp",
+                          f"(1 - {alpha:g}) x {weights.name} + {alpha:g} x roll/pitch")
+
+
 # ---- robot-state hook --------------------------------------------------------------------------
 StateHook = Callable[[ChannelWeights, Any], ChannelWeights]
 SIGMA_CHANNELS = tuple(c for c in CHANNELS if c.endswith("_sigma"))
