@@ -381,6 +381,9 @@ def test_teleop_bad_inputs() -> None:
     ({"ease_rate_scale": math.nan}, "ease_rate_scale"),
     ({"give_up_s": 0}, "give_up_s"),
     ({"stuck_speed_mps": -0.01}, "stuck_speed_mps"),
+    ({"lookahead_m": -0.1}, "lookahead_m"),
+    ({"lookahead_tip_fraction": 0.0}, "lookahead_tip_fraction"),
+    ({"lookahead_tip_fraction": 1.5}, "lookahead_tip_fraction"),
 ])
 def test_teleop_config_names_the_bad_field(kwargs, field) -> None:
     with pytest.raises(ConfigError, match=rf"TeleopConfig\.{field} must "):
@@ -831,3 +834,26 @@ def test_teleop_edge_guard_scales_with_the_vehicle_not_the_bed() -> None:
     # The start box leaves most of a 2 m bed drivable (the old guard covered almost a 1.3 m bed).
     x0, x1, y0, y1 = small._start_box
     assert (x1 - x0) > 0.6 and (y1 - y0) > 0.6
+
+
+def _plane_rising_north(slope_deg: float) -> ElevationMap:
+    """A 4 x 3 m plane rising to +y at ``slope_deg``: a side slope for a car heading east."""
+    res = 0.02
+    y = (np.mgrid[0:150, 0:200][0] + 0.5) * res
+    return ElevationMap((math.tan(math.radians(slope_deg)) * y).astype(np.float32), res)
+
+
+@pytest.mark.parametrize("slope_deg, lookahead_m, eases", [
+    (33.0, 0.4, True),   # 33 deg of roll ahead > 0.6 x the 52.8 deg tip angle (31.7)
+    (20.0, 0.4, False),  # 20 deg: drive on
+    (33.0, 0.0, False),  # look-ahead off (the datasets/v2 driver): only the car's own lean counts
+])
+def test_teleop_looks_ahead_and_eases_off_before_a_tipping_side_slope(slope_deg, lookahead_m, eases) -> None:
+    cfg = TeleopConfig(lookahead_m=lookahead_m)
+    tele = Teleoperator(_plane_rising_north(slope_deg), np.random.default_rng(0), V4W, config=cfg, dt_s=0.05)
+    # (the pose's own roll is given as 0, so only the look-ahead can ease off)
+    for yaw, expect in ((0.0, eases), (math.pi / 2, False)):  # north: the slope is pitch, 33 < 0.6 x 59.3
+        tele.begin(EpisodePlan(2.0, 1.5, yaw, None, 0.4))
+        tele._throttle = 0.4
+        tele.command(np.array([2.0, 1.5, 0, 0, 0, yaw]), np.array([0.3, 0, 0, 0, 0, 0]))
+        assert (tele._seg.mode == "ease") == expect, (yaw, tele._seg.mode)

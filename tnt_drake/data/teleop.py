@@ -50,6 +50,7 @@ from tnt_drake.terrain.unknown import fill_unknown
 from tnt_drake.vehicle.params import V4W, VehicleParams
 from tnt_drake.vehicle.pure_pursuit import steering_to
 
+LOOKAHEAD_HEADINGS = 8  # the look-ahead's attitude maps: headings every 45 degrees
 MODES: tuple[str, ...] = ("cruise", "sweep", "climb", "traverse", "aggressive", "reverse", "pause")
 
 
@@ -83,6 +84,12 @@ class TeleopConfig:
     # A person eases off when the car leans this far towards its static tip angles (fraction
     # of VehicleParams.static_roll_limit_rad / static_pitch_limit_rad): back off the way it came.
     caution_tip_fraction: float = 0.6
+    # A person also looks ahead: with lookahead_m > 0 the driver eases off the same way before
+    # ground, this far along the travel (and half as far), whose quasi-static roll or pitch at
+    # the car's heading exceeds lookahead_tip_fraction of the static tip angle. 0 turns it off:
+    # the driver that collected datasets/v2 (keep it so that the set stays reproducible).
+    lookahead_m: float = 0.0
+    lookahead_tip_fraction: float = 0.6
     climb_max_throttle: float = 0.45  # rocks are climbed slowly (speeds above are for cruising)
     p_repeat: float = 0.3  # reuse a previous episode's start and target at another speed
     stuck_backoff_s: float = 0.8  # back off after this long under throttle without moving
@@ -98,8 +105,10 @@ class TeleopConfig:
         check_numbers(self, "segment_s", prefix=p, length=2, gt=0, order="<=")  # (min, max) duration
         check_numbers(self, "speed_levels", prefix=p, gt=0, le=1)  # throttle values
         for name in ("edge_margin_lengths", "edge_escape_lengths", "start_margin_lengths", "min_rise_m",
-                     "max_rise_diameters", "rise_window_m", "backoff_m", "caution_tip_fraction", "climb_max_throttle"):
+                     "max_rise_diameters", "rise_window_m", "backoff_m", "caution_tip_fraction", "climb_max_throttle",
+                     "lookahead_m"):
             check_number(self, name, prefix=p, ge=0)
+        check_number(self, "lookahead_tip_fraction", prefix=p, gt=0, le=1)
         check_numbers(self, "side_slope_deg", prefix=p, length=2, ge=0, lt=90, order="<")  # (low, high) degrees
         for name in ("p_aimed_start", "p_repeat"):
             check_number(self, name, prefix=p, ge=0, le=1)
@@ -204,6 +213,8 @@ class Teleoperator:
         self._path: deque[tuple[float, float]] = deque(maxlen=400)  # where the car came by (20 s)
         self._stuck_at: tuple[float, float] | None = None  # where the current run of backoffs began
         self._stuck_tries = 0
+        # Quasi-static |roll|, |pitch| [8, H, W] at headings k * 45 deg, for the look-ahead.
+        self._qs_attitude = self._attitude_maps() if self.config.lookahead_m > 0 else None
 
     # ---- episode planning ------------------------------------------------------------
     def _find_features(self) -> tuple[np.ndarray, np.ndarray]:
@@ -242,6 +253,31 @@ class Teleoperator:
             yaw = np.arctan2(gy.ravel()[idx], gx.ravel()[idx]) + math.pi / 2 if is_side else np.full(len(idx), np.nan)
             yaws.append(yaw)
         return np.concatenate(pts), np.concatenate(yaws)
+
+    def _attitude_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        # lazy: torch and the compiled wheel sampler load only for a look-ahead driver
+        from tnt_drake.geometry.roll_pitch import roll_pitch_map
+
+        heads = np.arange(LOOKAHEAD_HEADINGS) * (2 * math.pi / LOOKAHEAD_HEADINGS)
+        rp = roll_pitch_map(self.emap, heads, stride=1, params=self.params, magnitude=True)
+        return rp.roll.numpy(), rp.pitch.numpy()
+
+    def _tips_ahead(self, x: float, y: float, yaw: float, travel: float) -> bool:
+        """True when the ground ``lookahead_m`` (or half that) along ``travel`` would lean the car,
+        at its heading ``yaw``, past ``lookahead_tip_fraction`` of a static tip angle."""
+        assert self._qs_attitude is not None
+        roll, pitch = self._qs_attitude
+        cfg, p = self.config, self.params
+        k = int(round(float(wrap_angle(yaw)) / (2 * math.pi / LOOKAHEAD_HEADINGS))) % LOOKAHEAD_HEADINGS
+        for d in (0.5 * cfg.lookahead_m, cfg.lookahead_m):
+            r, c = self.emap.world_to_cell(x + d * math.cos(travel), y + d * math.sin(travel))
+            r, c = int(r), int(c)
+            if not (0 <= r < roll.shape[1] and 0 <= c < roll.shape[2]):
+                return False  # off the map: the edge guard's business
+            if (roll[k, r, c] > cfg.lookahead_tip_fraction * p.static_roll_limit_rad
+                    or pitch[k, r, c] > cfg.lookahead_tip_fraction * p.static_pitch_limit_rad):
+                return True
+        return False
 
     def _random_start(self) -> tuple[float, float, float]:
         x0, x1, y0, y1 = self._start_box
@@ -463,6 +499,9 @@ class Teleoperator:
         p = self.params
         leaning = (abs(float(pose[3])) > cfg.caution_tip_fraction * p.static_roll_limit_rad
                    or abs(float(pose[4])) > cfg.caution_tip_fraction * p.static_pitch_limit_rad)
+        if (not leaning and self._qs_attitude is not None and abs(self._throttle) > 0.05
+                and seg.mode not in ("backoff", "ease", "edge_escape")):
+            leaning = self._tips_ahead(x, y, yaw, yaw + (math.pi if self._throttle < 0 else 0.0))
         if leaning and seg.mode not in ("backoff", "ease"):
             # Ease off: brake (zero throttle holds the wheels), then creep back the way it came.
             seg = self._seg = _Segment("ease", 0.5, 0.0, steering=self._steering)
