@@ -61,7 +61,7 @@ QUALITY_TARGETS = (
 )
 
 
-def _quality(minutes: float, seed: int, results_dir: Path) -> None:
+def _quality(minutes: float, seed: int, results_dir: Path, teleop: dict | None = None) -> None:
     from tnt_drake.cli.collect_cmd import DEFAULT_TERRAINS
     from tnt_drake.data.collect import CollectConfig, collect
     from tnt_drake.data.dataset import CollectedData, dataset_summary, driving_quality
@@ -69,7 +69,7 @@ def _quality(minutes: float, seed: int, results_dir: Path) -> None:
     load0 = os.getloadavg()
     out = Path(tempfile.mkdtemp(prefix="bench-collect-quality-"))
     try:
-        cfg = CollectConfig(minutes=minutes, seed=seed, terrains=DEFAULT_TERRAINS)
+        cfg = CollectConfig(minutes=minutes, seed=seed, terrains=DEFAULT_TERRAINS, teleop=teleop or {})
         t0 = time.perf_counter()
         collect(cfg, out / "ds", workers=2, progress=False)
         wall = time.perf_counter() - t0
@@ -79,16 +79,19 @@ def _quality(minutes: float, seed: int, results_dir: Path) -> None:
         shutil.rmtree(out, ignore_errors=True)
     load1 = os.getloadavg()
     met = {key: (q[key] < lim if op == "<" else q[key] >= lim) for key, _, op, lim in QUALITY_TARGETS}
-    payload = {"minutes": minutes, "seed": seed, "terrains": list(DEFAULT_TERRAINS), "wall_s": round(wall, 1),
+    payload = {"minutes": minutes, "seed": seed, "teleop_overrides": teleop or {},
+               "terrains": list(DEFAULT_TERRAINS), "wall_s": round(wall, 1),
                "loadavg_before": [round(x, 2) for x in load0], "loadavg_after": [round(x, 2) for x in load1],
                **{k: (round(v, 4) if isinstance(v, float) else v) for k, v in q.items()},
                "events": summary["events"], "targets_met": met}
     results_dir.mkdir(parents=True, exist_ok=True)
-    (results_dir / "collect_quality.json").write_text(json.dumps(payload, indent=2) + "\n")
+    stem = "collect_quality_teleop" if teleop else "collect_quality"  # the defaults keep their file
+    (results_dir / f"{stem}.json").write_text(json.dumps(payload, indent=2) + "\n")
+    flag = f" --teleop '{json.dumps(teleop, sort_keys=True)}'" if teleop else ""
     lines = [
-        "# The teleoperator's driving figures",
+        "# The teleoperator's driving figures" + (" (TeleopConfig overrides)" if teleop else ""),
         "",
-        f"Command: `python benchmarks/bench_collect.py --quality-minutes {minutes:g} --seed {seed}`  ",
+        f"Command: `python benchmarks/bench_collect.py --quality-minutes {minutes:g} --seed {seed}{flag}`  ",
         f"{minutes:g} driving-minutes with 2 workers on the default terrain mix ({', '.join(DEFAULT_TERRAINS)}), "
         f"1-minute shards, 30 s episodes; {wall:.0f} s wall at load average {load0[0]:.1f} before, "
         f"{load1[0]:.1f} after. Definitions: `tnt_drake/data/dataset.py` (`driving_quality`).",
@@ -102,7 +105,7 @@ def _quality(minutes: float, seed: int, results_dir: Path) -> None:
         "(`none`: the shard's time ran out; `stuck` includes the driver giving up on a car that got nowhere).",
         "",
     ]
-    (results_dir / "collect_quality.md").write_text("\n".join(lines))
+    (results_dir / f"{stem}.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
 
@@ -119,9 +122,12 @@ def main() -> None:
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "collect.md"))
     ap.add_argument("--quality-minutes", type=float, default=None,
                     help="instead of the rate runs: the driver's figures on one set of this many minutes")
+    ap.add_argument("--teleop", type=json.loads, default=None, metavar="JSON",
+                    help="with --quality-minutes: TeleopConfig overrides, e.g. '{\"lookahead_m\": 0.4}' "
+                         "(results in collect_quality_teleop.*; the defaults' stay in collect_quality.*)")
     args = ap.parse_args()
     if args.quality_minutes is not None:
-        _quality(args.quality_minutes, args.seed, Path(__file__).parent / "results")
+        _quality(args.quality_minutes, args.seed, Path(__file__).parent / "results", args.teleop)
         return
     load_before = os.getloadavg()
     results = [_run(args.minutes, args.shard_minutes, w, args.seed) for w in (1, 2)]
