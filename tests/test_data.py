@@ -857,3 +857,26 @@ def test_teleop_looks_ahead_and_eases_off_before_a_tipping_side_slope(slope_deg,
         tele._throttle = 0.4
         tele.command(np.array([2.0, 1.5, 0, 0, 0, yaw]), np.array([0.3, 0, 0, 0, 0, 0]))
         assert (tele._seg.mode == "ease") == expect, (yaw, tele._seg.mode)
+
+
+@pytest.mark.parametrize("teleop, match", [
+    ("not json", "--teleop must be a JSON object"),
+    ("[1, 2]", "--teleop must be a JSON object"),
+    ('{"lookahead_m": -0.5}', "TeleopConfig.lookahead_m"),
+    ('{"look_ahead_m": 0.4}', "look_ahead_m"),
+])
+def test_collect_teleop_overrides_are_checked_before_any_work(tmp_path: Path, capsys, teleop: str, match: str) -> None:
+    out = tmp_path / "ds"
+    _expect_exit_2(["collect", "--minutes", "0.1", "--out", str(out), "--terrain", "flat", "--teleop", teleop],
+                   capsys, match)
+    assert not out.exists()
+
+
+def test_collect_records_teleop_overrides_and_a_resume_must_match(sim_dataset: Path, tmp_path: Path, capsys) -> None:
+    ds = _copy(sim_dataset, tmp_path)
+    before = _snapshot(ds)
+    assert sh.read_manifest(ds)["args"]["teleop"] == {}
+    assert cli_main(["collect", *SIM_ARGS, "--out", str(ds), "--teleop", '{"lookahead_m": 0.4}']) == 2
+    err = capsys.readouterr().err
+    assert "different arguments" in err and "lookahead_m" in err, err
+    assert _snapshot(ds) == before

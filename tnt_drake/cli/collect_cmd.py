@@ -4,11 +4,13 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from typing import Any
 
 from tnt_drake import shutdown
 from tnt_drake.data.workers import add_backend_arguments, check_backend
+from tnt_drake.errors import InvalidInputError
 
 # Rock beds of two difficulties, rocky outdoor ground, and a 24 deg plane: the mix that gives
 # the teleoperator climbable rocks and sustained side slopes (docs/dataset.md has its figures).
@@ -46,6 +48,11 @@ def register(subparsers: Any) -> None:
                         "quarantine/ and collect it again")
     p.add_argument("--stop-after", type=int, default=None, metavar="N",
                    help="collect at most N new shards in this run (the rest on a rerun)")
+    p.add_argument("--teleop", default=None, metavar="JSON",
+                   help="overrides of the driver's TeleopConfig fields, a JSON object, recorded in the manifest "
+                        "(a resume must give the same); e.g. the look-ahead driver: "
+                        "'{\"lookahead_m\": 0.4, \"lookahead_tip_fraction\": 0.5}' (default: none, the "
+                        "datasets/v2 driver)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     shutdown.add_arguments(p)
     add_backend_arguments(p)
@@ -75,6 +82,19 @@ def register(subparsers: Any) -> None:
     q.set_defaults(func=run_probe)
 
 
+def parse_teleop(text: str | None) -> dict:
+    """``--teleop``'s JSON object of TeleopConfig overrides ({} when absent); CollectConfig checks the fields."""
+    if text is None:
+        return {}
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InvalidInputError(f"--teleop must be a JSON object of TeleopConfig fields, got {text!r} ({exc})") from exc
+    if not isinstance(value, dict):
+        raise InvalidInputError(f"--teleop must be a JSON object of TeleopConfig fields, got {text!r}")
+    return value
+
+
 def run_collect(args: argparse.Namespace) -> int:
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.data.collect import CollectConfig, collect
@@ -85,6 +105,7 @@ def run_collect(args: argparse.Namespace) -> int:
         local_map_resolution_m=args.map_resolution, map_noise_std_m=args.map_noise,
         map_missing_fraction=args.map_missing, max_episode_s=args.max_episode_s, fill_unknown=args.fill_unknown,
         sim={} if args.map_hz is None else {"map_update_hz": args.map_hz},
+        teleop=parse_teleop(args.teleop),
     )
     manifest = collect(cfg, args.out, workers=args.workers, on_corrupt=args.on_corrupt, stop_after=args.stop_after,
                        progress=not args.quiet, backend=args.backend, address=args.address)
