@@ -122,12 +122,14 @@ def main() -> None:
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "collect.md"))
     ap.add_argument("--quality-minutes", type=float, default=None,
                     help="instead of the rate runs: the driver's figures on one set of this many minutes")
-    ap.add_argument("--teleop", type=json.loads, default=None, metavar="JSON",
+    ap.add_argument("--teleop", default=None, metavar="JSON",
                     help="with --quality-minutes: TeleopConfig overrides, e.g. '{\"lookahead_m\": 0.4}' "
                          "(results in collect_quality_teleop.*; the defaults' stay in collect_quality.*)")
     args = ap.parse_args()
     if args.quality_minutes is not None:
-        _quality(args.quality_minutes, args.seed, Path(__file__).parent / "results", args.teleop)
+        from tnt_drake.cli.collect_cmd import parse_teleop  # the collect command's own --teleop parser
+
+        _quality(args.quality_minutes, args.seed, Path(__file__).parent / "results", parse_teleop(args.teleop) or None)
         return
     load_before = os.getloadavg()
     results = [_run(args.minutes, args.shard_minutes, w, args.seed) for w in (1, 2)]

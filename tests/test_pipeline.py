@@ -151,13 +151,12 @@ def test_a_presets_tnt_weights_choose_the_costmaps_channel_weights(tmp_path: Pat
     relative = _preset_file(tmp_path, "tnt_mppi", 'costmap = "tnt"', 'costmap = "tnt"\ntnt_weights = "level.toml"')
     default = pipeline.build_costmap(load_preset("tnt_mppi"), emap)
     for path, weights in ((named, "stability"), (relative, str(custom))):
-        preset = load_preset(path)
-        cmap = pipeline.build_costmap(preset, emap)
-        assert cmap.meta["weights_values"] == registry_costmap("tnt", emap, tnt_weights=weights).meta["weights_values"]
-        assert np.array_equal(cmap.cost, registry_costmap("tnt", emap, tnt_weights=weights).cost)
+        cmap = pipeline.build_costmap(load_preset(path), emap)
+        expect = registry_costmap("tnt", emap, tnt_weights=weights)
+        assert cmap.meta["weights_values"] == expect.meta["weights_values"]
+        assert np.array_equal(cmap.cost, expect.cost)
         assert np.abs(cmap.cost - default.cost).max() > 0.05, path.name
     level = pipeline.build_costmap(load_preset(relative), emap)
-    assert set(level.meta["weights_values"]) >= {"roll", "pitch"}
     assert {c for c, v in level.meta["weights_values"].items() if v > 0} == {"roll", "pitch"}
 
 

@@ -171,7 +171,7 @@ PRESETS_PATH_ENV = "TNT_DRAKE_PLANNERS_PATH"
 def preset_folders(folder: Path = PLANNERS_DIR) -> list[Path]:
     """Where preset names are looked up, in order: ``folder``, then ``$TNT_DRAKE_PLANNERS_PATH``'s
     folders. The shipped folder comes first, so a user's file never shadows a shipped name."""
-    extra = [Path(p) for p in os.environ.get(PRESETS_PATH_ENV, "").split(os.pathsep) if p.strip()]
+    extra = [Path(p.strip()) for p in os.environ.get(PRESETS_PATH_ENV, "").split(os.pathsep) if p.strip()]
     return [folder, *extra]
 
 
