@@ -25,19 +25,72 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO / "scripts"))
-
-from compare_sampling_vs_optimisation import case_from_map, mppi_warm_start, refine_case  # noqa: E402
-
 RESULTS = REPO / "benchmarks" / "results" / "refine.md"
 SOLVERS = (("drake", "ipopt"), ("drake", "snopt"), ("casadi", "ipopt"))
 GENERATED = (("rock_testbed", 21, 0.4), ("rock_testbed", 22, 0.7), ("outdoor", 5, 0.6))
+
+
+@dataclass
+class Case:
+    """One refinement problem: map, costmap, 6-DoF model, start (x, y, yaw), goal (x, y)."""
+
+    name: str
+    emap: Any
+    costmap: Any
+    model: Any
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+
+
+def case_from_map(emap: Any, name: str, costmap_name: str = "quasi-static", start: Any = None, goal: Any = None
+                  ) -> Case:
+    """A problem on ``emap``; start and goal default to those of ``tnt-drake plan``."""
+    from tnt_drake.api.planning import default_start_goal
+    from tnt_drake.traversability.registry import build_costmap
+    from tnt_drake.vehicle.model import QuasiStatic6DoF
+
+    d_start, d_goal = default_start_goal(emap)
+    start = tuple(float(v) for v in (start or d_start))
+    goal = tuple(float(v) for v in (goal or d_goal))
+    return Case(name, emap, build_costmap(costmap_name, emap), QuasiStatic6DoF(emap), start, goal)
+
+
+def mppi_warm_start(case: Case, seed: int = 0, goal_radius_m: float = 0.1, max_steps: int = 300
+                    ) -> tuple[Any, float]:
+    """Guided MPPI, receding horizon in the 6-DoF model: ``(WarmStart, seconds)``."""
+    import torch
+
+    from tnt_drake.costfield.field import GridField
+    from tnt_drake.planners.costs import build_cost_model
+    from tnt_drake.planners.guidance import GuidanceConfig
+    from tnt_drake.planners.mppi import MPPIConfig, MPPIPlanner
+    from tnt_drake.planners.refine import WarmStart
+    from tnt_drake.vehicle.dynamics import NX, S
+
+    t0 = time.perf_counter()
+    field = GridField.from_costmap(case.costmap, interp="bilinear")
+    cost = build_cost_model(case.costmap, field, case.model.dt, params=case.model.params)
+    planner = MPPIPlanner(case.model, cost, MPPIConfig(seed=seed, guidance=GuidanceConfig(enabled=True)))
+    state = torch.zeros(NX)
+    state[S.X], state[S.Y], state[S.YAW] = case.start
+    rh = planner.plan(state, case.goal, goal_radius_m=goal_radius_m, max_steps=max_steps)
+    return WarmStart.from_mppi(rh), time.perf_counter() - t0
+
+
+def refine_case(case: Case, warm: Any, backend: str, solver: str, **config: Any) -> Any:
+    """Refine ``warm`` on ``case`` with one backend; returns the RefineResult."""
+    from tnt_drake.planners.refine import RefineConfig, RefineProblem, refine
+
+    cfg = RefineConfig(backend=backend, solver=solver, **config)
+    return refine(RefineProblem.from_costmap(case.model, case.costmap, case.start, case.goal, cfg), warm)
 
 
 def problems() -> list:
@@ -76,7 +129,7 @@ def cached_warm_start(case, kind: str, folder: Path | None):
     if file is not None and file.is_file():
         d = np.load(file)
         return WarmStart(d["t"], d["states"], d["controls"], kind), float(d["seconds"])
-    ws, seconds = (mppi_warm_start(case)[:2] if kind == "mppi" else path_warm_start(case))
+    ws, seconds = (mppi_warm_start(case) if kind == "mppi" else path_warm_start(case))
     if file is not None:
         folder.mkdir(parents=True, exist_ok=True)
         np.savez(file, t=ws.t, states=ws.states, controls=ws.controls, seconds=seconds)

@@ -16,6 +16,7 @@ Writes ``benchmarks/results/refine_levers.md`` and ``refine_levers.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -26,12 +27,34 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
-sys.path.insert(0, str(REPO / "scripts"))
 
-from bench_refine import cached_warm_start, problems  # noqa: E402
-from compare_sampling_vs_optimisation import refine_case  # noqa: E402
+from bench_refine import cached_warm_start, problems, refine_case  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "refine_levers.md"
+DUAL = "_dual_jacobians"  # a variant flag, not a RefineConfig key
+
+
+@contextlib.contextmanager
+def dual_jacobians(enabled: bool):
+    """While enabled, the Drake backend's lookups use the dual-number reference Jacobians
+    (``_attitude_jacobian_dual``, ``_planar_step_jacobians_dual``, ``GridField.value_grad_np``)
+    instead of :mod:`tnt_drake.vehicle.jacobian_kernels`: the same values to round-off."""
+    if not enabled:
+        yield
+        return
+    from tnt_drake.planners import refine_drake
+    from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
+
+    saved = (QuasiStatic6DoF.attitude_from_planar_with_jacobian, KinematicAckermann.planar_step_with_jacobians,
+             refine_drake.field_value_grad)
+    QuasiStatic6DoF.attitude_from_planar_with_jacobian = QuasiStatic6DoF._attitude_jacobian_dual
+    KinematicAckermann.planar_step_with_jacobians = KinematicAckermann._planar_step_jacobians_dual
+    refine_drake.field_value_grad = lambda field, x, y: field.value_grad_np(x, y)
+    try:
+        yield
+    finally:
+        (QuasiStatic6DoF.attitude_from_planar_with_jacobian, KinematicAckermann.planar_step_with_jacobians,
+         refine_drake.field_value_grad) = saved
 # name: (backend, solver, RefineConfig overrides); the first of each backend is its baseline
 VARIANTS: dict[str, tuple[str, str, dict]] = {
     "casadi/ipopt exact Hessian (default)": ("casadi", "ipopt", {}),
@@ -45,6 +68,10 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
                                                       {"solver_tolerance": 1e-4, "drake_evaluator": "casadi"}),
     "casadi/ipopt L-BFGS, tol 1e-4, N = 30": ("casadi", "ipopt", {"hessian": "limited-memory", "solver_tolerance": 1e-4,
                                                                   "knots": 30}),
+    # the peer of the compiled Jacobian kernels (session 7): the same solve with the dual-number
+    # Jacobians they replaced (``dual_jacobians`` below), i.e. the session-6 Drake evaluation
+    "drake/snopt, tol 1e-4, dual-number Jacobians (session 6)": ("drake", "snopt", {"solver_tolerance": 1e-4,
+                                                                                     DUAL: True}),
 }
 
 
@@ -68,7 +95,10 @@ def main(argv: list[str] | None = None) -> int:
         ws, _ = cached_warm_start(case, "mppi", args.warm_cache)
         for name, (backend, solver, over) in variants.items():
             cfg = {"knots": 40, "max_time_s": 60.0, **over}
-            runs = [refine_case(case, ws, backend, solver, **cfg) for _ in range(args.repeats + (backend == "casadi"))]
+            dual = bool(cfg.pop(DUAL, False))
+            with dual_jacobians(dual):
+                runs = [refine_case(case, ws, backend, solver, **cfg)
+                        for _ in range(args.repeats + (backend == "casadi"))]
             if backend == "casadi":
                 runs = runs[1:]  # the first run compiles the problem for this map
             best = min(runs, key=lambda r: r.solve_time_s)

@@ -31,6 +31,7 @@ import numpy as np
 from tnt_drake.costfield.autodiff import Dual, is_autodiff
 from tnt_drake.errors import ConfigError
 from tnt_drake.planners.refine_transcription import FloatLookups, RefineConfig, RowBlock, SolveOutcome, Transcription
+from tnt_drake.vehicle.jacobian_kernels import field_value_grad
 
 # SNOPT's exit codes (SNOPT 7 user guide, "EXIT conditions"), for readable fallback reasons.
 SNOPT_INFO = {
@@ -73,7 +74,7 @@ class DualLookups:
         self.goal = tr.problem.goal
 
     def trav(self, x: Dual, y: Dual) -> Dual:
-        v, g = self.problem.cost_field.value_grad_np(x.v, y.v)
+        v, g = field_value_grad(self.problem.cost_field, x.v, y.v)  # compiled value_grad_np
         return _dual_chain(v[:, None], g[:, None, :], [x, y])[0]
 
     def attitude(self, x: Dual, y: Dual, yaw: Dual) -> tuple[Dual, Dual]:

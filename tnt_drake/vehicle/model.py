@@ -46,8 +46,10 @@ held at the border).
 Backends: torch (batched ``step``, ``planar_step``, ``attitude_from_planar``), CasADi
 (``casadi_planar_step`` on SX or MX, ``casadi_step`` and ``casadi_attitude_from_planar``
 on MX: CasADi's B-spline node has no SX form), numpy with exact Jacobians
-(``planar_step_with_jacobians``, ``attitude_from_planar_with_jacobian``, by forward-mode
-dual numbers through the same formulas; ``attitude_numpy`` without the Jacobian) and
+(``planar_step_with_jacobians``, ``attitude_from_planar_with_jacobian``: compiled loops,
+:mod:`tnt_drake.vehicle.jacobian_kernels`, tested against forward-mode dual numbers through
+the same formulas, ``_planar_step_jacobians_dual`` / ``_attitude_jacobian_dual``, which they
+replaced for speed; ``attitude_numpy`` without the Jacobian) and
 their Drake AutoDiffXd forms
 (``planar_step_autodiff``, ``attitude_from_planar_autodiff``: one vectorised call over all
 knots). Tests check that the backends agree.
@@ -66,6 +68,7 @@ from tnt_drake.costfield.field import GridField
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.vehicle.attitude import roll_pitch_signed, wheel_offsets_world
 from tnt_drake.vehicle.dynamics import NU, NX, STATE_NAMES, S
+from tnt_drake.vehicle.jacobian_kernels import attitude_jacobian, planar_step_jacobians
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 _SINC_SERIES_BELOW = 1e-2  # |a| below which sinc uses 1 - a^2/6 + a^4/120 (error < 2e-17)
@@ -283,6 +286,12 @@ class KinematicAckermann:
             next [N, 3], ``A = d next / d xyyaw`` [N, 3, 3], ``B = d next / d u`` [N, 3, 2].
         """
         p, c = _planar_arrays(xyyaw, u)
+        return planar_step_jacobians(self.params, self.dt, p, c)
+
+    def _planar_step_jacobians_dual(self, xyyaw: Any, u: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`planar_step_with_jacobians` by dual numbers through :func:`_planar_step`: the
+        reference the compiled kernel (:mod:`tnt_drake.vehicle.jacobian_kernels`) is tested against."""
+        p, c = _planar_arrays(xyyaw, u)
         x, y, yaw, thr, st = Dual.seed([p[:, 0], p[:, 1], p[:, 2], c[:, 0], c[:, 1]])
         xn, yn, yawn, _, _ = _planar_step(x, y, yaw, thr, st, self.params, self.dt, _DualOps)
         nxt = np.stack([xn.v, yn.v, yawn.v], -1)
@@ -436,6 +445,12 @@ class QuasiStatic6DoF(KinematicAckermann):
             raise InvalidInputError(f"x, y, yaw must be numeric arrays: {exc}") from exc
         if not (cols[0].shape == cols[1].shape == cols[2].shape):
             raise InvalidInputError(f"x, y, yaw must have equal sizes, got {[c.size for c in cols]}")
+        return attitude_jacobian(self.field, self.params, *cols)
+
+    def _attitude_jacobian_dual(self, x: Any, y: Any, yaw: Any) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`attitude_from_planar_with_jacobian` by dual numbers through :func:`_attitude`: the
+        reference the compiled kernel (:mod:`tnt_drake.vehicle.jacobian_kernels`) is tested against."""
+        cols = [np.asarray(a, dtype=np.float64).reshape(-1) for a in (x, y, yaw)]
         field = self.field
         n = cols[0].size
 
