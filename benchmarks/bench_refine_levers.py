@@ -19,6 +19,7 @@ import argparse
 import contextlib
 import json
 import os
+import shlex
 import statistics
 import sys
 import time
@@ -31,7 +32,8 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 from bench_refine import cached_warm_start, problems, refine_case  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "refine_levers.md"
-DUAL = "_dual_jacobians"  # a variant flag, not a RefineConfig key
+DUAL = "_dual_jacobians"  # variant flags, not RefineConfig keys
+UNMERGED = "_one_binding_per_block"
 
 
 @contextlib.contextmanager
@@ -68,11 +70,29 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
                                                       {"solver_tolerance": 1e-4, "drake_evaluator": "casadi"}),
     "casadi/ipopt L-BFGS, tol 1e-4, N = 30": ("casadi", "ipopt", {"hessian": "limited-memory", "solver_tolerance": 1e-4,
                                                                   "knots": 30}),
-    # the peer of the compiled Jacobian kernels (session 7): the same solve with the dual-number
-    # Jacobians they replaced (``dual_jacobians`` below), i.e. the session-6 Drake evaluation
-    "drake/snopt, tol 1e-4, dual-number Jacobians (session 6)": ("drake", "snopt", {"solver_tolerance": 1e-4,
-                                                                                     DUAL: True}),
+    # the peers of session 7's Drake evaluation: the dual-number Jacobians the compiled kernels
+    # replaced (``dual_jacobians`` below), one Drake binding per block instead of one per kind
+    # (``refine_drake.MERGE_NONLINEAR_BLOCKS``), and both, i.e. the session-6 evaluation
+    "drake/snopt, tol 1e-4, dual-number Jacobians": ("drake", "snopt", {"solver_tolerance": 1e-4, DUAL: True}),
+    "drake/snopt, tol 1e-4, one binding per block": ("drake", "snopt", {"solver_tolerance": 1e-4, UNMERGED: True}),
+    "drake/snopt, tol 1e-4, dual-number Jacobians, one binding per block (session 6)": (
+        "drake", "snopt", {"solver_tolerance": 1e-4, DUAL: True, UNMERGED: True}),
 }
+
+
+@contextlib.contextmanager
+def one_binding_per_block(enabled: bool):
+    """While enabled, the Drake backend adds one cost / constraint per block (not one per kind)."""
+    if not enabled:
+        yield
+        return
+    from tnt_drake.planners import refine_drake
+
+    refine_drake.MERGE_NONLINEAR_BLOCKS = False
+    try:
+        yield
+    finally:
+        refine_drake.MERGE_NONLINEAR_BLOCKS = True
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, (backend, solver, over) in variants.items():
             cfg = {"knots": 40, "max_time_s": 60.0, **over}
             dual = bool(cfg.pop(DUAL, False))
-            with dual_jacobians(dual):
+            unmerged = bool(cfg.pop(UNMERGED, False))
+            with dual_jacobians(dual), one_binding_per_block(unmerged):
                 runs = [refine_case(case, ws, backend, solver, **cfg)
                         for _ in range(args.repeats + (backend == "casadi"))]
             if backend == "casadi":
@@ -124,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         }
     lines = [
         "# Refinement speed levers", "",
-        f"- command: `python benchmarks/bench_refine_levers.py {' '.join(argv or sys.argv[1:])}`",
+        f"- command: `python benchmarks/bench_refine_levers.py {shlex.join(argv or sys.argv[1:])}`",
         f"- date: {datetime.now(UTC):%Y-%m-%d %H:%M} UTC; {os.cpu_count()} cores shared with other jobs, load "
         f"average {load0:.1f} at start, {load1:.1f} at end; torch threads {args.threads}; whole run "
         f"{time.perf_counter() - t_run:.0f} s",

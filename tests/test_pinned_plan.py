@@ -38,6 +38,11 @@ History of the pin (it changes only with a stated reason):
   became the closed-loop choice, the probe-fitted weights blended half-way toward roll and
   pitch (``scripts/select_tnt_weights.py``; the probe fit moved to ``fitted.toml``): a new
   ``tnt`` costmap, hence a new plan (refined J 5.727 on the new costmap).
+* Re-recorded (session 7) for round-off: the Drake backend evaluates its nonlinear costs as
+  one binding (``MergedEvaluator``: the blocks' sums are added in another order) and its
+  lookups' Jacobians in compiled loops (the same to 1e-11). SNOPT ran the same 51 major
+  iterations to the same optimum within its 1e-4 tolerance: J 5.72653222 against
+  5.72653213, positions within 9.5e-5 m, angles within 3.1e-4 rad.
 """
 
 from __future__ import annotations

@@ -167,6 +167,48 @@ def test_compiled_blocks_give_the_dual_values_and_jacobians():
             np.testing.assert_allclose(jac_c, jac_dual, rtol=1e-8, atol=1e-8, err_msg=block.name)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_merged_bindings_evaluate_what_the_per_block_bindings_evaluate(compiled):
+    """One Drake cost and one constraint over the union of the blocks' variables
+    (MergedEvaluator) give the blocks' outputs concatenated (a cost: summed), with the same
+    Jacobian entries at the declared sparsity, as one binding per block does."""
+    from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+    from tnt_drake.planners import refine_drake
+
+    rng = np.random.default_rng(3)
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
+    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
+    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=7), cost_field=cost)
+    tr = problem.transcribe(8.0)
+    X = np.column_stack([rng.uniform(0.3, 2.5, 7), rng.uniform(0.3, 1.6, 7), rng.uniform(-1, 1, 7)])
+    z = tr.pack(X, rng.uniform(-0.9, 0.9, (6, 2)), 4.0)
+
+    def evaluate(merge: bool):
+        saved = refine_drake.MERGE_NONLINEAR_BLOCKS
+        refine_drake.MERGE_NONLINEAR_BLOCKS = merge
+        try:
+            prog, _, _ = refine_drake.build_program(tr, z, compiled=compiled)
+        finally:
+            refine_drake.MERGE_NONLINEAR_BLOCKS = saved
+        zad = InitializeAutoDiff(z)
+        cons = [b for b in prog.generic_constraints()]
+        costs = [b for b in prog.generic_costs()]
+        rows = [prog.EvalBinding(b, zad) for b in cons]
+        total = sum(prog.EvalBinding(b, zad)[0] for b in costs)
+        values = np.concatenate([np.asarray(ExtractValue(r)).reshape(-1) for r in rows])
+        jac = np.concatenate([np.asarray(ExtractGradient(r)) for r in rows])
+        return len(cons) + len(costs), values, jac, total.value(), np.asarray(total.derivatives())
+
+    n_merged, v_m, j_m, c_m, g_m = evaluate(True)
+    n_split, v_s, j_s, c_s, g_s = evaluate(False)
+    assert n_merged == 2 and n_split > 2
+    np.testing.assert_allclose(v_m, v_s, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(j_m, j_s, rtol=0, atol=1e-12)
+    assert c_m == pytest.approx(c_s, rel=1e-14)
+    np.testing.assert_allclose(g_m, g_s, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("evaluator", ["casadi", "numpy"])
 def test_drake_evaluators_reach_the_same_optimum(flat_model, evaluator):
     cx, cy, sigma = 1.5, 1.05, 0.2

@@ -1,9 +1,11 @@
 """Drake backend of the refinement: the problem of :mod:`tnt_drake.planners.refine` as a
 ``pydrake.solvers.MathematicalProgram``, solved by SNOPT or IPOPT.
 
-Every row block of the transcription becomes ONE Drake cost or constraint over the
-variables it touches, evaluated by ONE vectorised Python function (DESIGN.md: one
-callback per knot is too slow). Called with ``AutoDiffXd`` variables, the function takes
+Every row block of the transcription is evaluated by ONE vectorised Python function
+(DESIGN.md: one callback per knot is too slow), and the nonlinear blocks of each kind are
+ONE Drake cost or constraint over the union of their variables (:class:`MergedEvaluator`:
+a Python callback's cost grows with the square of its variable count, and the blocks share
+most variables). Called with ``AutoDiffXd`` variables, the function takes
 their values, evaluates the block's row function on numpy forward-mode
 :class:`~tnt_drake.costfield.autodiff.Dual` numbers (the cost field's and the vehicle
 model's numpy-with-Jacobian functions supply the lookups), scatters the per-row
@@ -147,7 +149,45 @@ class CompiledBlock:
         return self(vals)[0]
 
 
-class BlockEvaluator:
+class DrakeCallbacks:
+    """The Drake cost / constraint functions of an evaluator with ``nb`` variables and
+    ``outputs(vals)`` / ``outputs_and_jacobian(vals)``: called with floats they return the
+    outputs (a cost: their sum); called with ``AutoDiffXd`` they return the outputs with
+    derivatives by the chain rule through the input's gradient."""
+
+    nb: int
+    n_calls: int
+
+    def outputs(self, vals: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def outputs_and_jacobian(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def constraint(self, zb: np.ndarray) -> np.ndarray:
+        self.n_calls += 1
+        if not is_autodiff(zb):
+            return self.outputs(np.asarray(zb, dtype=np.float64))
+        from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+
+        vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
+        grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
+        f, jac = self.outputs_and_jacobian(vals)
+        return np.asarray(InitializeAutoDiff(f, _chain_to_inputs(jac, grad))).reshape(-1)
+
+    def cost(self, zb: np.ndarray) -> Any:
+        self.n_calls += 1
+        if not is_autodiff(zb):
+            return float(self.outputs(np.asarray(zb, dtype=np.float64)).sum())
+        from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
+
+        vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
+        grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
+        f, jac = self.outputs_and_jacobian(vals)
+        return AutoDiffXd(float(f.sum()), _chain_to_inputs(jac.sum(axis=0, keepdims=True), grad)[0])
+
+
+class BlockEvaluator(DrakeCallbacks):
     """One row block as a function of its own variables ``z_b`` (a subset of z).
 
     Attributes:
@@ -205,38 +245,66 @@ class BlockEvaluator:
         p = self.block.n_outputs
         return [(ri * p + i, int(self.local[ri, j])) for ri in range(r) for i in range(p) for j in range(m)]
 
-    # ---- Drake callbacks -------------------------------------------------------------------
-    def constraint(self, zb: np.ndarray) -> np.ndarray:
-        self.n_calls += 1
-        if not is_autodiff(zb):
-            vals = np.asarray(zb, dtype=np.float64)
-            return self.compiled.values(vals) if self.compiled is not None else self.values(vals)
-        from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
+    def outputs_and_jacobian(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`value_and_jacobian`, through the compiled function when there is one (a
+        compiled cost block gives its sum and gradient: one output row)."""
+        return self.compiled(vals) if self.compiled is not None else self.value_and_jacobian(vals)
 
-        vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
-        grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
-        f, jac = self.compiled(vals) if self.compiled is not None else self.value_and_jacobian(vals)
-        return np.asarray(InitializeAutoDiff(f, _chain_to_inputs(jac, grad))).reshape(-1)
-
-    def cost(self, zb: np.ndarray) -> Any:
-        self.n_calls += 1
-        if not is_autodiff(zb):
-            vals = np.asarray(zb, dtype=np.float64)
-            return float((self.compiled.values(vals) if self.compiled is not None else self.values(vals)).sum())
-        from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
-
-        vals = np.asarray(ExtractValue(zb), dtype=np.float64).reshape(-1)
-        grad = np.asarray(ExtractGradient(zb), dtype=np.float64).reshape(self.nb, -1)
-        if self.compiled is not None:  # (sum, gradient) straight from the compiled function
-            total, g = self.compiled(vals)
-            return AutoDiffXd(float(total[0]), _chain_to_inputs(g.reshape(1, -1), grad)[0])
-        f, jac = self.value_and_jacobian(vals)
-        return AutoDiffXd(float(f.sum()), _chain_to_inputs(jac.sum(axis=0, keepdims=True), grad)[0])
+    def outputs(self, vals: np.ndarray) -> np.ndarray:
+        return self.compiled.values(vals) if self.compiled is not None else self.values(vals)
 
     def linear_form(self) -> tuple[np.ndarray, np.ndarray]:
         """(A [R * p, nb], b [R * p]) with outputs = A z_b + b (for a block marked linear)."""
         f0, jac = self.value_and_jacobian(np.zeros(self.nb))
         return jac, f0
+
+
+class MergedEvaluator(DrakeCallbacks):
+    """Several blocks as ONE Drake binding over the union of their variables: their
+    outputs concatenated in order (a cost: summed).
+
+    Why: every call of a Python cost or constraint converts its whole input, ``nb``
+    ``AutoDiffXd`` with ``nb`` derivatives each, between Drake and numpy; that conversion
+    grows as nb^2 and was most of a refinement's time once the lookups were compiled (a
+    callback that returns a constant took 1.35 ms at nb = 199). The nonlinear blocks share
+    most of their variables (every knot), so one binding per kind converts them once.
+    """
+
+    def __init__(self, parts: list[BlockEvaluator]):
+        self.parts = parts
+        self.vars_idx = np.unique(np.concatenate([e.vars_idx for e in parts]))
+        self.positions = [np.searchsorted(self.vars_idx, e.vars_idx) for e in parts]  # part var -> union var
+        self.name = "+".join(e.block.name for e in parts)
+        self.n_calls = 0
+
+    @property
+    def nb(self) -> int:
+        return int(self.vars_idx.size)
+
+    def outputs(self, vals: np.ndarray) -> np.ndarray:
+        return np.concatenate([e.outputs(vals[pos]) for e, pos in zip(self.parts, self.positions, strict=True)])
+
+    def outputs_and_jacobian(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        fs, jacs = [], []
+        for e, pos in zip(self.parts, self.positions, strict=True):
+            f, j = e.outputs_and_jacobian(vals[pos])
+            full = np.zeros((f.size, self.nb))
+            full[:, pos] = j
+            fs.append(f)
+            jacs.append(full)
+        return np.concatenate(fs), np.concatenate(jacs)
+
+    def sparsity(self) -> list[tuple[int, int]]:
+        out, offset = [], 0
+        for e, pos in zip(self.parts, self.positions, strict=True):
+            out.extend((offset + r, int(pos[c])) for r, c in e.sparsity())
+            offset += e.block.rows * e.block.n_outputs
+        return out
+
+
+# One binding per kind (MergedEvaluator); False gives one binding per block, as before
+# session 7 (benchmarks/bench_refine_levers.py measures both).
+MERGE_NONLINEAR_BLOCKS = True
 
 
 def build_program(tr: Transcription, z0: np.ndarray, compiled: bool = False
@@ -248,32 +316,45 @@ def build_program(tr: Transcription, z0: np.ndarray, compiled: bool = False
     prog = MathematicalProgram()
     z = prog.NewContinuousVariables(tr.nz, "z")
     prog.AddBoundingBoxConstraint(tr.lower, tr.upper, z)
-    evaluators = []
+    evaluators: list[BlockEvaluator] = []
+    nonlinear_costs: list[BlockEvaluator] = []
     for block in tr.costs:
         ev = BlockEvaluator(block, tr)
-        zb = z[ev.vars_idx]
         if block.linear:
             a, b = ev.linear_form()
-            prog.AddLinearCost(a.sum(axis=0), float(b.sum()), zb)
+            prog.AddLinearCost(a.sum(axis=0), float(b.sum()), z[ev.vars_idx])
         else:
             if compiled:
                 ev.compile(tr, cost=True)
-            prog.AddCost(ev.cost, zb, description=block.name)  # one gradient row, dense in its own variables
+            nonlinear_costs.append(ev)
         evaluators.append(ev)
+    nonlinear_cons: list[BlockEvaluator] = []
     for block in tr.constraints:
         ev = BlockEvaluator(block, tr)
-        zb = z[ev.vars_idx]
-        lo = block.lower.reshape(-1)
-        hi = block.upper.reshape(-1)
         if block.linear:
             a, b = ev.linear_form()
-            prog.AddLinearConstraint(a, lo - b, hi - b, zb)
+            prog.AddLinearConstraint(a, block.lower.reshape(-1) - b, block.upper.reshape(-1) - b, z[ev.vars_idx])
         else:
             if compiled:
                 ev.compile(tr, cost=False)
-            binding = prog.AddConstraint(ev.constraint, lo, hi, zb, description=block.name)
-            binding.evaluator().SetGradientSparsityPattern(ev.sparsity())
+            nonlinear_cons.append(ev)
         evaluators.append(ev)
+    if not MERGE_NONLINEAR_BLOCKS:
+        for ev in nonlinear_costs:
+            prog.AddCost(ev.cost, z[ev.vars_idx], description=ev.block.name)
+        for ev in nonlinear_cons:
+            binding = prog.AddConstraint(ev.constraint, ev.block.lower.reshape(-1), ev.block.upper.reshape(-1),
+                                         z[ev.vars_idx], description=ev.block.name)
+            binding.evaluator().SetGradientSparsityPattern(ev.sparsity())
+    elif nonlinear_costs:
+        merged = MergedEvaluator(nonlinear_costs)
+        prog.AddCost(merged.cost, z[merged.vars_idx], description=merged.name)  # one gradient row
+    if MERGE_NONLINEAR_BLOCKS and nonlinear_cons:
+        merged = MergedEvaluator(nonlinear_cons)
+        lo = np.concatenate([e.block.lower.reshape(-1) for e in nonlinear_cons])
+        hi = np.concatenate([e.block.upper.reshape(-1) for e in nonlinear_cons])
+        binding = prog.AddConstraint(merged.constraint, lo, hi, z[merged.vars_idx], description=merged.name)
+        binding.evaluator().SetGradientSparsityPattern(merged.sparsity())
     prog.SetInitialGuess(z, z0)
     return prog, z, evaluators
 
@@ -337,4 +418,5 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
                         setup)
 
 
-__all__ = ["SNOPT_INFO", "BlockEvaluator", "CompiledBlock", "DualLookups", "build_program", "solve_drake"]
+__all__ = ["SNOPT_INFO", "BlockEvaluator", "CompiledBlock", "DrakeCallbacks", "DualLookups", "MergedEvaluator",
+           "build_program", "solve_drake"]
