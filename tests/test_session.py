@@ -130,3 +130,49 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     assert np.abs(session.last_refine.states[:, 1] - 0.6).max() < 0.02
     cmd = session.step(state(0.4, 0.6))
     assert cmd.status == "ok" and cmd.throttle > 0.3 and abs(cmd.steering) < 0.3
+
+
+def _pillars(heights: np.ndarray, rows: slice, cols: slice, every: int = 3, height: float = 0.3) -> None:
+    """Thin tall pillars (steps the impassable rule marks lethal, cells around them too)."""
+    heights[rows, cols][::every, ::every] = height
+
+
+def test_a_sub_goal_on_a_lethal_cell_moves_to_the_nearest_passable_one() -> None:
+    # The goal lies far east, off this local map; the straight line leaves the map through a
+    # field of thin pillars (lethal), so the plain sub-goal would be lethal and the planner
+    # would answer no_path for as long as the robot saw this map (scan_04, issue 15's run).
+    heights = np.zeros((60, 150), np.float32)
+    _pillars(heights, slice(20, 40), slice(130, 150))
+    emap = ElevationMap(heights, 0.02)
+    session = PlannerSession("astar_fine", (6.0, 0.6))
+    plain = sub_goal(emap, (0.4, 0.6), (6.0, 0.6))
+    session.update_map(emap, state(0.4, 0.6)[:6])
+    row, col = emap.world_to_cell(*plain)
+    assert session.costmap.lethal[int(row), int(col)]  # the test's premise
+    gx, gy = session.active_goal
+    row, col = emap.world_to_cell(gx, gy)
+    assert not session.costmap.lethal[int(row), int(col)]
+    assert math.hypot(gx - plain[0], gy - plain[1]) < 0.5
+    cmd = session.step(state(0.4, 0.6))
+    assert cmd.status == "ok", session.last_error
+
+
+def test_a_robot_on_a_lethal_cell_plans_from_the_nearest_passable_one() -> None:
+    heights = np.zeros((60, 150), np.float32)
+    heights[30, 20] = 0.3  # one thin pillar under the robot: its cell and the cells around are lethal
+    emap = ElevationMap(heights, 0.02)
+    for preset in ("astar_fine", "qs_mppi"):
+        session = PlannerSession(preset, (2.6, 0.6))
+        session.update_map(emap, state(0.41, 0.61)[:6])
+        row, col = emap.world_to_cell(0.41, 0.61)
+        assert session.costmap.lethal[int(row), int(col)]  # the test's premise
+        cmd = session.step(state(0.41, 0.61))
+        assert cmd.status == "ok", (preset, session.last_error)
+        assert cmd.throttle > 0
+        np.testing.assert_allclose(session.path_xy[0], (0.41, 0.61))  # the path starts at the robot
+    # farther than ESCAPE_RADIUS_M from any passable cell: stuck, no_path as before
+    heights = np.zeros((60, 150), np.float32)
+    _pillars(heights, slice(0, 60), slice(0, 60), every=2)
+    session = PlannerSession("astar_fine", (2.6, 0.6))
+    session.update_map(ElevationMap(heights, 0.02), state(0.5, 0.6)[:6])
+    assert session.step(state(0.5, 0.6)).status == "no_path"

@@ -10,7 +10,12 @@ found within a per-step wall-time budget:
 
 Maps may be robot-centred local maps (as from an onboard elevation mapper). When the goal
 lies off the current map, the session plans to a *sub-goal*: the point of the map nearest
-the goal along the straight line from the robot, pulled inside the map by a margin.
+the goal along the straight line from the robot, pulled inside the map by a margin (moved
+to the nearest passable cell when that point is lethal). A robot standing on a cell the
+costmap calls lethal (a rock edge the impassable rule marks) plans from the nearest
+passable cell within :data:`ESCAPE_RADIUS_M`, its path starting at the robot. (Issue 15's
+run lost 39 of its 3,168 episodes to these two cases: the planner answered ``no_path``
+until the time limit.)
 
 Deadlines (issue 12). :meth:`PlannerSession.step` never starts work it cannot finish in
 its budget: before the planner runs, the time left is compared with the measured cost of
@@ -79,7 +84,10 @@ STOP = dict(throttle=0.0, steering=0.0, deadline_hit=False)
 TIMING_WINDOW = 8  # planner calls whose slowest overhead and iteration bound the next one
 
 
-def sub_goal(emap: ElevationMap, xy: Sequence[float], goal_xy: Sequence[float], margin_m: float = 0.15
+SUB_GOAL_MARGIN_M = 0.15
+
+
+def sub_goal(emap: ElevationMap, xy: Sequence[float], goal_xy: Sequence[float], margin_m: float = SUB_GOAL_MARGIN_M
              ) -> tuple[float, float]:
     """The goal itself when it lies on the map (``margin_m`` inside its edges); else the last
     point of the segment robot -> goal that does."""
@@ -97,6 +105,48 @@ def sub_goal(emap: ElevationMap, xy: Sequence[float], goal_xy: Sequence[float], 
             t_max = min(t_max, max(0.0, (bound - p[k]) / d[k]))
     q = np.clip(p + t_max * d, lo, hi)
     return float(q[0]), float(q[1])
+
+
+def _from_pose(path: np.ndarray | None, pose_xy: Sequence[float], plan_from: Sequence[float]) -> np.ndarray | None:
+    """``path`` (planned from ``plan_from``) with the robot's own position in front when
+    they differ, so that a guide or tracker starts where the robot is."""
+    if path is None or (float(pose_xy[0]), float(pose_xy[1])) == (float(plan_from[0]), float(plan_from[1])):
+        return path
+    return np.vstack([np.asarray(pose_xy[:2], dtype=float)[None], path])
+
+
+ESCAPE_RADIUS_M = 0.3
+"""A robot whose own cell the costmap calls lethal plans from the nearest passable cell
+within this distance (about the wheelbase) instead of answering ``no_path``; farther, it
+is taken to be truly stuck."""
+
+
+def nearest_passable(emap: ElevationMap, lethal: np.ndarray, xy: Sequence[float], max_dist_m: float | None = None,
+                     inside: tuple[float, float, float, float] | None = None) -> tuple[float, float] | None:
+    """``xy`` when its cell is passable, else the centre of the nearest cell that is not
+    ``lethal`` (bool [H, W] on ``emap``'s grid) and lies within ``inside`` (x0, x1, y0, y1),
+    at most ``max_dist_m`` away; None when there is none (or ``xy`` is off the map)."""
+    if not bool(emap.contains(*xy)):
+        return None
+    row, col = (int(v) for v in emap.world_to_cell(*xy))
+    blocked = np.asarray(lethal, dtype=bool).copy()
+    if inside is not None:
+        cx, cy = emap.cell_center(*np.indices(blocked.shape))
+        x0, x1, y0, y1 = inside
+        blocked |= (cx < x0) | (cx > x1) | (cy < y0) | (cy > y1)
+    if not blocked[row, col]:
+        return float(xy[0]), float(xy[1])
+    if blocked.all():
+        return None
+    # lazy: scipy.ndimage only where a robot or sub-goal has landed on a lethal cell
+    from scipy import ndimage
+
+    dist, (rows, cols) = ndimage.distance_transform_edt(blocked, return_indices=True)
+    r, c = int(rows[row, col]), int(cols[row, col])
+    if max_dist_m is not None and dist[row, col] * emap.resolution_m > max_dist_m:
+        return None
+    x, y = emap.cell_center(r, c)
+    return float(x), float(y)
 
 
 class PlannerSession:
@@ -143,6 +193,7 @@ class PlannerSession:
         self._path_l: np.ndarray | None = None  # A* guide, local frame (map origin subtracted)
         self.stack = None
         self._goal_l: tuple[float, float] | None = None  # (sub-)goal, local frame
+        self._plan_from_l: tuple[float, float] | None = None  # where plans start: the robot, or an escape cell
         self._emap_l: ElevationMap | None = None  # the map in the local frame
         self.origin_xy = (0.0, 0.0)  # the current map's origin: local = map frame - origin (float64)
         self.map_updates = 0
@@ -238,7 +289,20 @@ class PlannerSession:
         state[[S.X, S.Y]] -= (ox, oy)
         self._cmap_l = build_costmap(self.preset, emap, self.params)
         self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
-        self._goal_l = sub_goal(emap, pose[:2], (self.goal_xy[0] - ox, self.goal_xy[1] - oy))
+        goal_l = (self.goal_xy[0] - ox, self.goal_xy[1] - oy)
+        self._goal_l = sub_goal(emap, pose[:2], goal_l)
+        if self._goal_l != goal_l:
+            # A sub-goal is only a direction: where the line to the goal leaves the map through
+            # a lethal cell, head for the nearest passable cell inside the margin instead (the
+            # planner refuses a goal in a lethal cell, and the robot would stop for good).
+            x0, x1, y0, y1 = emap.bounds
+            m = SUB_GOAL_MARGIN_M
+            moved = nearest_passable(emap, self._cmap_l.lethal, self._goal_l, inside=(x0 + m, x1 - m, y0 + m, y1 - m))
+            self._goal_l = moved if moved is not None else self._goal_l
+        # A robot standing on a cell the costmap calls lethal plans from the nearest passable one
+        self._plan_from_l = nearest_passable(emap, self._cmap_l.lethal, pose[:2], max_dist_m=ESCAPE_RADIUS_M)
+        if self._plan_from_l is None:
+            self._plan_from_l = (float(pose[0]), float(pose[1]))
         row, col = emap.world_to_cell(*self._goal_l)
         self.goal_unknown = bool(emap.contains(*self._goal_l)) and bool(emap.unknown[int(row), int(col)])
         self.map_updates += 1
@@ -251,8 +315,9 @@ class PlannerSession:
             self._plan_guide(pose)
             if self.preset.mppi is not None:
                 model = terrain_model(emap, self.params)  # one 6-DoF model per map update
-                guide_l = guide_path(self.preset, self._cmap_l, pose[:2], self._goal_l, self._astar, self._coarse,
-                                     ResourceLimits().max_fine_astar_cells)
+                guide_l = guide_path(self.preset, self._cmap_l, self._plan_from_l, self._goal_l, self._astar,
+                                     self._coarse, ResourceLimits().max_fine_astar_cells)
+                guide_l = _from_pose(guide_l, pose[:2], self._plan_from_l)
                 self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed,
                                               model=model)
                 refined = (self._refine(state, time.perf_counter() - t0, model) if self.preset.refine is not None
@@ -309,9 +374,9 @@ class PlannerSession:
 
     def _plan_guide(self, pose: np.ndarray) -> None:
         # a map too big for fine A* is searched on the coarse grid (never driven out of memory)
-        self._astar, self._coarse = global_path(self.preset, self._cmap_l, pose[:2], self._goal_l,
+        self._astar, self._coarse = global_path(self.preset, self._cmap_l, self._plan_from_l, self._goal_l,
                                                 ResourceLimits().max_fine_astar_cells)
-        self._path_l = np.asarray(self._astar.waypoints_xy, dtype=float)
+        self._path_l = _from_pose(np.asarray(self._astar.waypoints_xy, dtype=float), pose[:2], self._plan_from_l)
 
     def _state12(self, state: Sequence[float], allow_short: bool = False) -> np.ndarray:
         """A 12-entry state; poses (x, y, yaw) and 6-DoF poses only where ``allow_short``
