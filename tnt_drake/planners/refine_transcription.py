@@ -82,10 +82,11 @@ class RefineConfig:
             ``"casadi"`` (each block's outputs and Jacobian as one compiled
             ``casadi.Function`` of its variables, evaluated in place through CasADi's buffer
             interface: the same spline and model as the CasADi backend, the same iterates to
-            round-off). Measured (issue 13, load 7-9): the block evaluations take about half
-            the time, but Drake's own AutoDiff conversions and SNOPT dominate, so a solve is
-            1.1x faster on the 11 benchmark problems and no faster in ``tnt-drake plan``
-            (the functions are built per solve); hence not the default.
+            round-off). Since session 7 the numpy path's lookups are compiled
+            (:mod:`tnt_drake.vehicle.jacobian_kernels`) and it is the faster one: 0.99 s
+            against 1.62 s median on the 11 benchmark problems (load 2.6-3.7,
+            ``benchmarks/results/refine_levers.md``); the CasADi functions are also built
+            per solve. Hence not the default.
     """
 
     knots: int = 40
