@@ -129,6 +129,8 @@ def nearest_passable(emap: ElevationMap, lethal: np.ndarray, xy: Sequence[float]
     if not bool(emap.contains(*xy)):
         return None
     row, col = (int(v) for v in emap.world_to_cell(*xy))
+    if not lethal[row, col] and (inside is None or (inside[0] <= xy[0] <= inside[1] and inside[2] <= xy[1] <= inside[3])):
+        return float(xy[0]), float(xy[1])  # the common case, every map update: nothing to search
     blocked = np.asarray(lethal, dtype=bool).copy()
     if inside is not None:
         cx, cy = emap.cell_center(*np.indices(blocked.shape))
