@@ -32,7 +32,8 @@ def test_field_kernel_equals_value_grad_np_inside_on_the_border_and_outside(inte
     v_ref, g_ref = field.value_grad_np(x, y)
     np.testing.assert_allclose(v, v_ref, rtol=0, atol=1e-13)
     np.testing.assert_allclose(g, g_ref, rtol=0, atol=1e-11)
-    assert (g[:, 0][(x < x0) | (x > x1)] == 0).all() if weight == 0 else True  # clamped: flat
+    if weight == 0:  # clamped to the border outside the domain: flat across it
+        assert (g[(x < x0) | (x > x1), 0] == 0).all() and (g[(y < y0) | (y > y1), 1] == 0).all()
 
 
 def test_field_kernel_gives_nan_for_nonfinite_points():
