@@ -277,7 +277,9 @@ def test_workers_that_never_report_die_with_a_killed_parent(tmp_path: Path) -> N
     time.sleep(1.0)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(timeout=10)
-    _assert_group_gone(proc.pid, within_s=5.0)
+    # 15 s, not 5: a worker killed while still importing the package (4-5 s on this 2-core
+    # machine under load) notices its orphaning only when it reaches its main loop
+    _assert_group_gone(proc.pid, within_s=15.0)
 
 
 @needs_linux
