@@ -144,17 +144,20 @@ def test_a_sub_goal_on_a_lethal_cell_moves_to_the_nearest_passable_one() -> None
     heights = np.zeros((60, 150), np.float32)
     _pillars(heights, slice(20, 40), slice(130, 150))
     emap = ElevationMap(heights, 0.02)
-    session = PlannerSession("astar_fine", (6.0, 0.6))
     plain = sub_goal(emap, (0.4, 0.6), (6.0, 0.6))
-    session.update_map(emap, state(0.4, 0.6)[:6])
-    row, col = emap.world_to_cell(*plain)
-    assert session.costmap.lethal[int(row), int(col)]  # the test's premise
-    gx, gy = session.active_goal
-    row, col = emap.world_to_cell(gx, gy)
-    assert not session.costmap.lethal[int(row), int(col)]
-    assert math.hypot(gx - plain[0], gy - plain[1]) < 0.5
-    cmd = session.step(state(0.4, 0.6))
-    assert cmd.status == "ok", session.last_error
+    # the fine grid, and the coarse grids qs_mppi's A* and cost-to-go search (a goal in a
+    # mostly lethal coarse cell is refused there too)
+    for preset in ("astar_fine", "qs_mppi"):
+        session = PlannerSession(preset, (6.0, 0.6))
+        session.update_map(emap, state(0.4, 0.6)[:6])
+        row, col = emap.world_to_cell(*plain)
+        assert session.costmap.lethal[int(row), int(col)]  # the test's premise
+        gx, gy = session.active_goal
+        row, col = emap.world_to_cell(gx, gy)
+        assert not session.costmap.lethal[int(row), int(col)]
+        assert math.hypot(gx - plain[0], gy - plain[1]) < 0.5
+        cmd = session.step(state(0.4, 0.6))
+        assert cmd.status == "ok", (preset, session.last_error)
 
 
 def test_a_robot_on_a_lethal_cell_plans_from_the_nearest_passable_one() -> None:
@@ -176,3 +179,36 @@ def test_a_robot_on_a_lethal_cell_plans_from_the_nearest_passable_one() -> None:
     session = PlannerSession("astar_fine", (2.6, 0.6))
     session.update_map(ElevationMap(heights, 0.02), state(0.5, 0.6)[:6])
     assert session.step(state(0.5, 0.6)).status == "no_path"
+
+
+def test_plans_do_not_start_or_end_in_a_lethal_coarse_cell_when_a_coarse_grid_is_searched() -> None:
+    """``_blocked_for_planning``: with a coarse global A* (or cost-to-go), a passable fine cell
+    inside a mostly lethal coarse cell is no place to start or end a plan either (A* refuses
+    it), so the escape and sub-goal rules skip it; with fine A* only the fine cells count."""
+    import dataclasses
+
+    from tnt_drake.api.presets import load_preset
+    from tnt_drake.planners.grid import coarsen_costmap
+    from tnt_drake.terrain.unknown import UnknownPolicy
+
+    emap = ElevationMap(np.zeros((60, 150), np.float32), 0.02)
+    coarse_preset = dataclasses.replace(load_preset("qs_mppi"), unknown=UnknownPolicy(mode="lethal"))
+    probe = PlannerSession(coarse_preset, (2.6, 0.6))
+    probe.update_map(emap, state(0.4, 0.6)[:6])
+    grid = coarsen_costmap(probe._cmap_l, coarse_preset.astar.coarse_cells_long_axis)
+    heights = np.zeros((60, 150), np.float32)
+    cx, cy = emap.cell_center(*np.indices(heights.shape))
+    rows, cols = grid.world_to_cell(cx, cy)
+    inside = (rows == 3) & (cols == 15)  # the fine cells of one coarse cell
+    keep = tuple(int(v[0]) for v in np.nonzero(inside))  # one of them stays known (passable)
+    heights[inside] = np.nan
+    heights[keep] = 0.0
+    emap = ElevationMap(heights, 0.02)
+    for preset, coarse in ((coarse_preset, True),
+                           (dataclasses.replace(load_preset("astar_fine"), unknown=UnknownPolicy(mode="lethal")), False)):
+        session = PlannerSession(preset, (2.6, 0.6))
+        session.update_map(emap, state(0.4, 0.6)[:6])
+        assert not session._cmap_l.lethal[keep]
+        blocked = session._blocked_for_planning(emap, session._cmap_l)
+        assert blocked[keep] == coarse
+        assert blocked[inside].all() == coarse

@@ -58,6 +58,7 @@ from tnt_drake.api.safety import ResourceLimits, check_resources
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.planners.astar import plan_astar
+from tnt_drake.planners.grid import coarsen_costmap
 from tnt_drake.planners.refine import refine, warm_start_from_path
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
@@ -292,6 +293,7 @@ class PlannerSession:
         self._cmap_l = build_costmap(self.preset, emap, self.params)
         self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
         goal_l = (self.goal_xy[0] - ox, self.goal_xy[1] - oy)
+        blocked = self._blocked_for_planning(emap, self._cmap_l)
         self._goal_l = sub_goal(emap, pose[:2], goal_l)
         if self._goal_l != goal_l:
             # A sub-goal is only a direction: where the line to the goal leaves the map through
@@ -299,10 +301,10 @@ class PlannerSession:
             # planner refuses a goal in a lethal cell, and the robot would stop for good).
             x0, x1, y0, y1 = emap.bounds
             m = SUB_GOAL_MARGIN_M
-            moved = nearest_passable(emap, self._cmap_l.lethal, self._goal_l, inside=(x0 + m, x1 - m, y0 + m, y1 - m))
+            moved = nearest_passable(emap, blocked, self._goal_l, inside=(x0 + m, x1 - m, y0 + m, y1 - m))
             self._goal_l = moved if moved is not None else self._goal_l
         # A robot standing on a cell the costmap calls lethal plans from the nearest passable one
-        self._plan_from_l = nearest_passable(emap, self._cmap_l.lethal, pose[:2], max_dist_m=ESCAPE_RADIUS_M)
+        self._plan_from_l = nearest_passable(emap, blocked, pose[:2], max_dist_m=ESCAPE_RADIUS_M)
         if self._plan_from_l is None:
             self._plan_from_l = (float(pose[0]), float(pose[1]))
         row, col = emap.world_to_cell(*self._goal_l)
@@ -339,6 +341,23 @@ class PlannerSession:
         self.last_update_s = time.perf_counter() - t0
         if self.map_period_s is not None and self.last_update_s > self.map_period_s:
             self.stats["map_updates_over_period"] += 1
+
+    def _blocked_for_planning(self, emap: ElevationMap, cmap) -> np.ndarray:
+        """Fine cells where a plan may not start or end: lethal ones, and those in a lethal
+        cell of the coarse grid when the preset's global A* or MPPI's cost-to-go searches it
+        (both refuse an end point there)."""
+        blocked = np.asarray(cmap.lethal, dtype=bool)
+        stage = self.preset.mppi_spec.stage if self.preset.mppi_spec is not None else None
+        coarse = (self.preset.astar.grid == "coarse" or cmap.cost.size > ResourceLimits().max_fine_astar_cells
+                  or (stage is not None and stage.use_cost_to_go and stage.ctg_grid == "coarse"))
+        if not coarse:
+            return blocked
+        grid = coarsen_costmap(cmap, self.preset.astar.coarse_cells_long_axis)
+        cx, cy = emap.cell_center(*np.indices(blocked.shape))
+        rows, cols = grid.world_to_cell(cx, cy)
+        rows = np.clip(rows, 0, grid.shape[0] - 1)
+        cols = np.clip(cols, 0, grid.shape[1] - 1)
+        return blocked | grid.lethal[rows, cols]
 
     def _refine(self, state: np.ndarray, elapsed_s: float = 0.0, model=None):
         """Refinement presets in closed loop: once per map update, refine a pure-pursuit
