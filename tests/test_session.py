@@ -212,3 +212,12 @@ def test_plans_do_not_start_or_end_in_a_lethal_coarse_cell_when_a_coarse_grid_is
         blocked = session._blocked_for_planning(emap, session._cmap_l)
         assert blocked[keep] == coarse
         assert blocked[inside].all() == coarse
+        if coarse:  # any point of an unblocked fine cell lies in a passable coarse cell (A*'s check)
+            grid = coarsen_costmap(session._cmap_l, preset.astar.coarse_cells_long_axis)
+            rng = np.random.default_rng(0)
+            r, c = np.nonzero(~blocked)
+            px, py = emap.cell_center(r, c)
+            px = px + rng.uniform(-0.5, 0.5, px.shape) * 0.02
+            py = py + rng.uniform(-0.5, 0.5, py.shape) * 0.02
+            gr, gc = grid.world_to_cell(px, py)
+            assert not grid.lethal[np.clip(gr, 0, grid.shape[0] - 1), np.clip(gc, 0, grid.shape[1] - 1)].any()

@@ -354,10 +354,12 @@ class PlannerSession:
             return blocked
         grid = coarsen_costmap(cmap, self.preset.astar.coarse_cells_long_axis)
         cx, cy = emap.cell_center(*np.indices(blocked.shape))
-        rows, cols = grid.world_to_cell(cx, cy)
-        rows = np.clip(rows, 0, grid.shape[0] - 1)
-        cols = np.clip(cols, 0, grid.shape[1] - 1)
-        return blocked | grid.lethal[rows, cols]
+        half = 0.499 * emap.resolution_m  # every point of a fine cell, not only its centre:
+        for dx in (-half, half):  # the coarse cells a fine cell overlaps hold its corners
+            for dy in (-half, half):
+                rows, cols = grid.world_to_cell(cx + dx, cy + dy)
+                blocked = blocked | grid.lethal[np.clip(rows, 0, grid.shape[0] - 1), np.clip(cols, 0, grid.shape[1] - 1)]
+        return blocked
 
     def _refine(self, state: np.ndarray, elapsed_s: float = 0.0, model=None):
         """Refinement presets in closed loop: once per map update, refine a pure-pursuit
