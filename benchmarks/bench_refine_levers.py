@@ -88,11 +88,12 @@ def one_binding_per_block(enabled: bool):
         return
     from tnt_drake.planners import refine_drake
 
+    saved = refine_drake.MERGE_NONLINEAR_BLOCKS
     refine_drake.MERGE_NONLINEAR_BLOCKS = False
     try:
         yield
     finally:
-        refine_drake.MERGE_NONLINEAR_BLOCKS = True
+        refine_drake.MERGE_NONLINEAR_BLOCKS = saved
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -168,10 +168,11 @@ def test_compiled_blocks_give_the_dual_values_and_jacobians():
 
 
 @pytest.mark.parametrize("compiled", [False, True])
-def test_merged_bindings_evaluate_what_the_per_block_bindings_evaluate(compiled):
+def test_merged_bindings_evaluate_what_the_per_block_bindings_evaluate(compiled, monkeypatch):
     """One Drake cost and one constraint over the union of the blocks' variables
-    (MergedEvaluator) give the blocks' outputs concatenated (a cost: summed), with the same
-    Jacobian entries at the declared sparsity, as one binding per block does."""
+    (MergedEvaluator) give the blocks' outputs concatenated (a cost: summed) and the same
+    Jacobian as one binding per block does; every nonzero of a binding's Jacobian lies in its
+    declared sparsity pattern (SNOPT drops the rest), and the float path gives the values."""
     from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
     from tnt_drake.planners import refine_drake
@@ -185,17 +186,23 @@ def test_merged_bindings_evaluate_what_the_per_block_bindings_evaluate(compiled)
     z = tr.pack(X, rng.uniform(-0.9, 0.9, (6, 2)), 4.0)
 
     def evaluate(merge: bool):
-        saved = refine_drake.MERGE_NONLINEAR_BLOCKS
-        refine_drake.MERGE_NONLINEAR_BLOCKS = merge
-        try:
-            prog, _, _ = refine_drake.build_program(tr, z, compiled=compiled)
-        finally:
-            refine_drake.MERGE_NONLINEAR_BLOCKS = saved
+        monkeypatch.setattr(refine_drake, "MERGE_NONLINEAR_BLOCKS", merge)
+        prog, _, _ = refine_drake.build_program(tr, z, compiled=compiled)
         zad = InitializeAutoDiff(z)
         cons = [b for b in prog.generic_constraints()]
         costs = [b for b in prog.generic_costs()]
         rows = [prog.EvalBinding(b, zad) for b in cons]
+        for b, r in zip(cons, rows, strict=True):
+            idx = prog.FindDecisionVariableIndices(b.variables())
+            declared = np.zeros((b.evaluator().num_outputs(), len(idx)), bool)
+            for i, j in b.evaluator().gradient_sparsity_pattern():
+                declared[i, j] = True
+            local = np.asarray(ExtractGradient(r))[:, idx]
+            assert not (local[~declared] != 0).any(), b.evaluator().get_description()
+            np.testing.assert_allclose(np.asarray(prog.EvalBinding(b, z), dtype=float).reshape(-1),
+                                       np.asarray(ExtractValue(r)).reshape(-1), rtol=0, atol=1e-12)
         total = sum(prog.EvalBinding(b, zad)[0] for b in costs)
+        assert sum(float(prog.EvalBinding(b, z)[0]) for b in costs) == pytest.approx(total.value(), rel=1e-14)
         values = np.concatenate([np.asarray(ExtractValue(r)).reshape(-1) for r in rows])
         jac = np.concatenate([np.asarray(ExtractGradient(r)) for r in rows])
         return len(cons) + len(costs), values, jac, total.value(), np.asarray(total.derivatives())

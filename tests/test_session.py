@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from tnt_drake.api.session import PlannerSession, pure_pursuit, sub_goal
+from tnt_drake.api.session import PlannerSession, nearest_passable, pure_pursuit, sub_goal
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
@@ -158,6 +158,10 @@ def test_a_sub_goal_on_a_lethal_cell_moves_to_the_nearest_passable_one() -> None
         assert math.hypot(gx - plain[0], gy - plain[1]) < 0.5
         cmd = session.step(state(0.4, 0.6))
         assert cmd.status == "ok", (preset, session.last_error)
+        # "ok" is also pure pursuit's answer when the MPPI stack failed to build
+        assert session.last_error is None, (preset, session.last_error)
+        if session.preset.mppi is not None:
+            assert session.stack is not None
 
 
 def test_a_robot_on_a_lethal_cell_plans_from_the_nearest_passable_one() -> None:
@@ -172,6 +176,9 @@ def test_a_robot_on_a_lethal_cell_plans_from_the_nearest_passable_one() -> None:
         cmd = session.step(state(0.41, 0.61))
         assert cmd.status == "ok", (preset, session.last_error)
         assert cmd.throttle > 0
+        assert session.last_error is None, (preset, session.last_error)
+        if session.preset.mppi is not None:
+            assert session.stack is not None
         np.testing.assert_allclose(session.path_xy[0], (0.41, 0.61))  # the path starts at the robot
     # farther than ESCAPE_RADIUS_M from any passable cell: stuck, no_path as before
     heights = np.zeros((60, 150), np.float32)
@@ -221,3 +228,31 @@ def test_plans_do_not_start_or_end_in_a_lethal_coarse_cell_when_a_coarse_grid_is
             py = py + rng.uniform(-0.5, 0.5, py.shape) * 0.02
             gr, gc = grid.world_to_cell(px, py)
             assert not grid.lethal[np.clip(gr, 0, grid.shape[0] - 1), np.clip(gc, 0, grid.shape[1] - 1)].any()
+
+
+def test_nearest_passable_known_answers() -> None:
+    """On a 10 x 10 grid of 0.1 m cells: the fast path, the nearest free cell, ``inside``,
+    ``max_dist_m`` (from the point, not its cell's centre), ``reach``, off-map, all blocked."""
+    emap = ElevationMap(np.zeros((10, 10), np.float32), 0.1)  # cell (r, c) centred at (0.1c+0.05, 0.1r+0.05)
+    free = np.zeros((10, 10), bool)
+    assert nearest_passable(emap, free, (0.42, 0.37)) == (0.42, 0.37)  # passable: unchanged
+    assert nearest_passable(emap, free, (1.5, 0.5)) is None  # off the map
+    assert nearest_passable(emap, np.ones((10, 10), bool), (0.5, 0.5)) is None
+    lethal = np.zeros((10, 10), bool)
+    lethal[:, :5] = True  # the west half
+    assert nearest_passable(emap, lethal, (0.42, 0.37)) == pytest.approx((0.55, 0.35))
+    assert nearest_passable(emap, lethal, (0.42, 0.37), max_dist_m=0.14) == pytest.approx((0.55, 0.35))
+    assert nearest_passable(emap, lethal, (0.42, 0.37), max_dist_m=0.12) is None  # 0.13 m from the point
+    # inside: x <= 0.8 -> a point in a free cell but east of the box moves west into it
+    assert nearest_passable(emap, free, (0.92, 0.37), inside=(0.0, 0.8, 0.0, 1.0)) == pytest.approx((0.75, 0.35))
+    # reach: a free pocket at column 0 sealed by a lethal wall at columns 1-2; the robot is on the wall
+    pocket = np.zeros((10, 10), bool)
+    pocket[:, 1:3] = True
+    assert nearest_passable(emap, pocket, (0.12, 0.55)) == pytest.approx((0.05, 0.55))  # nearest: the pocket
+    assert nearest_passable(emap, pocket, (0.12, 0.55), reach=(0.8, 0.5)) == pytest.approx((0.35, 0.55))
+    # a reach point on a blocked cell constrains nothing
+    assert nearest_passable(emap, pocket, (0.12, 0.55), reach=(0.15, 0.05)) == pytest.approx((0.05, 0.55))
+    # diagonal moves connect regions, as A*'s do
+    diag = np.ones((10, 10), bool)
+    diag[5, 5] = diag[6, 6] = diag[4, 4] = False
+    assert nearest_passable(emap, diag, (0.45, 0.55), reach=(0.65, 0.65)) is not None

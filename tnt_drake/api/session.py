@@ -42,6 +42,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from tnt_drake.api.pipeline import (
     build_costmap,
@@ -123,10 +124,16 @@ is taken to be truly stuck."""
 
 
 def nearest_passable(emap: ElevationMap, lethal: np.ndarray, xy: Sequence[float], max_dist_m: float | None = None,
-                     inside: tuple[float, float, float, float] | None = None) -> tuple[float, float] | None:
-    """``xy`` when its cell is passable, else the centre of the nearest cell that is not
-    ``lethal`` (bool [H, W] on ``emap``'s grid) and lies within ``inside`` (x0, x1, y0, y1),
-    at most ``max_dist_m`` away; None when there is none (or ``xy`` is off the map)."""
+                     inside: tuple[float, float, float, float] | None = None,
+                     reach: Sequence[float] | None = None) -> tuple[float, float] | None:
+    """``xy`` when its cell is passable (and ``xy`` lies within ``inside``), else the centre
+    of the nearest cell that is not ``lethal`` (bool [H, W] on ``emap``'s grid), lies within
+    ``inside`` (x0, x1, y0, y1) and is at most ``max_dist_m`` from ``xy``.
+
+    ``reach``: a point the result must be connected to through passable cells (8-connected,
+    as A* moves), when that point's own cell is passable; the nearest free cell may be a
+    pocket sealed in by lethal ones, from or to which no plan exists. None when there is no
+    such cell (or ``xy`` is off the map)."""
     if not bool(emap.contains(*xy)):
         return None
     row, col = (int(v) for v in emap.world_to_cell(*xy))
@@ -137,18 +144,18 @@ def nearest_passable(emap: ElevationMap, lethal: np.ndarray, xy: Sequence[float]
         cx, cy = emap.cell_center(*np.indices(blocked.shape))
         x0, x1, y0, y1 = inside
         blocked |= (cx < x0) | (cx > x1) | (cy < y0) | (cy > y1)
-    if not blocked[row, col]:
-        return float(xy[0]), float(xy[1])
+    if reach is not None and bool(emap.contains(*reach)):
+        r_row, r_col = (int(v) for v in emap.world_to_cell(*reach))
+        if not blocked[r_row, r_col]:
+            regions, _ = ndimage.label(~blocked, structure=np.ones((3, 3), dtype=bool))
+            blocked |= regions != regions[r_row, r_col]
     if blocked.all():
         return None
-    # lazy: scipy.ndimage only where a robot or sub-goal has landed on a lethal cell
-    from scipy import ndimage
-
-    dist, (rows, cols) = ndimage.distance_transform_edt(blocked, return_indices=True)
-    r, c = int(rows[row, col]), int(cols[row, col])
-    if max_dist_m is not None and dist[row, col] * emap.resolution_m > max_dist_m:
+    # own cell free (xy just outside ``inside``) -> distance 0, its centre
+    _, (rows, cols) = ndimage.distance_transform_edt(blocked, return_indices=True)
+    x, y = emap.cell_center(int(rows[row, col]), int(cols[row, col]))
+    if max_dist_m is not None and math.hypot(float(x) - float(xy[0]), float(y) - float(xy[1])) > max_dist_m:
         return None
-    x, y = emap.cell_center(r, c)
     return float(x), float(y)
 
 
@@ -295,18 +302,22 @@ class PlannerSession:
         goal_l = (self.goal_xy[0] - ox, self.goal_xy[1] - oy)
         blocked = self._blocked_for_planning(emap, self._cmap_l)
         self._goal_l = sub_goal(emap, pose[:2], goal_l)
-        if self._goal_l != goal_l:
-            # A sub-goal is only a direction: where the line to the goal leaves the map through
-            # a lethal cell, head for the nearest passable cell inside the margin instead (the
-            # planner refuses a goal in a lethal cell, and the robot would stop for good).
-            x0, x1, y0, y1 = emap.bounds
-            m = SUB_GOAL_MARGIN_M
-            moved = nearest_passable(emap, blocked, self._goal_l, inside=(x0 + m, x1 - m, y0 + m, y1 - m))
-            self._goal_l = moved if moved is not None else self._goal_l
-        # A robot standing on a cell the costmap calls lethal plans from the nearest passable one
-        self._plan_from_l = nearest_passable(emap, blocked, pose[:2], max_dist_m=ESCAPE_RADIUS_M)
+        # A robot standing on a cell the costmap calls lethal plans from the nearest passable
+        # one that is connected to the (sub-)goal
+        self._plan_from_l = nearest_passable(emap, blocked, pose[:2], max_dist_m=ESCAPE_RADIUS_M,
+                                             reach=self._goal_l)
         if self._plan_from_l is None:
             self._plan_from_l = (float(pose[0]), float(pose[1]))
+        if self._goal_l != goal_l:
+            # A sub-goal (or a goal within the map's margin) is only a direction: where the line
+            # to the goal leaves the map through a lethal cell, head for the nearest passable
+            # cell inside the margin that the robot can reach instead (the planner refuses a
+            # goal in a lethal cell, and the robot would stop for good).
+            x0, x1, y0, y1 = emap.bounds
+            m = SUB_GOAL_MARGIN_M
+            moved = nearest_passable(emap, blocked, self._goal_l, inside=(x0 + m, x1 - m, y0 + m, y1 - m),
+                                     reach=self._plan_from_l)
+            self._goal_l = moved if moved is not None else self._goal_l
         row, col = emap.world_to_cell(*self._goal_l)
         self.goal_unknown = bool(emap.contains(*self._goal_l)) and bool(emap.unknown[int(row), int(col)])
         self.map_updates += 1
@@ -348,8 +359,9 @@ class PlannerSession:
         (both refuse an end point there)."""
         blocked = np.asarray(cmap.lethal, dtype=bool)
         stage = self.preset.mppi_spec.stage if self.preset.mppi_spec is not None else None
+        coarse_ctg = stage is not None and stage.use_cost_to_go and stage.ctg_grid == "coarse"
         coarse = (self.preset.astar.grid == "coarse" or cmap.cost.size > ResourceLimits().max_fine_astar_cells
-                  or (stage is not None and stage.use_cost_to_go and stage.ctg_grid == "coarse"))
+                  or coarse_ctg)
         if not coarse:
             return blocked
         grid = coarsen_costmap(cmap, self.preset.astar.coarse_cells_long_axis)
@@ -358,7 +370,11 @@ class PlannerSession:
         for dx in (-half, half):  # the coarse cells a fine cell overlaps hold its corners
             for dy in (-half, half):
                 rows, cols = grid.world_to_cell(cx + dx, cy + dy)
-                blocked = blocked | grid.lethal[np.clip(rows, 0, grid.shape[0] - 1), np.clip(cols, 0, grid.shape[1] - 1)]
+                rc = np.clip(rows, 0, grid.shape[0] - 1)
+                cc = np.clip(cols, 0, grid.shape[1] - 1)
+                blocked = blocked | grid.lethal[rc, cc]
+                if coarse_ctg:  # the cost-to-go does not clamp a goal beyond the coarse grid as A* does
+                    blocked = blocked | (rc != rows) | (cc != cols)
         return blocked
 
     def _refine(self, state: np.ndarray, elapsed_s: float = 0.0, model=None):

@@ -156,7 +156,6 @@ class DrakeCallbacks:
     derivatives by the chain rule through the input's gradient."""
 
     nb: int
-    n_calls: int
 
     def outputs(self, vals: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -165,7 +164,6 @@ class DrakeCallbacks:
         raise NotImplementedError
 
     def constraint(self, zb: np.ndarray) -> np.ndarray:
-        self.n_calls += 1
         if not is_autodiff(zb):
             return self.outputs(np.asarray(zb, dtype=np.float64))
         from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
@@ -176,7 +174,6 @@ class DrakeCallbacks:
         return np.asarray(InitializeAutoDiff(f, _chain_to_inputs(jac, grad))).reshape(-1)
 
     def cost(self, zb: np.ndarray) -> Any:
-        self.n_calls += 1
         if not is_autodiff(zb):
             return float(self.outputs(np.asarray(zb, dtype=np.float64)).sum())
         from pydrake.autodiffutils import AutoDiffXd, ExtractGradient, ExtractValue
@@ -201,7 +198,6 @@ class BlockEvaluator(DrakeCallbacks):
         self.local = np.searchsorted(self.vars_idx, block.index)
         self.float_lookups = FloatLookups(tr.problem, tr.step_model)
         self.dual_lookups = DualLookups(tr)
-        self.n_calls = 0
         self.compiled: CompiledBlock | None = None  # set by compile(): callbacks evaluate it instead
 
     def compile(self, tr: Transcription, cost: bool) -> None:
@@ -275,7 +271,6 @@ class MergedEvaluator(DrakeCallbacks):
         self.vars_idx = np.unique(np.concatenate([e.vars_idx for e in parts]))
         self.positions = [np.searchsorted(self.vars_idx, e.vars_idx) for e in parts]  # part var -> union var
         self.name = "+".join(e.block.name for e in parts)
-        self.n_calls = 0
 
     @property
     def nb(self) -> int:
@@ -303,7 +298,8 @@ class MergedEvaluator(DrakeCallbacks):
 
 
 # One binding per kind (MergedEvaluator); False gives one binding per block, as before
-# session 7 (benchmarks/bench_refine_levers.py measures both).
+# session 7. A module switch, not a RefineConfig field, because only the lever benchmark
+# (benchmarks/bench_refine_levers.py) and a test set it: no user should need the slow path.
 MERGE_NONLINEAR_BLOCKS = True
 
 

@@ -18,7 +18,7 @@ the points with their derivatives written out by the chain rule:
   with zero derivative outside [-1, 1], the sinc series below 1e-2).
 
 The formulas themselves stay defined in those functions; this is their derivative,
-checked against the dual-number reference to 1e-12 in ``tests/test_jacobian_kernels.py``.
+checked against the dual-number reference to 1e-11 in ``tests/test_jacobian_kernels.py``.
 Everything (the lookup included) is in this one module on purpose: numba's on-disk cache
 does not notice a change to a compiled function imported from another module.
 """
@@ -201,7 +201,9 @@ def _column(a: np.ndarray) -> np.ndarray:
 
 
 def field_value_grad(field: GridField, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(v[N], g[N, 2])`` of ``field`` at ``(x[N], y[N])``: :meth:`GridField.value_grad_np`, compiled."""
+    """``(v[N], g[N, 2])`` of ``field`` at ``(x[N], y[N])``: :meth:`GridField.value_grad_np`,
+    compiled, for finite points; a non-finite coordinate gives NaN (the reference clamps
+    +-inf to the table's edge)."""
     xs, ys = _column(x), _column(y)
     v = np.empty(xs.size)
     g = np.empty((xs.size, 2))
