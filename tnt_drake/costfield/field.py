@@ -441,6 +441,12 @@ class GridField:
         return self._values
 
     @property
+    def power_table(self) -> np.ndarray:
+        """[cells, (degree + 1)^2] float64 per-cell power-basis coefficients (read-only;
+        :func:`power_basis_table`): what compiled kernels evaluate the field from."""
+        return self._table
+
+    @property
     def shape(self) -> tuple[int, int]:
         return self._values.shape  # type: ignore[return-value]
 

@@ -560,7 +560,7 @@ def _pack_field(p: np.ndarray, o: int, fld: GridField) -> np.ndarray:
     s = fld.degree + 1
     p[o : o + 10] = [x0, y0, x1, y1, fld.shape[1] - 2.0, fld.shape[0] - 2.0, 1.0 / fld.resolution_m,
                      fld.out_of_map_weight, fld.shape[1] - 1, s]
-    return fld._table.reshape(-1)
+    return fld.power_table.reshape(-1)
 
 
 class NotFusable(Exception):

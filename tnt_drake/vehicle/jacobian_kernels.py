@@ -207,7 +207,7 @@ def field_value_grad(field: GridField, x: np.ndarray, y: np.ndarray) -> tuple[np
     xs, ys = _column(x), _column(y)
     v = np.empty(xs.size)
     g = np.empty((xs.size, 2))
-    _field_kernel(field._table.reshape(-1), field_geometry(field), xs, ys, v, g)
+    _field_kernel(field.power_table.reshape(-1), field_geometry(field), xs, ys, v, g)
     return v, g
 
 
@@ -219,7 +219,7 @@ def attitude_jacobian(field: GridField, params: VehicleParams, x: np.ndarray, y:
     zrp = np.empty((xs.size, 3))
     jac = np.empty((xs.size, 3, 3))
     wheels = np.asarray(params.wheel_positions_body, dtype=np.float64).reshape(4, 2)
-    _attitude_kernel(field._table.reshape(-1), field_geometry(field), wheels, float(params.track_m),
+    _attitude_kernel(field.power_table.reshape(-1), field_geometry(field), wheels, float(params.track_m),
                      float(params.wheelbase_m), float(params.com_height_m), xs, ys, yaws, zrp, jac)
     return zrp, jac
 
