@@ -252,6 +252,8 @@ def test_nearest_passable_known_answers() -> None:
     assert nearest_passable(emap, pocket, (0.12, 0.55), reach=(0.8, 0.5)) == pytest.approx((0.35, 0.55))
     # a reach point on a blocked cell constrains nothing
     assert nearest_passable(emap, pocket, (0.12, 0.55), reach=(0.15, 0.05)) == pytest.approx((0.05, 0.55))
+    # reach is a preference: no connected cell within max_dist_m -> the nearest free one
+    assert nearest_passable(emap, pocket, (0.12, 0.55), max_dist_m=0.15, reach=(0.8, 0.5)) == pytest.approx((0.05, 0.55))
     # diagonal moves connect regions, as A*'s do
     diag = np.ones((10, 10), bool)
     diag[5, 5] = diag[6, 6] = diag[4, 4] = False

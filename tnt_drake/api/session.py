@@ -130,10 +130,13 @@ def nearest_passable(emap: ElevationMap, lethal: np.ndarray, xy: Sequence[float]
     of the nearest cell that is not ``lethal`` (bool [H, W] on ``emap``'s grid), lies within
     ``inside`` (x0, x1, y0, y1) and is at most ``max_dist_m`` from ``xy``.
 
-    ``reach``: a point the result must be connected to through passable cells (8-connected,
-    as A* moves), when that point's own cell is passable; the nearest free cell may be a
-    pocket sealed in by lethal ones, from or to which no plan exists. None when there is no
-    such cell (or ``xy`` is off the map)."""
+    ``reach``: a point the result should be connected to through passable cells
+    (8-connected, as A* moves), when that point's own cell is passable: the nearest free cell
+    may be a pocket sealed in by lethal ones, from or to which no plan exists. A preference,
+    not a rule: when no connected cell qualifies, the nearest free one is returned. The mask
+    is stricter than the planner's grid (a coarse A* passes between fine cells this mask
+    blocks), so "not connected here" does not prove that no plan exists, while "connected
+    here" does prove that one does. None when no cell qualifies (or ``xy`` is off the map)."""
     if not bool(emap.contains(*xy)):
         return None
     row, col = (int(v) for v in emap.world_to_cell(*xy))
@@ -148,10 +151,18 @@ def nearest_passable(emap: ElevationMap, lethal: np.ndarray, xy: Sequence[float]
         r_row, r_col = (int(v) for v in emap.world_to_cell(*reach))
         if not blocked[r_row, r_col]:
             regions, _ = ndimage.label(~blocked, structure=np.ones((3, 3), dtype=bool))
-            blocked |= regions != regions[r_row, r_col]
+            connected = _nearest_free(emap, blocked | (regions != regions[r_row, r_col]), xy, row, col, max_dist_m)
+            if connected is not None:
+                return connected
+    return _nearest_free(emap, blocked, xy, row, col, max_dist_m)
+
+
+def _nearest_free(emap: ElevationMap, blocked: np.ndarray, xy: Sequence[float], row: int, col: int,
+                  max_dist_m: float | None) -> tuple[float, float] | None:
+    """The centre of the cell nearest to (row, col) that is not ``blocked``, at most
+    ``max_dist_m`` from ``xy``; its own cell when that is free (distance 0)."""
     if blocked.all():
         return None
-    # own cell free (xy just outside ``inside``) -> distance 0, its centre
     _, (rows, cols) = ndimage.distance_transform_edt(blocked, return_indices=True)
     x, y = emap.cell_center(int(rows[row, col]), int(cols[row, col]))
     if max_dist_m is not None and math.hypot(float(x) - float(xy[0]), float(y) - float(xy[1])) > max_dist_m:
