@@ -7,8 +7,13 @@ a Markdown table, and a "Curves" section in each model card.
 History comes from the weights file's meta (``training.history``: TAL, WM-VCT) or, for
 files that do not record it (dvel, dpose, encoder), from the resumable checkpoint
 ``WORK_DIR/<name>-last.pt`` of the same run, which the trainer keeps after it ends. A
-checkpoint is used only if its best epoch equals the one the weights file records, so a
-curve from another run is never attached to a card.
+checkpoint is used only if it has as many epochs as the weights file records, so a curve
+from another run is never attached to a card. Without either (the checkpoint is gone),
+the card's own earlier "Curves" table is read back, so a re-run keeps every model's curve.
+
+"Best" is the epoch whose weights were kept, as the weights file records it: the trainer
+counts an epoch as better only by a relative ``min_delta``, so a later epoch can have a
+slightly lower validation loss and not be the one shipped.
 """
 
 from __future__ import annotations
@@ -38,23 +43,44 @@ def history_of(name: str, models: Path, work_dir: Path) -> tuple[list[dict[str, 
     if hist:
         return hist, f"{weights} (meta)"
     ckpt = work_dir / f"{name}-last.pt"
-    if not ckpt.is_file():
-        return None
-    hist = torch.load(ckpt, map_location="cpu", weights_only=True).get("training", {}).get("history") or []
-    # the same run: as many epochs as the weights record, and its best (1-based) epoch the weights'
-    best, run = meta.get("best_epoch"), meta.get("epochs_run")
-    same = bool(hist) and run is not None and len(hist) == int(run) and best is not None and \
-        int(min(hist, key=lambda h: h["val"])["epoch"]) == int(best)
-    if not same:
-        sys.stderr.write(f"{name}: checkpoint {ckpt} is not from the run of {weights} (its {len(hist)} epochs, best "
-                         f"{min(hist, key=lambda h: h['val'])['epoch'] if hist else None}; the weights: {run}, best "
-                         f"{best}); no curve\n")
-        return None
-    return hist, f"{ckpt} (the run's checkpoint)"
+    run = meta.get("epochs_run")
+    if ckpt.is_file():
+        hist = torch.load(ckpt, map_location="cpu", weights_only=True).get("training", {}).get("history") or []
+        # the same run: as many epochs as the weights record
+        if hist and run is not None and len(hist) == int(run):
+            return hist, f"{ckpt} (the run's checkpoint)"
+        sys.stderr.write(f"{name}: checkpoint {ckpt} is not from the run of {weights} (its {len(hist)} epochs; the "
+                         f"weights: {run})\n")
+    card = models / f"{name}.md"
+    hist = card_history(card) if card.is_file() else []
+    if hist and run is not None and len(hist) == int(run):
+        return hist, f"{card}'s earlier curves table"
+    return None
 
 
-def table(hist: list[dict[str, float]]) -> list[str]:
-    best = min(hist, key=lambda h: h["val"])["epoch"]
+def recorded_best_epoch(name: str, models: Path, hist: list[dict[str, float]]) -> int:
+    """The 1-based epoch whose weights the file holds (its meta), else the lowest validation loss."""
+    meta: dict[str, Any] = torch.load(models / f"{name}.pt", map_location="cpu", weights_only=True).get("meta", {})
+    best = meta.get("best_epoch", (meta.get("training") or {}).get("best_epoch"))
+    return int(best) if best is not None else int(min(hist, key=lambda h: h["val"])["epoch"])
+
+
+def card_history(card: Path) -> list[dict[str, float]]:
+    """The rows of a card's "Curves" table (as :func:`table` writes them), or []."""
+    text = card.read_text()
+    if SECTION not in text:
+        return []
+    hist = []
+    for line in text.partition(SECTION)[2].splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 5 or not cells[0].split(" ")[0].isdigit():
+            continue
+        hist.append({"epoch": int(cells[0].split(" ")[0]), "train_loss": float(cells[1]), "val": float(cells[2]),
+                     "lr": float(cells[3]), "seconds": float(cells[4])})
+    return hist
+
+
+def table(hist: list[dict[str, float]], best: int) -> list[str]:
     rows = ["| epoch | train loss | val loss | lr | s |", "|---:|---:|---:|---:|---:|"]
     rows += [f"| {int(h['epoch'])}{' (best)' if h['epoch'] == best else ''} | {h['train_loss']:.4g} | {h['val']:.4g} | "
              f"{h.get('lr', float('nan')):.3g} | {h.get('seconds', float('nan')):.0f} |" for h in hist]
@@ -93,12 +119,12 @@ def main(argv: list[str] | None = None) -> int:
         ep = [h["epoch"] for h in hist]
         ax.plot(ep, [h["train_loss"] for h in hist], "o-", ms=3, label="train")
         ax.plot(ep, [h["val"] for h in hist], "s-", ms=3, label="val")
-        best = min(hist, key=lambda h: h["val"])
-        ax.axvline(best["epoch"], color="0.6", lw=0.8, ls="--")
+        best = recorded_best_epoch(name, args.models, hist)
+        ax.axvline(best, color="0.6", lw=0.8, ls="--")
         ax.set_title(name)
         ax.set_xlabel("epoch")
         ax.grid(alpha=0.3)
-        rows = table(hist)
+        rows = table(hist, best)
         md += [f"## {name}", "", f"From {source}.", "", *rows, ""]
         if not args.no_cards and (args.models / f"{name}.md").is_file():
             add_to_card(args.models / f"{name}.md", rows, source, png)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as _dt
+import json
 import math
 import platform
 import shlex
@@ -123,8 +124,20 @@ def _rel(path: Path) -> str:
 def collect_command(manifest: dict) -> str:
     """The `tnt-drake collect` line that reproduces a dataset (from its manifest's arguments)."""
     a = manifest.get("args", {})
-    return (f"tnt-drake collect --minutes {a.get('minutes')} --shard-minutes {a.get('shard_minutes')} "
-            f"--seed {a.get('seed')} --terrain {' '.join(a.get('terrains', []))} --out DIR")
+    line = (f"tnt-drake collect --minutes {a.get('minutes')} --shard-minutes {a.get('shard_minutes')} "
+            f"--seed {a.get('seed')} --terrain {' '.join(a.get('terrains', []))}")
+    hz = (a.get("sim") or {}).get("map_update_hz")
+    if hz is not None:
+        line += f" --map-hz {hz:g}"
+    if a.get("teleop"):
+        line += f" --teleop '{json.dumps(a['teleop'], sort_keys=True)}'"
+    return line + " --out DIR"
+
+
+def collect_workers(manifest: dict) -> str:
+    """The worker counts of the manifest's collection runs ("2", or "1, 2" when resumed with others)."""
+    counts = sorted({int(r["workers"]) for r in manifest.get("runs", []) if "workers" in r})
+    return ", ".join(str(c) for c in counts) if counts else "unknown"
 
 
 def verdict(result: dict) -> list[str]:
@@ -177,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{split.summary.get('terrains')} terrains, control period {split.dt_s} s. Split `{args.split}` "
         f"(by terrain, seed {args.split_seed}): {len(split.maps)} terrains never used in training "
         f"({', '.join(split.terrain_ids)}). Collected with `{collect_command(manifest)}` "
-        f"({manifest.get('wall_time_s', float('nan')) / 60:.1f} wall minutes, 1 worker).",
+        f"({manifest.get('wall_time_s', float('nan')) / 60:.1f} wall minutes, workers: {collect_workers(manifest)}).",
         "",
         f"Models: TAL `{_rel(args.tal)}`, WM-VCT `{_rel(args.wmvct)}`, analytic = QuasiStatic6DoF (planar kinematic "
         "bicycle at the commanded speed, quasi-static attitude from the four wheel heights).",

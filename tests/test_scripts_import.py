@@ -31,3 +31,25 @@ def test_every_benchmark_and_script_imports():
     ])
     proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+
+
+def test_validate_kinodynamics_reports_the_collect_command_that_reproduces_the_data():
+    """The report named `--terrain` etc. but dropped `--map-hz` and `--teleop` (and said
+    "1 worker" whatever the runs used), so the command it printed did not give the data."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("vk_script", REPO / "scripts" / "validate_kinodynamics.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    manifest = {"args": {"minutes": 139.0, "shard_minutes": 1.0, "seed": 0, "terrains": ["rock_testbed:0.35"],
+                         "sim": {"map_update_hz": 10.0},
+                         "teleop": {"lookahead_tip_fraction": 0.5, "lookahead_m": 0.4}},
+                "runs": [{"workers": 2}, {"workers": 1}]}
+    assert module.collect_command(manifest) == (
+        "tnt-drake collect --minutes 139.0 --shard-minutes 1.0 --seed 0 --terrain rock_testbed:0.35 --map-hz 10 "
+        "--teleop '{\"lookahead_m\": 0.4, \"lookahead_tip_fraction\": 0.5}' --out DIR")
+    assert module.collect_workers(manifest) == "1, 2"
+    plain = {"args": {"minutes": 2.0, "shard_minutes": 1.0, "seed": 3, "terrains": ["plane"], "sim": {}}}
+    assert module.collect_command(plain).endswith("--terrain plane --out DIR")
+    assert module.collect_workers(plain) == "unknown"
