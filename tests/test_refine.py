@@ -105,19 +105,25 @@ def test_variable_time_step_identity_matches_the_model_at_that_dt():
     np.testing.assert_allclose(scaled, direct, atol=1e-12)
 
 
+def _wavy_transcription(seed: int, knots: int):
+    """A transcription on wavy terrain with a wavy cost field, and a random point ``z`` in it
+    (the blocks' values and Jacobians are compared there)."""
+    rng = np.random.default_rng(seed)
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
+    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
+    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=knots), cost_field=cost)
+    tr = problem.transcribe(8.0)
+    X = np.column_stack([rng.uniform(0.3, 2.5, knots), rng.uniform(0.3, 1.6, knots), rng.uniform(-1, 1, knots)])
+    return tr, tr.pack(X, rng.uniform(-0.9, 0.9, (knots - 1, 2)), 4.0)
+
+
 def test_block_values_and_jacobians_agree_across_float_dual_and_casadi():
     import casadi as ca
 
     from tnt_drake.planners.refine_casadi import CasadiLookups
     from tnt_drake.planners.refine_drake import BlockEvaluator
 
-    rng = np.random.default_rng(1)
-    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
-    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
-    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=6), cost_field=cost)
-    tr = problem.transcribe(8.0)
-    X = np.column_stack([rng.uniform(0.3, 2.5, 6), rng.uniform(0.3, 1.6, 6), rng.uniform(-1, 1, 6)])
-    z = tr.pack(X, rng.uniform(-0.9, 0.9, (5, 2)), 4.0)
+    tr, z = _wavy_transcription(seed=1, knots=6)
     zs = ca.MX.sym("z", tr.nz)
     lk_ca = CasadiLookups(tr)
     for block in tr.costs + tr.constraints:
@@ -148,13 +154,7 @@ def test_compiled_blocks_give_the_dual_values_and_jacobians():
     gradient."""
     from tnt_drake.planners.refine_drake import BlockEvaluator, CompiledBlock
 
-    rng = np.random.default_rng(2)
-    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
-    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
-    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=7), cost_field=cost)
-    tr = problem.transcribe(8.0)
-    X = np.column_stack([rng.uniform(0.3, 2.5, 7), rng.uniform(0.3, 1.6, 7), rng.uniform(-1, 1, 7)])
-    z = tr.pack(X, rng.uniform(-0.9, 0.9, (6, 2)), 4.0)
+    tr, z = _wavy_transcription(seed=2, knots=7)
     for blocks, is_cost in ((tr.costs, True), (tr.constraints, False)):
         for block in blocks:
             ev = BlockEvaluator(block, tr)
@@ -177,13 +177,7 @@ def test_merged_bindings_evaluate_what_the_per_block_bindings_evaluate(compiled,
 
     from tnt_drake.planners import refine_drake
 
-    rng = np.random.default_rng(3)
-    model = QuasiStatic6DoF(height_field(lambda x, y: 0.1 * np.sin(3 * x) * np.cos(2 * y)))
-    cost = height_field(lambda x, y: 0.5 + 0.4 * np.sin(2 * x + y))
-    problem = RefineProblem(model, (0.5, 0.5, 0.2), (2.0, 1.2), cfg(knots=7), cost_field=cost)
-    tr = problem.transcribe(8.0)
-    X = np.column_stack([rng.uniform(0.3, 2.5, 7), rng.uniform(0.3, 1.6, 7), rng.uniform(-1, 1, 7)])
-    z = tr.pack(X, rng.uniform(-0.9, 0.9, (6, 2)), 4.0)
+    tr, z = _wavy_transcription(seed=3, knots=7)
 
     def evaluate(merge: bool):
         monkeypatch.setattr(refine_drake, "MERGE_NONLINEAR_BLOCKS", merge)
