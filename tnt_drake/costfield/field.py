@@ -447,6 +447,16 @@ class GridField:
         return self._table
 
     @property
+    def kernel_constants(self) -> np.ndarray:
+        """[10] float64: what a compiled lookup of :attr:`power_table` needs besides the table:
+        lo x, lo y, hi x, hi y (the domain), last cell column and row, 1 / resolution, the
+        out-of-map penalty weight, cells per table row, degree + 1."""
+        x0, x1, y0, y1 = self.domain
+        h, w = self.shape
+        return np.array([x0, y0, x1, y1, w - 2.0, h - 2.0, 1.0 / self._res, self.out_of_map_weight, w - 1.0,
+                         self.degree + 1.0])
+
+    @property
     def shape(self) -> tuple[int, int]:
         return self._values.shape  # type: ignore[return-value]
 

@@ -555,11 +555,8 @@ _EMPTY_MASK = np.zeros(1, dtype=np.bool_)
 
 
 def _pack_field(p: np.ndarray, o: int, fld: GridField) -> np.ndarray:
-    """Packs the field's geometry into ``p[o:o + 10]``; returns its float64 table, flat (a view)."""
-    x0, x1, y0, y1 = fld.domain
-    s = fld.degree + 1
-    p[o : o + 10] = [x0, y0, x1, y1, fld.shape[1] - 2.0, fld.shape[0] - 2.0, 1.0 / fld.resolution_m,
-                     fld.out_of_map_weight, fld.shape[1] - 1, s]
+    """Packs the field's lookup constants into ``p[o:o + 10]``; returns its float64 table, flat (a view)."""
+    p[o : o + 10] = fld.kernel_constants
     return fld.power_table.reshape(-1)
 
 

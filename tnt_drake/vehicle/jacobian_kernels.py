@@ -37,14 +37,6 @@ _SINC_SERIES_BELOW = 1e-2  # as tnt_drake.vehicle.model (a test checks that they
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 
 
-def field_geometry(field: GridField) -> np.ndarray:
-    """The lookup's constants of ``field``: [lo x, lo y, hi x, hi y, last cell column, last
-    cell row, 1 / resolution, penalty weight, cells per table row, degree + 1]."""
-    x0, x1, y0, y1 = field.domain
-    return np.array([x0, y0, x1, y1, field.shape[1] - 2.0, field.shape[0] - 2.0, 1.0 / field.resolution_m,
-                     field.out_of_map_weight, field.shape[1] - 1.0, field.degree + 1.0])
-
-
 @njit(**_JIT)
 def _value_grad_at(table, geo, x, y):
     """(v, dv/dx, dv/dy) of the field at one finite point (order 1 of ``_evaluate``)."""
@@ -207,7 +199,7 @@ def field_value_grad(field: GridField, x: np.ndarray, y: np.ndarray) -> tuple[np
     xs, ys = _column(x), _column(y)
     v = np.empty(xs.size)
     g = np.empty((xs.size, 2))
-    _field_kernel(field.power_table.reshape(-1), field_geometry(field), xs, ys, v, g)
+    _field_kernel(field.power_table.reshape(-1), field.kernel_constants, xs, ys, v, g)
     return v, g
 
 
@@ -219,7 +211,7 @@ def attitude_jacobian(field: GridField, params: VehicleParams, x: np.ndarray, y:
     zrp = np.empty((xs.size, 3))
     jac = np.empty((xs.size, 3, 3))
     wheels = np.asarray(params.wheel_positions_body, dtype=np.float64).reshape(4, 2)
-    _attitude_kernel(field.power_table.reshape(-1), field_geometry(field), wheels, float(params.track_m),
+    _attitude_kernel(field.power_table.reshape(-1), field.kernel_constants, wheels, float(params.track_m),
                      float(params.wheelbase_m), float(params.com_height_m), xs, ys, yaws, zrp, jac)
     return zrp, jac
 
@@ -237,4 +229,4 @@ def planar_step_jacobians(params: VehicleParams, dt: float, xyyaw: np.ndarray, u
     return nxt, a, b
 
 
-__all__ = ["attitude_jacobian", "field_geometry", "field_value_grad", "planar_step_jacobians"]
+__all__ = ["attitude_jacobian", "field_value_grad", "planar_step_jacobians"]
