@@ -335,22 +335,23 @@ def build_program(tr: Transcription, z0: np.ndarray, compiled: bool = False
                 ev.compile(tr, cost=False)
             nonlinear_cons.append(ev)
         evaluators.append(ev)
-    if not MERGE_NONLINEAR_BLOCKS:
+    if MERGE_NONLINEAR_BLOCKS:
+        if nonlinear_costs:
+            merged = MergedEvaluator(nonlinear_costs)
+            prog.AddCost(merged.cost, z[merged.vars_idx], description=merged.name)  # one gradient row
+        if nonlinear_cons:
+            merged = MergedEvaluator(nonlinear_cons)
+            lo = np.concatenate([e.block.lower.reshape(-1) for e in nonlinear_cons])
+            hi = np.concatenate([e.block.upper.reshape(-1) for e in nonlinear_cons])
+            binding = prog.AddConstraint(merged.constraint, lo, hi, z[merged.vars_idx], description=merged.name)
+            binding.evaluator().SetGradientSparsityPattern(merged.sparsity())
+    else:
         for ev in nonlinear_costs:
             prog.AddCost(ev.cost, z[ev.vars_idx], description=ev.block.name)
         for ev in nonlinear_cons:
             binding = prog.AddConstraint(ev.constraint, ev.block.lower.reshape(-1), ev.block.upper.reshape(-1),
                                          z[ev.vars_idx], description=ev.block.name)
             binding.evaluator().SetGradientSparsityPattern(ev.sparsity())
-    elif nonlinear_costs:
-        merged = MergedEvaluator(nonlinear_costs)
-        prog.AddCost(merged.cost, z[merged.vars_idx], description=merged.name)  # one gradient row
-    if MERGE_NONLINEAR_BLOCKS and nonlinear_cons:
-        merged = MergedEvaluator(nonlinear_cons)
-        lo = np.concatenate([e.block.lower.reshape(-1) for e in nonlinear_cons])
-        hi = np.concatenate([e.block.upper.reshape(-1) for e in nonlinear_cons])
-        binding = prog.AddConstraint(merged.constraint, lo, hi, z[merged.vars_idx], description=merged.name)
-        binding.evaluator().SetGradientSparsityPattern(merged.sparsity())
     prog.SetInitialGuess(z, z0)
     return prog, z, evaluators
 
