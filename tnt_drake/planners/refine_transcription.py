@@ -83,8 +83,8 @@ class RefineConfig:
             ``casadi.Function`` of its variables, evaluated in place through CasADi's buffer
             interface: the same spline and model as the CasADi backend, the same iterates to
             round-off). Since session 7 the numpy path's lookups are compiled
-            (:mod:`tnt_drake.vehicle.jacobian_kernels`) and it is the faster one: 0.99 s
-            against 1.62 s median on the 11 benchmark problems (load 2.6-3.7,
+            (:mod:`tnt_drake.vehicle.jacobian_kernels`) and it is the faster one: 0.685 s
+            against 1.073 s median on the 11 benchmark problems at tol 1e-4 (load 1.1-2.0,
             ``benchmarks/results/refine_levers.md``); the CasADi functions are also built
             per solve. Hence not the default.
     """
