@@ -1,8 +1,13 @@
 """Fit the ``tnt`` costmap's channel weights to simulated failure: non-negative logistic
 regression on training terrains, the regularisation chosen on validation terrains.
 
-    python scripts/fit_channel_weights.py --data datasets/enc_v2_eval --train-terrains 16 \
-        --out traversability/fitted.toml
+    python scripts/make_encoder_maps.py --out datasets/enc_v2      # the encoder's 78 maps
+    python scripts/fit_channel_weights.py --data datasets/enc_v2 --train-terrains 16 \
+        --val-terrains 8 --out traversability/fitted.toml
+
+(``datasets/enc_v2_eval``, named in older weight files, was a ``terrains/`` folder of these
+same maps: the command above on ``datasets/enc_v2`` reproduces the session-5 fit to the
+digit, 334 training runs and 32 validation runs.)
 
 Data: the by-terrain split of :func:`tnt_drake.data.dataset.split_terrains` over
 ``DATA/terrains/*.npz``: the fit sees only **train** terrains, the choice of the L2 strength
@@ -29,7 +34,7 @@ import numpy as np
 from scipy import optimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from validate_traversability import HEADINGS_DEG, auroc, evaluate_map, probe_cached  # noqa: E402
+from validate_traversability import HEADINGS_DEG, auroc, evaluate_map, probe_cached, terrain_maps_dir  # noqa: E402
 
 from tnt_drake.data.dataset import split_terrains  # noqa: E402
 from tnt_drake.data.probe import ProbeConfig  # noqa: E402
@@ -74,7 +79,7 @@ def fit_nonneg_logistic(x: np.ndarray, y: np.ndarray, l2: float) -> tuple[np.nda
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, required=True, help="folder with terrains/*.npz (the encoder's maps)")
+    ap.add_argument("--data", type=Path, required=True, help="the encoder's maps: a folder of *.npz (datasets/enc_v2) or a dataset with terrains/*.npz")
     ap.add_argument("--split-seed", type=int, default=0)
     ap.add_argument("--train-terrains", type=int, default=16, help="training terrains to probe (spread by name)")
     ap.add_argument("--val-terrains", type=int, default=8, help="validation terrains to probe")
@@ -88,10 +93,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, default=Path("runs/validate"))
     ap.add_argument("--out", type=Path, default=Path("traversability/fitted.toml"))
     args = ap.parse_args(argv)
-    terr = args.data / "terrains"
-    ids = sorted(p.stem for p in terr.glob("*.npz"))
+    terr = terrain_maps_dir(args.data)
+    ids = sorted(p.stem for p in terr.glob("*.npz")) if terr is not None else []
     if not ids:
-        sys.stderr.write(f"error: no maps in {terr}\n")
+        sys.stderr.write(f"error: no maps in {args.data} or {args.data / 'terrains'}\n")
         return 2
     split = split_terrains(ids, args.split_seed)
 

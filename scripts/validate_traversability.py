@@ -172,10 +172,22 @@ def bootstrap_diff(samples: list[dict[str, object]], a: str, b: str, n: int = 10
     return float(lo), float(hi)
 
 
+def terrain_maps_dir(data: Path) -> Path | None:
+    """The folder of ``DATA``'s terrain maps: ``DATA/terrains`` for a collected dataset
+    (``tnt-drake collect``), else ``DATA`` itself when it holds ``*.npz`` maps (the encoder's
+    maps, ``scripts/make_encoder_maps.py --out datasets/enc_v2``); None when neither."""
+    if (data / "terrains").is_dir():
+        return data / "terrains"
+    if data.is_dir() and any(data.glob("*.npz")):
+        return data
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)  # recorded in the report as the command
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=Path("datasets/kino_v1"))
+    ap.add_argument("--data", type=Path, default=Path("datasets/kino_v1"),
+                    help="a collected dataset (its terrains/) or a folder of maps such as datasets/enc_v2")
     ap.add_argument("--split-seed", type=int, default=0)
     ap.add_argument("--split", choices=("test", "val"), default="test",
                     help="which held-out split's terrains (default test; val is for choosing channel weights)")
@@ -204,8 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     gen_group = f"held-out generated terrains ({args.split} split)"
     groups: dict[str, list[tuple[str, ElevationMap]]] = {gen_group: [], "real rock-bed scans": []}
     notes: list[str] = []
-    terr_dir = args.data / "terrains"
-    if terr_dir.is_dir():
+    terr_dir = terrain_maps_dir(args.data)
+    if terr_dir is not None:
         ids = sorted(p.stem for p in terr_dir.glob("*.npz"))
         test = split_terrains(ids, args.split_seed)[args.split]
         # spread over difficulties: sort by difficulty in the id, take evenly spaced ones

@@ -53,3 +53,30 @@ def test_validate_kinodynamics_reports_the_collect_command_that_reproduces_the_d
     plain = {"args": {"minutes": 2.0, "shard_minutes": 1.0, "seed": 3, "terrains": ["plane"], "sim": {}}}
     assert module.collect_command(plain).endswith("--terrain plane --out DIR")
     assert module.collect_workers(plain) == "unknown"
+
+
+def test_validation_scripts_find_maps_in_a_dataset_or_a_plain_folder(tmp_path):
+    """`--data` of validate_traversability / fit_channel_weights takes a collected dataset
+    (its terrains/) or the encoder's folder of maps (datasets/enc_v2); the weights' own
+    fit once read a terrains/ copy of those maps that nothing recorded how to make."""
+    import importlib.util
+
+    import numpy as np
+
+    from tnt_drake.terrain.elevation_map import ElevationMap
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    spec = importlib.util.spec_from_file_location("vt_script", REPO / "scripts" / "validate_traversability.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    plain, dataset, empty = tmp_path / "plain", tmp_path / "dataset", tmp_path / "empty"
+    for folder in (plain, dataset / "terrains", empty):
+        folder.mkdir(parents=True)
+    flat = ElevationMap(np.zeros((4, 4), np.float32), 0.1)
+    flat.save(plain / "a.npz")
+    flat.save(dataset / "terrains" / "b.npz")
+    assert module.terrain_maps_dir(plain) == plain
+    assert module.terrain_maps_dir(dataset) == dataset / "terrains"
+    assert module.terrain_maps_dir(empty) is None
+    assert module.terrain_maps_dir(tmp_path / "missing") is None
