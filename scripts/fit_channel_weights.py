@@ -128,8 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         "# Channel weights of the `tnt` costmap, FITTED (scripts/fit_channel_weights.py): non-negative",
         "# logistic regression of simulated failure (tnt-drake probe, the new crawler) on the 14 normalised",
-        f"# channels, on {len(y_tr)} probe runs over TRAIN terrains of {args.data}; L2 = {l2:g} chosen on",
-        f"# {len(y_va)} runs over VAL terrains (AUROC there {val_auc:.3f}; on train {tr_auc:.3f}). Test terrains",
+        f"# channels, on {len(y_tr)} probe runs ({int(y_tr.sum())} failed) over TRAIN terrains of {args.data}; L2 = {l2:g}",
+        f"# chosen on {len(y_va)} runs ({int(y_va.sum())} failed) over VAL terrains (AUROC there {val_auc:.3f}; on train",
+        f"# {tr_auc:.3f}). Test terrains",
         "# and the real scans were not used. Channels whose own training AUROC is <= 0.5 weigh 0"
         + (f" (dropped: {', '.join(dropped)})." if dropped else "."),
         f"# Command: {command}",

@@ -43,6 +43,11 @@ History of the pin (it changes only with a stated reason):
   lookups' Jacobians in compiled loops (the same to 1e-11). SNOPT ran the same 51 major
   iterations to the same optimum within its 1e-4 tolerance: J 5.72653222 against
   5.72653213, positions within 9.5e-5 m, angles within 3.1e-4 rad.
+* Re-recorded (session 9) when the map encoder was retrained on labels from the v3-trained
+  dvel / dpose, the channel weights refitted on a larger probe (2,094 training runs, was 334)
+  and the planning blend reselected (alpha 0): a new ``tnt`` costmap, hence a new plan (it
+  passes north of the boulder, 2.61 m, max |roll| 0.27 rad; refined J 5.956 on the new
+  costmap, not comparable with the numbers above).
 """
 
 from __future__ import annotations
