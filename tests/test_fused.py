@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import dataclasses
 from pathlib import Path
 
@@ -139,6 +141,28 @@ def test_per_step_kernels_equal_model_and_cost(testbed):
     assert float((fz.step_cost(prev, cur, u[:, 4], u[:, 3]) - cost.step_cost(prev, cur, u[:, 4], u[:, 3])
                   ).abs().max()) < 1e-10
     assert float((fz.terminal_cost(cur) - cost.terminal_cost(cur)).abs().max()) < 1e-10
+
+
+def test_per_step_cost_kernel_checks_the_turned_footprint_against_the_edges(testbed):
+    """The compiled off-map test (footprint corners by yaw) equals the torch term's, on states
+    spread over and past the map's edges at every heading."""
+    dyn, cost = models(testbed, "6dof", False)
+    emap, _ = testbed
+    x1, y1 = emap.shape[1] * emap.resolution_m, emap.shape[0] * emap.resolution_m
+    g = torch.Generator().manual_seed(3)
+    cur = torch.zeros(2000, NX, dtype=torch.float64)
+    cur[:, S.X] = torch.rand(2000, generator=g, dtype=torch.float64) * (x1 + 0.4) - 0.2
+    cur[:, S.Y] = torch.rand(2000, generator=g, dtype=torch.float64) * (y1 + 0.4) - 0.2
+    cur[:, S.YAW] = (torch.rand(2000, generator=g, dtype=torch.float64) * 2 - 1) * math.pi
+    prev, u = cur.clone(), torch.zeros(2000, 2, dtype=torch.float64)
+    fz = fuse(dyn, cost)
+    bounds = next(t for t in cost.running if t.name == "off_map")
+    assert bounds.half_length_m > 0 and bounds.half_width_m > 0  # the vehicle's footprint, not the centre
+    off = bounds.violated(cur)
+    assert 200 < int(off.sum()) < 1800
+    got, want = fz.step_cost(prev, cur, u, u), cost.step_cost(prev, cur, u, u)
+    assert float((got - want).abs().max()) < 1e-9
+    assert bool((want[off] >= bounds.hard_penalty).all())
 
 
 def test_goal_and_map_changes_are_read_at_each_call(testbed):

@@ -372,8 +372,9 @@ def test_attitude_limits_are_respected_on_a_tilted_plane(limited):
         yaw0 = math.pi / 2 - feasible - 0.1
     angle = S.ROLL if limited == "roll" else S.PITCH
     dist = 2.6
-    start = state(0.3, 0.3, yaw=yaw0)
-    goal = (0.3 + dist * math.cos(heading), 0.3 + dist * math.sin(heading))
+    # (0.4, 0.4): the footprint, turned by yaw0, clears the off-map margin from the first state on
+    start = state(0.4, 0.4, yaw=yaw0)
+    goal = (0.4 + dist * math.cos(heading), 0.4 + dist * math.sin(heading))
     dyn = QuasiStatic6DoF(emap, params=params)
     cm = flat_costmap()
 
@@ -451,6 +452,32 @@ def test_goal_smoothness_and_terminal_terms():
     bounds = MapBoundsTerm((0.0, 3.0, 0.0, 3.0), margin_m=0.2, hard_penalty=7.0)
     assert float(bounds.step(a, state(0.1, 1.0)[None], u, up)[0]) == 7.0
     assert float(bounds.step(a, state(0.3, 1.0)[None], u, up)[0]) == 0.0
+
+
+def test_map_bounds_keep_the_turned_footprint_inside_as_the_simulator_does():
+    """The corners of a 0.48 x 0.30 m footprint, turned by the yaw, against the simulator's own
+    off-map rule (`out_of_map_cause`): the centre alone let the corners over the edge."""
+    from tnt_drake.sim.events import out_of_map_cause
+    from tnt_drake.vehicle.params import V4W
+
+    bounds = (0.0, 3.1, 0.0, 1.3)
+    term = MapBoundsTerm(bounds, margin_m=0.05, hard_penalty=7.0, half_length_m=V4W.footprint_length_m / 2,
+                         half_width_m=V4W.footprint_width_m / 2)
+    # along the north edge at yaw 0 the half width counts (0.15 + 0.05): 1.09 is inside, 1.11 not
+    assert not bool(term.violated(state(1.5, 1.09)[None])[0])
+    assert bool(term.violated(state(1.5, 1.11)[None])[0])
+    # turned 90 deg the half length counts there (0.24 + 0.05)
+    assert bool(term.violated(state(1.5, 1.05, yaw=math.pi / 2)[None])[0])
+    assert not bool(term.violated(state(1.5, 1.05, yaw=0.0)[None])[0])
+    rng = np.random.default_rng(0)
+    xs, ys = rng.uniform(-0.1, 3.2, 400), rng.uniform(-0.1, 1.4, 400)
+    yaws = rng.uniform(-math.pi, math.pi, 400)
+    got = term.violated(torch.stack([state(x, y, yaw=w) for x, y, w in zip(xs, ys, yaws, strict=True)]))
+    want = [out_of_map_cause(x, y, w, bounds, 0.05, V4W) is not None for x, y, w in zip(xs, ys, yaws, strict=True)]
+    assert got.tolist() == want
+    assert 50 < sum(want) < 350  # both sides are exercised
+    with pytest.raises(ConfigError, match="leaves no room"):
+        MapBoundsTerm((0.0, 0.5, 0.0, 0.5), margin_m=0.05, half_length_m=0.24, half_width_m=0.15)
 
 
 def test_rollout_cost_equals_per_step_sum_and_breakdown():

@@ -48,6 +48,9 @@ History of the pin (it changes only with a stated reason):
   and the planning blend reselected (alpha 0): a new ``tnt`` costmap, hence a new plan (it
   passes north of the boulder, 2.61 m, max |roll| 0.27 rad; refined J 5.956 on the new
   costmap, not comparable with the numbers above).
+* Re-recorded (session 9) when MPPI's off-map term began to keep the vehicle's turned
+  footprint 0.05 m inside the map (the simulator's rule; it watched the centre alone): the
+  plan no longer runs along the north edge but south of the boulder (2.34 m, J 5.744).
 """
 
 from __future__ import annotations

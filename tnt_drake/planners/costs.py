@@ -63,7 +63,11 @@ class CostWeights:
         smooth_per_step: squared change of the (unitless, [-1, 1]) controls between steps.
         hard_penalty: cost of one step in a lethal cell, off the map, or beyond the
             vehicle's ``max_roll_rad`` / ``max_pitch_rad``.
-        off_map_margin_m: the vehicle centre must stay this far inside the map's edges.
+        off_map_margin_m: the vehicle's footprint (``VehicleParams.footprint_length_m`` x
+            ``footprint_width_m``, turned by its yaw) must stay this far inside the map's
+            edges. 0.05 m, the simulator's own rule for ending an episode off the map
+            (``SimConfig.out_of_map_margin_m``): a planner that watched only the centre drove
+            the corners over the edge (8-13 % of the issue-15 episodes ended ``out_of_map``).
         terminal_ctg: weight of the coarse A* cost-to-go at the last state (A* cost unit).
         terminal_dist_per_m: weight of the Euclidean distance to the goal at the last state,
             used only when no cost-to-go is given (plain MPPI).
@@ -77,7 +81,7 @@ class CostWeights:
     soft_pitch_rad: float | None = None
     smooth_per_step: float = 0.2
     hard_penalty: float = 1.0e4
-    off_map_margin_m: float = 0.0
+    off_map_margin_m: float = 0.05
     terminal_ctg: float = 1.0
     terminal_dist_per_m: float = 1.0
 
@@ -244,22 +248,39 @@ class SmoothnessTerm:
 
 
 class MapBoundsTerm:
-    """``hard_penalty`` per step whose centre is off the map (or within ``margin_m`` of its edges)."""
+    """``hard_penalty`` per step whose footprint comes within ``margin_m`` of the map's edges.
+
+    The footprint is the ``half_length_m`` x ``half_width_m`` rectangle around the centre,
+    turned by the yaw (0 x 0: the centre alone). Its corners reach
+    ``ex = a |cos yaw| + b |sin yaw|`` along x and ``ey = a |sin yaw| + b |cos yaw|`` along y
+    from the centre: the simulator's planar corner test
+    (:func:`tnt_drake.sim.events.out_of_map_cause`) in closed form.
+    """
 
     name = "off_map"
 
-    def __init__(self, bounds: Sequence[float], margin_m: float = 0.0, hard_penalty: float = 1.0e4):
+    def __init__(self, bounds: Sequence[float], margin_m: float = 0.0, hard_penalty: float = 1.0e4,
+                 half_length_m: float = 0.0, half_width_m: float = 0.0):
         x0, x1, y0, y1 = (float(b) for b in bounds)
         m = float(margin_m)
-        if not (x1 - x0 > 2 * m and y1 - y0 > 2 * m):
-            raise ConfigError(f"off-map margin {m} m leaves no room inside the map bounds {bounds}")
+        a, b = float(half_length_m), float(half_width_m)
+        if not (a >= 0.0 and b >= 0.0):
+            raise ConfigError(f"footprint half sizes must be >= 0, got {a} x {b} m")
+        room = m + max(a, b)  # (the footprint fits the map in some heading)
+        if not (x1 - x0 > 2 * room and y1 - y0 > 2 * room):
+            raise ConfigError(f"off-map margin {m} m with a {2 * a:g} x {2 * b:g} m footprint leaves no room "
+                              f"inside the map bounds {bounds}")
         self.x0, self.x1, self.y0, self.y1 = x0 + m, x1 - m, y0 + m, y1 - m
+        self.half_length_m, self.half_width_m = a, b
         self.hard_penalty = float(hard_penalty)
 
     def violated(self, state: torch.Tensor) -> torch.Tensor:
-        x, y = state[..., S.X], state[..., S.Y]
+        x, y, yaw = state[..., S.X], state[..., S.Y], state[..., S.YAW]
+        c, s = torch.cos(yaw).abs(), torch.sin(yaw).abs()
+        ex = self.half_length_m * c + self.half_width_m * s
+        ey = self.half_length_m * s + self.half_width_m * c
         # written as "not inside" so that a NaN position counts as off the map
-        return ~((x >= self.x0) & (x <= self.x1) & (y >= self.y0) & (y <= self.y1))
+        return ~((x - ex >= self.x0) & (x + ex <= self.x1) & (y - ey >= self.y0) & (y + ey <= self.y1))
 
     def step(self, prev: torch.Tensor, cur: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         return self.hard_penalty * self.violated(cur).to(cur.dtype)
@@ -465,7 +486,8 @@ RUNNING_TERMS: dict[str, Callable[[CostContext], RunningTerm]] = {
     "goal": lambda c: GoalDistanceTerm(c.weights.goal_per_m_s, c.dt),
     "attitude": _attitude_term,
     "smoothness": lambda c: SmoothnessTerm(c.weights.smooth_per_step),
-    "off_map": lambda c: MapBoundsTerm(c.bounds, c.weights.off_map_margin_m, c.weights.hard_penalty),
+    "off_map": lambda c: MapBoundsTerm(c.bounds, c.weights.off_map_margin_m, c.weights.hard_penalty,
+                                       c.params.footprint_length_m / 2.0, c.params.footprint_width_m / 2.0),
 }
 TERMINAL_TERMS: dict[str, Callable[[CostContext], TerminalTerm]] = {
     "cost_to_go": lambda c: CostToGoTerm(c.weights.terminal_ctg),  # guided / TNT MPPI

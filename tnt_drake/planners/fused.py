@@ -80,7 +80,8 @@ _BOUNDS_ON, _BX0, _BX1, _BY0, _BY1 = 56, 57, 58, 59, 60
 _CTG_ON, _CTG_W, _CTG_OX, _CTG_OY, _CTG_RES, _CTG_W_CELLS, _CTG_H_CELLS = 61, 62, 63, 64, 65, 66, 67
 _CTG_B0, _CTG_B1, _CTG_B2, _CTG_B3, _CTG_FILL = 68, 69, 70, 71, 72
 _TD_ON, _TD_W, _TD_GX, _TD_GY = 73, 74, 75, 76
-_N_PARAMS = 77
+_BHA, _BHB = 77, 78  # the bounds term's footprint half length and half width
+_N_PARAMS = 79
 _EPS = _LENGTH_EPS_M2
 
 
@@ -288,8 +289,9 @@ def _step(p, htable, x, y, yaw, cy, sy, roll_prev, pitch_prev, thr, st):
 
 
 @njit(**_INLINE)
-def _running(p, ctable, lethal, px, py, x, y, roll, pitch, u0, u1, up0, up1):
-    """Running cost of the step (px, py) -> (x, y, roll, pitch) under u after u_prev."""
+def _running(p, ctable, lethal, px, py, x, y, roll, pitch, cyaw, syaw, u0, u1, up0, up1):
+    """Running cost of the step (px, py) -> (x, y, roll, pitch, yaw) under u after u_prev
+    (the yaw as its cosine and sine)."""
     c = 0.0
     hard = p[_HARD]
     if p[_TRAV_ON] > 0.0:
@@ -323,7 +325,10 @@ def _running(p, ctable, lethal, px, py, x, y, roll, pitch, u0, u1, up0, up1):
     d1 = u1 - up1
     c += p[_SMOOTH_W] * (d0 * d0 + d1 * d1)
     if p[_BOUNDS_ON] > 0.0:
-        if not (x >= p[_BX0] and x <= p[_BX1] and y >= p[_BY0] and y <= p[_BY1]):
+        ac, as_ = abs(cyaw), abs(syaw)
+        ex = p[_BHA] * ac + p[_BHB] * as_
+        ey = p[_BHA] * as_ + p[_BHB] * ac
+        if not (x - ex >= p[_BX0] and x + ex <= p[_BX1] and y - ey >= p[_BY0] and y + ey <= p[_BY1]):
             c += hard
     return c
 
@@ -447,7 +452,8 @@ def _rollout_cost_kernel(p, htable, ctable, lethal, ctg, state0, controls, u_pre
                 up0, up1 = u_prev[0], u_prev[1]
             else:
                 up0, up1 = controls[k, t - 1, 0], controls[k, t - 1, 1]
-            w[_WTOTAL, k] += _running(p, ctable, lethal, w[_WPX, k], w[_WPY, k], xn, yn, rn, pn, u0, u1, up0, up1)
+            w[_WTOTAL, k] += _running(p, ctable, lethal, w[_WPX, k], w[_WPY, k], xn, yn, rn, pn, w[_WC, k], w[_WS, k],
+                                      u0, u1, up0, up1)
             if sixdof:
                 wx, wy = (rn - w[_WROLL, k]) * inv_dt, (pn - w[_WPITCH, k]) * inv_dt
             else:
@@ -486,7 +492,7 @@ def _step_cost_kernel(p, ctable, lethal, prev, cur, u, u_prev, out):
     """Running cost of one step of K samples -> out[K]."""
     for k in range(cur.shape[0]):
         out[k] = _running(p, ctable, lethal, prev[k, 0], prev[k, 1], cur[k, 0], cur[k, 1], cur[k, 3], cur[k, 4],
-                          u[k, 0], u[k, 1], u_prev[k, 0], u_prev[k, 1])
+                          math.cos(cur[k, 5]), math.sin(cur[k, 5]), u[k, 0], u[k, 1], u_prev[k, 0], u_prev[k, 1])
 
 
 @njit(**_KERNEL)
@@ -649,7 +655,8 @@ class FusedRollout:
             elif kind is SmoothnessTerm:
                 p[_SMOOTH_W] = term.weight
             elif kind is MapBoundsTerm:
-                p[[_BOUNDS_ON, _BX0, _BX1, _BY0, _BY1]] = [1.0, term.x0, term.x1, term.y0, term.y1]
+                p[[_BOUNDS_ON, _BX0, _BX1, _BY0, _BY1, _BHA, _BHB]] = [
+                    1.0, term.x0, term.x1, term.y0, term.y1, term.half_length_m, term.half_width_m]
             else:
                 raise NotFusable(f"running term {kind.__name__}")
         hards = {float(t.hard_penalty) for t in cost.running if hasattr(t, "hard_penalty")}
