@@ -478,6 +478,7 @@ def test_map_bounds_keep_the_turned_footprint_inside_as_the_simulator_does():
     assert 50 < sum(want) < 350  # both sides are exercised
     with pytest.raises(ConfigError, match="leaves no room"):
         MapBoundsTerm((0.0, 0.5, 0.0, 0.5), margin_m=0.05, half_length_m=0.24, half_width_m=0.15)
+    MapBoundsTerm((0.0, 0.45, 0.0, 0.65), margin_m=0.05, half_length_m=0.24, half_width_m=0.15)  # fits heading north
 
 
 def test_rollout_cost_equals_per_step_sum_and_breakdown():

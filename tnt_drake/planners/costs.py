@@ -266,8 +266,9 @@ class MapBoundsTerm:
         a, b = float(half_length_m), float(half_width_m)
         if not (a >= 0.0 and b >= 0.0):
             raise ConfigError(f"footprint half sizes must be >= 0, got {a} x {b} m")
-        room = m + max(a, b)  # (the footprint fits the map in some heading)
-        if not (x1 - x0 > 2 * room and y1 - y0 > 2 * room):
+        wx, wy = x1 - x0 - 2 * m, y1 - y0 - 2 * m
+        # the footprint must fit inside in one of the two axis-aligned headings at least
+        if not ((wx > 2 * a and wy > 2 * b) or (wx > 2 * b and wy > 2 * a)):
             raise ConfigError(f"off-map margin {m} m with a {2 * a:g} x {2 * b:g} m footprint leaves no room "
                               f"inside the map bounds {bounds}")
         self.x0, self.x1, self.y0, self.y1 = x0 + m, x1 - m, y0 + m, y1 - m
