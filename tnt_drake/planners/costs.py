@@ -66,8 +66,9 @@ class CostWeights:
         off_map_margin_m: the vehicle's footprint (``VehicleParams.footprint_length_m`` x
             ``footprint_width_m``, turned by its yaw) must stay this far inside the map's
             edges. 0.05 m, the simulator's own rule for ending an episode off the map
-            (``SimConfig.out_of_map_margin_m``): a planner that watched only the centre drove
-            the corners over the edge (8-13 % of the issue-15 episodes ended ``out_of_map``).
+            (``SimConfig.out_of_map_margin_m``); it watched only the centre before. The bounds
+            are the planning map's: on a robot-centred local map whose cells past the world's
+            edge are unknown (the simulator's), this term does not see the world's edge.
         terminal_ctg: weight of the coarse A* cost-to-go at the last state (A* cost unit).
         terminal_dist_per_m: weight of the Euclidean distance to the goal at the last state,
             used only when no cost-to-go is given (plain MPPI).
