@@ -300,6 +300,23 @@ def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     # other settings into the same folder: refused
     assert cli_main(args[:-4] + ["--timeout-s", "3", "--out", str(out)]) == 2
     assert "other settings" in capsys.readouterr().err
+    # uncropped local maps are other settings too
+    assert cli_main(args + ["--uncropped-local-maps"]) == 2
+    assert "other settings" in capsys.readouterr().err
+    # a run recorded before crop_local_maps existed was uncropped: it resumes as such, not as cropped
+    run = json.loads((out / "run.json").read_text())
+    del run["config"]["crop_local_maps"]
+    (out / "run.json").write_text(json.dumps(run))
+    assert cli_main(args + ["--no-plots"]) == 2
+    assert cli_main(args + ["--no-plots", "--uncropped-local-maps"]) == 0
+    assert "0 to run, 1 already finished (skipped)" in capsys.readouterr().err
+
+
+def test_closed_loop_config_from_an_old_record_is_uncropped():
+    assert cl.ClosedLoopConfig().crop_local_maps is True
+    assert cl.ClosedLoopConfig.from_dict({"timeout_s": 5.0}).crop_local_maps is False  # recorded before session 10
+    assert cl.ClosedLoopConfig.from_dict({"crop_local_maps": True}).crop_local_maps is True
+    assert cl.ClosedLoopConfig.from_dict({"local_maps": False}).crop_local_maps is True  # no local maps: moot
 
 
 @pytest.mark.parametrize("extra, message", [

@@ -442,6 +442,31 @@ def test_local_map_is_robot_centred_and_cut_from_the_true_terrain():
     assert sim.map_due
 
 
+def test_local_map_cropped_to_the_map_ends_at_the_worlds_edge():
+    emap = flat_map(2.0)
+    sim = VehicleSim(emap)
+    sim.reset(0.4, 1.9 - 0.3, 0.0, seed=0)  # 0.4 m from the west edge, 0.4 m from the north edge
+    full = sim.local_elevation_map(size_cells=100, resolution_m=0.01)
+    cut = sim.local_elevation_map(size_cells=100, resolution_m=0.01, crop_to_map=True)
+    assert np.isnan(full.heights).any() and not np.isnan(cut.heights).any()
+    x0, x1, y0, y1 = emap.bounds
+    cx0, cx1, cy0, cy1 = cut.bounds
+    # the same lattice, trimmed: its west and north edges are the world's (to a cell), the rest the window's
+    assert x0 - 1e-9 <= cx0 < x0 + 0.01 and y1 - 0.01 < cy1 <= y1 + 1e-9
+    assert cx1 == pytest.approx(full.bounds[1]) and cy0 == pytest.approx(full.bounds[2])
+    rows = slice(round((cy0 - full.bounds[2]) / 0.01), round((cy1 - full.bounds[2]) / 0.01))
+    cols = slice(round((cx0 - full.bounds[0]) / 0.01), round((cx1 - full.bounds[0]) / 0.01))
+    np.testing.assert_array_equal(cut.heights, full.heights[rows, cols])
+    assert np.isfinite(full.heights[rows, cols]).all() and np.isnan(full.heights).sum() == full.heights.size - cut.heights.size
+    assert cut.meta["cropped_to_map"] is True
+    inside = sim.local_elevation_map(size_cells=40, resolution_m=0.01, crop_to_map=True)
+    assert inside.shape == (40, 40)  # a window wholly on the map is not cut
+    from tnt_drake.sim.sensing import local_elevation_map
+
+    with pytest.raises(InvalidInputError, match="does not overlap"):
+        local_elevation_map(emap, sim.filled, (5.0, 5.0), 20, 0.01, crop_to_map=True)
+
+
 def test_grid_sampler_matches_point_sampler():
     emap = generate("rock_testbed", 3, 0.5, size_x_m=1.0, size_y_m=0.8, resolution_m=0.008)
     filled = fill_unknown(emap.heights)

@@ -67,6 +67,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-latency", action="store_true",
                    help="commands and maps act at once, whatever they cost (an infinitely fast computer)")
     p.add_argument("--global-map", action="store_true", help="plan on the whole world map, not local maps")
+    p.add_argument("--uncropped-local-maps", action="store_true",
+                   help="keep local maps' cells beyond the world's edge (as unknown) instead of cutting the maps "
+                        "at the edge (the behaviour before session 10)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
     p.add_argument("--record", action="store_true",
@@ -128,7 +131,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"--difficulties must be comma-separated numbers in [0, 1], got {args.difficulties!r}")
     config = ClosedLoopConfig(timeout_s=args.timeout_s, step_budget_fraction=args.step_budget_fraction,
                               clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map,
-                              wall_budget_factor=args.wall_budget_factor)
+                              crop_local_maps=not args.uncropped_local_maps, wall_budget_factor=args.wall_budget_factor)
     courses, rejected = [], []
     if args.maps:  # user input first: its errors (exit 2) before any slow work
         c, r = map_courses(args.maps, args.course_seed)

@@ -83,6 +83,12 @@ class ClosedLoopConfig:
             an "infinitely fast computer" reference.
         goal_radius_m: the episode succeeds when the chassis is this close to the goal.
         local_maps: plan on robot-centred local maps (True) or on the whole world map.
+        crop_local_maps: cut local maps at the world's edge (True), so the planner's map
+            ends where the world does and MPPI's off-map term keeps the footprint on it.
+            False keeps the whole window, with unknown (NaN) cells beyond the edge: the
+            unknown policy costs those 0.8 and keeps them passable, so the planner cannot
+            tell the world's edge from an unscanned patch (session 9: 36 of `tnt_tal_mppi`'s
+            84 failures left the world that way).
         map_noise_std_m: height noise of the simulated mapper (m).
         start_jitter_m, start_yaw_jitter_deg: std of the seeded start perturbation of an
             episode (position in x and y, and yaw); 0 drives the course's start as it is.
@@ -94,6 +100,7 @@ class ClosedLoopConfig:
     latency: bool = True
     goal_radius_m: float = 0.2
     local_maps: bool = True
+    crop_local_maps: bool = True
     map_noise_std_m: float = 0.0
     start_jitter_m: float = 0.02
     start_yaw_jitter_deg: float = 4.0
@@ -110,13 +117,16 @@ class ClosedLoopConfig:
         check_number(self, "wall_budget_factor", prefix=p, ge=1, le=20)
         for name in ("start_jitter_m", "start_yaw_jitter_deg"):
             check_number(self, name, prefix=p, ge=0)
-        for name in ("latency", "local_maps", "end_on_stall"):
+        for name in ("latency", "local_maps", "crop_local_maps", "end_on_stall"):
             check_bool(self, name, prefix=p)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopConfig:
         names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
+        kept = {k: v for k, v in d.items() if k in names}
+        if d.get("local_maps", True) and "crop_local_maps" not in d:
+            kept["crop_local_maps"] = False  # recorded before the field existed (session 10): uncropped
+        return cls(**kept)
 
 
 class _Timer:
@@ -210,7 +220,9 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
                              goal_radius_m=config.goal_radius_m, seed=seed)
 
     def cut_map() -> Any:
-        return sim.local_elevation_map(noise_std_m=config.map_noise_std_m) if config.local_maps else emap
+        if not config.local_maps:
+            return emap
+        return sim.local_elevation_map(noise_std_m=config.map_noise_std_m, crop_to_map=config.crop_local_maps)
 
     def update(m: Any, pose: np.ndarray, cut: int, ready: int) -> float:
         with _Timer() as tm:
@@ -397,7 +409,8 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
     run_file = out / "run.json"
     if run_file.is_file():
         old = json.loads(run_file.read_text())
-        if (old.get("config") != settings["config"] or old.get("course_seed") != settings["course_seed"]
+        old_config = asdict(ClosedLoopConfig.from_dict(old["config"])) if isinstance(old.get("config"), dict) else None
+        if (old_config != settings["config"] or old.get("course_seed") != settings["course_seed"]
                 or old.get("version") != RECORD_VERSION):
             raise ConfigError(f"{out} holds a run with other settings ({old.get('config')}, course seed "
                               f"{old.get('course_seed')}); use a new --out folder or the same settings")

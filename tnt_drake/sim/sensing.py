@@ -5,8 +5,11 @@ The true terrain is the simulated surface, i.e. the map with unknown cells fille
 with the robot) of ``size_cells x size_cells`` cells of ``resolution_m``, centred on the
 robot's (x, y); each cell centre is resampled bilinearly from the true heights (beyond the
 outermost cell centres, within the map's edge, the edge value is held). Cells outside the
-map are NaN. Optional sensor effects: Gaussian height noise and a random fraction of
-missing (NaN) cells, both drawn from an explicit ``numpy.random.Generator``.
+map are NaN, or, with ``crop_to_map``, cut away: the window is then trimmed to the rows and
+columns over the terrain, on the same lattice, so that the map's own edge is the world's edge
+(a mapper that reports only what it has measured). Optional sensor effects: Gaussian height
+noise and a random fraction of missing (NaN) cells, both drawn from an explicit
+``numpy.random.Generator``.
 """
 
 from __future__ import annotations
@@ -68,12 +71,17 @@ def local_elevation_map(
     missing_fraction: float = 0.0,
     rng: np.random.Generator | None = None,
     meta: dict[str, Any] | None = None,
+    crop_to_map: bool = False,
 ) -> ElevationMap:
     """A ``size_cells x size_cells`` map of ``resolution_m`` centred on ``center_xy`` (see module doc).
 
     ``filled``: the true heights on ``emap``'s grid (unknown cells filled).
 
     ``rng`` is required when ``noise_std_m > 0`` or ``missing_fraction > 0``.
+
+    ``crop_to_map``: drop the rows and columns whose cell centres lie off ``emap`` (they would
+    be all NaN), so the result covers only the window's part over the terrain. Raises
+    :class:`InvalidInputError` when no cell centre of the window lies on the map.
     """
     if isinstance(size_cells, bool) or not isinstance(size_cells, (int, np.integer)) or size_cells < 2:
         raise InvalidInputError(f"size_cells must be an integer >= 2, got {size_cells!r}")
@@ -90,12 +98,22 @@ def local_elevation_map(
     origin = (cx - n * resolution_m / 2.0, cy - n * resolution_m / 2.0)
     xs = origin[0] + (np.arange(n) + 0.5) * resolution_m
     ys = origin[1] + (np.arange(n) + 0.5) * resolution_m
+    if crop_to_map:
+        x0, x1, y0, y1 = emap.bounds
+        keep_x = np.flatnonzero((xs >= x0) & (xs < x1))  # the rule sample_grid uses for NaN
+        keep_y = np.flatnonzero((ys >= y0) & (ys < y1))
+        if keep_x.size == 0 or keep_y.size == 0:
+            raise InvalidInputError(f"the local map window around ({cx:.3f}, {cy:.3f}) does not overlap the map "
+                                    f"(bounds {tuple(round(b, 3) for b in emap.bounds)})")
+        xs, ys = xs[keep_x[0]:keep_x[-1] + 1], ys[keep_y[0]:keep_y[-1] + 1]
+        origin = (origin[0] + keep_x[0] * resolution_m, origin[1] + keep_y[0] * resolution_m)
     heights = sample_grid(emap, filled, xs, ys)
     if noise_std_m > 0:
         heights += rng.normal(0.0, noise_std_m, size=heights.shape)
     if missing_fraction > 0:
         heights[rng.random(size=heights.shape) < missing_fraction] = np.nan
     info = {"source": "tnt_drake.sim.local_elevation_map", "center_xy": [cx, cy],
-            "noise_std_m": float(noise_std_m), "missing_fraction": float(missing_fraction)}
+            "noise_std_m": float(noise_std_m), "missing_fraction": float(missing_fraction),
+            "cropped_to_map": bool(crop_to_map)}
     info.update(meta or {})
     return ElevationMap(heights.astype(np.float32), float(resolution_m), origin, info)

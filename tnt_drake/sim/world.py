@@ -232,6 +232,7 @@ class VehicleSim:
         noise_std_m: float = 0.0,
         missing_fraction: float = 0.0,
         rng: np.random.Generator | None = None,
+        crop_to_map: bool = False,
     ) -> ElevationMap:
         """Robot-centred map cut from the true terrain (:func:`tnt_drake.sim.sensing.local_elevation_map`).
 
@@ -254,6 +255,7 @@ class VehicleSim:
             missing_fraction=missing_fraction,
             rng=self._rng if rng is None else rng,
             meta={"t": self.t, "pose": self._obs.pose.tolist()},
+            crop_to_map=crop_to_map,
         )
 
     # ---- episode ----------------------------------------------------------------------
