@@ -6,8 +6,8 @@ with the robot) of ``size_cells x size_cells`` cells of ``resolution_m``, centre
 robot's (x, y); each cell centre is resampled bilinearly from the true heights (beyond the
 outermost cell centres, within the map's edge, the edge value is held). Cells outside the
 map are NaN, or, with ``crop_to_map``, cut away: the window is then trimmed to the rows and
-columns over the terrain, on the same lattice, so that the map's own edge is the world's edge
-(a mapper that reports only what it has measured). Optional sensor effects: Gaussian height
+columns of whole cells over the terrain, on the same lattice, so that the map's own edge is the
+world's edge to within a cell (a mapper that reports only what it has measured). Optional sensor effects: Gaussian height
 noise and a random fraction of missing (NaN) cells, both drawn from an explicit
 ``numpy.random.Generator``.
 """
@@ -79,9 +79,9 @@ def local_elevation_map(
 
     ``rng`` is required when ``noise_std_m > 0`` or ``missing_fraction > 0``.
 
-    ``crop_to_map``: drop the rows and columns whose cell centres lie off ``emap`` (they would
-    be all NaN), so the result covers only the window's part over the terrain. Raises
-    :class:`InvalidInputError` when no cell centre of the window lies on the map.
+    ``crop_to_map``: keep only the rows and columns whose cells lie wholly on ``emap``, so
+    the result covers only the window's part over the terrain and its edge is never past the
+    world's. Raises :class:`InvalidInputError` when no whole cell of the window lies on the map.
     """
     if isinstance(size_cells, bool) or not isinstance(size_cells, (int, np.integer)) or size_cells < 2:
         raise InvalidInputError(f"size_cells must be an integer >= 2, got {size_cells!r}")
@@ -100,8 +100,11 @@ def local_elevation_map(
     ys = origin[1] + (np.arange(n) + 0.5) * resolution_m
     if crop_to_map:
         x0, x1, y0, y1 = emap.bounds
-        keep_x = np.flatnonzero((xs >= x0) & (xs < x1))  # the rule sample_grid uses for NaN
-        keep_y = np.flatnonzero((ys >= y0) & (ys < y1))
+        # whole cells only: a kept cell lies inside the map, so the cut map's edge is never past
+        # the world's (it falls short by less than a cell), and a planner keeping to it stays on
+        half, eps = resolution_m / 2.0, 1e-9
+        keep_x = np.flatnonzero((xs - half >= x0 - eps) & (xs + half <= x1 + eps))
+        keep_y = np.flatnonzero((ys - half >= y0 - eps) & (ys + half <= y1 + eps))
         if keep_x.size == 0 or keep_y.size == 0:
             raise InvalidInputError(f"the local map window around ({cx:.3f}, {cy:.3f}) does not overlap the map "
                                     f"(bounds {tuple(round(b, 3) for b in emap.bounds)})")
