@@ -23,6 +23,7 @@ from tnt_drake.planners import (
     plan_astar,
     plan_astar_cells,
 )
+from tnt_drake.planners.grid import with_edge_band
 from tnt_drake.traversability.costmap import Costmap
 
 RES = 0.05
@@ -442,3 +443,38 @@ def test_coarse_cost_to_go_matches_coarse_astar_and_covers_the_whole_fine_map():
     assert float(edge[0]) == pytest.approx(float(edge[1]), rel=1e-12)
     assert float(edge[0]) < ctg.fill_value
     assert float(ctg.lookup(torch.tensor([1.55, -0.001]))) == pytest.approx(ctg.fill_value)
+
+
+def test_edge_band_raises_the_cost_near_the_edges_only():
+    cost = np.full((20, 30), 0.3, np.float32)
+    cost[10, 0] = 0.0
+    lethal = np.zeros((20, 30), bool)
+    lethal[0, 5] = True
+    cm = Costmap(cost, lethal, 0.05, (1.0, 2.0), name="t")
+    banded = with_edge_band(cm, 0.1)  # two cells of 5 cm from every edge (centres at 2.5 and 7.5 cm)
+    band = np.zeros((20, 30), bool)
+    band[:2], band[-2:], band[:, :2], band[:, -2:] = True, True, True, True
+    assert np.all(banded.cost[band] == 1.0) and np.all(banded.cost[~band] == np.float32(0.3))
+    np.testing.assert_array_equal(banded.lethal, lethal)
+    assert banded.origin_xy == cm.origin_xy and banded.meta["edge_band_m"] == 0.1
+    assert np.all(cm.cost[~band] == np.float32(0.3)) and cm.cost[10, 0] == 0.0  # the input is not changed
+    assert with_edge_band(cm, 0.0) is cm
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(InvalidInputError, match="edge band"):
+            with_edge_band(cm, bad)
+    with pytest.raises(InvalidInputError, match="edge band cost"):
+        with_edge_band(cm, 0.1, floor=2.0)
+
+
+def test_edge_band_keeps_astar_off_the_edge_where_it_can():
+    """Start and goal on a flat map's southern edge: the plain path runs along the edge, the
+    banded one leaves the band between them (and still starts and ends where asked)."""
+    cm = Costmap(np.zeros((40, 100), np.float32), np.zeros((40, 100), bool), 0.02, (0.0, 0.0))
+    start, goal = (0.3, 0.1), (1.7, 0.1)
+    plain = plan_astar(cm, start, goal)
+    banded = plan_astar(with_edge_band(cm, 0.2), start, goal)
+    ys_plain, way = plain.waypoints_xy[:, 1], banded.waypoints_xy
+    mid = (way[:, 0] > 0.7) & (way[:, 0] < 1.3)
+    assert float(np.max(np.abs(ys_plain - 0.1))) < 0.02
+    assert mid.any() and float(way[mid, 1].min()) >= 0.2
+    assert tuple(way[0]) == start and tuple(way[-1]) == goal

@@ -58,9 +58,15 @@ class AStarConfig:
     w_trav: float = 4.0  # metres of detour one unit of cost is worth per metre travelled
     coarse_cells_long_axis: int = 31
     nominal_speed_mps: float = 0.5  # speed used to time-stamp a pure A* path
+    # closed loop (PlannerSession): cells this close to the map's edge cost at least 1 for A*
+    # (planners.grid.with_edge_band); 0.2 m = the V4W's half width 0.15 m + the simulator's
+    # 0.05 m off-map margin. Offline planning (`plan`) does not apply it yet: its pinned
+    # results predate the band.
+    edge_band_m: float = 0.2
 
     def __post_init__(self) -> None:
         check_choice(self, "grid", ("coarse", "fine"), prefix="astar")
+        check_number(self, "edge_band_m", ge=0, prefix="astar")
         check_number(self, "w_trav", ge=0, prefix="astar")
         check_number(self, "nominal_speed_mps", gt=0, prefix="astar")
         check_number(self, "coarse_cells_long_axis", ge=2, integer=True, prefix="astar")

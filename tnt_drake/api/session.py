@@ -59,7 +59,7 @@ from tnt_drake.api.safety import ResourceLimits, check_resources
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.planners.astar import plan_astar
-from tnt_drake.planners.grid import coarsen_costmap
+from tnt_drake.planners.grid import coarsen_costmap, with_edge_band
 from tnt_drake.planners.refine import refine, warm_start_from_path
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
@@ -211,6 +211,7 @@ class PlannerSession:
         self.emap: ElevationMap | None = None
         self.costmap = None  # the last map update's costmap, in the map frame (as the map given)
         self._cmap_l = None  # the same costmap in the local frame (map origin subtracted)
+        self._astar_cmap_l = None  # what A* searches: the local costmap with its edge band
         self._path_l: np.ndarray | None = None  # A* guide, local frame (map origin subtracted)
         self.stack = None
         self._goal_l: tuple[float, float] | None = None  # (sub-)goal, local frame
@@ -309,6 +310,8 @@ class PlannerSession:
         state = state.copy()
         state[[S.X, S.Y]] -= (ox, oy)
         self._cmap_l = build_costmap(self.preset, emap, self.params)
+        # what A* searches: the costmap with its edge band (the footprint reaches past a path on the edge)
+        self._astar_cmap_l = with_edge_band(self._cmap_l, self.preset.astar.edge_band_m)
         self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
         goal_l = (self.goal_xy[0] - ox, self.goal_xy[1] - oy)
         blocked = self._blocked_for_planning(emap, self._cmap_l)
@@ -341,7 +344,7 @@ class PlannerSession:
             self._plan_guide(pose)
             if self.preset.mppi is not None:
                 model = terrain_model(emap, self.params)  # one 6-DoF model per map update
-                guide_l = guide_path(self.preset, self._cmap_l, self._plan_from_l, self._goal_l, self._astar,
+                guide_l = guide_path(self.preset, self._astar_cmap_l, self._plan_from_l, self._goal_l, self._astar,
                                      self._coarse, ResourceLimits().max_fine_astar_cells)
                 guide_l = _from_pose(guide_l, pose[:2], self._plan_from_l)
                 self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed,
@@ -424,7 +427,7 @@ class PlannerSession:
 
     def _plan_guide(self, pose: np.ndarray) -> None:
         # a map too big for fine A* is searched on the coarse grid (never driven out of memory)
-        self._astar, self._coarse = global_path(self.preset, self._cmap_l, self._plan_from_l, self._goal_l,
+        self._astar, self._coarse = global_path(self.preset, self._astar_cmap_l, self._plan_from_l, self._goal_l,
                                                 ResourceLimits().max_fine_astar_cells)
         self._path_l = _from_pose(np.asarray(self._astar.waypoints_xy, dtype=float), pose[:2], self._plan_from_l)
 

@@ -36,6 +36,33 @@ DEFAULT_COARSE_CELLS_LONG_AXIS = 31
 DEFAULT_COARSE_LETHAL_FRACTION = 0.5
 
 
+def with_edge_band(costmap: Costmap, width_m: float, floor: float = 1.0) -> Costmap:
+    """``costmap`` with the cost of every cell whose centre lies within ``width_m`` of the map's
+    outer edge raised to at least ``floor`` (lethal cells unchanged); ``width_m`` 0: the map itself.
+
+    Why: A* plans for the vehicle's centre, but its footprint reaches half a width beside the
+    path, so a path along the map's edge drives the footprint off it. A band of the costliest
+    passable cost keeps A* (and a tracker following its path) off the edge wherever there is
+    another way, and still lets start, goal and the way out of a corner lie in it.
+    """
+    if not (np.isfinite(width_m) and width_m >= 0):
+        raise InvalidInputError(f"edge band width must be >= 0 m, got {width_m!r}")
+    if not (0.0 <= floor <= 1.0):
+        raise InvalidInputError(f"edge band cost must lie in [0, 1], got {floor!r}")
+    if width_m == 0:
+        return costmap
+    h, w = costmap.shape
+    res = costmap.resolution_m
+    # distance (m) of each cell centre to the nearest edge, along rows and along columns
+    dy = (np.minimum(np.arange(h), np.arange(h)[::-1]) + 0.5) * res
+    dx = (np.minimum(np.arange(w), np.arange(w)[::-1]) + 0.5) * res
+    band = (dy[:, None] < width_m) | (dx[None, :] < width_m)
+    cost = costmap.cost.copy()
+    cost[band] = np.maximum(cost[band], np.float32(floor))
+    return Costmap(cost, costmap.lethal, res, costmap.origin_xy, costmap.name,
+                   {**costmap.meta, "edge_band_m": float(width_m)}, costmap.unknown)
+
+
 def grid_bounds(costmap: Costmap) -> tuple[float, float, float, float]:
     """(x_min, x_max, y_min, y_max) of the costmap's outer edges, metres."""
     return costmap.bounds  # GridFrame: one definition of the frame maths
