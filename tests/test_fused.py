@@ -177,31 +177,6 @@ def test_goal_and_map_changes_are_read_at_each_call(testbed):
     assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-12
 
 
-def test_attitude_offset_agrees_and_is_read_at_each_call_without_a_repack(testbed):
-    """The measured-minus-model attitude offset (closed loop): fused and torch agree with it
-    set, changed in place and cleared, and changing it does not re-pack the tables."""
-    dyn, cost = models(testbed, "6dof", True, attitude_offset_decay_m=0.2)
-    att = next(t for t in cost.running if t.name == "attitude")
-    fz = fuse(dyn, cost)
-    x0, u, up = state(*START, dtype=torch.float64), controls(300, 20, torch.float64, seed=4), torch.zeros(2, dtype=torch.float64)
-    _, plain = fz.rollout_cost(x0, u, up)
-    tables = fz.pack()[1]
-    for offset in ((0.0, 0.9), (-0.8, 0.2), (0.0, 0.0)):  # past the limits (0.70 / 0.79 rad) near the start
-        att.set_model_offset(*offset, *START)
-        ref_states, ref_cost = reference(dyn, cost, x0, u, up)
-        states, c = fz.rollout_cost(x0, u, up)
-        assert float(((c - ref_cost).abs() / ref_cost.abs()).max()) < 1e-12
-        assert fz.pack()[1] is tables  # the height table was not rebuilt
-        if offset == (0.0, 0.0):
-            assert torch.equal(c, plain)
-        else:
-            assert float((c - plain).abs().max()) > 1e3  # the offset's hard steps changed the costs
-    prev, cur = ref_states[:, 3], ref_states[:, 4]
-    att.set_model_offset(0.1, -0.6, *START)
-    assert float((fz.step_cost(prev, cur, u[:, 4], u[:, 3]) - cost.step_cost(prev, cur, u[:, 4], u[:, 3])
-                  ).abs().max()) < 1e-10
-
-
 class StepOnly:
     """A model that only has ``step`` (as the learned TAL / WM-VCT models): not fusable."""
 

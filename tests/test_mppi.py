@@ -443,51 +443,6 @@ def test_attitude_term_soft_and_hard_limits():
         AttitudeTerm(1.0, 0.1, 0.6, 0.3, 0.5, 0.6)
 
 
-def test_attitude_offset_fades_with_distance_from_the_planning_state():
-    """Known answers: an offset past the maximum is a hard step at the planning point, fades to
-    exp(-d / L) of itself at distance d, and does nothing with the decay length 0."""
-    term = AttitudeTerm(10.0, 0.1, soft_roll_rad=0.2, soft_pitch_rad=0.3, max_roll_rad=0.5, max_pitch_rad=0.6,
-                        hard_penalty=1000.0, offset_decay_m=0.1)
-    u = torch.zeros(1, 2)
-    term.set_model_offset(0.0, -0.7, 1.0, 1.0)  # measured pitch 0.7 rad beyond the model's, at (1, 1)
-
-    def c(x, pitch=0.0):
-        a, b = _pair((1.0, 1.0), (x, 1.0), 0.0, pitch)
-        return float(term.step(a, b, u, u)[0])
-
-    assert c(1.0) == pytest.approx(1000.0 + 1.0 * 0.4**2, rel=1e-5)  # |pitch| 0.7: hard
-    e = 0.7 * math.exp(-0.05 / 0.1)  # 5 cm away: 0.42 rad, soft only
-    assert c(1.05) == pytest.approx(1.0 * (e - 0.3) ** 2, rel=1e-4)
-    assert c(1.05, pitch=0.9) == pytest.approx(1.0 * (0.9 - e - 0.3) ** 2, rel=1e-4)  # a nose-down model pitch: the offset cancels part
-    assert c(2.0) == pytest.approx(0.0, abs=1e-9)  # 1 m away: faded to nothing
-    term.clear_model_offset()
-    assert c(1.0) == 0.0
-    off = AttitudeTerm(10.0, 0.1, 0.2, 0.3, 0.5, 0.6, hard_penalty=1000.0)  # decay 0: the offset is ignored
-    off.set_model_offset(0.0, -0.7, 1.0, 1.0)
-    assert off.offset.tolist() == [0.0, 0.0, 0.0, 0.0]
-    with pytest.raises(ConfigError, match="offset decay"):
-        AttitudeTerm(1.0, 0.1, 0.2, 0.3, 0.5, 0.6, offset_decay_m=-1.0)
-    with pytest.raises(InvalidInputError, match="finite"):
-        term.set_model_offset(float("nan"), 0.0, 0.0, 0.0)
-
-
-def test_command_corrects_the_attitude_only_for_a_measured_state():
-    """MPPIPlanner.command(measured=True) sets measured-minus-model roll and pitch at the state;
-    an unmeasured call (offline planning) clears it."""
-    emap = ElevationMap(np.zeros((N, N), np.float32), RES)  # flat: the model's attitude is 0
-    dyn = QuasiStatic6DoF(emap)
-    pl = planner(flat_costmap(), dynamics=dyn, weights=CostWeights(attitude_offset_decay_m=0.2), num_samples=64,
-                 horizon=8)
-    att = next(t for t in pl.cost.running if isinstance(t, AttitudeTerm))
-    s = state(0.5, 1.5)
-    s[S.ROLL], s[S.PITCH] = 0.1, -0.4
-    pl.reset(s, (2.5, 1.5))
-    pl.command(s, measured=True)
-    assert att.offset.tolist() == pytest.approx([0.1, -0.4, 0.5, 1.5], abs=1e-6)
-    pl.command(s)
-    assert att.offset.tolist() == [0.0, 0.0, 0.0, 0.0]
-
-
 def test_goal_smoothness_and_terminal_terms():
     a, b = _pair((0.0, 0.0), (3.0, 4.0))
     u, up = torch.tensor([[0.5, -0.5]]), torch.tensor([[0.2, 0.5]])

@@ -512,8 +512,7 @@ class PlannerSession:
             return Command(thr, steer, time.perf_counter() - t0, True, status)
         t_call = time.perf_counter()
         try:
-            # the robot's 12-entry state is measured: its roll and pitch may correct the model's
-            thr, steer = planner.command(sl, deadline_s=max(remaining - overhead, 1e-4), measured=True)
+            thr, steer = planner.command(sl, deadline_s=max(remaining - overhead, 1e-4))
         except (InvalidInputError, NoPathError) as exc:
             self.last_error = str(exc)
             return self._stop(t0, "hold")

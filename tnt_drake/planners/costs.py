@@ -27,7 +27,6 @@ but large enough that ``exp(-penalty / lambda)`` is 0 for any sensible temperatu
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -61,12 +60,6 @@ class CostWeights:
             (rad^2), integrated over time (s).
         soft_roll_rad, soft_pitch_rad: soft limits; ``None`` = 60 % of the vehicle's
             ``max_roll_rad`` / ``max_pitch_rad``.
-        attitude_offset_decay_m: closed loop only (:meth:`AttitudeTerm.set_model_offset`):
-            the measured roll and pitch minus the model's at the planning state are added to
-            the predicted attitude, fading as ``exp(-d / attitude_offset_decay_m)`` with the
-            distance ``d`` from that state (an offset-free-MPC disturbance estimate: the
-            quasi-static model misses a chassis already tilted by a rock it is climbing).
-            0 turns it off.
         smooth_per_step: squared change of the (unitless, [-1, 1]) controls between steps.
         hard_penalty: cost of one step in a lethal cell, off the map, or beyond the
             vehicle's ``max_roll_rad`` / ``max_pitch_rad``.
@@ -74,9 +67,8 @@ class CostWeights:
             ``footprint_width_m``, turned by its yaw) must stay this far inside the map's
             edges. 0.05 m, the simulator's own rule for ending an episode off the map
             (``SimConfig.out_of_map_margin_m``); it watched only the centre before. The bounds
-            are the planning map's: on a local map that runs past the world's edge as unknown
-            cells it cannot see that edge (the closed-loop evaluation cuts its local maps at
-            the edge, ``ClosedLoopConfig.crop_local_maps``).
+            are the planning map's: on a robot-centred local map whose cells past the world's
+            edge are unknown (the simulator's), this term does not see the world's edge.
         terminal_ctg: weight of the coarse A* cost-to-go at the last state (A* cost unit).
         terminal_dist_per_m: weight of the Euclidean distance to the goal at the last state,
             used only when no cost-to-go is given (plain MPPI).
@@ -88,7 +80,6 @@ class CostWeights:
     attitude_soft_per_rad2_s: float = 50.0
     soft_roll_rad: float | None = None
     soft_pitch_rad: float | None = None
-    attitude_offset_decay_m: float = 0.0
     smooth_per_step: float = 0.2
     hard_penalty: float = 1.0e4
     off_map_margin_m: float = 0.05
@@ -217,53 +208,25 @@ class AttitudeTerm:
 
     ``w * dt * (relu(|roll| - soft_roll)^2 + relu(|pitch| - soft_pitch)^2)
     + hard_penalty * (|roll| > max_roll or |pitch| > max_pitch)`` per step.
-
-    With ``offset_decay_m > 0`` and a model offset set (:meth:`set_model_offset`), roll and
-    pitch are first corrected by ``offset * exp(-d / offset_decay_m)``, ``d`` the planar
-    distance from the planning state (``CostWeights.attitude_offset_decay_m``).
-    :meth:`violated` reads the model's own attitude, uncorrected.
     """
 
     name = "attitude"
 
     def __init__(self, weight_per_rad2_s: float, dt: float, soft_roll_rad: float, soft_pitch_rad: float,
-                 max_roll_rad: float, max_pitch_rad: float, hard_penalty: float = 1.0e4, offset_decay_m: float = 0.0):
+                 max_roll_rad: float, max_pitch_rad: float, hard_penalty: float = 1.0e4):
         if not (0 <= soft_roll_rad <= max_roll_rad and 0 <= soft_pitch_rad <= max_pitch_rad):
             raise ConfigError(
                 f"soft attitude limits ({soft_roll_rad:.3f}, {soft_pitch_rad:.3f}) rad must lie in "
                 f"[0, max] = ([0, {max_roll_rad:.3f}], [0, {max_pitch_rad:.3f}])"
             )
-        if not (math.isfinite(offset_decay_m) and offset_decay_m >= 0):
-            raise ConfigError(f"attitude offset decay must be >= 0 m, got {offset_decay_m!r}")
         self.scale = float(weight_per_rad2_s) * float(dt)
         self.soft_roll, self.soft_pitch = float(soft_roll_rad), float(soft_pitch_rad)
         self.max_roll, self.max_pitch = float(max_roll_rad), float(max_pitch_rad)
         self.hard_penalty = float(hard_penalty)
-        self.offset_decay_m = float(offset_decay_m)
-        # (roll offset, pitch offset, x0, y0), rewritten in place per closed-loop call: the
-        # same array object, so that the fused kernel's cache (which compares attributes by
-        # identity) does not re-pack its tables each period
-        self.offset = np.zeros(4)
-
-    def set_model_offset(self, roll_rad: float, pitch_rad: float, x0: float, y0: float) -> None:
-        """Measured minus model roll and pitch (rad) at the planning state at ``(x0, y0)``;
-        ignored (kept 0) when ``offset_decay_m`` is 0."""
-        vals = (float(roll_rad), float(pitch_rad), float(x0), float(y0))
-        if not all(math.isfinite(v) for v in vals):
-            raise InvalidInputError(f"attitude offset must be finite, got {vals}")
-        self.offset[:] = vals if self.offset_decay_m > 0 else 0.0
-
-    def clear_model_offset(self) -> None:
-        self.offset[:] = 0.0
 
     def step(self, prev: torch.Tensor, cur: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
-        roll, pitch = cur[..., S.ROLL], cur[..., S.PITCH]
-        off_r, off_p, x0, y0 = (float(v) for v in self.offset)
-        if self.offset_decay_m > 0 and (off_r != 0.0 or off_p != 0.0):
-            dx, dy = cur[..., S.X] - x0, cur[..., S.Y] - y0
-            fade = torch.exp(-torch.sqrt(dx * dx + dy * dy + _LENGTH_EPS_M2) / self.offset_decay_m)
-            roll, pitch = roll + off_r * fade, pitch + off_p * fade
-        roll, pitch = roll.abs(), pitch.abs()
+        roll = cur[..., S.ROLL].abs()
+        pitch = cur[..., S.PITCH].abs()
         soft = torch.relu(roll - self.soft_roll).square() + torch.relu(pitch - self.soft_pitch).square()
         hard = (roll > self.max_roll) | (pitch > self.max_pitch)
         return self.scale * soft + self.hard_penalty * hard.to(soft.dtype)
@@ -513,7 +476,7 @@ def _attitude_term(c: CostContext) -> AttitudeTerm:
     soft_roll = w.soft_roll_rad if w.soft_roll_rad is not None else 0.6 * p.max_roll_rad
     soft_pitch = w.soft_pitch_rad if w.soft_pitch_rad is not None else 0.6 * p.max_pitch_rad
     return AttitudeTerm(w.attitude_soft_per_rad2_s, c.dt, soft_roll, soft_pitch, p.max_roll_rad, p.max_pitch_rad,
-                        w.hard_penalty, w.attitude_offset_decay_m)
+                        w.hard_penalty)
 
 
 # name -> factory(CostContext), like Nav2's critics; the standard cost sums them in this order

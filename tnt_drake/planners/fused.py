@@ -81,9 +81,7 @@ _CTG_ON, _CTG_W, _CTG_OX, _CTG_OY, _CTG_RES, _CTG_W_CELLS, _CTG_H_CELLS = 61, 62
 _CTG_B0, _CTG_B1, _CTG_B2, _CTG_B3, _CTG_FILL = 68, 69, 70, 71, 72
 _TD_ON, _TD_W, _TD_GX, _TD_GY = 73, 74, 75, 76
 _BHA, _BHB = 77, 78  # the bounds term's footprint half length and half width
-# the attitude term's model offset: decay length, then AttitudeTerm.offset (roll, pitch, x0, y0)
-_ATT_DECAY, _ATT_OFF = 79, 80
-_N_PARAMS = 84
+_N_PARAMS = 79
 _EPS = _LENGTH_EPS_M2
 
 
@@ -316,12 +314,6 @@ def _running(p, ctable, lethal, px, py, x, y, roll, pitch, cyaw, syaw, u0, u1, u
         gy = y - p[_GY]
         c += p[_GOAL_SCALE] * math.sqrt(gx * gx + gy * gy + _EPS)
     if p[_ATT_ON] > 0.0:
-        if p[_ATT_DECAY] > 0.0 and (p[_ATT_OFF] != 0.0 or p[_ATT_OFF + 1] != 0.0):
-            ox = x - p[_ATT_OFF + 2]
-            oy = y - p[_ATT_OFF + 3]
-            fade = math.exp(-math.sqrt(ox * ox + oy * oy + _EPS) / p[_ATT_DECAY])
-            roll = roll + p[_ATT_OFF] * fade
-            pitch = pitch + p[_ATT_OFF + 1] * fade
         ar = abs(roll)
         ap = abs(pitch)
         er = max(ar - p[_SOFT_R], 0.0)
@@ -612,14 +604,12 @@ class FusedRollout:
         calls per iteration)."""
         key = self._key()
         old = self._cache_key
-        if not (old is not None and len(old) == len(key) and all(a is b or (type(a) is float and a == b)
-                                                                 for a, b in zip(old, key, strict=True))):
-            self._cache_key, self._packed = key, self._pack()
-        p = self._packed[0]
-        for term in self.cost.running:  # the attitude offset changes every closed-loop period: copied, not re-packed
-            if type(term) is AttitudeTerm:
-                p[_ATT_OFF : _ATT_OFF + 4] = term.offset
-        return self._packed
+        if old is not None and len(old) == len(key) and all(a is b or (type(a) is float and a == b)
+                                                            for a, b in zip(old, key, strict=True)):
+            return self._packed
+        packed = self._pack()
+        self._cache_key, self._packed = key, packed
+        return packed
 
     def _pack(self) -> tuple[np.ndarray, ...]:
         dyn, cost = self.dynamics, self.cost
@@ -660,9 +650,8 @@ class FusedRollout:
             elif kind is GoalDistanceTerm:
                 p[[_GOAL_ON, _GOAL_SCALE, _GX, _GY]] = [1.0, term.scale, term.gx, term.gy]
             elif kind is AttitudeTerm:
-                p[[_ATT_ON, _ATT_SCALE, _SOFT_R, _SOFT_P, _MAX_R, _MAX_P, _ATT_DECAY]] = [
-                    1.0, term.scale, term.soft_roll, term.soft_pitch, term.max_roll, term.max_pitch,
-                    term.offset_decay_m]
+                p[[_ATT_ON, _ATT_SCALE, _SOFT_R, _SOFT_P, _MAX_R, _MAX_P]] = [
+                    1.0, term.scale, term.soft_roll, term.soft_pitch, term.max_roll, term.max_pitch]
             elif kind is SmoothnessTerm:
                 p[_SMOOTH_W] = term.weight
             elif kind is MapBoundsTerm:

@@ -41,7 +41,7 @@ import torch
 
 from tnt_drake.config import check_bool, check_choice, check_number, from_table
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.planners.costs import AttitudeTerm, CostModel, as_goal_xy
+from tnt_drake.planners.costs import CostModel, as_goal_xy
 from tnt_drake.planners.fused import NotFusable, fuse
 from tnt_drake.planners.guidance import GuidanceConfig, GuideSampler, PathGuide
 from tnt_drake.vehicle.dynamics import CONTROL_NAMES, NU, NX, STATE_NAMES, Dynamics, S, rollout
@@ -586,7 +586,7 @@ class MPPIPlanner:
         self.last_result = res
         return res
 
-    def command(self, state: Any, deadline_s: float | None = None, measured: bool = False) -> tuple[float, float]:
+    def command(self, state: Any, deadline_s: float | None = None) -> tuple[float, float]:
         """Closed loop: shift the previous solution, re-optimise from ``state``, return its first control.
 
         Runs ``config.iterations_per_command`` iterations and, unless
@@ -594,36 +594,15 @@ class MPPIPlanner:
         once more (textbook MPPI, one rollout per period saved). The returned (throttle,
         steering) is taken as executed (it is the next step's ``u_prev`` and the next call
         shifts it out of the nominal).
-
-        ``measured``: ``state`` is the robot's measured state (a 12-entry state whose roll
-        and pitch were measured, not guessed): the attitude term is then corrected by the
-        measured minus the model's attitude there (:meth:`AttitudeTerm.set_model_offset`,
-        where ``CostWeights.attitude_offset_decay_m`` > 0 and the model places the vehicle
-        on the terrain).
         """
         self._require_reset()
         if self._pending_shift:
             self.mppi.shift()
-        self._set_attitude_offset(state if measured else None)
         res = self.optimize(state, self.cfg.iterations_per_command, deadline_s, evaluate_final=self.cfg.evaluate_command)
         u0 = res.controls[0]
         self.u_prev = u0.clone()
         self._pending_shift = True
         return float(u0[0]), float(u0[1])
-
-    def _set_attitude_offset(self, state: Any) -> None:
-        terms = [t for t in self.cost.running if isinstance(t, AttitudeTerm)]
-        if not terms:
-            return
-        attitude = getattr(self.dynamics, "attitude_numpy", None)
-        if state is None or attitude is None or terms[0].offset_decay_m == 0.0:
-            for t in terms:
-                t.clear_model_offset()
-            return
-        s = as_state(state, "cpu", torch.float64).numpy()
-        _, roll, pitch = attitude(s[S.X : S.X + 1], s[S.Y : S.Y + 1], s[S.YAW : S.YAW + 1])
-        for t in terms:
-            t.set_model_offset(s[S.ROLL] - float(roll[0]), s[S.PITCH] - float(pitch[0]), s[S.X], s[S.Y])
 
     def plan(self, start_state: Any, goal_xy: Sequence[float], *, goal_radius_m: float = 0.2, max_steps: int = 300,
              first_iterations: int | None = None, path_xy: Any = None, cost_to_go: Any = None,
