@@ -6,10 +6,10 @@ with the robot) of ``size_cells x size_cells`` cells of ``resolution_m``, centre
 robot's (x, y); each cell centre is resampled bilinearly from the true heights (beyond the
 outermost cell centres, within the map's edge, the edge value is held). Cells outside the
 map are NaN, or, with ``crop_to_map``, cut away: the window is then trimmed to the rows and
-columns of whole cells over the terrain, on the same lattice, so that the map's own edge is the
-world's edge to within a cell (a mapper that reports only what it has measured). Optional sensor effects: Gaussian height
-noise and a random fraction of missing (NaN) cells, both drawn from an explicit
-``numpy.random.Generator``.
+columns of whole cells over the terrain, on the same lattice, so that the map's own edge is
+the world's edge to within a cell (a mapper that reports only what it has measured).
+Optional sensor effects: Gaussian height noise and a random fraction of missing (NaN)
+cells, both drawn from an explicit ``numpy.random.Generator``.
 """
 
 from __future__ import annotations
