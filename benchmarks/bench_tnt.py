@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
+import math
 import os
 import platform
 import statistics
@@ -235,10 +236,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{16384 / t_net:,.0f} patches/s", ""]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines))
+    def num(x: float) -> float | None:  # JSON has no NaN: a figure not measured (no --baseline) is null
+        return None if math.isnan(x) else x
+
     figures = {"load_average": f"{load0:.1f} -> {load1:.1f}", "rows": [
-        {"threads": r[0], "map": r[1], "encoder_predict_ms": 1e3 * r[2], "tnt_costmap_ms": 1e3 * r[3],
-         "plain_pipeline_ms": 1e3 * r[6], "ratio_plain_over_tnt": r[6] / r[3], "max_abs_diff": r[7],
-         "baseline_tree_ms": 1e3 * r[8], "max_abs_diff_baseline": r[9]} for r in rows]}
+        {"threads": r[0], "map": r[1], "encoder_predict_ms": 1e3 * r[2], "tnt_costmap_ms": num(1e3 * r[3]),
+         "plain_pipeline_ms": num(1e3 * r[6]), "ratio_plain_over_tnt": num(r[6] / r[3]), "max_abs_diff": num(r[7]),
+         "baseline_tree_ms": num(1e3 * r[8]), "max_abs_diff_baseline": num(r[9])} for r in rows]}
     args.out.with_suffix(".json").write_text(json.dumps(figures, indent=2) + "\n")
     sys.stderr.write(f"wrote {args.out}\n")
     return 0
