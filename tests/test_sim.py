@@ -463,7 +463,7 @@ def test_local_map_cropped_to_the_map_ends_at_the_worlds_edge():
     assert inside.shape == (40, 40)  # a window wholly on the map is not cut
     from tnt_drake.sim.sensing import local_elevation_map
 
-    with pytest.raises(InvalidInputError, match="does not overlap"):
+    with pytest.raises(InvalidInputError, match="holds no whole cell"):
         local_elevation_map(emap, sim.filled, (5.0, 5.0), 20, 0.01, crop_to_map=True)
 
 

@@ -67,8 +67,9 @@ class CostWeights:
             ``footprint_width_m``, turned by its yaw) must stay this far inside the map's
             edges. 0.05 m, the simulator's own rule for ending an episode off the map
             (``SimConfig.out_of_map_margin_m``); it watched only the centre before. The bounds
-            are the planning map's: on a robot-centred local map whose cells past the world's
-            edge are unknown (the simulator's), this term does not see the world's edge.
+            are the planning map's: on a local map that runs past the world's edge as unknown
+            cells it cannot see that edge, so the closed-loop evaluation cuts its local maps at
+            the edge (``ClosedLoopConfig.crop_local_maps``).
         terminal_ctg: weight of the coarse A* cost-to-go at the last state (A* cost unit).
         terminal_dist_per_m: weight of the Euclidean distance to the goal at the last state,
             used only when no cost-to-go is given (plain MPPI).

@@ -106,8 +106,8 @@ def local_elevation_map(
         keep_x = np.flatnonzero((xs - half >= x0 - eps) & (xs + half <= x1 + eps))
         keep_y = np.flatnonzero((ys - half >= y0 - eps) & (ys + half <= y1 + eps))
         if keep_x.size == 0 or keep_y.size == 0:
-            raise InvalidInputError(f"the local map window around ({cx:.3f}, {cy:.3f}) does not overlap the map "
-                                    f"(bounds {tuple(round(b, 3) for b in emap.bounds)})")
+            raise InvalidInputError(f"the local map window around ({cx:.3f}, {cy:.3f}) holds no whole cell of the "
+                                    f"map (bounds {tuple(round(b, 3) for b in emap.bounds)})")
         xs, ys = xs[keep_x[0]:keep_x[-1] + 1], ys[keep_y[0]:keep_y[-1] + 1]
         origin = (origin[0] + keep_x[0] * resolution_m, origin[1] + keep_y[0] * resolution_m)
     heights = sample_grid(emap, filled, xs, ys)
