@@ -51,6 +51,12 @@ History of the pin (it changes only with a stated reason):
 * Re-recorded (session 9) when MPPI's off-map term began to keep the vehicle's turned
   footprint 0.05 m inside the map (the simulator's rule; it watched the centre alone): the
   plan no longer runs along the north edge but south of the boulder (2.34 m, J 5.744).
+* Re-recorded (session 11) for round-off: the v2 encoder's exact roll / pitch inputs average
+  the antipodal heading pairs once each with weights (were gathered to all eight headings
+  and averaged), the exact channels' normalisation is folded into the costmap's per-channel
+  affine map, and the net's ReLUs and residual sums run in place. The ``tnt`` costmap moved
+  by at most 3.0e-7 and the plan by at most 1.8e-5 m and 8.6e-5 rad (SNOPT: the same 32
+  iterations, J 5.74351396 against 5.74351388).
 """
 
 from __future__ import annotations

@@ -204,3 +204,56 @@ def test_compiled_wheel_sampling_equals_grid_sample_and_antipodes_share_magnitud
     np.testing.assert_allclose(mag.roll.numpy(), signed.roll.abs().numpy(), rtol=0, atol=1e-5)
     np.testing.assert_allclose(mag.pitch.numpy(), signed.pitch.abs().numpy(), rtol=0, atol=1e-5)
     np.testing.assert_array_equal(mag.roll[4].numpy(), mag.roll[0].numpy())  # 0.3 + pi: the pair sampled once
+
+
+# ---- the heading mean of the magnitudes (the TNT labels' and the v2 encoder's channels) ------------
+LABEL_EIGHT = tuple(k * math.pi / 4 for k in range(8))
+
+
+@pytest.mark.parametrize("headings", [LABEL_EIGHT, DEFAULT_HEADINGS, (0.3, 1.1, 2.0)])
+@pytest.mark.parametrize("stride", [1, 3, 4])
+def test_heading_mean_equals_the_mean_of_roll_pitch_map(headings, stride):
+    """``heading_mean_roll_pitch`` (antipodal pairs once, weighted) is ``roll_pitch_map``'s
+    magnitudes averaged over every heading: to float32 round-off on the compiled CPU path, to
+    1e-12 on the float64 reference path, and the padded-array entry point equals both."""
+    from tnt_drake.geometry.roll_pitch import heading_mean_roll_pitch, heading_mean_roll_pitch_padded
+
+    rng = np.random.default_rng(stride)
+    emap = ElevationMap((rng.random((37, 45)) * 0.08).astype(np.float32), RES)
+    for grid, tol in ((HeightGrid.from_map(emap), 2e-7), (grid64(emap), 1e-12)):
+        rp = roll_pitch_map(grid, headings, stride, magnitude=True)
+        want = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)])
+        got = heading_mean_roll_pitch(grid, headings, stride)
+        assert got.shape == want.shape == (2, -(-37 // stride), -(-45 // stride)) and got.dtype == grid.dtype
+        torch.testing.assert_close(got, want, rtol=0, atol=tol)
+    padded = HeightGrid.from_map(emap).channels[0, 0].numpy()
+    torch.testing.assert_close(heading_mean_roll_pitch_padded(padded, RES, headings, stride),
+                               heading_mean_roll_pitch(HeightGrid.from_map(emap), headings, stride), rtol=0, atol=0)
+
+
+def test_heading_mean_on_a_tilted_plane_is_the_mean_of_the_known_angles():
+    """z = y tan(a): |roll| = |atan(tan a cos psi)|, |pitch| = |atan(tan a sin psi)| at heading
+    psi, so the eight label headings average to known numbers in the interior."""
+    from tnt_drake.geometry.roll_pitch import heading_mean_roll_pitch
+
+    a = math.radians(12.0)
+    got = heading_mean_roll_pitch(plane(0.0, math.tan(a)), LABEL_EIGHT)
+    want_roll = np.mean([abs(math.atan(math.tan(a) * math.cos(p))) for p in LABEL_EIGHT])
+    want_pitch = np.mean([abs(math.atan(math.tan(a) * math.sin(p))) for p in LABEL_EIGHT])
+    np.testing.assert_allclose(got[0][INNER].numpy(), want_roll, atol=1e-6)
+    np.testing.assert_allclose(got[1][INNER].numpy(), want_pitch, atol=1e-6)
+
+
+def test_heading_mean_bad_inputs():
+    from tnt_drake.geometry.roll_pitch import heading_mean_roll_pitch, heading_mean_roll_pitch_padded
+
+    emap = plane(0.1, 0.1, 10, 10)
+    for bad in ([], [0.0, float("nan")]):
+        with pytest.raises(InvalidInputError, match="heading"):
+            heading_mean_roll_pitch(emap, bad)
+        with pytest.raises(InvalidInputError, match="heading"):
+            heading_mean_roll_pitch_padded(np.zeros((12, 12), np.float32), RES, bad)
+    with pytest.raises(InvalidInputError, match="stride"):
+        heading_mean_roll_pitch(emap, stride=0)
+    with pytest.raises(InvalidInputError, match="padded heights"):
+        heading_mean_roll_pitch_padded(np.zeros((2, 12), np.float32), RES, [0.0])

@@ -131,6 +131,68 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
     return _attitude(list(_wheel_heights_on_stride_grid(grid, heads, stride, dxs, dys).unbind(1)), params, magnitude)
 
 
+def heading_mean_roll_pitch(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAULT_HEADINGS,
+                            stride: int = 1, params: VehicleParams = V4W) -> torch.Tensor:
+    """``[2, H', W']``: the quasi-static |roll| and |pitch| (radians) at every (strided) cell,
+    averaged over ``headings``, i.e. ``roll_pitch_map(..., magnitude=True)`` averaged over
+    its heading axis: what the TNT labels and the v2 encoder's inputs hold.
+
+    Each antipodal pair of headings is evaluated once and weighted by its multiplicity (the
+    magnitudes are equal, see :func:`roll_pitch_map`), and nothing of size ``K x H' x W'`` is
+    gathered: the same numbers to float32 round-off (tested). On the CPU in float32 it is
+    :func:`heading_mean_roll_pitch_padded` on the grid's padded heights.
+    """
+    grid = as_height_grid(emap)
+    heads = headings_tensor(headings, grid)
+    stride = check_stride(stride)
+    if grid.device.type == "cpu" and grid.dtype == torch.float32 and not heads.requires_grad:
+        return _heading_mean_of_padded(grid.channels[0, 0].numpy(), grid.resolution_m, heads, stride, grid.shape,
+                                       params)
+    unique, weights = _antipode_weights(heads)
+    rp = roll_pitch_map(grid, heads[unique], stride, params, magnitude=True)
+    w = torch.as_tensor(weights, dtype=rp.roll.dtype, device=rp.roll.device)
+    return torch.stack([torch.tensordot(w, rp.roll, 1), torch.tensordot(w, rp.pitch, 1)])
+
+
+def heading_mean_roll_pitch_padded(padded: np.ndarray, resolution_m: float, headings: TensorLike,
+                                   stride: int = 1, params: VehicleParams = V4W) -> torch.Tensor:
+    """:func:`heading_mean_roll_pitch` of a map given as its filled heights with the one-cell
+    edge ring already added (``[H + 2, W + 2]`` float32, a :class:`HeightGrid`'s channel 0),
+    for callers that hold that array: no grid (its known mask is not read) is built."""
+    padded = np.asarray(padded, dtype=np.float32)
+    if padded.ndim != 2 or min(padded.shape) < 3:
+        raise InvalidInputError(f"padded heights must be [H + 2, W + 2] with H, W >= 1, got {padded.shape}")
+    heads = torch.as_tensor(np.asarray(headings, dtype=np.float32)).reshape(-1)
+    if heads.numel() == 0 or not bool(torch.isfinite(heads).all()):
+        raise InvalidInputError("headings must hold at least one finite yaw angle (radians)")
+    shape = (padded.shape[0] - 2, padded.shape[1] - 2)
+    return _heading_mean_of_padded(padded, resolution_m, heads, check_stride(stride), shape, params)
+
+
+def _antipode_weights(heads: torch.Tensor) -> tuple[list[int], list[float]]:
+    """The headings to evaluate (one of each antipodal pair) and each one's share of the mean."""
+    first = _first_of_antipodes(heads)
+    unique = sorted(set(first))
+    return unique, [first.count(i) / len(first) for i in unique]
+
+
+def _heading_mean_of_padded(padded: np.ndarray, resolution_m: float, heads: torch.Tensor, stride: int,
+                            shape: tuple[int, int], params: VehicleParams) -> torch.Tensor:
+    # lazy: numba loads only where a roll / pitch map is computed
+    from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
+
+    unique, weights = _antipode_weights(heads)
+    # (offsets from the float32 headings in float64, as roll_pitch_map's compiled path)
+    dxs, dys = wheel_offsets_world(heads.numpy()[unique].astype(np.float64), params)
+    hw = torch.from_numpy(wheel_heights_stride_grid(padded, stride, shape, np.stack(dys, -1) / resolution_m,
+                                                    np.stack(dxs, -1) / resolution_m))
+    roll, pitch = _attitude(list(hw.unbind(0)), params, magnitude=True)  # each [K', H', W']
+    if len(unique) == 1:
+        return torch.stack([roll[0], pitch[0]])
+    w = torch.tensor(weights, dtype=roll.dtype)
+    return torch.stack([torch.tensordot(w, roll, 1), torch.tensordot(w, pitch, 1)])
+
+
 def _wheel_heights_on_stride_grid(grid: HeightGrid, heads: torch.Tensor, stride: int, dxs: list[torch.Tensor],
                                   dys: list[torch.Tensor]) -> torch.Tensor:
     """``[K, 4, H', W']`` wheel heights by ``grid_sample`` (any device and dtype; the reference

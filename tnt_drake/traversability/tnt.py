@@ -38,6 +38,7 @@ last map's channels are kept, so re-costing the same map with other weights is c
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -200,12 +201,20 @@ def _cached_encoder(path: str, mtime_ns: int) -> Any:
 
 
 def get_encoder(path: str | Path | None = None) -> Any:
-    """The encoder at ``path`` (default the shipped ``models/encoder.pt``), loaded once per file version."""
+    """The encoder at ``path`` (default the shipped ``models/encoder.pt``), loaded once per file version.
 
-    p = resolve_model_path(Path(path) if path is not None else DEFAULT_WEIGHTS)
-    if not p.is_file():
+    The file is keyed by its absolute path and modification time. The path is made absolute
+    with ``os.path.abspath``, not resolved: resolving symlinks costs more system calls than
+    several steps of the costmap the encoder is fetched for. The price is that a symlink
+    re-pointed at another file with the same modification time is not noticed."""
+    p = Path(os.path.abspath(resolve_model_path(Path(path) if path is not None else DEFAULT_WEIGHTS)))
+    try:
+        mtime = p.stat().st_mtime_ns
+    except OSError:
+        mtime = None
+    if mtime is None or not p.is_file():
         load_model_file(p, "encoder")  # raises ModelFileError with the message saying what to do
-    return _cached_encoder(str(p.resolve()), p.stat().st_mtime_ns)
+    return _cached_encoder(str(p), mtime)
 
 
 @contextmanager

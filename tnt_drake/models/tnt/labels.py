@@ -3,8 +3,9 @@
 For every (strided) cell (m, n) of a map and every heading psi in :data:`LABEL_HEADINGS`
 (eight, every 45 deg), the patch ``g(E, m, n, psi)`` under the footprint gives
 
-* the quasi-static roll and pitch **magnitudes** (:func:`roll_pitch_map` with
-  ``magnitude=True``; signed angles of mirrored headings would cancel in the average);
+* the quasi-static roll and pitch **magnitudes** (:func:`heading_mean_roll_pitch`: the
+  heading average of ``roll_pitch_map(..., magnitude=True)``; signed angles of mirrored
+  headings would cancel in the average);
 * ``mu`` and ``sigma`` of the velocity gap (dv, domega) from ``dvel(p, cmd)`` and of the
   pose gap (dx, dy, droll, dpitch) from ``dpose(p, cmd)`` (:mod:`tnt_drake.models.tnt.uncertainty`),
   at each forward command of :data:`LABEL_SPEEDS`.
@@ -78,7 +79,7 @@ from tnt_drake.data.terrains import map_sha256
 from tnt_drake.data.workers import check_backend, run_tasks
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.geometry.patches import HeightGrid, check_stride, iter_cell_patches
-from tnt_drake.geometry.roll_pitch import roll_pitch_map
+from tnt_drake.geometry.roll_pitch import heading_mean_roll_pitch
 from tnt_drake.models.tnt.uncertainty import DEFAULT_WEIGHTS, OUTPUTS, UncertaintyNet, load_uncertainty
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W, VehicleParams
@@ -151,8 +152,7 @@ def label_map(emap: ElevationMap | HeightGrid, dvel: UncertaintyNet, dpose: Unce
     if heads.numel() == 0 or not bool(torch.isfinite(heads).all()):
         raise InvalidInputError("headings must hold at least one finite yaw angle (radians)")
     cmds = speed_commands(speeds)
-    rp = roll_pitch_map(grid, heads, stride, params, magnitude=True)
-    out = [rp.roll.mean(0)[None].to(torch.float32), rp.pitch.mean(0)[None].to(torch.float32)]
+    out = [heading_mean_roll_pitch(grid, heads, stride, params).to(torch.float32)]
     out.append(_uncertainty_channels(grid, dvel, heads, cmds, stride, batch, max_chunk_samples))
     out.append(_uncertainty_channels(grid, dpose, heads, cmds, stride, batch, max_chunk_samples))
     labels = torch.cat(out).numpy()

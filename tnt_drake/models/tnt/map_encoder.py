@@ -51,8 +51,7 @@ from torch import nn
 from tnt_drake.config import check_choice
 from tnt_drake.data.dataset import split_terrains
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.geometry.patches import HeightGrid
-from tnt_drake.geometry.roll_pitch import roll_pitch_map
+from tnt_drake.geometry.roll_pitch import heading_mean_roll_pitch_padded
 from tnt_drake.models.cards import write_model_card
 from tnt_drake.models.checkpoints import (
     ModelFileError,
@@ -309,6 +308,10 @@ ANALYTIC_CHANNELS: tuple[str, ...] = ("roll", "pitch")  # computed exactly by th
 LEARNED_INDEX: tuple[int, ...] = tuple(i for i, c in enumerate(CHANNELS) if c not in ANALYTIC_CHANNELS)
 ANALYTIC_INDEX: tuple[int, ...] = tuple(CHANNELS.index(c) for c in ANALYTIC_CHANNELS)
 ANGLE_INPUT_SCALE_RAD = 0.5  # roll / pitch inputs are divided by this
+# channel c's row in the v2 net's output stacked over the exact angles (learned 0..11, then roll, pitch)
+_STACKED_ROW = torch.tensor([LEARNED_INDEX.index(c) if c in LEARNED_INDEX else len(LEARNED_INDEX) + ANALYTIC_INDEX.index(c)
+                             for c in range(len(CHANNELS))])
+_IS_ANALYTIC = torch.tensor([c in ANALYTIC_INDEX for c in range(len(CHANNELS))])
 # Width of the v2 stack. 16, not 24: on the 80 x 65 working grid of a 320 x 260 map the
 # stack's 3x3 convolutions are 2.2x faster (oneDNN blocks channels by 8, so 12 costs what 16
 # does), and the tnt costmap must stay within its time budget (issues 11 and 13).
@@ -379,7 +382,7 @@ class MapEncoderV2(nn.Module):
       blur (``local_sigma_m``), so a plane's interior reads 0 and nothing depends on the
       rest of the map (v1 subtracted the whole map's median).
     * **The exact channels computed, not learned**: quasi-static roll and pitch
-      (:func:`~tnt_drake.geometry.roll_pitch.roll_pitch_map`, heading-averaged
+      (:func:`~tnt_drake.geometry.roll_pitch.heading_mean_roll_pitch`, the heading-averaged
       magnitudes, exactly as the labeller computes them) are both inputs to the net and
       its roll / pitch outputs.
     * **No transposed convolutions, no striding**: a stride-1 stack of dilated residual 3x3
@@ -422,9 +425,11 @@ class MapEncoderV2(nn.Module):
         return cells * self.config.cell_m + 2 * 2.5 * self.config.local_sigma_m
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        f = F.relu(self.inp(x))
+        # in place on each convolution's fresh output (autograd allows it: neither the sum's
+        # nor the ReLU's backward needs what is overwritten): two allocations fewer a block
+        f = self.inp(x).relu_()
         for conv in self.blocks:
-            f = F.relu(conv(f) + f)
+            f = conv(f).add_(f).relu_()
         return self.head(f)
 
     def working_stride(self, resolution_m: float) -> int:
@@ -450,24 +455,20 @@ class MapEncoderV2(nn.Module):
             raise InvalidInputError("the map has no known cell; the encoder needs heights")
         cfg = self.config
         s = self.working_stride(resolution_m)
-        filled = fill_unknown(heights).astype(np.float32)
+        filled = fill_unknown(heights)  # a new float32 array
         # Only the stride-s cells of the low-passed map are used: blurred there alone. A
         # map with every cell known has the mask 1 everywhere, which a normalised blur keeps
         # (1 in float32): not blurred at all.
         all_known = bool(known.all())
-        planes = [filled] if all_known else [filled, known.astype(np.float32)]
         # float32 throughout: heights of a few metres keep ~0.1 um resolution, far below a cell's
         # detail, and float32 arithmetic costs less than float64's.
-        x = torch.from_numpy(np.stack(planes))[None]
+        x = torch.from_numpy(filled[None, None] if all_known else np.stack([filled, known.astype(np.float32)])[None])
         x = _gaussian_blur_strided(x, 0.5 * s, s) if s > 1 else x
         hgt = x[:, :1]
         mask = torch.ones_like(hgt) if all_known else x[:, 1:]
         local = hgt - _gaussian_blur(hgt, cfg.local_sigma_m / (s * resolution_m))
-        # (the filled map prepared for sampling directly: no second fill, no map validation)
-        grid = HeightGrid(torch.from_numpy(np.stack([np.pad(filled, 1, mode="edge"),
-                                                     np.pad(np.ones_like(filled), 1)])[None]), resolution_m, (0.0, 0.0))
-        rp = roll_pitch_map(grid, LABEL_HEADINGS, stride=s, magnitude=True)
-        angles = torch.stack([rp.roll.mean(0), rp.pitch.mean(0)])[None]
+        # (the filled map's padded heights sampled directly: no second fill, no map validation)
+        angles = heading_mean_roll_pitch_padded(np.pad(filled, 1, mode="edge"), resolution_m, LABEL_HEADINGS, s)[None]
         net_in = torch.cat([local / cfg.height_scale_m, angles / ANGLE_INPUT_SCALE_RAD, mask], 1)
         return net_in, angles[0], s
 
@@ -496,20 +497,20 @@ class MapEncoderV2(nn.Module):
         x, angles, s = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
         if not torch.is_grad_enabled():
             x = self._inference_layout(x)
-        # (contiguous NCHW again: the gathers and the upsampling below are slower on NHWC)
-        learned = self(x)[0].contiguous()
-        a_idx = list(ANALYTIC_INDEX)
-        exact = (angles - self.label_mean[a_idx, None, None]) / self.label_std[a_idx, None, None]
-        if channels is None:
-            full = torch.empty((N_CHANNELS, *learned.shape[-2:]), dtype=learned.dtype)
-            full = full.index_copy(0, torch.tensor(LEARNED_INDEX), learned).index_copy(0, torch.tensor(a_idx), exact)
-        else:  # the selected channels only, gathered from the learned and the exact ones
-            sel = _channel_index(channels).tolist()
-            full = torch.stack([exact[a_idx.index(c)] if c in a_idx else learned[LEARNED_INDEX.index(c)]
-                                for c in sel])
+        # The net's 12 learned channels and the 2 exact angles stacked (contiguous NCHW again:
+        # the gather and the upsampling are slower on NHWC), then ONE gather of the selected
+        # channels and ONE per-channel affine map: the exact channels' normalisation
+        # (angle - mean) / std folded into the caller's affine (a y + b).
+        stacked = torch.cat([self(x)[0], angles])
+        sel = _channel_index(range(N_CHANNELS) if channels is None else channels)
+        exact = _IS_ANALYTIC[sel]
+        std = self.label_std[sel]
+        scale = torch.where(exact, 1.0 / std, torch.ones_like(std))
+        shift = torch.where(exact, -self.label_mean[sel] / std, torch.zeros_like(std))
         if affine is not None:
-            scale, offset = affine
-            full = torch.addcmul(offset.view(-1, 1, 1), full, scale.view(-1, 1, 1))
+            a, b = (torch.as_tensor(v, dtype=scale.dtype).reshape(-1) for v in affine)
+            scale, shift = a * scale, a * shift + b
+        full = torch.addcmul(shift.view(-1, 1, 1), stacked.index_select(0, _STACKED_ROW[sel]), scale.view(-1, 1, 1))
         return full, s
 
 
