@@ -286,9 +286,6 @@ def main(argv: list[str] | None = None) -> int:
         "|---|--:|",
         *[f"| {k} | {v:.2f} |" for k, v in proc.items()],
         "",
-        f"torch, pydrake.solvers, numba's first cached kernel and matplotlib in one interpreter: "
-        f"**{start_floor:.2f} s**, before any planning.",
-        "",
         "## Reading",
         "",
         f"- **Costmap.** The net alone takes {enc['net_ms']:.2f} ms at {100 * enc['share_of_attainable']:.0f} % of "
@@ -303,10 +300,13 @@ def main(argv: list[str] | None = None) -> int:
         "SNOPT itself. "
         + ("Marshalling alone does not rule out 150 ms; compiled row functions would be the lever."
            if calls * n199["drake_side_ms"] < 150 else "Marshalling alone exceeds 150 ms on this backend."),
-        f"- **Plan.** The four libraries alone take {start_floor:.2f} s of the 2.5 s budget, before the "
-        + (f"planning stages ({stages:.2f} s in the last `bench_plan.py` run, `plan.json`) " if stages else "planning stages ")
-        + "and the PNG. The target needs the default plan to run without torch (an exported encoder), "
-        "without numba's first load (ahead-of-time kernels), or in a resident process.",
+        f"- **Plan.** torch alone takes {proc['torch']:.2f} s to import here, and the planning stages "
+        + (f"took {stages:.2f} s in the last `bench_plan.py` run (`plan.json`): "
+           f"{proc['torch'] + stages:.2f} s before Drake, numba, the PNG or Python's own start. "
+           if stages else "come on top. ")
+        + "The 2.5 s target needs the default plan to run without torch (an exported encoder), in a "
+        "resident process, or with all of them much cheaper. The one-interpreter row is noisier than "
+        "the rest: it moved by several tenths of a second between runs on this shared machine.",
         "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
