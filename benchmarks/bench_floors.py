@@ -313,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     args.out.write_text("\n".join(lines))
     args.out.with_suffix(".json").write_text(json.dumps({
         "date": date, "load_average": [load0, load1], "encoder": enc, "callbacks": cb, "refinement": ref,
-        "process_start_s": proc, "plan_import_floor_s": start_floor, "plan_stages_s": stages}, indent=2) + "\n")
+        "process_start_s": proc, "all_four_imports_one_interpreter_s": start_floor, "plan_stages_s": stages}, indent=2) + "\n")
     print(f"wrote {args.out} and {args.out.with_suffix('.json')}", file=sys.stderr)
     return 0
 
