@@ -266,7 +266,8 @@ def test_closed_loop_config_rejects_bad_values():
             cl.ClosedLoopConfig(**kwargs)
     for kwargs in ({"timeout_s": math.nan}, {"map_noise_std_m": -0.1}, {"wall_budget_factor": 0.5},
                    {"wall_budget_factor": 21}, {"start_jitter_m": -1}, {"start_yaw_jitter_deg": math.inf},
-                   {"latency": 1}, {"local_maps": "no"}, {"end_on_stall": None}):
+                   {"latency": 1}, {"local_maps": "no"}, {"end_on_stall": None}, {"max_start_tilt_deg": 0},
+                   {"max_start_tilt_deg": 91}, {"max_start_tilt_deg": math.nan}):
         (field,) = kwargs
         with pytest.raises(ConfigError, match=rf"ClosedLoopConfig\.{field} must "):
             cl.ClosedLoopConfig(**kwargs)
@@ -310,6 +311,52 @@ def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     assert cli_main(args + ["--no-plots"]) == 2
     assert cli_main(args + ["--no-plots", "--uncropped-local-maps"]) == 0
     assert "0 to run, 1 already finished (skipped)" in capsys.readouterr().err
+    # the start tilt rule is part of the settings; a run recorded before it existed had none
+    assert cli_main(args + ["--no-plots", "--uncropped-local-maps", "--max-start-tilt-deg", "15"]) == 2
+    del run["config"]["max_start_tilt_deg"]
+    (out / "run.json").write_text(json.dumps(run))
+    assert cli_main(args + ["--no-plots", "--uncropped-local-maps"]) == 2
+    assert cli_main(args + ["--no-plots", "--uncropped-local-maps", "--any-start-tilt"]) == 0
+    assert "0 to run, 1 already finished (skipped)" in capsys.readouterr().err
+
+
+class _TiltingSim:
+    """A stand-in simulator: every reset settles without an event at the next of ``tilts_deg``
+    (roll), and records the poses it was asked for."""
+
+    def __init__(self, tilts_deg):
+        self.tilts = list(tilts_deg)
+        self.poses = []
+
+    def reset(self, x, y, yaw, seed=0):
+        from types import SimpleNamespace
+
+        self.poses.append((x, y, yaw))
+        roll = math.radians(self.tilts.pop(0) if self.tilts else 0.0)
+        return SimpleNamespace(event=None, pose=np.array([x, y, 0.0, roll, 0.0, yaw]))
+
+
+@pytest.mark.parametrize("rule, tilts, tries, fell_back", [
+    (10.0, [30.0, 47.0, 4.0], 3, False),  # the first two settle beyond 10 deg: redrawn
+    (10.0, [9.9], 1, False),
+    (None, [47.0], 1, False),  # the rule before session 11: any start that settles is kept
+    (10.0, [30.0] * 4 + [50.0], 4, True),  # every jittered draw too tilted: the course's own start
+])
+def test_a_jittered_start_must_settle_within_the_start_tilt_rule(rule, tilts, tries, fell_back):
+    sim = _TiltingSim(tilts)
+    start = (1.0, 2.0, 0.5)
+    _, used, n = cl._perturbed_reset(sim, start, cl.ClosedLoopConfig(max_start_tilt_deg=rule), seed=3)
+    assert n == tries
+    assert len(sim.poses) == tries + int(fell_back)  # one reset per jittered draw, plus the fallback's
+    assert used == sim.poses[-1]
+    assert (used == start) == fell_back
+
+
+def test_closed_loop_config_start_tilt_rule_default_and_old_records():
+    assert cl.ClosedLoopConfig().max_start_tilt_deg == pytest.approx(10.0)
+    assert cl.ClosedLoopConfig.from_dict({"timeout_s": 5.0}).max_start_tilt_deg is None  # recorded before session 11
+    assert cl.ClosedLoopConfig.from_dict({"max_start_tilt_deg": 15.0}).max_start_tilt_deg == 15.0
+    assert cl.ClosedLoopConfig.from_dict({"max_start_tilt_deg": None}).max_start_tilt_deg is None
 
 
 def test_closed_loop_config_from_an_old_record_is_uncropped():

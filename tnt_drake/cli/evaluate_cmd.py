@@ -70,6 +70,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--uncropped-local-maps", action="store_true",
                    help="keep local maps' cells beyond the world's edge (as unknown) instead of cutting the maps "
                         "at the edge (the behaviour before session 10)")
+    p.add_argument("--max-start-tilt-deg", type=float, default=10.0,
+                   help="keep a jittered start only if the vehicle settles there within this |roll| and |pitch| "
+                        "(default 10, the rule every course's own start passes); others are redrawn")
+    p.add_argument("--any-start-tilt", action="store_true",
+                   help="keep any jittered start that settles without rolling over (the rule before session 11)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
     p.add_argument("--record", action="store_true",
@@ -131,7 +136,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"--difficulties must be comma-separated numbers in [0, 1], got {args.difficulties!r}")
     config = ClosedLoopConfig(timeout_s=args.timeout_s, step_budget_fraction=args.step_budget_fraction,
                               clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map,
-                              crop_local_maps=not args.uncropped_local_maps, wall_budget_factor=args.wall_budget_factor)
+                              crop_local_maps=not args.uncropped_local_maps, wall_budget_factor=args.wall_budget_factor,
+                              max_start_tilt_deg=None if args.any_start_tilt else args.max_start_tilt_deg)
     courses, rejected = [], []
     if args.maps:  # user input first: its errors (exit 2) before any slow work
         c, r = map_courses(args.maps, args.course_seed)

@@ -61,7 +61,7 @@ from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_write_bytes
 from tnt_drake.data.workers import check_backend, run_tasks
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
-from tnt_drake.eval.courses import Course
+from tnt_drake.eval.courses import MAX_START_TILT_RAD, Course
 from tnt_drake.eval.metrics import episode_metrics
 from tnt_drake.runtime import configure_threads
 
@@ -92,6 +92,12 @@ class ClosedLoopConfig:
         map_noise_std_m: height noise of the simulated mapper (m).
         start_jitter_m, start_yaw_jitter_deg: std of the seeded start perturbation of an
             episode (position in x and y, and yaw); 0 drives the course's start as it is.
+        max_start_tilt_deg: a jittered start is kept only if the vehicle settles there with
+            |roll| and |pitch| within this (degrees), the rule the course's own start passed
+            (:data:`tnt_drake.eval.courses.MAX_START_TILT_RAD`); otherwise it is redrawn like
+            one that rolls over. None keeps any jittered start that settles without a rollover
+            event: the rule before session 11, under which a 2 cm jitter onto a rock could
+            start an episode at 30-47 deg of roll.
     """
 
     timeout_s: float = 40.0
@@ -106,6 +112,7 @@ class ClosedLoopConfig:
     start_yaw_jitter_deg: float = 4.0
     wall_budget_factor: float = 1.0
     end_on_stall: bool = True
+    max_start_tilt_deg: float | None = math.degrees(MAX_START_TILT_RAD)
 
     def __post_init__(self) -> None:
         p = "ClosedLoopConfig"
@@ -119,6 +126,8 @@ class ClosedLoopConfig:
             check_number(self, name, prefix=p, ge=0)
         for name in ("latency", "local_maps", "crop_local_maps", "end_on_stall"):
             check_bool(self, name, prefix=p)
+        if self.max_start_tilt_deg is not None:
+            check_number(self, "max_start_tilt_deg", prefix=p, gt=0, le=90)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> ClosedLoopConfig:
@@ -126,6 +135,8 @@ class ClosedLoopConfig:
         kept = {k: v for k, v in d.items() if k in names}
         if d.get("local_maps", True) and "crop_local_maps" not in d:
             kept["crop_local_maps"] = False  # recorded before the field existed (session 10): uncropped
+        if "max_start_tilt_deg" not in d:
+            kept["max_start_tilt_deg"] = None  # recorded before the field existed (session 11): no tilt rule
         return cls(**kept)
 
 
@@ -157,10 +168,11 @@ START_TRIES = 4  # jittered starts tried before the course's own (settled) start
 def _perturbed_reset(sim: Any, start: Sequence[float], config: ClosedLoopConfig, seed: int
                      ) -> tuple[Any, tuple[float, float, float], int]:
     """Reset ``sim`` at the course's start jittered by the episode seed (:class:`ClosedLoopConfig`);
-    a jittered start off the map or one that does not settle is redrawn, up to
-    :data:`START_TRIES` times, then the start itself is used. Returns (observation, start used,
-    jittered draws tried)."""
+    a jittered start off the map, one that does not settle, or one that settles tilted beyond
+    ``config.max_start_tilt_deg`` is redrawn, up to :data:`START_TRIES` times, then the start
+    itself is used. Returns (observation, start used, jittered draws tried)."""
     sx, sy, syaw = (float(v) for v in start)
+    max_tilt = None if config.max_start_tilt_deg is None else math.radians(config.max_start_tilt_deg)
     if config.start_jitter_m > 0 or config.start_yaw_jitter_deg > 0:
         rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(3,)))
         for k in range(START_TRIES):
@@ -171,7 +183,8 @@ def _perturbed_reset(sim: Any, start: Sequence[float], config: ClosedLoopConfig,
                 obs = sim.reset(*pose, seed=seed)
             except OutOfMapError:
                 continue
-            if obs.event is None:
+            if obs.event is None and (max_tilt is None or max(abs(float(obs.pose[3])), abs(float(obs.pose[4])))
+                                      <= max_tilt):
                 return obs, pose, k + 1
         return sim.reset(sx, sy, syaw, seed=seed), (sx, sy, syaw), START_TRIES
     return sim.reset(sx, sy, syaw, seed=seed), (sx, sy, syaw), 0
