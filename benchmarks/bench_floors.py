@@ -48,14 +48,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def median_time(fn, repeats: int, warm: int = 5) -> float:
-    for _ in range(warm):
+    """:func:`bench_tnt.timeit` (one warm-up call, then the median of ``repeats``) after
+    ``warm - 1`` more warm-up calls."""
+    from bench_tnt import timeit
+
+    for _ in range(warm - 1):
         fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+    return timeit(fn, repeats)
 
 
 # ---- 1. the encoder's convolutions ---------------------------------------------------------------

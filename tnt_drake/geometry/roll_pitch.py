@@ -118,15 +118,8 @@ def roll_pitch_map(emap: ElevationMap | HeightGrid, headings: TensorLike = DEFAU
             back = torch.tensor([unique.index(i) for i in first])
             return RollPitch(rp.roll[back], rp.pitch[back])
     if grid.device.type == "cpu" and grid.dtype == torch.float32 and not heads.requires_grad:
-        # lazy: numba loads only where a roll / pitch map is computed
-        from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
-
-        # (offsets in numpy: K headings are a handful of numbers, not worth 16 torch calls)
-        dxs_np, dys_np = wheel_offsets_world(heads.numpy().astype(np.float64), params)
-        res = grid.resolution_m
-        hw = torch.from_numpy(wheel_heights_stride_grid(grid.channels[0, 0].numpy(), stride, grid.shape,
-                                                        np.stack(dys_np, -1) / res, np.stack(dxs_np, -1) / res))
-        return _attitude(list(hw.unbind(0)), params, magnitude)
+        return _attitude_of_padded(grid.channels[0, 0].numpy(), grid.resolution_m, heads, stride, grid.shape,
+                                   params, magnitude)
     dxs, dys = wheel_offsets_world(heads, params)  # 4 x [K] metres
     return _attitude(list(_wheel_heights_on_stride_grid(grid, heads, stride, dxs, dys).unbind(1)), params, magnitude)
 
@@ -149,9 +142,7 @@ def heading_mean_roll_pitch(emap: ElevationMap | HeightGrid, headings: TensorLik
         return _heading_mean_of_padded(grid.channels[0, 0].numpy(), grid.resolution_m, heads, stride, grid.shape,
                                        params)
     unique, weights = _antipode_weights(heads)
-    rp = roll_pitch_map(grid, heads[unique], stride, params, magnitude=True)
-    w = torch.as_tensor(weights, dtype=rp.roll.dtype, device=rp.roll.device)
-    return torch.stack([torch.tensordot(w, rp.roll, 1), torch.tensordot(w, rp.pitch, 1)])
+    return _weighted_heading_mean(roll_pitch_map(grid, heads[unique], stride, params, magnitude=True), weights)
 
 
 def heading_mean_roll_pitch_padded(padded: np.ndarray, resolution_m: float, headings: TensorLike,
@@ -176,21 +167,30 @@ def _antipode_weights(heads: torch.Tensor) -> tuple[list[int], list[float]]:
     return unique, [first.count(i) / len(first) for i in unique]
 
 
-def _heading_mean_of_padded(padded: np.ndarray, resolution_m: float, heads: torch.Tensor, stride: int,
-                            shape: tuple[int, int], params: VehicleParams) -> torch.Tensor:
+def _attitude_of_padded(padded: np.ndarray, resolution_m: float, heads: torch.Tensor, stride: int,
+                        shape: tuple[int, int], params: VehicleParams, magnitude: bool) -> RollPitch:
+    """:func:`roll_pitch_map`'s compiled CPU path: ``[K, H', W']`` each, from the padded float32 heights."""
     # lazy: numba loads only where a roll / pitch map is computed
     from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
 
-    unique, weights = _antipode_weights(heads)
-    # (offsets from the float32 headings in float64, as roll_pitch_map's compiled path)
-    dxs, dys = wheel_offsets_world(heads.numpy()[unique].astype(np.float64), params)
+    # (offsets in numpy: K headings are a handful of numbers, not worth 16 torch calls)
+    dxs, dys = wheel_offsets_world(heads.numpy().astype(np.float64), params)
     hw = torch.from_numpy(wheel_heights_stride_grid(padded, stride, shape, np.stack(dys, -1) / resolution_m,
                                                     np.stack(dxs, -1) / resolution_m))
-    roll, pitch = _attitude(list(hw.unbind(0)), params, magnitude=True)  # each [K', H', W']
-    if len(unique) == 1:
-        return torch.stack([roll[0], pitch[0]])
-    w = torch.tensor(weights, dtype=roll.dtype)
-    return torch.stack([torch.tensordot(w, roll, 1), torch.tensordot(w, pitch, 1)])
+    return _attitude(list(hw.unbind(0)), params, magnitude)
+
+
+def _weighted_heading_mean(rp: RollPitch, weights: list[float]) -> torch.Tensor:
+    """``[2, H', W']``: roll and pitch ``[K', H', W']`` averaged over their heading axis with ``weights``."""
+    w = torch.as_tensor(weights, dtype=rp.roll.dtype, device=rp.roll.device)
+    return torch.stack([torch.tensordot(w, rp.roll, 1), torch.tensordot(w, rp.pitch, 1)])
+
+
+def _heading_mean_of_padded(padded: np.ndarray, resolution_m: float, heads: torch.Tensor, stride: int,
+                            shape: tuple[int, int], params: VehicleParams) -> torch.Tensor:
+    unique, weights = _antipode_weights(heads)
+    rp = _attitude_of_padded(padded, resolution_m, heads[unique], stride, shape, params, magnitude=True)
+    return _weighted_heading_mean(rp, weights)
 
 
 def _wheel_heights_on_stride_grid(grid: HeightGrid, heads: torch.Tensor, stride: int, dxs: list[torch.Tensor],
