@@ -320,3 +320,17 @@ def test_unknown_policy_rejects_bad_config(kwargs, match):
     with pytest.raises(ConfigError, match=match):
         UnknownPolicy(**kwargs)
 
+
+
+def test_the_unknown_mask_is_computed_once_and_read_only():
+    import dataclasses
+
+    h = np.zeros((4, 5), np.float32)
+    h[1, 2] = np.nan
+    emap = ElevationMap(h, 0.1)
+    mask = emap.unknown
+    assert mask is emap.unknown and mask.sum() == 1 and mask[1, 2]
+    with pytest.raises(ValueError):
+        mask[0, 0] = True
+    other = dataclasses.replace(emap, heights=np.zeros((4, 5), np.float32))
+    assert not other.unknown.any()  # a new map computes its own

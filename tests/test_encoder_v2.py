@@ -223,6 +223,38 @@ def test_the_blur_matrices_equal_padded_convolutions(stride, sigma):
     torch.testing.assert_close(_gaussian_blur_strided(x32, sigma, stride), want.to(torch.float32), rtol=0, atol=1e-6)
 
 
+@pytest.mark.parametrize("shape", [(83, 67), (5, 300), (3, 3), (700, 9)])
+@pytest.mark.parametrize("stride", [1, 4])
+def test_the_banded_blur_equals_the_blur_matrices(shape, stride):
+    """The compiled banded pass (float32 inference) sums the same taps as the float64 matrix
+    products: maps narrower than the band, one cell short of a stride, and over 640 cells a
+    side at stride 1 (the size where the matrices give way to convolutions)."""
+    from tnt_drake.models.tnt.map_encoder import _blur_by_convolution, _gaussian_blur_strided
+
+    h = rocks(shape, seed=2) + np.linspace(0.0, 0.3, shape[1], dtype=np.float32)
+    x = torch.from_numpy(np.stack([h, 2.0 * h[::-1].copy()]))[None]
+    for sigma in (0.5, 2.0, 4.7):
+        want = _blur_by_convolution(x.to(torch.float64), sigma, stride)
+        got = _gaussian_blur_strided(x, sigma, stride)
+        assert got.dtype == torch.float32 and got.shape == want.shape
+        torch.testing.assert_close(got.to(torch.float64), want, rtol=0, atol=2e-6)
+
+
+@pytest.mark.parametrize("sel", [list(range(14)), [9, 0, 1, 4, 13], [1], [7], [0, 1], [13, 2, 5]])
+def test_the_inference_head_equals_the_head_convolution(net, sel):
+    """Without autograd the 1x1 head is a matrix product over the selected rows only, with the
+    affine map folded in: the same values as the head convolution, gather and affine map
+    that training runs (autograd on)."""
+    h = rocks((120, 150), seed=4)
+    affine = (torch.linspace(0.5, 2.0, len(sel)), torch.linspace(-0.3, 0.4, len(sel)))
+    for aff in (None, affine):
+        with torch.no_grad():
+            fast, s_fast = net.working_grid_normalised(h, RES, channels=sel, affine=aff)
+        slow, s_slow = net.working_grid_normalised(h, RES, channels=sel, affine=aff)
+        assert s_fast == s_slow and fast.shape == slow.shape == (len(sel), 30, 38)
+        torch.testing.assert_close(fast, slow.detach(), rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("unknown", [False, True])
 def test_selected_channels_equal_the_full_prediction(net, unknown):
     h = rocks()
@@ -287,3 +319,25 @@ def test_train_encoder_width_only_for_v2_exits_2(tmp_path, capsys, flags):
     err = capsys.readouterr().err
     assert code == 2 and "--width" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_label_range_affine_follows_the_label_buffers():
+    """Kept per selection, but recomputed once a label buffer is written in place (a loaded
+    state dict, new label statistics), never stale."""
+    from tnt_drake.traversability.tnt import _label_range_affine, _label_range_affine_of
+
+    torch.manual_seed(1)
+    enc = MapEncoderV2(EncoderConfig(arch="v2", cell_m=0.032, channels=(8,)))
+    sel = [0, 3, 7]
+    first = _label_range_affine(enc, sel)
+    assert _label_range_affine(enc, sel) is first  # kept
+    for name in ("label_mean", "label_std", "label_lo", "label_hi"):
+        with torch.no_grad():
+            getattr(enc, name).add_(torch.rand(14))
+        got = _label_range_affine(enc, sel)
+        want = _label_range_affine_of(enc, sel)
+        for g, w in zip(got, want, strict=True):
+            torch.testing.assert_close(g, w, rtol=0, atol=0)
+    other = MapEncoderV2(EncoderConfig(arch="v2", cell_m=0.032, channels=(8,)))
+    other.load_state_dict(enc.state_dict())
+    torch.testing.assert_close(_label_range_affine(other, sel)[0], _label_range_affine(enc, sel)[0], rtol=0, atol=0)

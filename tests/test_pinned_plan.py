@@ -57,6 +57,12 @@ History of the pin (it changes only with a stated reason):
   affine map, and the net's ReLUs and residual sums run in place. The ``tnt`` costmap moved
   by at most 3.0e-7 and the plan by at most 1.8e-5 m and 8.6e-5 rad (SNOPT: the same 32
   iterations, J 5.74351396 against 5.74351388).
+* Re-recorded (session 12) for round-off: the v2 encoder's input low-pass sums only each
+  blur matrix row's band of taps (a compiled pass; was two dense matrix products), and
+  without autograd its 1x1 head is one matrix product over the selected rows with the
+  costmap's affine map folded in (was the head convolution, a gather and the affine map).
+  The ``tnt`` costmap moved by at most 4.2e-7 and the plan by at most 2.0e-6 m and 9.1e-6
+  rad (SNOPT: the same 32 iterations, J 5.74351390 against 5.74351396).
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ patch's resampling error elsewhere (tested).
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -162,9 +163,25 @@ def heading_mean_roll_pitch_padded(padded: np.ndarray, resolution_m: float, head
 
 def _antipode_weights(heads: torch.Tensor) -> tuple[list[int], list[float]]:
     """The headings to evaluate (one of each antipodal pair) and each one's share of the mean."""
-    first = _first_of_antipodes(heads)
+    return _antipode_weights_of(tuple(heads.reshape(-1).tolist()))
+
+
+@lru_cache(maxsize=64)
+def _antipode_weights_of(heads: tuple[float, ...]) -> tuple[list[int], list[float]]:
+    # cached: a costmap asks for the same headings every time (cached lists: not to be written to)
+    first = _first_of_antipodes(torch.tensor(heads))
     unique = sorted(set(first))
     return unique, [first.count(i) / len(first) for i in unique]
+
+
+@lru_cache(maxsize=64)
+def _wheel_offset_cells(heads: tuple[float, ...], resolution_m: float, params: VehicleParams
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """``[K, 4]`` row and column offsets (cells) of the wheels from the pose's cell, per heading.
+    Cached (not to be written to): the same few numbers for every map of a resolution."""
+    # (in numpy: K headings are a handful of numbers, not worth 16 torch calls)
+    dxs, dys = wheel_offsets_world(np.asarray(heads, dtype=np.float32).astype(np.float64), params)
+    return np.stack(dys, -1) / resolution_m, np.stack(dxs, -1) / resolution_m
 
 
 def _attitude_of_padded(padded: np.ndarray, resolution_m: float, heads: torch.Tensor, stride: int,
@@ -173,10 +190,8 @@ def _attitude_of_padded(padded: np.ndarray, resolution_m: float, heads: torch.Te
     # lazy: numba loads only where a roll / pitch map is computed
     from tnt_drake.geometry.wheel_sampling_kernel import wheel_heights_stride_grid
 
-    # (offsets in numpy: K headings are a handful of numbers, not worth 16 torch calls)
-    dxs, dys = wheel_offsets_world(heads.numpy().astype(np.float64), params)
-    hw = torch.from_numpy(wheel_heights_stride_grid(padded, stride, shape, np.stack(dys, -1) / resolution_m,
-                                                    np.stack(dxs, -1) / resolution_m))
+    off_rows, off_cols = _wheel_offset_cells(tuple(heads.reshape(-1).tolist()), float(resolution_m), params)
+    hw = torch.from_numpy(wheel_heights_stride_grid(padded, stride, shape, off_rows, off_cols))
     return _attitude(list(hw.unbind(0)), params, magnitude)
 
 

@@ -20,6 +20,7 @@ import os
 import zipfile
 import zlib
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -80,10 +81,13 @@ class ElevationMap(GridFrame):
         """(H, W): rows (north-south) and columns (east-west)."""
         return self.heights.shape  # type: ignore[return-value]
 
-    @property
+    @cached_property
     def unknown(self) -> np.ndarray:
-        """Boolean [H, W]: True where the height is unknown (NaN)."""
-        return np.isnan(self.heights)
+        """Boolean [H, W], read-only: True where the height is unknown (NaN). Computed once per
+        map (the heights are read-only): a costmap asked for it three times (issue 13)."""
+        unknown = np.isnan(self.heights)
+        unknown.setflags(write=False)
+        return unknown
 
     @property
     def known_fraction(self) -> float:

@@ -244,7 +244,22 @@ def _inference(enc: Any, threads: int) -> Iterator[None]:
 
 def _label_range_affine(enc: Any, channels: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
     """(scale, offset) per channel taking the net's normalised output ``y`` to the label-range
-    normalisation: (mean + std y - lo) / (hi - lo) = (std / span) y + (mean - lo) / span."""
+    normalisation: (mean + std y - lo) / (hi - lo) = (std / span) y + (mean - lo) / span.
+
+    Kept on the encoder per channel selection, and recomputed when any of the four label
+    buffers was written in place since (their version counters are part of the key: a
+    loaded state dict or new label statistics): 50 us a costmap otherwise (issue 13)."""
+    buffers = (enc.label_mean, enc.label_std, enc.label_lo, enc.label_hi)
+    key = (tuple(int(c) for c in channels), *(b._version for b in buffers))
+    cache = enc.__dict__.setdefault("_label_range_affine_cache", {})
+    if key not in cache:
+        if len(cache) > 64:
+            cache.clear()
+        cache[key] = _label_range_affine_of(enc, channels)
+    return cache[key]
+
+
+def _label_range_affine_of(enc: Any, channels: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
     idx = torch.tensor(channels)
     lo = enc.label_lo[idx]
     span = (enc.label_hi[idx] - lo).clamp_min(1e-6)

@@ -332,8 +332,21 @@ def _gaussian_blur_strided(x: torch.Tensor, sigma_cells: float, stride: int) -> 
     fraction of the padded depthwise convolutions they replace (0.3 ms against 1.1 ms for a
     320 x 260 map at stride 4; the same sums, tested against the convolutions). Dense
     matrices grow as n^2 per axis, so maps over :data:`_BLUR_MATRIX_MAX_CELLS` a side take
-    the convolutions instead."""
+    the convolutions instead. On the CPU in float32 without autograd (inference, and the
+    training inputs, which are data), with a stride or a map too large for the matrices,
+    only each matrix row's band of taps is summed, in one compiled pass (:mod:`.blur_kernel`:
+    the same sums to float32 round-off; 4x faster than the matrix products at stride 4, but
+    3x slower at stride 1 on the 80 x 65 working grid, where the matrices are small)."""
     h, w = x.shape[-2:]
+    if x.device.type == "cpu" and x.dtype == torch.float32 and not (torch.is_grad_enabled() and x.requires_grad) \
+            and (stride > 1 or max(h, w) > _BLUR_MATRIX_MAX_CELLS):
+        # lazy: numba loads only where the encoder runs
+        from tnt_drake.models.tnt.blur_kernel import banded_blur
+
+        rows, cols = _blur_band(int(h), float(sigma_cells), int(stride)), _blur_band(int(w), float(sigma_cells), int(stride))
+        planes = x.detach().numpy().reshape(-1, int(h), int(w))
+        out = np.stack([banded_blur(p, rows, cols) for p in planes])
+        return torch.from_numpy(out.reshape(*x.shape[:-2], *out.shape[-2:]))
     if max(h, w) > _BLUR_MATRIX_MAX_CELLS:
         return _blur_by_convolution(x, sigma_cells, stride)
     m_rows = _blur_matrix(int(h), float(sigma_cells), int(stride), x.dtype)
@@ -362,6 +375,12 @@ def _blur_matrix(n: int, sigma_cells: float, stride: int, dtype: torch.dtype) ->
     """``[ceil(n / stride), n]``: row ``i`` is the Gaussian (truncated at 2.5 sigma, normalised)
     centred on cell ``i * stride``, with the taps that fall off either end moved onto the end
     cell (edge replication)."""
+    return torch.from_numpy(_blur_matrix_np(n, sigma_cells, stride)).to(dtype)
+
+
+@lru_cache(maxsize=32)
+def _blur_matrix_np(n: int, sigma_cells: float, stride: int) -> np.ndarray:
+    """:func:`_blur_matrix` in float64 numpy (cached: not to be written to)."""
     radius = max(1, int(math.ceil(2.5 * sigma_cells)))
     t = np.arange(-radius, radius + 1)
     k = np.exp(-0.5 * (t / sigma_cells) ** 2)
@@ -370,7 +389,22 @@ def _blur_matrix(n: int, sigma_cells: float, stride: int, dtype: torch.dtype) ->
     m = np.zeros((centres.size, n))
     for i, c in enumerate(centres):
         np.add.at(m[i], np.clip(c + t, 0, n - 1), k)
-    return torch.from_numpy(m).to(dtype)
+    return m
+
+
+@lru_cache(maxsize=32)
+def _blur_band(n: int, sigma_cells: float, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_blur_matrix`'s rows as bands: (first column ``[n_out]`` int64, taps ``[n_out, k]``
+    float32) with ``M[i, first[i] + a] = taps[i, a]`` and zero elsewhere; ``k`` is the widest
+    row's band (rows cut short by an edge start earlier or are zero-filled). Cached: not to be
+    written to."""
+    m = _blur_matrix_np(n, sigma_cells, stride)
+    nonzero = m != 0.0
+    first = nonzero.argmax(1)
+    last = n - 1 - nonzero[:, ::-1].argmax(1)
+    k = int((last - first).max()) + 1
+    lo = np.minimum(first, n - k).astype(np.int64)
+    return lo, np.stack([m[i, a:a + k] for i, a in enumerate(lo)]).astype(np.float32)
 
 
 class MapEncoderV2(nn.Module):
@@ -425,12 +459,16 @@ class MapEncoderV2(nn.Module):
         return cells * self.config.cell_m + 2 * 2.5 * self.config.local_sigma_m
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.trunk(x))
+
+    def trunk(self, x: torch.Tensor) -> torch.Tensor:
+        """The features ``[B, width, h, w]`` that the 1x1 head reads."""
         # in place on each convolution's fresh output (autograd allows it: neither the sum's
         # nor the ReLU's backward needs what is overwritten): two allocations fewer a block
         f = self.inp(x).relu_()
         for conv in self.blocks:
             f = conv(f).add_(f).relu_()
-        return self.head(f)
+        return f
 
     def working_stride(self, resolution_m: float) -> int:
         """Map cells per working cell: the working grid is every ``s``-th map cell (rows and
@@ -495,13 +533,8 @@ class MapEncoderV2(nn.Module):
         """(``[C, h', w']`` normalised channels at the map's stride-s cells, s): what
         :meth:`predict_normalised` upsamples (:func:`stride_grid_to_map`), same arguments."""
         x, angles, s = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
-        if not torch.is_grad_enabled():
-            x = self._inference_layout(x)
-        # The net's 12 learned channels and the 2 exact angles stacked (contiguous NCHW again:
-        # the gather and the upsampling are slower on NHWC), then ONE gather of the selected
-        # channels and ONE per-channel affine map: the exact channels' normalisation
-        # (angle - mean) / std folded into the caller's affine (a y + b).
-        stacked = torch.cat([self(x)[0], angles])
+        # ONE per-channel affine map y -> scale y + shift for the selected channels: the exact
+        # channels' normalisation (angle - mean) / std folded into the caller's affine (a y + b).
         sel = _channel_index(range(N_CHANNELS) if channels is None else channels)
         exact = _IS_ANALYTIC[sel]
         std = self.label_std[sel]
@@ -510,8 +543,39 @@ class MapEncoderV2(nn.Module):
         if affine is not None:
             a, b = (torch.as_tensor(v, dtype=scale.dtype).reshape(-1) for v in affine)
             scale, shift = a * scale, a * shift + b
+        if not torch.is_grad_enabled():
+            return self._selected_inference(self.trunk(self._inference_layout(x)), angles, sel, scale, shift), s
+        # The net's 12 learned channels and the 2 exact angles stacked, then ONE gather of the
+        # selected channels and the affine map.
+        stacked = torch.cat([self(x)[0], angles])
         full = torch.addcmul(shift.view(-1, 1, 1), stacked.index_select(0, _STACKED_ROW[sel]), scale.view(-1, 1, 1))
         return full, s
+
+    def _selected_inference(self, features: torch.Tensor, angles: torch.Tensor, sel: torch.Tensor,
+                            scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+        """:meth:`working_grid_normalised`'s tail without autograd, from the channels-last
+        ``features [1, width, h, w]`` of :meth:`trunk`: the 1x1 head is a matrix product
+        over the feature axis, so only the selected rows of it are computed, with the
+        affine map folded into those rows (``scale (W f + b) + shift = (scale W) f +
+        (scale b + shift)``), straight into the channel-first output. The same values as
+        the head convolution, gather and affine map to float32 round-off (tested); 0.3 ms
+        less on a 320 x 260 map, where the 1x1 convolution alone took 0.13 ms (issue 13)."""
+        _, width, h, w = features.shape
+        out = torch.empty((sel.numel(), h, w), dtype=features.dtype)
+        learned = (~_IS_ANALYTIC[sel]).nonzero().reshape(-1)
+        if learned.numel():
+            rows = _STACKED_ROW[sel[learned]]
+            a = scale[learned]
+            weight = self.head.weight.reshape(-1, width).index_select(0, rows) * a[:, None]
+            bias = self.head.bias.index_select(0, rows) * a + shift[learned]
+            cells = features.permute(0, 2, 3, 1).reshape(h * w, width)  # a view of channels-last features
+            out.index_copy_(0, learned, torch.addmm(bias[:, None], weight, cells.T).view(-1, h, w))
+        exact = _IS_ANALYTIC[sel].nonzero().reshape(-1)
+        if exact.numel():
+            rows = _STACKED_ROW[sel[exact]] - len(LEARNED_INDEX)
+            out.index_copy_(0, exact, torch.addcmul(shift[exact].view(-1, 1, 1), angles.index_select(0, rows),
+                                                    scale[exact].view(-1, 1, 1)))
+        return out
 
 
 def stride_grid_to_map(values: torch.Tensor, stride: int, shape: tuple[int, int]) -> torch.Tensor:
