@@ -119,7 +119,8 @@ def baseline_costmap(tree: Path, emap: ElevationMap, weights: Path, repeats: int
                      work: Path) -> tuple[float, np.ndarray]:
     """The ``tnt`` costmap of ``emap`` by another checkout's code (its whole ``tnt_drake``, in a
     subprocess run in ``tree`` with ``PYTHONPATH=tree``), with this tree's encoder weights and channel weights:
-    (median seconds, cost). A before/after row, timed between two passes of this tree's."""
+    (median seconds, cost). A before/after row, timed between two passes of this tree's (their
+    mean is the row's figure for this tree)."""
     import subprocess
 
     m, out = work / "map.npz", work / "cost.npy"
@@ -181,7 +182,9 @@ def main(argv: list[str] | None = None) -> int:
                     with tempfile.TemporaryDirectory() as work:
                         t_base, base_cost = baseline_costmap(args.baseline.resolve(), emap, weights_file,
                                                              args.repeats, threads, Path(work))
-                    t_tnt = min(t_tnt, timeit(tnt, args.repeats))  # again, after: load drifts
+                    # again, after: load drifts. The mean of the passes before and after, not the
+                    # faster one (which favoured this tree; bench_tnt_ab.py alternates fresh processes)
+                    t_tnt = 0.5 * (t_tnt + timeit(tnt, args.repeats))
                     diff_base = float(np.abs(tnt().cost - base_cost).max())
             else:
                 t_tnt = t_plain = diff = t_base = diff_base = float("nan")
@@ -218,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
         "the encoder's all-channel `predict` (14 channels upsampled and denormalised, then normalised), timed in "
         "the same loop; 'baseline tree' (with `--baseline`) is the costmap by another checkout's code (all of "
         "its tnt_drake, in a subprocess) with this tree's encoder and channel weights, timed between two passes "
-        "of this tree's (the faster kept); max |diff| is the largest difference from the tnt costmap.", "",
+        "of this tree's (their mean; `bench_tnt_ab.py` alternates fresh processes instead); max |diff| is the "
+        "largest difference from the tnt costmap.", "",
         "| torch threads | map | encoder ms | tnt costmap ms | plain pipeline ms (ratio) | max abs diff | "
         "baseline tree ms (ratio) | max abs diff | geometric ms (ratio) | quasi-static ms (ratio) |",
         "|---|---|---|---|---|---|---|---|---|---|",

@@ -27,10 +27,20 @@ reproduce, so ``tnt`` - ``tnt-labels`` is what the encoder costs), ``quasi-stati
 ~0.25 m, so each predictor's score for a probe cell is the mean of its cost over the
 square of half-width ``--window-m`` (default 0.25 m) around the cell.
 
+Each predictor is scored twice, like for like: as its **estimate** (the costmap itself) and
+**as planned**, ``NAME+impassable``: with the impassable class that every costmap of the
+planner's registry gets (:func:`tnt_drake.traversability.registry.with_impassable`: cells the
+vehicle cannot stand on or step over cost 1). Until session 12 the ``quasi-static`` and
+``geometric`` columns were the planned maps and the ``tnt`` columns the estimate, so the
+comparison gave the analytic maps the impassable rule and TNT not.
+
 Metrics: **AUROC** of the score for predicting a run's failure (each counted run is one
 sample; Mann-Whitney U with average ranks for ties; 0.5 = chance) and **Spearman** rank
 correlation between the score and the cell's failure probability (``scipy.stats``), per
-map and pooled over all maps of a group.
+map and pooled over all maps of a group. Paired bootstrap intervals of AUROC differences
+resample the runs; a second interval resamples whole probe cells (all runs of a cell, every
+heading, together). The runs of one cell share its terrain and score, so they are not
+independent, and the by-cell interval is the more honest of the two.
 """
 
 from __future__ import annotations
@@ -51,9 +61,11 @@ from tnt_drake.data.dataset import split_terrains
 from tnt_drake.data.probe import ProbeConfig, probe_traversability
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
-from tnt_drake.traversability.registry import build_costmap
+from tnt_drake.traversability.costmap import Costmap
+from tnt_drake.traversability.registry import COSTMAPS, with_impassable
 
 PREDICTORS = ("tnt", "tnt-labels", "quasi-static", "geometric")
+PLANNED = tuple(f"{p}+impassable" for p in PREDICTORS)  # the same maps as the planner's registry builds them
 HEADINGS_DEG = (0.0, 45.0, 90.0, 135.0, 180.0, 225.0, 270.0, 315.0)
 
 
@@ -71,13 +83,18 @@ TNT_WEIGHTS = ["default"]  # the channel-weights preset of the tnt predictor (--
 
 
 def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
+    """The cost ``[H, W]`` of predictor ``name`` on ``emap``: the estimate, or with ``+impassable``
+    the map as the planner's registry builds it (module docstring)."""
+    if name.endswith("+impassable"):
+        raw = Costmap.on_grid_of(emap, predictor_cost(name.removesuffix("+impassable"), emap))
+        return with_impassable(raw, emap).cost
     if name == "tnt":
         from tnt_drake.traversability.tnt import tnt_costmap
 
         return tnt_costmap(emap, UnknownPolicy("fill"), weights=TNT_WEIGHTS[0]).cost
     if name == "tnt-labels":
         return direct_labels_cost(emap)
-    return build_costmap(name, emap, UnknownPolicy("fill")).cost
+    return COSTMAPS[name](emap, UnknownPolicy("fill")).cost
 
 
 _NETS: list[object] = []  # the shipped dvel and dpose nets, once loaded (direct_labels_cost)
@@ -126,6 +143,10 @@ def evaluate_map(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: flo
     cells = runs.sum(axis=0) > 0
     p_cell = np.where(cells, fails.sum(axis=0) / np.maximum(runs.sum(axis=0), 1), np.nan)
     costs = {name: predictor_cost(name, emap) for name in PREDICTORS}
+    for name in PREDICTORS:  # (the estimates computed once: the impassable class on top of each)
+        planned = with_impassable(Costmap.on_grid_of(emap, costs[name]), emap)
+        costs[f"{name}+impassable"] = planned.cost
+        out["impassable_fraction"] = planned.meta["impassable_fraction"]
     from tnt_drake.models.tnt.labels import CHANNELS
     from tnt_drake.traversability.tnt import get_encoder, normalise_channels
 
@@ -140,6 +161,9 @@ def evaluate_map(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: flo
         f_runs = np.concatenate([np.zeros(0, bool)] + [np.r_[np.ones(f, bool), np.zeros(r - f, bool)]
                                                        for f, r in zip(fails.ravel(), runs.ravel(), strict=True)])
         out[name] = {"run_scores": s_runs, "run_fail": f_runs, "cell_scores": score[cells], "cell_p": p_cell[cells]}
+    # each run's probe cell (row-major index on the probe grid), for the by-cell bootstrap
+    cell_id = np.broadcast_to(np.arange(runs[0].size).reshape(runs.shape[1:]), runs.shape).ravel()
+    out["run_cell"] = np.repeat(cell_id, runs.ravel().astype(np.int64))
     return out
 
 
@@ -153,16 +177,27 @@ def metrics(samples: list[dict[str, object]], name: str) -> dict[str, float]:
             else float("nan"), "cells": int(cs.size)}
 
 
-def bootstrap_diff(samples: list[dict[str, object]], a: str, b: str, n: int = 1000, seed: int = 0
-                   ) -> tuple[float, float]:
-    """95 % interval of AUROC(a) - AUROC(b) over runs resampled with replacement (paired: same runs)."""
+def bootstrap_diff(samples: list[dict[str, object]], a: str, b: str, n: int = 1000, seed: int = 0,
+                   by_cell: bool = False) -> tuple[float, float]:
+    """95 % interval of AUROC(a) - AUROC(b) over runs resampled with replacement (paired: same
+    runs); ``by_cell``: whole probe cells resampled, each with all its runs (module docstring)."""
     sa = np.concatenate([m[a]["run_scores"] for m in samples])  # type: ignore[index]
     sb = np.concatenate([m[b]["run_scores"] for m in samples])  # type: ignore[index]
     f = np.concatenate([m[a]["run_fail"] for m in samples])  # type: ignore[index]
     rng = np.random.default_rng(seed)
+    groups: list[np.ndarray] = []
+    if by_cell:  # run indices per (map, cell)
+        offset = 0
+        for m in samples:
+            cells = np.asarray(m["run_cell"])
+            order = np.argsort(cells, kind="stable")
+            starts = np.flatnonzero(np.r_[True, np.diff(cells[order]) != 0])
+            groups += [offset + g for g in np.split(order, starts[1:])]
+            offset += cells.size
     diffs = []
     for _ in range(n):
-        i = rng.integers(0, f.size, f.size)
+        i = (np.concatenate([groups[j] for j in rng.integers(0, len(groups), len(groups))]) if by_cell
+             else rng.integers(0, f.size, f.size))
         d = auroc(sa[i], f[i]) - auroc(sb[i], f[i])
         if np.isfinite(d):
             diffs.append(d)
@@ -296,25 +331,42 @@ def main(argv: list[str] | None = None) -> int:
                   "| channel | " + " | ".join(CHANNELS) + " |", "|---|" + "---|" * len(CHANNELS),
                   "| AUROC | " + " | ".join(f"{chan[c]['auroc']:.2f}" for c in CHANNELS) + " |",
                   "| Spearman | " + " | ".join(f"{chan[c]['spearman']:.2f}" for c in CHANNELS) + " |"]
-        verdict = pooled["tnt"]["auroc"] > pooled["geometric"]["auroc"]
         maps_ = [r for _, r in res]
-        g_lo, g_hi = bootstrap_diff(maps_, "tnt", "geometric", seed=args.seed)
-        q_lo, q_hi = bootstrap_diff(maps_, "tnt", "quasi-static", seed=args.seed)
-        l_lo, l_hi = bootstrap_diff(maps_, "tnt", "tnt-labels", seed=args.seed)
+        planned = {p: metrics(maps_, p) for p in PLANNED}
+        frac = np.mean([float(r["impassable_fraction"]) for r in maps_])
+        lines += ["", f"As planned: each map with the impassable class on top (mean impassable fraction of these maps "
+                      f"{frac:.3f}), pooled:", "", "| | " + " | ".join(PLANNED) + " |", "|---|" + "---|" * len(PLANNED),
+                  "| AUROC | " + " | ".join(f"{planned[p]['auroc']:.3f}" for p in PLANNED) + " |",
+                  "| Spearman | " + " | ".join(f"{planned[p]['spearman']:.3f}" for p in PLANNED) + " |"]
+        pairs = {"tnt-geometric": ("tnt", "geometric"), "tnt-quasi-static": ("tnt", "quasi-static"),
+                 "tnt-tnt_labels": ("tnt", "tnt-labels"),
+                 "tnt-quasi-static (as planned)": ("tnt+impassable", "quasi-static+impassable")}
+        ci = {k: bootstrap_diff(maps_, a, b, seed=args.seed) for k, (a, b) in pairs.items()}
+        ci_cell = {k: bootstrap_diff(maps_, a, b, seed=args.seed, by_cell=True) for k, (a, b) in pairs.items()}
+        lines += ["", "Paired bootstrap 95 % intervals of AUROC differences (1000 resamples; of the runs, and of "
+                      "whole probe cells with all their runs):", "", "| difference | runs resampled | cells resampled |",
+                  "|---|--:|--:|"]
+        lines += [f"| {k.replace('tnt_labels', 'tnt-labels')} | [{ci[k][0]:+.3f}, {ci[k][1]:+.3f}] | "
+                  f"[{ci_cell[k][0]:+.3f}, {ci_cell[k][1]:+.3f}] |" for k in pairs]
+        verdict = pooled["tnt"]["auroc"] > pooled["geometric"]["auroc"]
         lines += ["", f"TNT {'beats' if verdict else 'does NOT beat'} the geometric baseline on pooled AUROC here "
                       f"({pooled['tnt']['auroc']:.3f} vs {pooled['geometric']['auroc']:.3f}; quasi-static "
-                      f"{pooled['quasi-static']['auroc']:.3f}). Bootstrap 95 % interval (1000 resamples of the runs) "
-                      f"of AUROC(tnt) - AUROC(geometric): [{g_lo:+.3f}, {g_hi:+.3f}]; of AUROC(tnt) - "
-                      f"AUROC(quasi-static): [{q_lo:+.3f}, {q_hi:+.3f}]; of AUROC(tnt) - AUROC(tnt-labels) (what the "
-                      f"encoder costs against its own directly computed labels): [{l_lo:+.3f}, {l_hi:+.3f}]."]
+                      f"{pooled['quasi-static']['auroc']:.3f}; as planned {planned['tnt+impassable']['auroc']:.3f} "
+                      f"against {planned['quasi-static+impassable']['auroc']:.3f})."]
+
+        def rounded(pair: tuple[float, float]) -> list[float]:
+            return [round(pair[0], 4), round(pair[1], 4)]
+
         summary["groups"][group] = {  # type: ignore[index]
             "maps": [name for name, _ in res], "runs": pooled["tnt"]["runs"],
-            "auroc": {p: round(float(pooled[p]["auroc"]), 4) for p in PREDICTORS},
-            "spearman": {p: round(float(pooled[p]["spearman"]), 4) for p in PREDICTORS},
+            "auroc": {p: round(float(pooled[p]["auroc"]), 4) for p in PREDICTORS}
+            | {p: round(float(planned[p]["auroc"]), 4) for p in PLANNED},
+            "spearman": {p: round(float(pooled[p]["spearman"]), 4) for p in PREDICTORS}
+            | {p: round(float(planned[p]["spearman"]), 4) for p in PLANNED},
+            "impassable_fraction": round(float(frac), 4),
             "channel_auroc": {c: round(float(chan[c]["auroc"]), 4) for c in CHANNELS},
-            "paired_95ci": {"tnt-geometric": [round(g_lo, 4), round(g_hi, 4)],
-                            "tnt-quasi-static": [round(q_lo, 4), round(q_hi, 4)],
-                            "tnt-tnt_labels": [round(l_lo, 4), round(l_hi, 4)]}}
+            "paired_95ci": {k: rounded(v) for k, v in ci.items()},
+            "paired_95ci_by_cell": {k: rounded(v) for k, v in ci_cell.items()}}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n")
     sys.stderr.write(f"wrote {args.out}\n")
