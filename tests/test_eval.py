@@ -214,7 +214,7 @@ class _SlowSession:
     step_cpu_s = 0.07
     map_cpu_s = 0.17
 
-    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed):
+    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed, recovery=None):
         self.n = 0
         self.last_error = None
         self.stats = {"steps": 0}

@@ -199,7 +199,7 @@ class _StallingSession:
 
     stall_progress_m, stall_time_s = 0.05, 5.0
 
-    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed):
+    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed, recovery=None):
         self.last_error, self.stats, self.clock = None, {"steps": 0}, []
 
     def update_map(self, emap, pose):

@@ -55,6 +55,7 @@ from tnt_drake.api.pipeline import (
 )
 from tnt_drake.api.planning import shift_map
 from tnt_drake.api.presets import PlannerPreset, load_preset
+from tnt_drake.api.recovery import Recovery, RecoveryConfig
 from tnt_drake.api.safety import ResourceLimits, check_resources
 from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
@@ -75,7 +76,7 @@ class Command:
     steering: float  # [-1, 1], positive turns left
     compute_time_s: float
     deadline_hit: bool  # the planner stopped early to meet the budget
-    status: str  # "ok", "no_map", "no_path", "goal_reached", "hold", "off_map", "stalled", "goal_unknown"
+    status: str  # "ok", "no_map", "no_path", "goal_reached", "hold", "off_map", "stalled", "goal_unknown", "recovering"
 
     @property
     def is_stop(self) -> bool:
@@ -188,12 +189,15 @@ class PlannerSession:
         stall_time_s: no progress of ``stall_progress_m`` toward the goal for this long
             (clock: ``step``'s ``t_s``, else the monotonic clock) answers ``stalled``.
         warmup: load models and compile kernels now, so the first step is not slow.
+        recovery: back off and re-plan when the vehicle is wedged or stalling
+            (:mod:`tnt_drake.api.recovery`; status ``recovering`` while it reverses). None
+            (the default): no recovery.
     """
 
     def __init__(self, planner: str | PlannerPreset, goal_xy: Sequence[float], step_budget_s: float = 0.05,
                  goal_radius_m: float = 0.2, refine_budget_s: float = 1.0, params: VehicleParams = V4W,
                  seed: int = 0, map_period_s: float | None = 0.5, stall_time_s: float = 5.0,
-                 stall_progress_m: float = 0.05, warmup: bool = True):
+                 stall_progress_m: float = 0.05, warmup: bool = True, recovery: RecoveryConfig | None = None):
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
         if self.preset.refine is not None and self.preset.mppi is None:
             raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
@@ -235,6 +239,9 @@ class PlannerSession:
         self._last_cmd = (0.0, 0.0)
         self._best_dist = math.inf
         self._best_t: float | None = None
+        if recovery is not None and not isinstance(recovery, RecoveryConfig):
+            raise InvalidInputError(f"recovery must be a RecoveryConfig or None, got {type(recovery).__name__}")
+        self.recovery = Recovery(recovery) if recovery is not None else None
         if warmup:
             self._warmup()
 
@@ -310,6 +317,8 @@ class PlannerSession:
         state = state.copy()
         state[[S.X, S.Y]] -= (ox, oy)
         self._cmap_l = build_costmap(self.preset, emap, self.params)
+        if self.recovery is not None:  # the spots recoveries backed away from cost at least their zone cost
+            self._cmap_l = self.recovery.apply(self._cmap_l, self.origin_xy)
         # what A* searches: the costmap with its edge band (the footprint reaches past a path on the edge)
         self._astar_cmap_l = with_edge_band(self._cmap_l, self.preset.astar.edge_band_m)
         self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
@@ -475,6 +484,15 @@ class PlannerSession:
             self._last_cmd = (cmd.throttle, cmd.steering)
         return cmd
 
+    def _backs_off_map(self, sl: np.ndarray, throttle: float) -> bool:
+        """Whether the footprint's end in the direction of ``throttle`` (local state ``sl``) lies
+        within the recovery's edge margin of the local map's edge."""
+        reach = 0.5 * self.params.footprint_length_m + self.recovery.config.edge_margin_m
+        d = math.copysign(reach, throttle)
+        x, y = sl[S.X] + d * math.cos(sl[S.YAW]), sl[S.Y] + d * math.sin(sl[S.YAW])
+        x0, x1, y0, y1 = self._emap_l.bounds
+        return not (x0 <= x <= x1 and y0 <= y <= y1)
+
     def _stop(self, t0: float, status: str) -> Command:
         return Command(**STOP, compute_time_s=time.perf_counter() - t0, status=status)
 
@@ -490,8 +508,25 @@ class PlannerSession:
         if self._path_l is None:
             return self._stop(t0, "no_path")
         dist = math.dist(s[:2], self.goal_xy)
+        rec = self.recovery
+        if rec is not None:
+            back = rec.command(now)
+            if back is not None and not self._backs_off_map(sl, back):  # reversing: the stall clock waits
+                self._best_dist, self._best_t = dist, now
+                return Command(back, 0.0, time.perf_counter() - t0, False, "recovering")
+            if back is not None:
+                rec.stop()
+            rec.observe(now, float(s[S.X]), float(s[S.Y]), self._last_cmd[0])
         if dist < self._best_dist - self.stall_progress_m or self._best_t is None:
             self._best_dist, self._best_t = min(dist, self._best_dist), now
+        elif rec is not None and rec.should_start(now - self._best_t):
+            rec.start(now, float(s[S.X]), float(s[S.Y]), float(s[S.YAW]), self._last_cmd[0])
+            self._best_dist, self._best_t = dist, now
+            # the next map update plans round the marked spot; until then MPPI runs on as it was
+            back = rec.command(now)
+            if not self._backs_off_map(sl, back):
+                return Command(back, 0.0, time.perf_counter() - t0, False, "recovering")
+            rec.stop()  # no room behind: the spot is marked, and the planner drives on
         elif now - self._best_t > self.stall_time_s:
             return self._stop(t0, "stalled")
         status = "goal_unknown" if self.goal_unknown else "ok"

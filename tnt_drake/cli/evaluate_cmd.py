@@ -75,6 +75,9 @@ def register(subparsers: Any) -> None:
                         "(default 10, the rule every course's own start passes); others are redrawn")
     p.add_argument("--any-start-tilt", action="store_true",
                    help="keep any jittered start that settles without rolling over (the rule before session 11)")
+    p.add_argument("--recovery", action="store_true",
+                   help="the planner backs off and re-plans round the spot when the vehicle is wedged or stalling "
+                        "(tnt_drake.api.recovery; off by default)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
     p.add_argument("--record", action="store_true",
@@ -137,7 +140,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     config = ClosedLoopConfig(timeout_s=args.timeout_s, step_budget_fraction=args.step_budget_fraction,
                               clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map,
                               crop_local_maps=not args.uncropped_local_maps, wall_budget_factor=args.wall_budget_factor,
-                              max_start_tilt_deg=None if args.any_start_tilt else args.max_start_tilt_deg)
+                              max_start_tilt_deg=None if args.any_start_tilt else args.max_start_tilt_deg,
+                              recovery=args.recovery)
     courses, rejected = [], []
     if args.maps:  # user input first: its errors (exit 2) before any slow work
         c, r = map_courses(args.maps, args.course_seed)

@@ -98,6 +98,9 @@ class ClosedLoopConfig:
             one that rolls over. None keeps any jittered start that settles without a rollover
             event: the rule before session 11, under which a 2 cm jitter onto a rock could
             start an episode at 30-47 deg of roll.
+        recovery: the session backs off and re-plans when the vehicle is wedged or stalling
+            (:mod:`tnt_drake.api.recovery`, its default settings). Off by default; run
+            folders recorded before the field existed read as off.
     """
 
     timeout_s: float = 40.0
@@ -113,6 +116,7 @@ class ClosedLoopConfig:
     wall_budget_factor: float = 1.0
     end_on_stall: bool = True
     max_start_tilt_deg: float | None = math.degrees(MAX_START_TILT_RAD)
+    recovery: bool = False
 
     def __post_init__(self) -> None:
         p = "ClosedLoopConfig"
@@ -124,7 +128,7 @@ class ClosedLoopConfig:
         check_number(self, "wall_budget_factor", prefix=p, ge=1, le=20)
         for name in ("start_jitter_m", "start_yaw_jitter_deg"):
             check_number(self, name, prefix=p, ge=0)
-        for name in ("latency", "local_maps", "crop_local_maps", "end_on_stall"):
+        for name in ("latency", "local_maps", "crop_local_maps", "end_on_stall", "recovery"):
             check_bool(self, name, prefix=p)
         if self.max_start_tilt_deg is not None:
             check_number(self, "max_start_tilt_deg", prefix=p, gt=0, le=90)
@@ -200,6 +204,7 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
     told of the start, each map update, planning call and tick, and the end; it only watches."""
     # lazy: the planner stack (torch) and MuJoCo load only where an episode runs (listing courses,
     # reading episodes and writing the report need neither)
+    from tnt_drake.api.recovery import RecoveryConfig
     from tnt_drake.api.session import PlannerSession
     from tnt_drake.sim import SimConfig, VehicleSim
     from tnt_drake.sim.world import state_vector
@@ -230,7 +235,8 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
     if recorder is not None:
         recorder.start(emap, {"planner": planner, "course": course.course_id, "seed": seed})
     session = PlannerSession(preset, (gx, gy), step_budget_s=config.step_budget_fraction * dt * config.wall_budget_factor,
-                             goal_radius_m=config.goal_radius_m, seed=seed)
+                             goal_radius_m=config.goal_radius_m, seed=seed,
+                             recovery=RecoveryConfig() if config.recovery else None)
 
     def cut_map() -> Any:
         if not config.local_maps:
