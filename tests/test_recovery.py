@@ -33,7 +33,7 @@ def drive(session: PlannerSession, poses, t0: float = 0.0) -> list:
 def wedged_session(recovery: RecoveryConfig | None) -> PlannerSession:
     emap = ElevationMap(np.zeros((60, 150), np.float32), 0.02, origin_xy=(10.0, -3.0))
     session = PlannerSession("astar_fine", (12.6, -2.4), recovery=recovery)
-    session.update_map(emap, state(10.4, -2.4)[:6])
+    session.update_map(emap, state(10.7, -2.4)[:6])
     return session
 
 
@@ -44,7 +44,7 @@ def test_a_wedged_vehicle_backs_off_and_the_next_plan_avoids_the_spot():
     0: the disc is placed in the map frame), and nothing else changed."""
     session = wedged_session(RecoveryConfig())
     before = session.costmap.cost.copy()
-    cmds = drive(session, [(10.4, -2.4)] * 80)
+    cmds = drive(session, [(10.7, -2.4)] * 80)
     status = [c.status for c in cmds]
     first = status.index("recovering")
     assert 1.5 / DT <= first <= 1.5 / DT + 2
@@ -53,24 +53,24 @@ def test_a_wedged_vehicle_backs_off_and_the_next_plan_avoids_the_spot():
     assert len(back) == pytest.approx(1.0 / DT, abs=1)
     assert all(c.throttle == -0.5 and c.steering == 0.0 for c in back)
     assert status[first + len(back)] == "ok"
-    assert session.recovery.zones[0] == pytest.approx((10.6, -2.4))
-    session.update_map(session.emap, state(10.4, -2.4)[:6])
+    assert session.recovery.zones[0] == pytest.approx((10.9, -2.4))
+    session.update_map(session.emap, state(10.7, -2.4)[:6])
     after = session.costmap.cost
     rows, cols = np.indices(after.shape)
     cx, cy = session.costmap.cell_center(rows, cols)
-    disc = np.hypot(cx - 10.6, cy + 2.4) <= 0.15
+    disc = np.hypot(cx - 10.9, cy + 2.4) <= 0.15
     assert disc.any() and (after[disc] >= 0.9).all()
     np.testing.assert_array_equal(after[~disc], before[~disc])
 
 
 def test_without_recovery_the_same_vehicle_stalls():
-    cmds = drive(wedged_session(None), [(10.4, -2.4)] * 120)
+    cmds = drive(wedged_session(None), [(10.7, -2.4)] * 120)
     status = [c.status for c in cmds]
     assert "recovering" not in status and "stalled" in status
 
 
 def test_after_max_recoveries_the_session_stalls_as_before():
-    cmds = drive(wedged_session(RecoveryConfig(max_recoveries=2)), [(10.4, -2.4)] * 400)
+    cmds = drive(wedged_session(RecoveryConfig(max_recoveries=2)), [(10.7, -2.4)] * 400)
     status = [c.status for c in cmds]
     starts = [k for k in range(1, len(status)) if status[k] == "recovering" and status[k - 1] != "recovering"]
     assert len(starts) == 2
@@ -81,7 +81,7 @@ def test_no_progress_toward_the_goal_starts_a_recovery_before_the_stall():
     """Moving, but across the goal direction (no progress toward it): a recovery after 3 s,
     not the session's 5 s stall."""
     session = wedged_session(RecoveryConfig())
-    poses = [(10.4, -2.4 + 0.3 * math.sin(0.2 * k)) for k in range(100)]
+    poses = [(10.7, -2.4 + 0.15 * math.sin(0.2 * k)) for k in range(100)]
     status = [c.status for c in drive(session, poses)]
     first = status.index("recovering")
     assert 3.0 / DT <= first <= 3.0 / DT + 2
@@ -122,13 +122,14 @@ def test_a_costmap_without_marked_spots_is_returned_unchanged():
 
 def test_reversing_stops_short_of_the_map_edge():
     """Wedged 0.3 m from the west edge, facing east: backing off would take the footprint's
-    back (0.24 m + the 0.1 m margin) past the edge, so the reverse ends at once and the
-    session drives on (the spot is still marked)."""
+    back corners (0.24 m behind the centre, + the 0.25 m margin) past the edge, so the
+    reverse ends at once and the session drives on (the spot is still marked); 0.6 m from
+    the edge it reverses."""
     emap = ElevationMap(np.zeros((60, 150), np.float32), 0.02)
     session = PlannerSession("astar_fine", (2.6, 0.6), recovery=RecoveryConfig())
     session.update_map(emap, state(0.3, 0.6)[:6])
     status = [c.status for c in drive(session, [(0.3, 0.6)] * 40)]
     assert session.recovery.count == 1 and "recovering" not in status
     far = PlannerSession("astar_fine", (2.6, 0.6), recovery=RecoveryConfig())
-    far.update_map(emap, state(0.5, 0.6)[:6])
-    assert "recovering" in [c.status for c in drive(far, [(0.5, 0.6)] * 40)]
+    far.update_map(emap, state(0.6, 0.6)[:6])
+    assert "recovering" in [c.status for c in drive(far, [(0.6, 0.6)] * 40)]

@@ -19,9 +19,10 @@ A recovery then does two things:
   (``zone_ahead_m`` ahead of the body centre). Every later costmap costs that disc at
   least ``zone_cost``, so the next plan (A* and MPPI) goes round it if it can.
 
-Reversing stops early where the footprint's back (forward, when it backs off a reverse
-push) would come within ``edge_margin_m`` of the planner's map edge. Local maps end at the
-world's edge, and in session 12's first trial five episodes backed off the world.
+Reversing stops early where a corner of the footprint's back (its front, when it backs off
+a reverse push) comes within ``edge_margin_m`` of the planner's map edge. Local maps end at
+the world's edge. In session 12's first trial five episodes backed off the world. The
+default margin covers the simulator's own 0.05 m and about 0.2 m of coasting at 0.6 m/s.
 
 The disc is not lethal: the goal may lie beyond it, and the marked ground may be passable
 from another heading. After ``max_recoveries`` recoveries the session behaves as without
@@ -59,7 +60,7 @@ class RecoveryConfig:
     zone_radius_m: float = 0.15
     zone_cost: float = 0.9
     max_recoveries: int = 3
-    edge_margin_m: float = 0.1
+    edge_margin_m: float = 0.25
 
     def __post_init__(self) -> None:
         p = "RecoveryConfig"

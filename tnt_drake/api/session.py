@@ -485,13 +485,18 @@ class PlannerSession:
         return cmd
 
     def _backs_off_map(self, sl: np.ndarray, throttle: float) -> bool:
-        """Whether the footprint's end in the direction of ``throttle`` (local state ``sl``) lies
-        within the recovery's edge margin of the local map's edge."""
-        reach = 0.5 * self.params.footprint_length_m + self.recovery.config.edge_margin_m
-        d = math.copysign(reach, throttle)
-        x, y = sl[S.X] + d * math.cos(sl[S.YAW]), sl[S.Y] + d * math.sin(sl[S.YAW])
+        """Whether a corner of the footprint's end in the direction of ``throttle`` (local state
+        ``sl``) lies within the recovery's edge margin of the local map's edge."""
+        a = math.copysign(0.5 * self.params.footprint_length_m, throttle)
+        b = 0.5 * self.params.footprint_width_m
+        c, s_ = math.cos(sl[S.YAW]), math.sin(sl[S.YAW])
+        m = self.recovery.config.edge_margin_m
         x0, x1, y0, y1 = self._emap_l.bounds
-        return not (x0 <= x <= x1 and y0 <= y <= y1)
+        for side in (b, -b):
+            x, y = sl[S.X] + a * c - side * s_, sl[S.Y] + a * s_ + side * c
+            if not (x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m):
+                return True
+        return False
 
     def _stop(self, t0: float, status: str) -> Command:
         return Command(**STOP, compute_time_s=time.perf_counter() - t0, status=status)
