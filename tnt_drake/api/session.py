@@ -30,7 +30,8 @@ deadline hits and late steps (compute time over the budget) honestly.
 Statuses of :class:`Command`: ``ok``; ``goal_reached``; ``no_map``; ``no_path`` (stop);
 ``hold`` (the planner refused the state; stop); ``off_map`` (the robot is outside the
 current map: stop); ``stalled`` (no progress toward the goal for ``stall_time_s``: stop);
-``goal_unknown`` (driving, but the (sub-)goal lies in unknown cells).
+``goal_unknown`` (driving, but the (sub-)goal lies in unknown cells); ``recovering``
+(backing off a wedge or a stall, only with ``recovery``: :mod:`tnt_drake.api.recovery`).
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ from tnt_drake.planners.grid import coarsen_costmap, with_edge_band
 from tnt_drake.planners.refine import refine, warm_start_from_path
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
-from tnt_drake.vehicle.params import V4W, VehicleParams
+from tnt_drake.vehicle.params import V4W, VehicleParams, footprint_corners
 from tnt_drake.vehicle.pure_pursuit import track_path
 
 
@@ -487,16 +488,12 @@ class PlannerSession:
     def _backs_off_map(self, sl: np.ndarray, throttle: float) -> bool:
         """Whether a corner of the footprint's end in the direction of ``throttle`` (local state
         ``sl``) lies within the recovery's edge margin of the local map's edge."""
-        a = math.copysign(0.5 * self.params.footprint_length_m, throttle)
-        b = 0.5 * self.params.footprint_width_m
-        c, s_ = math.cos(sl[S.YAW]), math.sin(sl[S.YAW])
+        corners = footprint_corners(float(sl[S.X]), float(sl[S.Y]), float(sl[S.YAW]), self.params)
+        end = corners[[0, 3]] if throttle > 0 else corners[[1, 2]]  # front (left, right) or rear
         m = self.recovery.config.edge_margin_m
         x0, x1, y0, y1 = self._emap_l.bounds
-        for side in (b, -b):
-            x, y = sl[S.X] + a * c - side * s_, sl[S.Y] + a * s_ + side * c
-            if not (x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m):
-                return True
-        return False
+        inside = (end[:, 0] >= x0 + m) & (end[:, 0] <= x1 - m) & (end[:, 1] >= y0 + m) & (end[:, 1] <= y1 - m)
+        return not bool(inside.all())
 
     def _stop(self, t0: float, status: str) -> Command:
         return Command(**STOP, compute_time_s=time.perf_counter() - t0, status=status)

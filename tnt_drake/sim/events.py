@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tnt_drake.vehicle.params import VehicleParams
+from tnt_drake.vehicle.params import VehicleParams, footprint_corners
 
 EVENT_KINDS: tuple[str, ...] = ("rollover", "stuck", "out_of_map", "goal_reached", "numerical")
 
@@ -60,14 +60,6 @@ def rollover_cause(roll: float, pitch: float, body_z_up: float, params: VehicleP
     if abs(pitch) > pitch_lim:
         return f"|pitch| {math.degrees(abs(pitch)):.1f} deg > static pitch-over angle {math.degrees(pitch_lim):.1f} deg"
     return None
-
-
-def footprint_corners(x: float, y: float, yaw: float, params: VehicleParams) -> np.ndarray:
-    """[4, 2] map-frame (x, y) of the footprint rectangle's corners (planar, by yaw)."""
-    a, b = params.footprint_length_m / 2.0, params.footprint_width_m / 2.0
-    local = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([x, y]) + local @ np.array([[c, s], [-s, c]])
 
 
 def out_of_map_cause(

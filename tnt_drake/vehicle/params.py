@@ -231,3 +231,12 @@ class VehicleParams:
 
 
 V4W = VehicleParams()
+
+
+def footprint_corners(x: float, y: float, yaw: float, params: VehicleParams) -> np.ndarray:
+    """[4, 2] map-frame (x, y) of the footprint rectangle's corners (planar, by yaw): front
+    left, rear left, rear right, front right (the wheel numbering's order)."""
+    a, b = params.footprint_length_m / 2.0, params.footprint_width_m / 2.0
+    local = np.array([[a, b], [-a, b], [-a, -b], [a, -b]])
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([x, y]) + local @ np.array([[c, s], [-s, c]])
