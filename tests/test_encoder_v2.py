@@ -331,6 +331,10 @@ def test_the_label_range_affine_follows_the_label_buffers():
     sel = [0, 3, 7]
     first = _label_range_affine(enc, sel)
     assert _label_range_affine(enc, sel) is first  # kept
+    enc.label_hi = enc.label_hi + 1.0  # replaced, not written: a new tensor, at version 0 as before
+    assert enc.label_hi._version == 0
+    torch.testing.assert_close(_label_range_affine(enc, sel)[0], _label_range_affine_of(enc, sel)[0], rtol=0, atol=0)
+    assert not torch.equal(_label_range_affine(enc, sel)[0], first[0])
     for name in ("label_mean", "label_std", "label_lo", "label_hi"):
         with torch.no_grad():
             getattr(enc, name).add_(torch.rand(14))

@@ -247,16 +247,19 @@ def _label_range_affine(enc: Any, channels: list[int]) -> tuple[torch.Tensor, to
     normalisation: (mean + std y - lo) / (hi - lo) = (std / span) y + (mean - lo) / span.
 
     Kept on the encoder per channel selection, and recomputed when any of the four label
-    buffers was written in place since (their version counters are part of the key: a
-    loaded state dict or new label statistics): 50 us a costmap otherwise (issue 13)."""
+    buffers was written in place or replaced since (their version counters and storage are
+    part of the key: a loaded state dict, new label statistics, a module moved): 50 us a
+    costmap otherwise (issue 13)."""
     buffers = (enc.label_mean, enc.label_std, enc.label_lo, enc.label_hi)
-    key = (tuple(int(c) for c in channels), *(b._version for b in buffers))
+    key = (tuple(int(c) for c in channels), *((b._version, b.data_ptr()) for b in buffers))
     cache = enc.__dict__.setdefault("_label_range_affine_cache", {})
     if key not in cache:
         if len(cache) > 64:
             cache.clear()
-        cache[key] = _label_range_affine_of(enc, channels)
-    return cache[key]
+        # the entry holds the buffers too: while it lives their storage cannot be reused by a
+        # replacement, so a data pointer in the key names one tensor
+        cache[key] = (_label_range_affine_of(enc, channels), buffers)
+    return cache[key][0]
 
 
 def _label_range_affine_of(enc: Any, channels: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
