@@ -211,7 +211,15 @@ def test_plans_do_not_start_or_end_in_a_lethal_coarse_cell_when_a_coarse_grid_is
     heights[inside] = np.nan
     heights[keep] = 0.0
     emap = ElevationMap(heights, 0.02)
-    for preset, coarse in ((coarse_preset, True),
+    # fine global A* and a fine cost-to-go, but a coarse guide path: its A* refuses the same
+    # end points (session 12; before, only the global A* and the cost-to-go counted)
+    qs = load_preset("qs_mppi")
+    guide_table = {**qs.mppi, "ctg_grid": "fine", "guidance": {**qs.mppi["guidance"], "astar_grid": "coarse"}}
+    coarse_guide = dataclasses.replace(qs, astar=dataclasses.replace(qs.astar, grid="fine"), mppi=guide_table,
+                                       unknown=UnknownPolicy(mode="lethal"))
+    assert coarse_guide.mppi_spec.config.guidance.astar_grid == "coarse"
+    assert coarse_guide.mppi_spec.stage.ctg_grid == "fine" and coarse_guide.astar.grid == "fine"
+    for preset, coarse in ((coarse_preset, True), (coarse_guide, True),
                            (dataclasses.replace(load_preset("astar_fine"), unknown=UnknownPolicy(mode="lethal")), False)):
         session = PlannerSession(preset, (2.6, 0.6))
         session.update_map(emap, state(0.4, 0.6)[:6])

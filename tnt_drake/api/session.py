@@ -379,13 +379,16 @@ class PlannerSession:
 
     def _blocked_for_planning(self, emap: ElevationMap, cmap) -> np.ndarray:
         """Fine cells where a plan may not start or end: lethal ones, and those in a lethal
-        cell of the coarse grid when the preset's global A* or MPPI's cost-to-go searches it
-        (both refuse an end point there)."""
+        cell of the coarse grid when the preset's global A*, MPPI's guide path or its
+        cost-to-go searches it (each refuses an end point there)."""
         blocked = np.asarray(cmap.lethal, dtype=bool)
-        stage = self.preset.mppi_spec.stage if self.preset.mppi_spec is not None else None
+        spec = self.preset.mppi_spec
+        stage = spec.stage if spec is not None else None
         coarse_ctg = stage is not None and stage.use_cost_to_go and stage.ctg_grid == "coarse"
+        guide = spec.config.guidance if spec is not None else None
+        coarse_guide = guide is not None and guide.enabled and guide.astar_grid == "coarse"
         coarse = (self.preset.astar.grid == "coarse" or cmap.cost.size > ResourceLimits().max_fine_astar_cells
-                  or coarse_ctg)
+                  or coarse_ctg or coarse_guide)
         if not coarse:
             return blocked
         grid = coarsen_costmap(cmap, self.preset.astar.coarse_cells_long_axis)
