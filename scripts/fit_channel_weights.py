@@ -34,10 +34,9 @@ import numpy as np
 from scipy import optimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from validate_traversability import HEADINGS_DEG, auroc, evaluate_map, probe_cached, terrain_maps_dir  # noqa: E402
+from validate_traversability import auroc, evaluate_map, probe_cached, probe_config, terrain_maps_dir  # noqa: E402
 
 from tnt_drake.data.dataset import split_terrains  # noqa: E402
-from tnt_drake.data.probe import ProbeConfig  # noqa: E402
 from tnt_drake.models.tnt.labels import CHANNELS  # noqa: E402
 from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
 
@@ -48,10 +47,7 @@ def samples(maps: list[tuple[str, ElevationMap]], args: argparse.Namespace) -> t
     """([N, 14] channel scores, [N] failed) over the counted probe runs of ``maps``."""
     xs, ys = [], []
     for name, emap in maps:
-        area = emap.shape[0] * emap.shape[1] * emap.resolution_m**2
-        spacing = max(args.stride_m, float(np.sqrt(area / max(1, args.max_cells))))
-        cfg = ProbeConfig(stride_cells=max(1, int(round(spacing / emap.resolution_m))), headings_deg=HEADINGS_DEG,
-                          speeds_mps=(args.speed,), runs=args.runs, seed=args.seed)
+        cfg = probe_config(emap, args.stride_m, args.max_cells, args.runs, args.speed, args.seed)
         sys.stderr.write(f"fit weights: probing {name}\n")
         res = evaluate_map(emap, probe_cached(emap, cfg, args.cache, args.workers), args.window_m)
         xs.append(np.stack([res[f"ch:{c}"]["run_scores"] for c in CHANNELS], 1))

@@ -42,12 +42,13 @@ from validate_traversability import (  # noqa: E402
     HEADINGS_DEG,
     auroc,
     direct_labels_cost,
+    paired_auroc_interval,
     probe_cached,
+    probe_config,
     terrain_maps_dir,
 )
 
 from tnt_drake.data.dataset import split_terrains  # noqa: E402
-from tnt_drake.data.probe import ProbeConfig  # noqa: E402
 from tnt_drake.terrain.elevation_map import ElevationMap  # noqa: E402
 from tnt_drake.terrain.unknown import UnknownPolicy  # noqa: E402
 from tnt_drake.traversability.quasi_static_costmap import QuasiStaticConfig, quasi_static_costmap  # noqa: E402
@@ -55,27 +56,6 @@ from tnt_drake.traversability.quasi_static_costmap import QuasiStaticConfig, qua
 PREDICTORS = ("qs-mean", "qs-heading", "labels-mean", "labels-heading")
 PAIRS = (("qs-heading", "qs-mean"), ("labels-heading", "labels-mean"), ("labels-mean", "qs-mean"),
          ("labels-heading", "qs-heading"), ("labels-heading", "qs-mean"))
-
-
-_NETS: list[object] = []  # the shipped dvel and dpose nets
-
-
-def labels_cost_at_heading(emap: ElevationMap, heading_rad: float) -> np.ndarray:
-    """``labels-heading``'s cost: the labeller's channels at one heading, through the shipped costmap."""
-    import torch
-
-    from tnt_drake.models.tnt.labels import label_map
-    from tnt_drake.models.tnt.map_encoder import stride_grid_to_map
-    from tnt_drake.models.tnt.uncertainty import load_uncertainty
-    from tnt_drake.traversability.tnt import TntEstimator
-
-    est = TntEstimator(weights="default")
-    s = est.encoder.working_stride(emap.resolution_m)
-    if not _NETS:  # loaded once per run
-        _NETS.extend(load_uncertainty(k)[0] for k in ("dvel", "dpose"))
-    lab = label_map(emap, *_NETS, stride=s, headings=[heading_rad])
-    full = stride_grid_to_map(torch.from_numpy(lab), s, emap.shape).numpy()
-    return est.costmap_from_channels(emap, full, UnknownPolicy("fill")).cost
 
 
 def run_samples(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: float) -> dict[str, np.ndarray]:
@@ -101,7 +81,7 @@ def run_samples(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: floa
             "qs-mean": qs_mean,
             "qs-heading": windowed(quasi_static_costmap(emap, QuasiStaticConfig(headings_rad=(h,)), fill).cost),
             "labels-mean": lab_mean,
-            "labels-heading": windowed(labels_cost_at_heading(emap, h)),
+            "labels-heading": windowed(direct_labels_cost(emap, headings=[h])),
         }
         for p in PREDICTORS:
             scores[p].append(np.repeat(per_heading[p].ravel(), r))
@@ -112,28 +92,9 @@ def run_samples(emap: ElevationMap, probe: dict[str, np.ndarray], window_m: floa
     return out
 
 
-def paired_interval(s: dict[str, np.ndarray], a: str, b: str, n: int = 1000, seed: int = 0) -> tuple[float, float]:
-    """95 % bootstrap interval of AUROC(a) - AUROC(b) over the runs (paired: the same resamples)."""
-    rng = np.random.default_rng(seed)
-    f = s["failed"]
-    diffs = []
-    for _ in range(n):
-        i = rng.integers(0, f.size, f.size)
-        d = auroc(s[a][i], f[i]) - auroc(s[b][i], f[i])
-        if np.isfinite(d):
-            diffs.append(d)
-    if not diffs:
-        return float("nan"), float("nan")
-    lo, hi = np.percentile(diffs, [2.5, 97.5])
-    return float(lo), float(hi)
-
-
-def probe_config(emap: ElevationMap, spacing_m: float, max_cells: int, runs: int, speed: float) -> ProbeConfig:
-    """The probe settings of the validation / fitting scripts, so their cache is hit."""
-    area = emap.shape[0] * emap.shape[1] * emap.resolution_m**2
-    spacing = max(spacing_m, float(np.sqrt(area / max(1, max_cells))))
-    return ProbeConfig(stride_cells=max(1, int(round(spacing / emap.resolution_m))), headings_deg=HEADINGS_DEG,
-                       speeds_mps=(speed,), runs=runs, seed=0)
+def paired_interval(s: dict[str, np.ndarray], a: str, b: str) -> tuple[float, float]:
+    """95 % paired bootstrap interval of AUROC(a) - AUROC(b) over the runs (1000 resamples)."""
+    return paired_auroc_interval(s[a], s[b], s["failed"])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -100,8 +100,9 @@ def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
 _NETS: list[object] = []  # the shipped dvel and dpose nets, once loaded (direct_labels_cost)
 
 
-def direct_labels_cost(emap: ElevationMap) -> np.ndarray:
-    """The ``tnt`` cost of the labeller's own channels (module docstring: ``tnt-labels``)."""
+def direct_labels_cost(emap: ElevationMap, headings: list[float] | None = None) -> np.ndarray:
+    """The ``tnt`` cost of the labeller's own channels (module docstring: ``tnt-labels``);
+    ``headings`` (radians): label at these instead of the label set's eight."""
     import torch
 
     from tnt_drake.models.tnt.labels import label_map
@@ -113,9 +114,21 @@ def direct_labels_cost(emap: ElevationMap) -> np.ndarray:
     s = est.encoder.working_stride(emap.resolution_m)
     if not _NETS:  # loaded once per run, not once per map
         _NETS.extend(load_uncertainty(k)[0] for k in ("dvel", "dpose"))
-    lab = label_map(emap, *_NETS, stride=s)
+    lab = label_map(emap, *_NETS, stride=s) if headings is None else label_map(emap, *_NETS, stride=s,
+                                                                                 headings=headings)
     full = stride_grid_to_map(torch.from_numpy(lab), s, emap.shape).numpy()
     return est.costmap_from_channels(emap, full, UnknownPolicy("fill")).cost
+
+
+def probe_config(emap: ElevationMap, spacing_m: float, max_cells: int, runs: int, speed: float,
+                 seed: int = 0) -> ProbeConfig:
+    """The probe settings of a map: cells ``spacing_m`` apart, widened so that the map has at
+    most about ``max_cells`` of them (the validation, fitting and analysis scripts share it,
+    and with it the probe cache)."""
+    area = emap.shape[0] * emap.shape[1] * emap.resolution_m**2
+    spacing = max(spacing_m, float(np.sqrt(area / max(1, max_cells))))
+    return ProbeConfig(stride_cells=max(1, int(round(spacing / emap.resolution_m))), headings_deg=HEADINGS_DEG,
+                       speeds_mps=(speed,), runs=runs, seed=seed)
 
 
 def probe_cached(emap: ElevationMap, cfg: ProbeConfig, cache: Path, workers: int) -> dict[str, np.ndarray]:
@@ -184,19 +197,27 @@ def bootstrap_diff(samples: list[dict[str, object]], a: str, b: str, n: int = 10
     sa = np.concatenate([m[a]["run_scores"] for m in samples])  # type: ignore[index]
     sb = np.concatenate([m[b]["run_scores"] for m in samples])  # type: ignore[index]
     f = np.concatenate([m[a]["run_fail"] for m in samples])  # type: ignore[index]
-    rng = np.random.default_rng(seed)
-    groups: list[np.ndarray] = []
+    groups: list[np.ndarray] | None = None
     if by_cell:  # run indices per (map, cell)
-        offset = 0
+        groups, offset = [], 0
         for m in samples:
             cells = np.asarray(m["run_cell"])
             order = np.argsort(cells, kind="stable")
             starts = np.flatnonzero(np.r_[True, np.diff(cells[order]) != 0])
             groups += [offset + g for g in np.split(order, starts[1:])]
             offset += cells.size
+    return paired_auroc_interval(sa, sb, f, n, seed, groups)
+
+
+def paired_auroc_interval(sa: np.ndarray, sb: np.ndarray, failed: np.ndarray, n: int = 1000, seed: int = 0,
+                          groups: list[np.ndarray] | None = None) -> tuple[float, float]:
+    """95 % percentile interval of AUROC(sa) - AUROC(sb) for the runs' ``failed``, over ``n``
+    paired resamples: of the runs, or of whole ``groups`` of run indices when given."""
+    rng = np.random.default_rng(seed)
+    f = failed
     diffs = []
     for _ in range(n):
-        i = (np.concatenate([groups[j] for j in rng.integers(0, len(groups), len(groups))]) if by_cell
+        i = (np.concatenate([groups[j] for j in rng.integers(0, len(groups), len(groups))]) if groups is not None
              else rng.integers(0, f.size, f.size))
         d = auroc(sa[i], f[i]) - auroc(sb[i], f[i])
         if np.isfinite(d):
@@ -279,13 +300,9 @@ def main(argv: list[str] | None = None) -> int:
     for group, maps in groups.items():
         for name, emap in maps:
             spacing = args.scan_stride_m if group == "real rock-bed scans" else args.stride_m
-            area = emap.shape[0] * emap.shape[1] * emap.resolution_m**2
-            spacing = max(spacing, float(np.sqrt(area / max(1, args.max_cells))))
-            stride = max(1, int(round(spacing / emap.resolution_m)))
-            cfg = ProbeConfig(stride_cells=stride, headings_deg=HEADINGS_DEG, speeds_mps=(args.speed,),
-                              runs=args.runs, seed=args.seed)
+            cfg = probe_config(emap, spacing, args.max_cells, args.runs, args.speed, args.seed)
             sys.stderr.write(f"validate: probing {name} ({emap.shape[0]} x {emap.shape[1]} at {emap.resolution_m} m, "
-                             f"stride {stride} cells)\n")
+                             f"stride {cfg.stride_cells} cells)\n")
             probe = probe_cached(emap, cfg, args.cache, args.workers)
             probe_s += float(probe["wall_s"])
             if args.probe_only:
