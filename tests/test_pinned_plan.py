@@ -63,6 +63,12 @@ History of the pin (it changes only with a stated reason):
   costmap's affine map folded in (was the head convolution, a gather and the affine map).
   The ``tnt`` costmap moved by at most 4.2e-7 and the plan by at most 2.0e-6 m and 9.1e-6
   rad (SNOPT: the same 32 iterations, J 5.74351390 against 5.74351396).
+* Re-recorded (session 13) when a width-8 encoder replaced the width-16 one (the 4 ms
+  costmap target of the speed issue; chosen on validation courses and terrains,
+  ``models/encoder.md``), with channel weights refitted on its channels and the planning
+  blend reselected (alpha 0.5): a new ``tnt`` costmap, hence a new plan (south of the
+  boulder again, 2.34 m, max |roll| 0.35 rad; refined J 5.272 on the new costmap, not
+  comparable with the numbers above).
 """
 
 from __future__ import annotations

@@ -55,15 +55,10 @@ def test_plan_runs_on_every_shipped_map(map_path: Path, tmp_path: Path, capsys) 
     traj = json.loads((out / "trajectory.json").read_text())
     for key in ("planner", "status", "cost", "solve_time_s", "t", "x", "y", "yaw", "z", "roll", "pitch"):
         assert key in traj
-    # Every map plans "ok" except testbed_hard: there the session-9 tnt map leaves the refined
-    # trajectory 2 samples in a lethal arc beside the start, so `plan` returns the (checked)
-    # MPPI trajectory as the fallback, and says why. A known weakness, pinned here so that a
-    # change either way is noticed.
-    if map_path.stem == "testbed_hard":
-        assert traj["status"] == "fallback"
-        assert traj["info"]["fallback_reason"] == "the refined trajectory failed the dense check"
-    else:
-        assert traj["status"] == "ok"
+    # Every map plans "ok". (From session 9 to 12 testbed_hard fell back to the checked MPPI
+    # trajectory: that tnt map left the refined one 2 samples in a lethal arc beside the
+    # start. The session-13 map plans it "ok".)
+    assert traj["status"] == "ok", traj["info"].get("fallback_reason")
     n = len(traj["t"])
     assert n >= 2 and all(len(traj[k]) == n for k in ("x", "y", "yaw", "z", "roll", "pitch"))
     assert np.all(np.diff(traj["t"]) > 0)

@@ -184,10 +184,11 @@ def add_encoder_args(p: argparse.ArgumentParser) -> None:
                    help="training crop edge in label cells (random crops per map per epoch; default 96)")
     p.add_argument("--crops-per-map", type=int, default=4, help="random crops of each map per epoch (default 4)")
     p.add_argument("--arch", choices=("v1", "v2"), default="v1",
-                   help="v1: the shipped transposed-conv U-Net; v2: no lattice, local normalisation, exact roll/pitch "
+                   help="v1 (the default, kept so that old commands reproduce): the first transposed-conv U-Net; v2: "
+                        "the shipped encoder, no lattice, local normalisation, exact roll/pitch "
                         "(tnt_drake.models.tnt.map_encoder.MapEncoderV2)")
     p.add_argument("--width", type=int, default=None,
-                   help="channels of the v2 encoder's convolution stack (default 16; v2 only)")
+                   help="channels of the v2 encoder's convolution stack (default 8, the shipped width; v2 only)")
 
 
 def train_encoder(args: argparse.Namespace) -> int:

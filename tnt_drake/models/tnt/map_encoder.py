@@ -312,10 +312,13 @@ ANGLE_INPUT_SCALE_RAD = 0.5  # roll / pitch inputs are divided by this
 _STACKED_ROW = torch.tensor([LEARNED_INDEX.index(c) if c in LEARNED_INDEX else len(LEARNED_INDEX) + ANALYTIC_INDEX.index(c)
                              for c in range(len(CHANNELS))])
 _IS_ANALYTIC = torch.tensor([c in ANALYTIC_INDEX for c in range(len(CHANNELS))])
-# Width of the v2 stack. 16, not 24: on the 80 x 65 working grid of a 320 x 260 map the
-# stack's 3x3 convolutions are 2.2x faster (oneDNN blocks channels by 8, so 12 costs what 16
-# does), and the tnt costmap must stay within its time budget (issues 11 and 13).
-V2_DEFAULT_WIDTH = 16
+# Width of the v2 stack: the shipped encoder's. 8 since session 13 (16 before, 24 before
+# that): on the 80 x 65 working grid of a 320 x 260 map a width-8 3x3 convolution takes 0.14
+# ms against 0.32 ms at 16 (oneDNN blocks channels by 8, so 12 costs what 16 does), which
+# brings the tnt costmap under the speed issue's 4 ms. The price is a looser fit of the
+# labels (held-out R^2 0.974 against 0.983); on the validation courses and terrains the two
+# widths planned and ranked alike (models/encoder.md, benchmarks/results/encoder_width_trial/).
+V2_DEFAULT_WIDTH = 8
 
 
 def _gaussian_blur(x: torch.Tensor, sigma_cells: float) -> torch.Tensor:
