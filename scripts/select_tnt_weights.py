@@ -152,8 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         f"Command: `{command}`", "",
         f"Fitted weights: `{args.fitted}` ({fitted.description}). Candidates: (1 - alpha) x fitted + alpha x "
         f"(roll 0.5, pitch 0.5), driven by `{args.base}` on {args.courses} generated courses of course seed "
-        f"{args.course_seed} (difficulties {args.difficulties}) x {args.seeds} repeats. `{args.reference}` ran beside "
-        "them for context only.", "",
+        f"{args.course_seed} (difficulties {args.difficulties}) x {args.seeds} repeats."
+        + (f" `{args.reference}` ran beside them for context only." if args.reference else ""), "",
         *rows, "",
         f"Chosen: alpha = {alpha:g} (most successes; ties: fewer rollovers + stuck, then the smaller alpha).", ""])
     (args.out / "selection.md").write_text(text, encoding="utf-8")
