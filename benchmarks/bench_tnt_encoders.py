@@ -22,7 +22,6 @@ import json
 import os
 import statistics
 import sys
-import time
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -30,7 +29,7 @@ import torch
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "benchmarks"))
-from bench_tnt import build_maps  # noqa: E402
+from bench_tnt import build_maps, timeit  # noqa: E402
 
 from tnt_drake.terrain.unknown import UnknownPolicy  # noqa: E402
 from tnt_drake.traversability.tnt import TntEstimator  # noqa: E402
@@ -39,13 +38,9 @@ RESULTS = REPO / "benchmarks" / "results" / "tnt_encoders.md"
 
 
 def median_costmap_ms(est: TntEstimator, emap, n: int) -> float:
-    times = []
-    for _ in range(n):
-        est.clear_cache()
-        t0 = time.perf_counter()
-        est.costmap(emap, UnknownPolicy())
-        times.append(time.perf_counter() - t0)
-    return 1e3 * statistics.median(times)
+    """Median of ``n`` costmaps of ``emap`` (after one warm-up), each from empty caches
+    (clearing them is three attribute writes, timed with the costmap)."""
+    return 1e3 * timeit(lambda: (est.clear_cache(), est.costmap(emap, UnknownPolicy())), n)
 
 
 def main(argv: list[str] | None = None) -> int:
