@@ -315,7 +315,8 @@ _IS_ANALYTIC = torch.tensor([c in ANALYTIC_INDEX for c in range(len(CHANNELS))])
 # Width of the v2 stack: the shipped encoder's. 8 since session 13 (16 before, 24 before
 # that): on the 80 x 65 working grid of a 320 x 260 map a width-8 3x3 convolution takes 0.14
 # ms against 0.32 ms at 16 (oneDNN blocks channels by 8, so 12 costs what 16 does), which
-# brings the tnt costmap under the speed issue's 4 ms. The price is a looser fit of the
+# brings the tnt costmap to about the speed issue's 4 ms (3.9-4.7 ms in session 13's runs,
+# width 16 4.9-5.9 ms; benchmarks/results/tnt_encoders.md). The price is a looser fit of the
 # labels (held-out R^2 0.974 against 0.983); on the validation courses and terrains the two
 # widths planned and ranked alike (models/encoder.md, benchmarks/results/encoder_width_trial/).
 V2_DEFAULT_WIDTH = 8
