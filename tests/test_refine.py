@@ -560,6 +560,57 @@ def test_casadi_limited_memory_hessian_reaches_the_exact_hessians_optimum(flat_m
     assert keys  # its own compiled solver
 
 
+def test_casadi_replan_with_warm_multipliers_reaches_the_same_optimum_in_fewer_iterations(flat_model):
+    """A re-plan one knot down the refined route, warm-started from the first result with
+    IPOPT's multipliers (WarmStart.from_refine_result), ends at the optimum the primal-only
+    re-plan finds, in fewer iterations; its solver is a second compiled one, cached with
+    the problem."""
+    from tnt_drake.planners import refine_casadi
+
+    refine_casadi.clear_cache()
+    blob = height_field(lambda x, y: np.exp(-((x - 1.5) ** 2 + (y - 1.05) ** 2) / 0.08))
+    c = cfg("casadi", "ipopt", knots=20)
+    ws = straight_warm_start(flat_model, (0.3, 1.0, 0.0), 2.4)
+    goal = (float(ws.states[-1, 0]), float(ws.states[-1, 1]))
+    first = refine(RefineProblem(flat_model, tuple(ws.states[0]), goal, c, cost_field=blob), ws)
+    assert first.status == "ok" and first.multipliers is not None and first.multipliers.ndim == 1
+    warm = WarmStart.from_refine_result(first)
+    assert warm.multipliers is not None and not warm.multipliers.flags.writeable
+    np.testing.assert_array_equal(warm.states, first.states)
+    replan = RefineProblem(flat_model, tuple(first.states[1]), goal, c, cost_field=blob)
+    primal = refine(replan, WarmStart(warm.t, warm.states, warm.controls))
+    dual = refine(replan, warm)
+    assert primal.status == dual.status == "ok" and dual.solver_success
+    assert dual.cost == pytest.approx(primal.cost, rel=1e-4)
+    np.testing.assert_allclose(dual.states[0], first.states[1], atol=1e-9)
+    assert dual.iterations < primal.iterations
+    # the warm-start solver: built on first use, beside the re-plan's own
+    assert sum(entry.warm is not None for entry in refine_casadi._CACHE.values()) == 1
+
+
+def test_warm_multipliers_of_another_structure_or_malformed_are_rejected(flat_model):
+    ws = straight_warm_start(flat_model, (0.3, 1.0, 0.0), 2.4)
+    goal = (float(ws.states[-1, 0]), float(ws.states[-1, 1]))
+    first = refine(RefineProblem(flat_model, tuple(ws.states[0]), goal, cfg("casadi", "ipopt", knots=12)), ws)
+    assert first.status == "ok"
+    warm = WarmStart.from_refine_result(first)
+    other_knots = RefineProblem(flat_model, tuple(ws.states[0]), goal, cfg("casadi", "ipopt", knots=15))
+    with pytest.raises(InvalidInputError, match="constraint rows"):
+        refine(other_knots, warm)
+    for bad in ([np.nan, 1.0], "x", []):
+        with pytest.raises(InvalidInputError, match="multipliers"):
+            WarmStart(ws.t, ws.states, ws.controls, multipliers=bad)
+    with pytest.raises(InvalidInputError, match="RefineResult"):
+        WarmStart.from_refine_result(ws)
+    # Drake's interfaces take no multipliers: a Drake result has none, and a fallback gives none
+    drake = refine(RefineProblem(flat_model, tuple(ws.states[0]), goal, cfg("drake", "snopt", knots=12)), ws)
+    assert drake.status == "ok" and drake.multipliers is None
+    assert WarmStart.from_refine_result(drake).multipliers is None
+    fallback = refine(RefineProblem(flat_model, tuple(ws.states[0]), goal,
+                                    cfg("casadi", "ipopt", knots=12, max_iterations=1)), ws)
+    assert fallback.status == "fallback" and WarmStart.from_refine_result(fallback).multipliers is None
+
+
 @pytest.mark.parametrize("samples", [1, 2, 3])
 def test_running_cost_quadrature_known_answers(flat_model, samples):
     """Straight line at speed v from x0 over T: the integral of c = x is x0 T + v T^2 / 2 (the

@@ -125,12 +125,21 @@ class WarmStart:
     ``controls[M, 2]`` (throttle, steering held from ``t[k]`` to ``t[k+1]``).
 
     Times must increase strictly; everything must be finite (:class:`InvalidInputError`).
+
+    ``multipliers``: IPOPT's constraint multipliers from an earlier CasADi refinement of a
+    problem with the same structure (same knots and :class:`RefineConfig`), for a re-plan:
+    :meth:`from_refine_result` carries them over. Only the CasADi backend reads them (Drake's
+    SNOPT and IPOPT interfaces take no initial multipliers). With them IPOPT starts from the
+    previous primal-dual point (``warm_start_init_point``, a small initial barrier) instead of
+    re-centring: on the 11 benchmark problems a re-plan one knot later took 3.5x fewer
+    iterations with the exact Hessian (``benchmarks/results/refine_replan.md``).
     """
 
     t: np.ndarray
     states: np.ndarray
     controls: np.ndarray
     source: str = ""
+    multipliers: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = _finite_array(self.t, (), "warm-start times", 2)
@@ -141,7 +150,14 @@ class WarmStart:
                                     f"{len(t)}, {len(states)}, {len(controls)}")
         if not (np.diff(t) > 0).all():
             raise InvalidInputError("warm-start times must increase strictly")
-        for name, arr in (("t", t), ("states", states), ("controls", controls)):
+        arrays = [("t", t), ("states", states), ("controls", controls)]
+        if self.multipliers is not None:
+            try:  # a column from CasADi ([n, 1]) is as good as a vector
+                flat = np.array(self.multipliers, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError) as exc:
+                raise InvalidInputError(f"warm-start multipliers must be a numeric array: {exc}") from exc
+            arrays.append(("multipliers", _finite_array(flat, (), "warm-start multipliers", 1)))
+        for name, arr in arrays:
             arr.setflags(write=False)
             object.__setattr__(self, name, arr)
 
@@ -191,6 +207,17 @@ class WarmStart:
             steer = np.arctan(params.wheelbase_m * d[:, 2] / np.maximum(ds, 1e-9))
         controls = np.stack([v / params.max_speed_mps, steer / params.max_steer_rad], axis=1)
         return cls(t, states, controls, source=getattr(traj, "planner", "trajectory"))
+
+    @classmethod
+    def from_refine_result(cls, result: RefineResult) -> WarmStart:
+        """The refined trajectory of ``result`` as the warm start of a re-plan, with its IPOPT
+        multipliers when the CasADi solver converged (see the class docstring). A fallback
+        result gives its trajectory (the earlier warm start) and no multipliers."""
+        if not isinstance(result, RefineResult):
+            raise InvalidInputError(f"from_refine_result needs a RefineResult, got {type(result).__name__}")
+        multipliers = result.multipliers if result.ok else None
+        return cls(result.t, result.states, result.controls, source=f"refine/{result.solver}",
+                   multipliers=multipliers)
 
     def resample(self, knots: int) -> tuple[np.ndarray, np.ndarray, float]:
         """The warm start on ``knots`` uniform knots: ``X[N, 3]``, ``U[N-1, 2]``, ``T``.
@@ -494,6 +521,9 @@ class RefineResult:
         violations / warm_start_violations: the acceptance check's findings.
         refined: (t, states, controls) of the solver's point even when rejected (or None).
         solver_success: the solver's own verdict (converged), whatever the acceptance said.
+        multipliers: the CasADi backend's IPOPT constraint multipliers at the solver's
+            point when it converged (None otherwise): :meth:`WarmStart.from_refine_result`
+            hands them to a re-plan.
     """
 
     status: str
@@ -517,6 +547,7 @@ class RefineResult:
     params: VehicleParams
     refined: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     solver_success: bool = False
+    multipliers: np.ndarray | None = None  # IPOPT's lam_g at the refined point (CasADi backend, converged)
 
     @property
     def ok(self) -> bool:
@@ -536,8 +567,10 @@ class RefineResult:
                           steer=ctrl[:, 1] * self.params.max_steer_rad, info=info)
 
 
-def solve_with_backend(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float) -> SolveOutcome:
-    """Dispatch to the configured backend."""
+def solve_with_backend(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float,
+                       multipliers: np.ndarray | None = None) -> SolveOutcome:
+    """Dispatch to the configured backend (``multipliers``: the CasADi backend's warm duals,
+    ignored by Drake's, which take none)."""
     if config.backend == "drake":
         # lazy: the solver back ends import Drake / CasADi / OSQP, loaded only for the backend used
         from tnt_drake.planners.refine_drake import solve_drake
@@ -546,20 +579,22 @@ def solve_with_backend(tr: Transcription, z0: np.ndarray, config: RefineConfig, 
     # lazy: the solver back ends import Drake / CasADi / OSQP, loaded only for the backend used
     from tnt_drake.planners.refine_casadi import solve_casadi
 
-    return solve_casadi(tr, z0, config, time_left_s)
+    return solve_casadi(tr, z0, config, time_left_s, multipliers)
 
 
 def initial_guess(tr: Transcription, warm: WarmStart) -> tuple[np.ndarray, np.ndarray]:
     """(z of the warm start on N knots, z the NLP starts from).
 
-    The NLP starts from the resampled poses and (with ``smooth_warm_start``) the OSQP-
-    smoothed controls, clipped into the variable bounds.
+    The NLP starts from the resampled poses and (with ``smooth_warm_start``, unless the warm
+    start carries multipliers) the OSQP-smoothed controls, clipped into the variable bounds.
     """
     cfg = tr.problem.config
     X, U, T = warm.resample(tr.n)
     z_ws = tr.pack(X, U, T)
     U0 = U
-    if cfg.smooth_warm_start and len(U) > 1:
+    # (not a re-plan's warm start with multipliers: that is a solver's point already, and the
+    # multipliers belong to it)
+    if cfg.smooth_warm_start and len(U) > 1 and warm.multipliers is None:
         # lazy: the solver back ends import Drake / CasADi / OSQP, loaded only for the backend used
         from tnt_drake.planners.smoothing_qp import smooth_controls_qp
 
@@ -595,7 +630,7 @@ def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
     elapsed = time.perf_counter() - t0
     outcome = None
     if elapsed < cfg.max_time_s:
-        outcome = solve_with_backend(tr, z0, cfg, cfg.max_time_s - elapsed)
+        outcome = solve_with_backend(tr, z0, cfg, cfg.max_time_s - elapsed, warm_start.multipliers)
     total_time = time.perf_counter() - t0
 
     refined = None
@@ -632,7 +667,7 @@ def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
         z, roll, pitch = problem.attitude(X)
         return RefineResult("ok", "", times, X, U, z, roll, pitch, cost_ref, cost_ws, cost_ref, cfg.label,
                             solver_status, iterations, total_time, setup, {}, dict(check_ws.violations), problem.params,
-                            refined, success)
+                            refined, success, outcome.multipliers if success else None)
     t = warm_start.t.copy()
     st = warm_start.states.copy()
     z, roll, pitch = problem.attitude(st)

@@ -17,6 +17,14 @@ pose, the goal and the upper bound on T are Opti *parameters*, so every later re
 on the same map objects (model and cost field, compared by identity), with the same
 knots, reference step and :class:`~tnt_drake.planners.refine.RefineConfig`, reuses the
 compiled solver (replanning in a loop pays the build once). :func:`clear_cache` empties it.
+
+Warm multipliers (issue 13's re-planning lever): a solve handed the constraint multipliers
+of an earlier one (``WarmStart.multipliers``, from :meth:`WarmStart.from_refine_result`)
+runs a second solver of the same problem, built on first use and cached with it, whose
+IPOPT starts from the given primal-dual point: ``warm_start_init_point`` with small bound
+pushes and a small initial barrier (``mu_init`` 1e-4), so it does not re-centre a point
+that is already nearly optimal. Only the start, goal and time bound change between such
+solves, so the multipliers keep their meaning.
 """
 
 from __future__ import annotations
@@ -28,9 +36,14 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.errors import InvalidInputError
 from tnt_drake.planners.refine_transcription import RefineConfig, SolveOutcome, Transcription, evaluate_block
 
 CACHE_SIZE = 4  # compiled problems kept (each holds references to its model and fields)
+# IPOPT's warm-start settings for a solve from given multipliers: start at the given point
+# (bound pushes 1e-6, not the cold default 1e-2) with a barrier of 1e-4, not 0.1
+WARM_START_IPOPT = {"warm_start_init_point": "yes", "warm_start_bound_push": 1e-6,
+                    "warm_start_mult_bound_push": 1e-6, "warm_start_slack_bound_push": 1e-6, "mu_init": 1e-4}
 
 
 class CasadiLookups:
@@ -88,11 +101,13 @@ class CompiledOpti:
     start: Any  # parameter [3]: (x, y, yaw) of knot 0
     goal: Any  # parameter [2]
     t_max: Any  # parameter: upper bound on T
+    warm: CompiledOpti | None = None  # the same problem, its IPOPT warm-started from multipliers (built on use)
 
 
-def build_opti(tr: Transcription, config: RefineConfig) -> CompiledOpti:
+def build_opti(tr: Transcription, config: RefineConfig, warm_start: bool = False) -> CompiledOpti:
     """The ``casadi.Opti`` of ``tr`` with IPOPT (exact Hessian) chosen; start, goal and the
-    upper bound on T are parameters (set them before each solve)."""
+    upper bound on T are parameters (set them before each solve). ``warm_start``: IPOPT
+    starts from the initial multipliers given with each solve (:data:`WARM_START_IPOPT`)."""
     import casadi as ca
 
     opti = ca.Opti()
@@ -130,6 +145,8 @@ def build_opti(tr: Transcription, config: RefineConfig) -> CompiledOpti:
     # rejects a result that, with its setup, ends after max_time_s.
     ipopt_opts = {"max_iter": int(config.max_iterations), "max_wall_time": float(config.max_time_s), "tol": tol,
                   "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": config.hessian}
+    if warm_start:
+        ipopt_opts.update(WARM_START_IPOPT)
     opti.solver("ipopt", {"print_time": False, "detect_simple_bounds": True, "error_on_fail": False}, ipopt_opts)
     p = tr.problem
     refs = (p.model, p.model.field if p.has_attitude else None, p.cost_field)
@@ -166,24 +183,42 @@ def clear_cache() -> None:
     _CACHE.clear()
 
 
-def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float) -> SolveOutcome:
+def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_left_s: float,
+                 multipliers: np.ndarray | None = None) -> SolveOutcome:
     """Solve ``tr`` from ``z0`` with CasADi Opti + IPOPT (``config.hessian``: exact or L-BFGS).
 
+    ``multipliers``: the constraint multipliers (lam_g) of an earlier solve of a problem of
+    the same structure; the solve then starts from them (module docstring).
+    InvalidInputError when their number is not this problem's constraint count.
     ``time_left_s`` is not handed to the (cached) solver, whose limit is ``max_time_s``;
-    the caller judges the total time.
+    the caller judges the total time. The outcome carries this solve's multipliers.
     """
     t0 = time.perf_counter()
     entry, _ = compiled_for(tr, config)
+    if multipliers is not None:
+        n_rows = int(entry.opti.ng)
+        lam0 = np.asarray(multipliers, dtype=np.float64).reshape(-1)
+        if lam0.size != n_rows:
+            raise InvalidInputError(f"the warm-start multipliers have {lam0.size} entries but this problem has "
+                                    f"{n_rows} constraint rows: they come from a problem of another structure "
+                                    f"(knots, configuration or box); re-plan without them")
+        if entry.warm is None:
+            entry.warm = build_opti(tr, config, warm_start=True)
+        entry = entry.warm
     opti, z = entry.opti, entry.z
     opti.set_value(entry.start, tr.problem.start)
     opti.set_value(entry.goal, np.asarray(tr.problem.goal, dtype=np.float64))
     opti.set_value(entry.t_max, tr.t_bounds[1])
     opti.set_initial(z, z0)
+    if multipliers is not None:
+        opti.set_initial(opti.lam_g, lam0)
     setup = time.perf_counter() - t0
     zsol: np.ndarray | None
+    lam: np.ndarray | None = None
     try:
         sol = opti.solve()
         zsol = np.asarray(sol.value(z), dtype=np.float64).reshape(-1)
+        lam = np.asarray(sol.value(opti.lam_g), dtype=np.float64).reshape(-1)
     except RuntimeError:  # an evaluation error inside IPOPT: take the last iterate, if any
         try:
             zsol = np.asarray(opti.debug.value(z), dtype=np.float64).reshape(-1)
@@ -191,8 +226,10 @@ def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_l
             zsol = None
     stats = opti.stats()
     status = str(stats.get("return_status", "unknown"))
-    return SolveOutcome(zsol, bool(stats.get("success", False)), f"IPOPT: {status}", int(stats.get("iter_count", -1)),
-                        time.perf_counter() - t0, timed_out="time" in status.lower(), setup_time_s=setup)
+    success = bool(stats.get("success", False))
+    return SolveOutcome(zsol, success, f"IPOPT: {status}", int(stats.get("iter_count", -1)),
+                        time.perf_counter() - t0, timed_out="time" in status.lower(), setup_time_s=setup,
+                        multipliers=lam if success else None)
 
 
-__all__ = ["CACHE_SIZE", "CasadiLookups", "CompiledOpti", "build_opti", "clear_cache", "compiled_for", "solve_casadi"]
+__all__ = ["CACHE_SIZE", "WARM_START_IPOPT", "CasadiLookups", "CompiledOpti", "build_opti", "clear_cache", "compiled_for", "solve_casadi"]

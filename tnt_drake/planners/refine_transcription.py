@@ -481,3 +481,6 @@ class SolveOutcome:
     solve_time_s: float
     timed_out: bool = False
     setup_time_s: float = 0.0  # of solve_time_s, building the program before the solver ran
+    # IPOPT's constraint multipliers (lam_g) at ``z`` (CasADi backend only; None elsewhere):
+    # handed back through WarmStart.multipliers they warm-start the dual side of a re-plan
+    multipliers: np.ndarray | None = None
