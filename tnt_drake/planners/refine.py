@@ -131,8 +131,9 @@ class WarmStart:
     :meth:`from_refine_result` carries them over. Only the CasADi backend reads them (Drake's
     SNOPT and IPOPT interfaces take no initial multipliers). With them IPOPT starts from the
     previous primal-dual point (``warm_start_init_point``, a small initial barrier) instead of
-    re-centring: on the 11 benchmark problems a re-plan one knot later took 3.5x fewer
-    iterations with the exact Hessian (``benchmarks/results/refine_replan.md``).
+    re-centring: on the 11 benchmark problems a re-plan one knot later took 11 iterations
+    instead of 36 (medians) with the exact Hessian, 3.4x less time
+    (``benchmarks/results/refine_replan.md``).
     """
 
     t: np.ndarray
