@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
         "the warm re-plan's final J / the primal re-plan's on the same problem",
         "",
         "| configuration | first: median s (iterations) | re-plan, primal: median s (iterations) | "
-        "re-plan, warm multipliers: median s (iterations) | speed-up (median of per-problem ratios) | "
+        "re-plan, warm multipliers: median s (iterations) | speed-up (median of per-problem ratios, where both are accepted) | "
         "accepted primal / warm | re-plans <= 150 ms, primal / warm | J warm / primal: median, worst, > 1 % |",
         "|---|---|---|---|---|---|---|---|",
     ]
