@@ -128,8 +128,14 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     session.update_map(flat(), state(0.4, 0.6)[:6])
     assert session.last_refine is not None and session.last_refine.status == "ok", session.last_error
     assert np.abs(session.last_refine.states[:, 1] - 0.6).max() < 0.02
+    assert (session.stats["refinements"], session.stats["refinements_accepted"]) == (1, 1)
     cmd = session.step(state(0.4, 0.6))
     assert cmd.status == "ok" and cmd.throttle > 0.3 and abs(cmd.steering) < 0.3
+    # a map period with no time left for it: the refinement is skipped, and counted
+    short = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=0.01, map_period_s=None)
+    short.update_map(flat(), state(0.4, 0.6)[:6])
+    assert short.last_refine is None and "skipped" in (short.last_error or "")
+    assert (short.stats["refinements"], short.stats["refinements_skipped"]) == (0, 1)
 
 
 def _pillars(heights: np.ndarray, rows: slice, cols: slice, every: int = 3, height: float = 0.3) -> None:

@@ -234,7 +234,9 @@ class PlannerSession:
         self.stall_time_s = float(stall_time_s)
         self.stall_progress_m = float(stall_progress_m)
         self.goal_unknown = False
-        self.stats = {"steps": 0, "deadline_hits": 0, "late_steps": 0, "held": 0, "map_updates_over_period": 0}
+        # refinement presets: refinements run (refined), accepted (ok) and skipped for want of time
+        self.stats = {"steps": 0, "deadline_hits": 0, "late_steps": 0, "held": 0, "map_updates_over_period": 0,
+                      "refinements": 0, "refinements_accepted": 0, "refinements_skipped": 0}
         self._iter_s: list[float] = []  # recent MPPI iteration times (s)
         self._overhead_s: list[float] = []  # recent per-call overheads (shift, guidance, evaluation)
         self._last_cmd = (0.0, 0.0)
@@ -417,6 +419,7 @@ class PlannerSession:
         if budget <= 0.05:
             self.last_refine = None
             self.last_error = "refinement skipped: no time left in the map period"
+            self.stats["refinements_skipped"] += 1
             return None
         cfg = dataclasses.replace(cfg, max_time_s=budget)
         model = model if model is not None else terrain_model(self._emap_l, self.params)
@@ -427,9 +430,13 @@ class PlannerSession:
         except TntError as exc:
             self.last_refine = None
             self.last_error = f"refinement skipped: {exc}"
+            self.stats["refinements_skipped"] += 1
             return None
         self.last_refine = result
-        return result if result.ok and len(result.t) >= 2 else None
+        accepted = result.ok and len(result.t) >= 2
+        self.stats["refinements"] += 1
+        self.stats["refinements_accepted"] += int(accepted)
+        return result if accepted else None
 
     def _controls_at_mppi_rate(self, result) -> np.ndarray:
         """The refined controls (held over each knot interval) sampled every MPPI step."""
