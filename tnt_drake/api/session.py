@@ -234,7 +234,8 @@ class PlannerSession:
         self.stall_time_s = float(stall_time_s)
         self.stall_progress_m = float(stall_progress_m)
         self.goal_unknown = False
-        # refinement presets: refinements run (refined), accepted (ok) and skipped for want of time
+        # refinement presets: refinements run, accepted (ok) and skipped (no time left in the map
+        # period, or the refiner refused its inputs with a TntError)
         self.stats = {"steps": 0, "deadline_hits": 0, "late_steps": 0, "held": 0, "map_updates_over_period": 0,
                       "refinements": 0, "refinements_accepted": 0, "refinements_skipped": 0}
         self._iter_s: list[float] = []  # recent MPPI iteration times (s)
