@@ -80,7 +80,8 @@ def test_config_validation_and_preset_table():
     for bad in ({"knots": 2}, {"backend": "acados"}, {"solver": "knitro"}, {"backend": "casadi", "solver": "snopt"},
                 {"w_trav_per_s": -1.0}, {"max_time_s": 0.0}, {"max_iterations": 0}, {"allow_reverse": 1},
                 {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}, {"hessian": "bfgs"},
-                {"lethal_inflation_cells": -1}, {"lethal_inflation_cells": 1.5}):
+                {"lethal_inflation_cells": -1}, {"lethal_inflation_cells": 1.5}, {"closed_loop_knots": 2},
+                {"closed_loop_knots": 20.5}):
         with pytest.raises(ConfigError):
             RefineConfig(**bad)
     with pytest.raises(ConfigError, match=r"refine\.backend must be one of 'drake', 'casadi', got 'acados'"):
@@ -88,6 +89,8 @@ def test_config_validation_and_preset_table():
     with pytest.raises(ConfigError, match=r"refine\.hessian must be one of 'exact', 'limited-memory'"):
         RefineConfig(hessian="bfgs")
     assert RefineConfig.from_table({"knots": 20, "backend": "casadi"}).knots == 20
+    assert RefineConfig.from_table({"closed_loop_knots": 20}).closed_loop_knots == 20
+    assert RefineConfig().closed_loop_knots is None
     with pytest.raises(ConfigError, match="unknown key"):
         RefineConfig.from_table({"knotz": 20})
 

@@ -129,6 +129,9 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     assert session.last_refine is not None and session.last_refine.status == "ok", session.last_error
     assert np.abs(session.last_refine.states[:, 1] - 0.6).max() < 0.02
     assert (session.stats["refinements"], session.stats["refinements_accepted"]) == (1, 1)
+    # in closed loop the preset's closed_loop_knots (tnt_mppi_casadi: 20), else its knots
+    cfg = p.refine_config
+    assert len(session.last_refine.t) == (cfg.closed_loop_knots or cfg.knots)
     cmd = session.step(state(0.4, 0.6))
     assert cmd.status == "ok" and cmd.throttle > 0.3 and abs(cmd.steering) < 0.3
     # a map period with no time left for it: the refinement is skipped, and counted

@@ -422,7 +422,7 @@ class PlannerSession:
             self.last_error = "refinement skipped: no time left in the map period"
             self.stats["refinements_skipped"] += 1
             return None
-        cfg = dataclasses.replace(cfg, max_time_s=budget)
+        cfg = dataclasses.replace(cfg, max_time_s=budget, knots=cfg.closed_loop_knots or cfg.knots)
         model = model if model is not None else terrain_model(self._emap_l, self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:

@@ -87,6 +87,9 @@ class RefineConfig:
             against 1.073 s median on the 11 benchmark problems at tol 1e-4 (load 1.1-2.0,
             ``benchmarks/results/refine_levers.md``); the CasADi functions are also built
             per solve. Hence not the default.
+        closed_loop_knots: the knots of the refinement in closed loop
+            (:class:`~tnt_drake.api.session.PlannerSession`, once per map update, within what
+            is left of the map period); None = ``knots``. Offline plans always use ``knots``.
     """
 
     knots: int = 40
@@ -112,6 +115,7 @@ class RefineConfig:
     check_tolerance: float = 1e-3
     hessian: str = "exact"
     drake_evaluator: str = "numpy"
+    closed_loop_knots: int | None = None
 
     def __post_init__(self) -> None:
         check_number(self, "knots", prefix="refine", integer=True, ge=3)
@@ -132,6 +136,8 @@ class RefineConfig:
         check_number(self, "max_duration_factor", prefix="refine", ge=1)
         check_choice(self, "hessian", HESSIANS, prefix="refine")
         check_choice(self, "drake_evaluator", DRAKE_EVALUATORS, prefix="refine")
+        if self.closed_loop_knots is not None:
+            check_number(self, "closed_loop_knots", prefix="refine", integer=True, ge=3)
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
             check_bool(self, name, prefix="refine")
 
