@@ -18,6 +18,7 @@ from tnt_drake.costfield.field import GridField
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.planners import refine as refine_mod
 from tnt_drake.planners.refine import (
+    FALLBACK_KINDS,
     RefineConfig,
     RefineProblem,
     SolveOutcome,
@@ -365,7 +366,7 @@ def test_roll_limit_forces_steep_crossing_of_a_side_slope_band(backend, solver):
 
 
 def _assert_is_warm_start(res, ws):
-    assert res.status == "fallback" and res.reason
+    assert res.status == "fallback" and res.reason and res.fallback_kind in FALLBACK_KINDS
     np.testing.assert_array_equal(res.t, ws.t)
     np.testing.assert_array_equal(res.states, ws.states)
     np.testing.assert_array_equal(res.controls, ws.controls)
@@ -382,7 +383,7 @@ def test_one_iteration_falls_back_to_the_warm_start(flat_model, backend, solver)
     res = refine(RefineProblem(flat_model, start, (float(ws.states[-1, 0]), 1.0),
                                cfg(backend, solver, max_iterations=1)), ws)
     _assert_is_warm_start(res, ws)
-    assert "converge" in res.reason
+    assert "converge" in res.reason and res.fallback_kind == "not_converged"
 
 
 @pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
@@ -392,7 +393,7 @@ def test_tiny_time_limit_falls_back_to_the_warm_start(flat_model, backend, solve
     res = refine(RefineProblem(flat_model, start, (float(ws.states[-1, 0]), 1.0),
                                cfg(backend, solver, max_time_s=1e-4)), ws)
     _assert_is_warm_start(res, ws)
-    assert "time limit" in res.reason
+    assert "time limit" in res.reason and res.fallback_kind == "time_limit"
 
 
 @pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
@@ -422,15 +423,22 @@ def test_acceptance_rejects_worse_or_invalid_solver_points(flat_model, monkeypat
 
     monkeypatch.setattr(refine_mod, "solve_with_backend", fake(slower))
     res = refine(problem, ws)
-    assert res.status == "fallback" and "higher cost" in res.reason
+    assert res.status == "fallback" and "higher cost" in res.reason and res.fallback_kind == "higher_cost"
     assert res.refined_cost > res.warm_start_cost
     off_map = z_ws.copy()
     off_map[tr.ix(np.arange(1, tr.n), 1)] += 5.0  # a "solution" far off the map
     monkeypatch.setattr(refine_mod, "solve_with_backend", fake(off_map))
     res = refine(problem, ws)
     assert res.status == "fallback" and "fails the check" in res.reason and "map" in res.violations
+    assert res.fallback_kind == "check_failed"
+    nan_point = z_ws.copy()
+    nan_point[0] = np.nan
+    monkeypatch.setattr(refine_mod, "solve_with_backend", fake(nan_point))
+    res = refine(problem, ws)
+    assert res.status == "fallback" and "non-finite" in res.reason and res.fallback_kind == "non_finite"
     monkeypatch.setattr(refine_mod, "solve_with_backend", fake(z_ws))  # exactly the warm start: equal cost is fine
-    assert refine(problem, ws).status == "ok"
+    ok = refine(problem, ws)
+    assert ok.status == "ok" and ok.fallback_kind == ""
 
 
 def _scaled_time(tr, z, factor):

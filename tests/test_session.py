@@ -10,6 +10,7 @@ import torch
 
 from tnt_drake.api.session import PlannerSession, nearest_passable, pure_pursuit, sub_goal
 from tnt_drake.errors import InvalidInputError
+from tnt_drake.planners.refine import FALLBACK_KINDS
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.model import KinematicAckermann
@@ -139,6 +140,14 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     short.update_map(flat(), state(0.4, 0.6)[:6])
     assert short.last_refine is None and "skipped" in (short.last_error or "")
     assert (short.stats["refinements"], short.stats["refinements_skipped"]) == (0, 1)
+    # a refinement that runs and falls back is counted by why (here: one iteration allowed)
+    one_it = dc.replace(p, refine={**p.refine, "max_iterations": 1})
+    failing = PlannerSession(one_it, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=None)
+    failing.update_map(flat(), state(0.4, 0.6)[:6])
+    assert failing.last_refine is not None and failing.last_refine.status == "fallback"
+    assert (failing.stats["refinements"], failing.stats["refinements_accepted"]) == (1, 0)
+    assert failing.stats["refinement_fallbacks_not_converged"] == 1
+    assert sum(failing.stats[f"refinement_fallbacks_{k}"] for k in FALLBACK_KINDS) == 1
 
 
 def _pillars(heights: np.ndarray, rows: slice, cols: slice, every: int = 3, height: float = 0.3) -> None:

@@ -62,7 +62,7 @@ from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.planners.astar import plan_astar
 from tnt_drake.planners.grid import coarsen_costmap, with_edge_band
-from tnt_drake.planners.refine import refine, warm_start_from_path
+from tnt_drake.planners.refine import FALLBACK_KINDS, refine, warm_start_from_path
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.params import V4W, VehicleParams, footprint_corners
@@ -235,9 +235,11 @@ class PlannerSession:
         self.stall_progress_m = float(stall_progress_m)
         self.goal_unknown = False
         # refinement presets: refinements run, accepted (ok) and skipped (no time left in the map
-        # period, or the refiner refused its inputs with a TntError)
+        # period, or the refiner refused its inputs with a TntError); the ones that fell back,
+        # counted by why (refinement_fallbacks_<kind>, one key per refine.FALLBACK_KINDS)
         self.stats = {"steps": 0, "deadline_hits": 0, "late_steps": 0, "held": 0, "map_updates_over_period": 0,
-                      "refinements": 0, "refinements_accepted": 0, "refinements_skipped": 0}
+                      "refinements": 0, "refinements_accepted": 0, "refinements_skipped": 0,
+                      **{f"refinement_fallbacks_{kind}": 0 for kind in FALLBACK_KINDS}}
         self._iter_s: list[float] = []  # recent MPPI iteration times (s)
         self._overhead_s: list[float] = []  # recent per-call overheads (shift, guidance, evaluation)
         self._last_cmd = (0.0, 0.0)
@@ -437,6 +439,8 @@ class PlannerSession:
         accepted = result.ok and len(result.t) >= 2
         self.stats["refinements"] += 1
         self.stats["refinements_accepted"] += int(accepted)
+        if not result.ok:
+            self.stats[f"refinement_fallbacks_{result.fallback_kind}"] += 1
         return result if accepted else None
 
     def _controls_at_mppi_rate(self, result) -> np.ndarray:

@@ -500,6 +500,10 @@ class RefineProblem:
         return np.asarray(z), np.asarray(roll), np.asarray(pitch)
 
 
+# Why a refinement fell back (RefineResult.fallback_kind), in the order refine() tests them.
+FALLBACK_KINDS = ("time_limit", "not_converged", "non_finite", "check_failed", "higher_cost")
+
+
 @dataclass
 class RefineResult:
     """The refinement's answer.
@@ -525,6 +529,8 @@ class RefineResult:
         multipliers: the CasADi backend's IPOPT constraint multipliers at the solver's
             point when it converged (None otherwise): :meth:`WarmStart.from_refine_result`
             hands them to a re-plan.
+        fallback_kind: why it fell back, as one of :data:`FALLBACK_KINDS` ("" when ok), for
+            counting (``reason`` is the text for people).
     """
 
     status: str
@@ -549,6 +555,7 @@ class RefineResult:
     refined: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     solver_success: bool = False
     multipliers: np.ndarray | None = None  # IPOPT's lam_g at the refined point (CasADi backend, converged)
+    fallback_kind: str = ""
 
     @property
     def ok(self) -> bool:
@@ -645,19 +652,20 @@ def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
         check_ref = problem.check(times, X, U)
 
     if outcome is None:
-        reason = f"time limit: setup alone took {elapsed:.3g} s of max_time_s = {cfg.max_time_s}"
+        kind, reason = "time_limit", f"time limit: setup alone took {elapsed:.3g} s of max_time_s = {cfg.max_time_s}"
     elif outcome.timed_out or total_time > cfg.max_time_s:
-        reason = f"time limit: {total_time:.3g} s > max_time_s = {cfg.max_time_s} ({outcome.solver_status})"
+        kind, reason = "time_limit", (f"time limit: {total_time:.3g} s > max_time_s = {cfg.max_time_s} "
+                                      f"({outcome.solver_status})")
     elif not outcome.success:
-        reason = f"solver did not converge: {outcome.solver_status}"
+        kind, reason = "not_converged", f"solver did not converge: {outcome.solver_status}"
     elif refined is None:
-        reason = "the solver returned a non-finite point"
+        kind, reason = "non_finite", "the solver returned a non-finite point"
     elif not check_ref.ok:
-        reason = f"the refined trajectory fails the check: {check_ref.reason}"
+        kind, reason = "check_failed", f"the refined trajectory fails the check: {check_ref.reason}"
     elif check_ws.ok and not cost_ref <= cost_ws:
-        reason = f"higher cost than the warm start ({cost_ref:.6g} > {cost_ws:.6g})"
+        kind, reason = "higher_cost", f"higher cost than the warm start ({cost_ref:.6g} > {cost_ws:.6g})"
     else:
-        reason = ""
+        kind, reason = "", ""
 
     solver_status = outcome.solver_status if outcome is not None else "not run"
     iterations = outcome.iterations if outcome is not None else 0
@@ -674,11 +682,12 @@ def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
     z, roll, pitch = problem.attitude(st)
     return RefineResult("fallback", reason, t, st, warm_start.controls.copy(), z, roll, pitch, cost_ws, cost_ws,
                         cost_ref, cfg.label, solver_status, iterations, total_time, setup, dict(check_ref.violations),
-                        dict(check_ws.violations), problem.params, refined, success)
+                        dict(check_ws.violations), problem.params, refined, success, fallback_kind=kind)
 
 
 __all__ = [
     "BACKENDS",
+    "FALLBACK_KINDS",
     "SOLVERS",
     "CheckReport",
     "FloatLookups",
