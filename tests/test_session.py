@@ -291,8 +291,8 @@ def test_session_astar_keeps_off_the_map_edge() -> None:
     between a start and a goal on the southern edge its path leaves the band."""
     session = PlannerSession("astar_fine", (2.6, 0.1))
     session.update_map(flat(), state(0.4, 0.1)[:6])
-    assert session.preset.astar.edge_band_m == pytest.approx(0.2)
+    assert session.preset.astar.edge_band_m == pytest.approx(0.3)
     path = session._path_l
     mid = (path[:, 0] > 1.0) & (path[:, 0] < 2.0)
-    assert mid.any() and float(path[mid, 1].min()) >= 0.2
+    assert mid.any() and float(path[mid, 1].min()) >= 0.3
     assert session.costmap.cost.max() == 0.0  # the published costmap has no band: it is A*'s alone

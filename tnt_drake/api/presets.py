@@ -59,10 +59,13 @@ class AStarConfig:
     coarse_cells_long_axis: int = 31
     nominal_speed_mps: float = 0.5  # speed used to time-stamp a pure A* path
     # closed loop (PlannerSession): cells this close to the map's edge cost at least 1 for A*
-    # (planners.grid.with_edge_band); 0.2 m = the V4W's half width 0.15 m + the simulator's
-    # 0.05 m off-map margin. Offline planning (`plan`) does not apply it yet: its pinned
-    # results predate the band.
-    edge_band_m: float = 0.2
+    # (planners.grid.with_edge_band). 0.3 m = how far the V4W's 0.48 x 0.30 m footprint
+    # reaches sideways at 30 deg of yaw (0.25 m) + the simulator's 0.05 m off-map margin: a
+    # path 0.2 m from the edge (the half width + margin, the old value) leaves the map as soon
+    # as the car turns. Chosen on validation courses (course seed 3, session 15,
+    # benchmarks/results/evaluation/edge_band_trial/): astar_tnt off-map endings 9 -> 1 of 90.
+    # Offline planning (`plan`) does not apply it yet: its pinned results predate the band.
+    edge_band_m: float = 0.3
 
     def __post_init__(self) -> None:
         check_choice(self, "grid", ("coarse", "fine"), prefix="astar")
