@@ -30,7 +30,7 @@ from tnt_drake.eval.metrics import (
     wilson_interval,
     wrap_angle,
 )
-from tnt_drake.eval.report import markdown_table, paired_table, summarise
+from tnt_drake.eval.report import markdown_table, paired_table, refinement_table, summarise
 from tnt_drake.terrain.elevation_map import ElevationMap
 
 # ---- courses ---------------------------------------------------------------------------------------
@@ -174,6 +174,23 @@ def test_aggregate_and_table():
     assert s["late_fraction"] == pytest.approx(0.5)
     table = markdown_table(summarise(eps))
     assert "| p | 2/4 (50 %) |" in table and "15.0 ± 7.1" in table
+
+
+def test_refinement_table_sums_the_session_stats():
+    def rec(planner, **stats):
+        return {"planner": planner, "session_stats": {"steps": 10, **stats}}
+
+    kinds = {"refinement_fallbacks_time_limit": 1, "refinement_fallbacks_check_failed": 0}
+    eps = [rec("drake", refinements=4, refinements_accepted=3, refinements_skipped=1, **kinds),
+           rec("drake", refinements=2, refinements_accepted=1, refinements_skipped=0,
+               **{**kinds, "refinement_fallbacks_check_failed": 1}),
+           rec("drake", refinements=5, refinements_accepted=5, refinements_skipped=0),  # written before session 15
+           rec("mppi", refinements=0, refinements_accepted=0, refinements_skipped=0), rec("astar")]
+    table = refinement_table(eps, ["mppi", "drake", "astar"])
+    assert "fell back: time limit | fell back: check failed |" in table
+    assert "| drake | 11 | 9 (82 %) | 1 | 2 | 1 |" in table
+    assert "| mppi |" not in table and "| astar |" not in table  # never refined
+    assert refinement_table(eps[3:], ["mppi", "astar"]) == ""
 
 
 def test_mcnemar_exact_known_values():

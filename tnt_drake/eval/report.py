@@ -112,6 +112,40 @@ def markdown_table(summary: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+FALLBACK_PREFIX = "refinement_fallbacks_"  # PlannerSession.stats keys, one per refine.FALLBACK_KINDS
+
+
+def refinement_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str]) -> str:
+    """The refinement presets' closed-loop refinements, summed over their episodes' session
+    stats: run, accepted, skipped (no time left in the map period, or inputs refused) and the
+    fallbacks by why. Planners that never refined are left out; "" when none did. Episodes
+    written before the fallbacks were counted (session 15) add to the first three columns only."""
+    kinds: list[str] = []
+    totals: dict[str, dict[str, int]] = {}
+    for e in episodes:
+        st = e.get("session_stats") or {}
+        if e["planner"] not in planners or not (st.get("refinements", 0) or st.get("refinements_skipped", 0)):
+            continue
+        t = totals.setdefault(e["planner"], {})
+        for k, v in st.items():
+            if k.startswith("refinement"):
+                t[k] = t.get(k, 0) + int(v)
+                if k.startswith(FALLBACK_PREFIX) and k[len(FALLBACK_PREFIX):] not in kinds:
+                    kinds.append(k[len(FALLBACK_PREFIX):])
+    if not totals:
+        return ""
+    kind_heads = " | ".join(f"fell back: {k.replace('_', ' ')}" for k in kinds)
+    lines = [f"| planner | refinements run | accepted | skipped | {kind_heads} |", "|" + "---|" * (4 + len(kinds))]
+    for p in planners:
+        if p in totals:
+            t = totals[p]
+            run, accepted = t.get("refinements", 0), t.get("refinements_accepted", 0)
+            fallbacks = " | ".join(str(t.get(FALLBACK_PREFIX + k, 0)) for k in kinds)
+            lines.append(f"| {p} | {run} | {accepted} ({100 * accepted / max(run, 1):.0f} %) "
+                         f"| {t.get('refinements_skipped', 0)} | {fallbacks} |")
+    return "\n".join(lines) + "\n"
+
+
 def paired_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str],
                  pairs: Sequence[tuple[str, str]] | None = None) -> str:
     """Pairs of planners (every pair, or ``pairs``) on their common (course, repeat) episodes:
@@ -248,6 +282,9 @@ def write_report(out_dir: Path, episodes: Sequence[dict[str, Any]], planners: Se
             "repeats (bootstrap); time over successful runs; attitude and changes are per-episode means over the "
             f"20 Hz trajectory, then mean ± std over valid episodes. Step compute uses the {clock} clock.\n\n"
             "## All courses\n\n" + markdown_table(summary))
+    refinements = refinement_table(episodes, names)
+    if refinements:
+        text += "\nRefinement in closed loop (once per map update; summed over the episodes):\n\n" + refinements
     twins = [(a, b) for a, b in TWINS if a in names and b in names]
     if twins:
         text += "\nThe paper's comparisons (each TNT preset against its no-TNT twin):\n\n" + \
