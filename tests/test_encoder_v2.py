@@ -5,6 +5,7 @@ quasi-static values. Tested with seeded random weights, so no trained file is ne
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import subprocess
@@ -253,6 +254,38 @@ def test_the_inference_head_equals_the_head_convolution(net, sel):
         slow, s_slow = net.working_grid_normalised(h, RES, channels=sel, affine=aff)
         assert s_fast == s_slow and fast.shape == slow.shape == (len(sel), 30, 38)
         torch.testing.assert_close(fast, slow.detach(), rtol=1e-6, atol=1e-6)
+
+
+def test_the_cached_inference_head_follows_the_weights_and_the_affine(net):
+    """The folded head is kept per selection and affine map; writing the head's weights, the
+    label statistics or the affine tensors in place rebuilds it (no stale head), and an
+    affine of inference tensors (no version counter) or of lists is used uncached."""
+    net = copy.deepcopy(net)
+    h = rocks((120, 150), seed=5)
+    sel = [9, 0, 4, 13]
+    affine = (torch.linspace(0.5, 2.0, len(sel)), torch.linspace(-0.3, 0.4, len(sel)))
+
+    def both() -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            fast, _ = net.working_grid_normalised(h, RES, channels=sel, affine=affine)
+        slow, _ = net.working_grid_normalised(h, RES, channels=sel, affine=affine)
+        return fast, slow.detach()
+
+    first, _ = both()
+    with torch.no_grad():
+        net.head.weight.mul_(1.5)
+        net.label_std.mul_(2.0)
+        affine[1].add_(0.25)
+    fast, slow = both()
+    assert (fast - first).abs().max() > 1e-3  # it changed ...
+    torch.testing.assert_close(fast, slow, rtol=1e-6, atol=1e-6)  # ... to what the uncached path gives
+    with torch.inference_mode():
+        inference_affine = (affine[0].clone(), affine[1].clone())
+        got, _ = net.working_grid_normalised(h, RES, channels=sel, affine=inference_affine)
+    torch.testing.assert_close(got, slow, rtol=1e-6, atol=1e-6)
+    with torch.no_grad():
+        got, _ = net.working_grid_normalised(h, RES, channels=sel, affine=(affine[0].tolist(), affine[1].tolist()))
+    torch.testing.assert_close(got, slow, rtol=1e-6, atol=1e-6)
 
 
 @pytest.mark.parametrize("unknown", [False, True])

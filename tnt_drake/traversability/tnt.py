@@ -230,12 +230,16 @@ def _threads(n: int) -> Iterator[None]:
 
 @contextmanager
 def _inference(enc: Any, threads: int) -> Iterator[None]:
-    """The encoder in eval mode, no grad, ``threads`` torch threads (all restored after)."""
+    """The encoder in eval mode, in inference mode, ``threads`` torch threads (all restored after).
+
+    Inference mode rather than ``no_grad``: no version counters or view tracking on the ~60
+    small tensor ops of a costmap, 0.1-0.25 ms of a 3.5 ms costmap (issue 13). What leaves it
+    is read-only here (numpy copies, or tensors only read by functional ops)."""
     was = enc.training
     if was:  # (toggling every module's mode costs ~1 ms a call: only when needed)
         enc.eval()
     try:
-        with _threads(threads), torch.no_grad():
+        with _threads(threads), torch.inference_mode():
             yield
     finally:
         if was:
@@ -409,17 +413,24 @@ class TntEstimator:
         if s == 1 or -(-h // s) < 2 or -(-w_cells // s) < 2:
             return None
         cached = self._cache_for("_last_stride_grid", emap)
-        missing = sorted({int(i) for i in used if int(i) not in cached})
+        want = [int(i) for i in used]  # ascending (flatnonzero)
+        missing = sorted({i for i in want if i not in cached})
+        stacked = None
         if missing:
             with _inference(enc, self.threads):
                 values, _ = enc.working_grid_normalised(emap.heights, emap.resolution_m, channels=missing,
                                                         affine=_label_range_affine(enc, missing))
-            cached.update(zip(missing, values.numpy(), strict=True))
+            values = values.numpy()
+            cached.update(zip(missing, values, strict=True))
+            if missing == want:  # the usual case: all computed just now, in this order (no stacking copy)
+                stacked = values
         # lazy: numba loads only for the costmap's compiled pass (not on every import of the estimator)
         from tnt_drake.traversability.stride_cost_kernel import weighted_clipped_upsample
 
         wa = w.array / w.array.sum()
-        return weighted_clipped_upsample(np.stack([cached[int(i)] for i in used]), wa[used], s, emap.shape)
+        if stacked is None:
+            stacked = np.stack([cached[i] for i in want])
+        return weighted_clipped_upsample(stacked, wa[used], s, emap.shape)
 
     def _costmap_result(self, emap: ElevationMap, cost: np.ndarray, w: ChannelWeights,
                         policy: UnknownPolicy | None) -> Costmap:

@@ -537,8 +537,21 @@ class MapEncoderV2(nn.Module):
         """(``[C, h', w']`` normalised channels at the map's stride-s cells, s): what
         :meth:`predict_normalised` upsamples (:func:`stride_grid_to_map`), same arguments."""
         x, angles, s = self.input_tensor(np.asarray(heights, dtype=np.float32), resolution_m)
-        # ONE per-channel affine map y -> scale y + shift for the selected channels: the exact
-        # channels' normalisation (angle - mean) / std folded into the caller's affine (a y + b).
+        if not torch.is_grad_enabled():
+            plan = self._inference_head(channels, affine)
+            return self._selected_inference(self.trunk(self._inference_layout(x)), angles, plan), s
+        sel, scale, shift = self._selection_affine(channels, affine)
+        # The net's 12 learned channels and the 2 exact angles stacked, then ONE gather of the
+        # selected channels and the affine map.
+        stacked = torch.cat([self(x)[0], angles])
+        full = torch.addcmul(shift.view(-1, 1, 1), stacked.index_select(0, _STACKED_ROW[sel]), scale.view(-1, 1, 1))
+        return full, s
+
+    def _selection_affine(self, channels: Sequence[int] | None,
+                          affine: tuple[Any, Any] | None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(selected channel indices, scale, shift): ONE per-channel affine map y -> scale y +
+        shift for the selected channels, the exact channels' normalisation (angle - mean) / std
+        folded into the caller's affine (a y + b)."""
         sel = _channel_index(range(N_CHANNELS) if channels is None else channels)
         exact = _IS_ANALYTIC[sel]
         std = self.label_std[sel]
@@ -547,16 +560,36 @@ class MapEncoderV2(nn.Module):
         if affine is not None:
             a, b = (torch.as_tensor(v, dtype=scale.dtype).reshape(-1) for v in affine)
             scale, shift = a * scale, a * shift + b
-        if not torch.is_grad_enabled():
-            return self._selected_inference(self.trunk(self._inference_layout(x)), angles, sel, scale, shift), s
-        # The net's 12 learned channels and the 2 exact angles stacked, then ONE gather of the
-        # selected channels and the affine map.
-        stacked = torch.cat([self(x)[0], angles])
-        full = torch.addcmul(shift.view(-1, 1, 1), stacked.index_select(0, _STACKED_ROW[sel]), scale.view(-1, 1, 1))
-        return full, s
+        return sel, scale, shift
 
-    def _selected_inference(self, features: torch.Tensor, angles: torch.Tensor, sel: torch.Tensor,
-                            scale: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    def _inference_head(self, channels: Sequence[int] | None, affine: tuple[Any, Any] | None) -> _InferenceHead:
+        """:class:`_InferenceHead` of a channel selection and affine map, kept on the module.
+
+        Building it is a dozen small torch calls (0.3-0.5 ms, about a tenth of a 320 x 260
+        costmap, issue 13) for the same few numbers every call. The key holds the selection and
+        the (version counter, storage) of every tensor the head is folded from (the caller's
+        affine, the label buffers, the head's weight and bias), so a training step, a loaded
+        state dict or new label statistics rebuild it; the entry holds those tensors, so a
+        storage cannot be reused by another tensor while its pointer is in a key. An affine
+        given as anything but two tensors, or holding an inference tensor (no version counter),
+        is not cached."""
+        sources = [self.label_mean, self.label_std, self.head.weight, self.head.bias]
+        if affine is not None:
+            sources += list(affine)
+        try:
+            versions = tuple((t._version, t.data_ptr()) for t in sources)
+        except (AttributeError, RuntimeError):  # not a tensor; an inference tensor
+            return _InferenceHead.build(self, *self._selection_affine(channels, affine))
+        picked = None if channels is None else tuple(int(c) for c in np.asarray(channels).reshape(-1))
+        key = (picked, affine is None, *versions)
+        cache = self.__dict__.setdefault("_inference_head_cache", {})
+        if key not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            cache[key] = (_InferenceHead.build(self, *self._selection_affine(channels, affine)), sources)
+        return cache[key][0]
+
+    def _selected_inference(self, features: torch.Tensor, angles: torch.Tensor, head: _InferenceHead) -> torch.Tensor:
         """:meth:`working_grid_normalised`'s tail without autograd, from the channels-last
         ``features [1, width, h, w]`` of :meth:`trunk`: the 1x1 head is a matrix product
         over the feature axis, so only the selected rows of it are computed, with the
@@ -565,21 +598,44 @@ class MapEncoderV2(nn.Module):
         the head convolution, gather and affine map to float32 round-off (tested); 0.3 ms
         less on a 320 x 260 map, where the 1x1 convolution alone took 0.13 ms (issue 13)."""
         _, width, h, w = features.shape
-        out = torch.empty((sel.numel(), h, w), dtype=features.dtype)
-        learned = (~_IS_ANALYTIC[sel]).nonzero().reshape(-1)
-        if learned.numel():
-            rows = _STACKED_ROW[sel[learned]]
-            a = scale[learned]
-            weight = self.head.weight.reshape(-1, width).index_select(0, rows) * a[:, None]
-            bias = self.head.bias.index_select(0, rows) * a + shift[learned]
+        out = torch.empty((head.n_out, h, w), dtype=features.dtype)
+        if head.learned.numel():
             cells = features.permute(0, 2, 3, 1).reshape(h * w, width)  # a view of channels-last features
-            out.index_copy_(0, learned, torch.addmm(bias[:, None], weight, cells.T).view(-1, h, w))
-        exact = _IS_ANALYTIC[sel].nonzero().reshape(-1)
-        if exact.numel():
-            rows = _STACKED_ROW[sel[exact]] - len(LEARNED_INDEX)
-            out.index_copy_(0, exact, torch.addcmul(shift[exact].view(-1, 1, 1), angles.index_select(0, rows),
-                                                    scale[exact].view(-1, 1, 1)))
+            out.index_copy_(0, head.learned, torch.addmm(head.bias, head.weight, cells.T).view(-1, h, w))
+        if head.exact.numel():
+            out.index_copy_(0, head.exact, torch.addcmul(head.exact_shift, angles.index_select(0, head.exact_rows),
+                                                         head.exact_scale))
         return out
+
+
+@dataclass(frozen=True)
+class _InferenceHead:
+    """What :meth:`MapEncoderV2._selected_inference` needs of a channel selection and its affine
+    map: the learned channels' output positions and their head rows with the affine folded in
+    (``weight [L, width]``, ``bias [L, 1]``), and the exact channels' positions, angle rows
+    and affine (``[E, 1, 1]`` each)."""
+
+    n_out: int
+    learned: torch.Tensor
+    weight: torch.Tensor
+    bias: torch.Tensor
+    exact: torch.Tensor
+    exact_rows: torch.Tensor
+    exact_scale: torch.Tensor
+    exact_shift: torch.Tensor
+
+    @staticmethod
+    def build(net: MapEncoderV2, sel: torch.Tensor, scale: torch.Tensor, shift: torch.Tensor) -> _InferenceHead:
+        width = net.head.weight.shape[1]
+        learned = (~_IS_ANALYTIC[sel]).nonzero().reshape(-1)
+        rows = _STACKED_ROW[sel[learned]]
+        a = scale[learned]
+        weight = net.head.weight.detach().reshape(-1, width).index_select(0, rows) * a[:, None]
+        bias = net.head.bias.detach().index_select(0, rows) * a + shift[learned]
+        exact = _IS_ANALYTIC[sel].nonzero().reshape(-1)
+        return _InferenceHead(n_out=int(sel.numel()), learned=learned, weight=weight, bias=bias[:, None],
+                              exact=exact, exact_rows=_STACKED_ROW[sel[exact]] - len(LEARNED_INDEX),
+                              exact_scale=scale[exact].view(-1, 1, 1), exact_shift=shift[exact].view(-1, 1, 1))
 
 
 def stride_grid_to_map(values: torch.Tensor, stride: int, shape: tuple[int, int]) -> torch.Tensor:
