@@ -359,12 +359,14 @@ class _TiltingSim:
     (None, [47.0], 1, False),  # the rule before session 11: any start that settles is kept
     (10.0, [30.0] * 4 + [50.0], 4, True),  # every jittered draw too tilted: the course's own start
 ])
-def test_a_jittered_start_must_settle_within_the_start_tilt_rule(rule, tilts, tries, fell_back):
+def test_a_jittered_start_must_settle_within_the_start_tilt_rule(rule, tilts, tries, fell_back, monkeypatch):
+    monkeypatch.setattr(cl, "drive_off_check", lambda *a, **k: (True, ""))  # (the stand-in cannot drive)
     sim = _TiltingSim(tilts)
     start = (1.0, 2.0, 0.5)
     _, used, n = cl._perturbed_reset(sim, start, cl.ClosedLoopConfig(max_start_tilt_deg=rule), seed=3)
     assert n == tries
-    assert len(sim.poses) == tries + int(fell_back)  # one reset per jittered draw, plus the fallback's
+    # one reset per jittered draw, plus the fallback's, or the kept draw's again (after its drive-off check)
+    assert len(sim.poses) == tries + 1
     assert used == sim.poses[-1]
     assert (used == start) == fell_back
 

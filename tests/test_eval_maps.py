@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -20,8 +21,10 @@ from tnt_drake.cli.main import main as cli_main
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.eval import closed_loop as cl
 from tnt_drake.eval.courses import (
+    DRIVE_OFF_M,
     MAX_START_TILT_RAD,
     Course,
+    drive_off_check,
     load_courses_file,
     load_user_map,
     map_courses,
@@ -94,6 +97,46 @@ def test_a_course_that_cannot_settle_is_rejected_and_reported(tmp_path, capsys):
     assert rc == 2 and "rejected course m00-steep" in err and "no course is left" in err
     assert "west-east: no start settled" in err and "east-west: no start settled" in err
     assert "south-north" not in err
+
+
+def _trench(path: Path, w_m: float = 2.4, h_m: float = 1.2) -> Path:
+    """Flat, with two 0.3 m walls across the whole map at x 0.08-0.12 and 0.68-0.72 m: a car
+    parked at x = 0.4 (0.48 m long) has 4 cm to either wall and cannot climb either."""
+    h = np.zeros((round(h_m / RES), round(w_m / RES)), np.float32)
+    x = (np.arange(h.shape[1]) + 0.5) * RES
+    h[:, ((x > 0.08) & (x < 0.12)) | ((x > 0.68) & (x < 0.72))] = 0.3
+    ElevationMap(h, RES).save(path)
+    return path
+
+
+def test_drive_off_check_known_answers(tmp_path):
+    """A start between two walls the car cannot climb is wedged (it moves the 4 cm to either
+    wall, under DRIVE_OFF_M); on a flat floor, or facing one wall with room behind, it leaves."""
+    from tnt_drake.sim import VehicleSim
+
+    trench = VehicleSim(load_user_map(_trench(tmp_path / "trench.npz")))
+    assert settle_check(trench, 0.4, 0.6, 0.0) == (True, "")  # it settles: only driving shows the wedge
+    ok, why = drive_off_check(trench, 0.4, 0.6, 0.0)
+    m = re.fullmatch(r"wedged: moved ([0-9.]+) m ahead and ([0-9.]+) m in reverse in 1.5 s at full throttle "
+                     r"\(< 0.1 m\)", why)
+    assert not ok and m, why
+    assert all(0.01 <= float(v) < DRIVE_OFF_M for v in m.groups())  # up to the walls, 4 cm away
+    assert drive_off_check(trench, 1.2, 0.6, math.pi) == (True, "")  # east of the trench: free
+    flat = VehicleSim(load_user_map(_flat(tmp_path / "f.npz")))
+    assert drive_off_check(flat, 1.2, 0.6, 0.3) == (True, "")
+
+
+def test_a_wedged_start_is_refused_and_the_rule_turns_the_course(tmp_path):
+    """The stated rule refuses every west-east start in the trench and drives the course east
+    to west instead; a courses file whose start is wedged is rejected, saying why."""
+    path = _trench(tmp_path / "trench.npz")
+    (c,) = map_courses([path])[0]
+    assert c.start[2] == pytest.approx(math.pi) and c.start[0] == pytest.approx(2.4 - 0.4, abs=0.01)
+    (tmp_path / "c.toml").write_text('[[course]]\nid = "boxed"\nmap = "trench.npz"\nstart = [0.4, 0.6, 0.0]\n'
+                                     'goal = [2.0, 0.6]\n')
+    courses, rejected = load_courses_file(tmp_path / "c.toml")
+    assert courses == [] and [r[0] for r in rejected] == ["boxed"]
+    assert "cannot leave its start" in rejected[0][1] and "wedged" in rejected[0][1]
 
 
 def test_courses_file(tmp_path):
@@ -192,6 +235,20 @@ def test_perturbed_start_is_seeded_and_falls_back_to_the_settled_start(tmp_path)
     # jittered draws 50 m wide all land off the map, so the given start is used
     _, e, ke = cl._perturbed_reset(sim, (0.4, 0.6, 0.0), cl.ClosedLoopConfig(start_jitter_m=50.0), 5)
     assert ke == cl.START_TRIES and e == (0.4, 0.6, 0.0)
+
+
+def test_a_wedged_jittered_start_is_redrawn(tmp_path, monkeypatch):
+    """Jittered 2 cm around a start in the trench, every draw is wedged: all START_TRIES are
+    refused and the given start is used; without the drive-off check the first draw is kept."""
+    from tnt_drake.sim import VehicleSim
+
+    sim = VehicleSim(load_user_map(_trench(tmp_path / "trench.npz")))
+    cfg = cl.ClosedLoopConfig()
+    obs, used, tries = cl._perturbed_reset(sim, (0.4, 0.6, 0.0), cfg, seed=5)
+    assert tries == cl.START_TRIES and used == (0.4, 0.6, 0.0) and obs.t == 0.0
+    monkeypatch.setattr(cl, "drive_off_check", lambda *a, **k: (True, ""))
+    _, used, tries = cl._perturbed_reset(sim, (0.4, 0.6, 0.0), cfg, seed=5)
+    assert tries == 1 and used != (0.4, 0.6, 0.0)
 
 
 class _StallingSession:

@@ -61,7 +61,7 @@ from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_write_bytes
 from tnt_drake.data.workers import check_backend, run_tasks
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
-from tnt_drake.eval.courses import MAX_START_TILT_RAD, Course
+from tnt_drake.eval.courses import MAX_START_TILT_RAD, Course, drive_off_check
 from tnt_drake.eval.metrics import episode_metrics
 from tnt_drake.runtime import configure_threads
 
@@ -172,9 +172,11 @@ START_TRIES = 4  # jittered starts tried before the course's own (settled) start
 def _perturbed_reset(sim: Any, start: Sequence[float], config: ClosedLoopConfig, seed: int
                      ) -> tuple[Any, tuple[float, float, float], int]:
     """Reset ``sim`` at the course's start jittered by the episode seed (:class:`ClosedLoopConfig`);
-    a jittered start off the map, one that does not settle, or one that settles tilted beyond
-    ``config.max_start_tilt_deg`` is redrawn, up to :data:`START_TRIES` times, then the start
-    itself is used. Returns (observation, start used, jittered draws tried)."""
+    a jittered start off the map, one that does not settle, one that settles tilted beyond
+    ``config.max_start_tilt_deg``, or one the car cannot drive off
+    (:func:`~tnt_drake.eval.courses.drive_off_check`, as the course's own start passed) is
+    redrawn, up to :data:`START_TRIES` times, then the start itself is used. Returns
+    (observation, start used, jittered draws tried)."""
     sx, sy, syaw = (float(v) for v in start)
     max_tilt = None if config.max_start_tilt_deg is None else math.radians(config.max_start_tilt_deg)
     if config.start_jitter_m > 0 or config.start_yaw_jitter_deg > 0:
@@ -188,8 +190,8 @@ def _perturbed_reset(sim: Any, start: Sequence[float], config: ClosedLoopConfig,
             except OutOfMapError:
                 continue
             if obs.event is None and (max_tilt is None or max(abs(float(obs.pose[3])), abs(float(obs.pose[4])))
-                                      <= max_tilt):
-                return obs, pose, k + 1
+                                      <= max_tilt) and drive_off_check(sim, *pose, seed=seed)[0]:
+                return sim.reset(*pose, seed=seed), pose, k + 1  # (the check drove: the same reset again)
         return sim.reset(sx, sy, syaw, seed=seed), (sx, sy, syaw), START_TRIES
     return sim.reset(sx, sy, syaw, seed=seed), (sx, sy, syaw), 0
 

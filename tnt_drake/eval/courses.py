@@ -19,7 +19,10 @@ come from a **courses file** (:func:`load_courses_file`).
 **Settled starts.** Every start (and goal) the picker proposes is also settled in the
 simulator (:func:`settle_check`): dropped there, held for the settling time; a pose that
 rolls over, or comes to rest tilted more than :data:`MAX_START_TILT_RAD`, is refused and
-the next candidate tried. A course none of whose candidates settles is **rejected**
+the next candidate tried. A start must also let the car **drive off** (:func:`drive_off_check`:
+at full throttle, straight ahead or in reverse, it moves :data:`DRIVE_OFF_M` within
+:data:`DRIVE_OFF_S`); a start wedged between rocks is refused like one that does not settle.
+A course none of whose candidates settles is **rejected**
 (:class:`CourseRejected`), listed in the run's ``courses.md`` with the reason, and never
 driven: so no driven course is invalid at its start. (The episode's own start is perturbed
 per repeat; a perturbed start that does not settle falls back to the settled one.)
@@ -69,6 +72,14 @@ SIDE_MARGIN_M = 0.45  # ... and this far from the north / south edges (the vehic
 MAX_START_TILT_RAD = math.radians(10.0)  # quasi-static |roll|, |pitch| allowed at the start and goal
 MAX_GOAL_TILT_RAD = math.radians(20.0)  # settled |roll|, |pitch| allowed at the goal (it need only be reachable)
 MAX_SETTLE_CHECKS = 8  # candidates (most level first) settled in the simulator before a course is rejected
+# A start the car cannot leave is no course: session 15's clean run had one (c034, course seed
+# 5) that every preset ended stuck within 2 cm of, the car settled in a trench between two
+# rocks taller than its wheels. Fixed before any run that uses it (session 16): the car must
+# move DRIVE_OFF_M (the sim's own stuck threshold, in half its window) straight ahead or in
+# reverse at full throttle. It is a mobility check, not a difficulty filter: a start facing a
+# rock it cannot climb still passes if the car can back away.
+DRIVE_OFF_S = 1.5
+DRIVE_OFF_M = 0.10
 DIFFICULTY_NAMES = {0.25: "easy", 0.35: "medium", 0.45: "hard"}
 DATASETS_DIR = Path(__file__).resolve().parents[2] / "datasets"
 
@@ -179,6 +190,34 @@ def settle_check(sim: Any, x: float, y: float, yaw: float, max_tilt_rad: float =
     return True, ""
 
 
+def drive_off_check(sim: Any, x: float, y: float, yaw: float, seed: int = 0) -> tuple[bool, str]:
+    """Can the car leave the start (x, y, yaw)? Reset there (``seed``), then full throttle
+    straight ahead for :data:`DRIVE_OFF_S`; if it moved less than :data:`DRIVE_OFF_M` in the
+    plane, the same in reverse from a fresh reset. (True, "") if either moved that far, or
+    ended in an event on the way (a rollover or the map's edge: it moved; what follows is
+    the planner's); else (False, why). The sim is left after its last step: reset it before
+    driving."""
+    moved = []
+    for direction, throttle in (("ahead", 1.0), ("in reverse", -1.0)):
+        try:
+            obs = sim.reset(float(x), float(y), float(yaw), seed=seed)
+        except OutOfMapError as exc:
+            return False, str(exc)
+        if obs.event is not None:
+            return False, f"{obs.event.kind} while settling"
+        x0, y0 = float(obs.pose[0]), float(obs.pose[1])
+        for _ in range(max(1, math.ceil(DRIVE_OFF_S / sim.config.control_period_s - 1e-9))):
+            obs = sim.step(throttle, 0.0)
+            if obs.event is not None:
+                return True, ""
+        dist = math.hypot(float(obs.pose[0]) - x0, float(obs.pose[1]) - y0)
+        if dist >= DRIVE_OFF_M:
+            return True, ""
+        moved.append(f"{dist:.2f} m {direction}")
+    return False, (f"wedged: moved {' and '.join(moved)} in {DRIVE_OFF_S:g} s at full throttle "
+                   f"(< {DRIVE_OFF_M:g} m)")
+
+
 def load_course_map(terrain: str, seed: int | None, difficulty: float | None) -> ElevationMap:
     if seed is not None:
         return generate(terrain, seed=int(seed), difficulty=float(difficulty))
@@ -260,13 +299,16 @@ def _candidates(emap: ElevationMap, along: float, lo: float, hi: float, yaw: flo
 
 
 def _settled_point(sim: Any, emap: ElevationMap, along: float, lo: float, hi: float, yaw: float,
-                   rng: np.random.Generator, ahead_m: Sequence[float], max_tilt_rad: float
+                   rng: np.random.Generator, ahead_m: Sequence[float], max_tilt_rad: float, drive_off: bool
                    ) -> tuple[tuple[float, float] | None, list[str]]:
     """The first candidate (:func:`_candidates`) where the vehicle settles (:func:`settle_check`)
-    among the first :data:`MAX_SETTLE_CHECKS`, or None; and why the others were refused."""
+    and, with ``drive_off`` (starts), can leave (:func:`drive_off_check`), among the first
+    :data:`MAX_SETTLE_CHECKS`, or None; and why the others were refused."""
     reasons = []
     for x, y in _candidates(emap, along, lo, hi, yaw, rng, ahead_m)[:MAX_SETTLE_CHECKS]:
         ok, why = settle_check(sim, x, y, yaw, max_tilt_rad)
+        if ok and drive_off:
+            ok, why = drive_off_check(sim, x, y, yaw)
         if ok:
             return (x, y), reasons
         reasons.append(why)
@@ -301,11 +343,12 @@ def rule_start_goal(emap: ElevationMap, rng: np.random.Generator, course_id: str
         if edges is None:
             continue
         a_start, a_goal, lo, hi = edges
-        start, r1 = _settled_point(sim, emap, a_start, lo, hi, yaw, rng, (0.0, 0.1, 0.2), MAX_START_TILT_RAD)
+        start, r1 = _settled_point(sim, emap, a_start, lo, hi, yaw, rng, (0.0, 0.1, 0.2), MAX_START_TILT_RAD,
+                                   drive_off=True)
         if start is None:
             why.append(f"{name}: no start settled ({'; '.join(dict.fromkeys(r1))})")
             continue
-        goal, r2 = _settled_point(sim, emap, a_goal, lo, hi, yaw, rng, (0.0,), MAX_GOAL_TILT_RAD)
+        goal, r2 = _settled_point(sim, emap, a_goal, lo, hi, yaw, rng, (0.0,), MAX_GOAL_TILT_RAD, drive_off=False)
         if goal is None:
             why.append(f"{name}: no goal settled ({'; '.join(dict.fromkeys(r2))})")
             continue
@@ -487,6 +530,10 @@ def load_courses_file(path: str | Path) -> tuple[list[Course], list[tuple[str, s
         ok, why = settle_check(sim, *start)
         if not ok:
             rejected.append((cid, f"start did not settle in the simulator: {why}"))
+            continue
+        ok, why = drive_off_check(sim, *start)
+        if not ok:
+            rejected.append((cid, f"the car cannot leave its start in the simulator: {why}"))
             continue
         courses.append(Course(cid, "file", None, None, start, goal, str(mp), file_sha256(mp)))
     return courses, rejected
