@@ -396,6 +396,24 @@ def test_tiny_time_limit_falls_back_to_the_warm_start(flat_model, backend, solve
     assert "time limit" in res.reason and res.fallback_kind == "time_limit"
 
 
+def test_snopt_stops_at_its_time_limit():
+    """SNOPT's own time limit binds (it needs a "Timing level" above Drake's default 0, else
+    the solve ran to convergence whatever the limit): a 40-knot problem that converges in
+    ~80 iterations stops with info 34 after a few under a 0.02 s limit."""
+    from tnt_drake.planners.refine_drake import solve_drake
+
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.05 * np.sin(3 * x) * np.cos(2 * y)))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(model, start, 2.0)
+    problem = RefineProblem(model, start, (float(ws.states[-1, 0]), 1.3), cfg("drake", "snopt", knots=40))
+    tr = problem.transcribe(3 * ws.duration_s)
+    _, z0 = initial_guess(tr, ws)
+    free = solve_drake(tr, z0, "snopt", problem.config, 30.0)
+    cut = solve_drake(tr, z0, "snopt", problem.config, 0.02)
+    assert free.success and not free.timed_out and free.iterations > 20
+    assert cut.timed_out and cut.solver_status.startswith("SNOPT 34") and cut.iterations < free.iterations
+
+
 @pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
 def test_goal_outside_the_reachable_heading_cone_falls_back(backend, solver):
     """On a uniform 29 deg side slope with max_roll 0.3 rad, |cos yaw| <= tan(0.3) / tan(0.5):

@@ -389,8 +389,12 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
                            ("constr_viol_tol", tol), ("print_level", 0), ("file_print_level", 3), ("sb", "yes")):
             opts.SetOption(sid, key, value)
     else:
+        # SNOPT reads its clock only with a "Timing level" above 0, and Drake's default is 0:
+        # without it "Time limit" is inert and a solve ran to convergence far past its budget
+        # (0.48 s against a 0.02 s limit on a 40-knot problem; session 16), refine() then
+        # discarding the late result. SNOPT's limit counts this process's CPU seconds.
         for key, value in (("Major iterations limit", int(config.max_iterations)), ("Iterations limit", 1_000_000),
-                           ("Time limit", float(limit)), ("Major optimality tolerance", tol),
+                           ("Time limit", float(limit)), ("Timing level", 3), ("Major optimality tolerance", tol),
                            ("Major feasibility tolerance", tol)):
             opts.SetOption(sid, key, value)
     setup = time.perf_counter() - t0
