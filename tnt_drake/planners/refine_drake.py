@@ -392,9 +392,10 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
         # SNOPT reads its clock only with a "Timing level" above 0, and Drake's default is 0:
         # without it "Time limit" is inert and a solve ran to convergence far past its budget
         # (0.48 s against a 0.02 s limit on a 40-knot problem; session 16), refine() then
-        # discarding the late result. SNOPT's limit counts this process's CPU seconds.
+        # discarding the late result. SNOPT's limit counts CPU seconds from its start, checked
+        # once a major iteration. Level 1 is enough, and cost nothing measurable.
         for key, value in (("Major iterations limit", int(config.max_iterations)), ("Iterations limit", 1_000_000),
-                           ("Time limit", float(limit)), ("Timing level", 3), ("Major optimality tolerance", tol),
+                           ("Time limit", float(limit)), ("Timing level", 1), ("Major optimality tolerance", tol),
                            ("Major feasibility tolerance", tol)):
             opts.SetOption(sid, key, value)
     setup = time.perf_counter() - t0
