@@ -288,6 +288,27 @@ def test_the_cached_inference_head_follows_the_weights_and_the_affine(net):
     torch.testing.assert_close(got, slow, rtol=1e-6, atol=1e-6)
 
 
+def test_the_tnt_costmap_reuses_the_folded_head(net, tmp_path, monkeypatch):
+    """The estimator's costmaps build the folded head once per selection (and once more when
+    the first inference pass moves the weights to channels-last), not every costmap: its
+    affine is made outside inference mode, so the head's cache key can read it."""
+    from tnt_drake.models.tnt import map_encoder as me
+    from tnt_drake.traversability.tnt import ChannelWeights, TntEstimator
+
+    path = save_model_file(tmp_path / "encoder.pt", "encoder", net.config.to_dict(), net.state_dict())
+    est = TntEstimator(path, ChannelWeights.from_mapping({"roll": 0.5, "dv_mu": 1.0, "dy_mu": 2.0}))
+    builds = []
+    real = me._InferenceHead.build
+    monkeypatch.setattr(me._InferenceHead, "build", staticmethod(lambda *a: builds.append(1) or real(*a)))
+    emap = ElevationMap(rocks((120, 150), seed=6), RES)
+    first = est.costmap(emap).cost
+    for _ in range(4):
+        est.clear_cache()
+        again = est.costmap(emap).cost
+    assert len(builds) <= 2
+    np.testing.assert_array_equal(again, first)
+
+
 @pytest.mark.parametrize("unknown", [False, True])
 def test_selected_channels_equal_the_full_prediction(net, unknown):
     h = rocks()

@@ -267,10 +267,13 @@ def _label_range_affine(enc: Any, channels: list[int]) -> tuple[torch.Tensor, to
 
 
 def _label_range_affine_of(enc: Any, channels: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
-    idx = torch.tensor(channels)
-    lo = enc.label_lo[idx]
-    span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
-    return enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span
+    # normal tensors even when called in inference mode: they are kept, and the encoder keys
+    # its folded head on their version counters
+    with torch.inference_mode(False):
+        idx = torch.tensor(channels)
+        lo = enc.label_lo[idx]
+        span = (enc.label_hi[idx] - lo).clamp_min(1e-6)
+        return enc.label_std[idx] / span, (enc.label_mean[idx] - lo) / span
 
 
 def normalise_channels(channels: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -350,9 +353,9 @@ class TntEstimator:
         missing = sorted({i for i in want if i not in cached})
         if missing:
             enc = self.encoder
+            affine = _label_range_affine(enc, missing)  # (outside inference mode, as below)
             with _inference(enc, self.threads):
-                ch = enc.predict_normalised(emap.heights, emap.resolution_m, channels=missing,
-                                            affine=_label_range_affine(enc, missing))
+                ch = enc.predict_normalised(emap.heights, emap.resolution_m, channels=missing, affine=affine)
             cached.update(zip(missing, ch, strict=True))
             if missing == want:  # the usual case: all computed just now, in this order (no copy)
                 return ch
@@ -417,9 +420,12 @@ class TntEstimator:
         missing = sorted({i for i in want if i not in cached})
         stacked = None
         if missing:
+            # (the affine outside inference mode: the encoder keys its folded head on these
+            # tensors' version counters, which inference tensors do not have)
+            affine = _label_range_affine(enc, missing)
             with _inference(enc, self.threads):
                 values, _ = enc.working_grid_normalised(emap.heights, emap.resolution_m, channels=missing,
-                                                        affine=_label_range_affine(enc, missing))
+                                                        affine=affine)
             values = values.numpy()
             cached.update(zip(missing, values, strict=True))
             if missing == want:  # the usual case: all computed just now, in this order (no stacking copy)
