@@ -126,6 +126,34 @@ def test_drive_off_check_known_answers(tmp_path):
     assert drive_off_check(flat, 1.2, 0.6, 0.3) == (True, "")
 
 
+class _EventSim:
+    """A stand-in simulator whose every step ends in ``kind`` (and never moves)."""
+
+    def __init__(self, kind):
+        from types import SimpleNamespace
+
+        from tnt_drake.sim import SimConfig
+        from tnt_drake.sim.events import EpisodeEvent
+
+        self.config = SimConfig()
+        self._still = SimpleNamespace(event=None, pose=np.zeros(6))
+        self._ended = SimpleNamespace(event=EpisodeEvent(kind, 0.05), pose=np.zeros(6))
+
+    def reset(self, x, y, yaw, seed=0):
+        return self._still
+
+    def step(self, throttle, steering):
+        return self._ended
+
+
+@pytest.mark.parametrize("kind, ok", [("rollover", True), ("out_of_map", True), ("numerical", False)])
+def test_drive_off_check_events(kind, ok):
+    """An event on the test drive means the car moved (what follows is the planner's), except a
+    numerical blow-up: the physics at that start is not to be trusted."""
+    passed, why = drive_off_check(_EventSim(kind), 0.0, 0.0, 0.0)
+    assert passed == ok and (ok or "blew up" in why)
+
+
 def test_a_wedged_start_is_refused_and_the_rule_turns_the_course(tmp_path):
     """The stated rule refuses every west-east start in the trench and drives the course east
     to west instead; a courses file whose start is wedged is rejected, saying why."""

@@ -195,7 +195,8 @@ def drive_off_check(sim: Any, x: float, y: float, yaw: float, seed: int = 0) -> 
     straight ahead for :data:`DRIVE_OFF_S`; if it moved less than :data:`DRIVE_OFF_M` in the
     plane, the same in reverse from a fresh reset. (True, "") if either moved that far, or
     ended in an event on the way (a rollover or the map's edge: it moved; what follows is
-    the planner's); else (False, why). The sim is left after its last step: reset it before
+    the planner's), but not a ``numerical`` blow-up (the physics at that start is not to be
+    trusted); else (False, why). The sim is left after its last step: reset it before
     driving."""
     moved = []
     for direction, throttle in (("ahead", 1.0), ("in reverse", -1.0)):
@@ -208,6 +209,8 @@ def drive_off_check(sim: Any, x: float, y: float, yaw: float, seed: int = 0) -> 
         x0, y0 = float(obs.pose[0]), float(obs.pose[1])
         for _ in range(max(1, math.ceil(DRIVE_OFF_S / sim.config.control_period_s - 1e-9))):
             obs = sim.step(throttle, 0.0)
+            if obs.event is not None and obs.event.kind == "numerical":
+                return False, f"the physics blew up driving {direction}"
             if obs.event is not None:
                 return True, ""
         dist = math.hypot(float(obs.pose[0]) - x0, float(obs.pose[1]) - y0)
