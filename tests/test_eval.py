@@ -231,7 +231,7 @@ class _SlowSession:
     step_cpu_s = 0.07
     map_cpu_s = 0.17
 
-    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed, recovery=None):
+    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed, recovery=None, budget_clock="wall"):
         self.n = 0
         self.last_error = None
         self.stats = {"steps": 0}
@@ -334,6 +334,14 @@ def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     (out / "run.json").write_text(json.dumps(run))
     assert cli_main(args + ["--no-plots", "--uncropped-local-maps"]) == 2
     assert cli_main(args + ["--no-plots", "--uncropped-local-maps", "--any-start-tilt"]) == 0
+    assert "0 to run, 1 already finished (skipped)" in capsys.readouterr().err
+    # a run recorded before budgets_on_clock existed had wall-clock budgets: it resumes only so
+    old_flags = ["--no-plots", "--uncropped-local-maps", "--any-start-tilt"]
+    run = json.loads((out / "run.json").read_text())
+    del run["config"]["budgets_on_clock"]
+    (out / "run.json").write_text(json.dumps(run))
+    assert cli_main(args + old_flags) == 2
+    assert cli_main(args + old_flags + ["--wall-clock-budgets"]) == 0
     assert "0 to run, 1 already finished (skipped)" in capsys.readouterr().err
 
 

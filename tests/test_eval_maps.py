@@ -284,8 +284,9 @@ class _StallingSession:
 
     stall_progress_m, stall_time_s = 0.05, 5.0
 
-    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed, recovery=None):
+    def __init__(self, planner, goal_xy, step_budget_s, goal_radius_m, seed, recovery=None, budget_clock="wall"):
         self.last_error, self.stats, self.clock = None, {"steps": 0}, []
+        self.budget_clock = budget_clock
 
     def update_map(self, emap, pose):
         pass
@@ -312,6 +313,13 @@ def test_a_stalled_planner_ends_the_episode_and_the_stall_clock_is_simulated_tim
     assert made[0].clock[:3] == pytest.approx([0.0, 0.05, 0.1])  # the simulated clock, not the wall clock
     rec = cl.run_episode("astar", c, cl.ClosedLoopConfig(timeout_s=2.0, latency=False, end_on_stall=False), seed=0)
     assert rec["outcome"] == "timeout"
+    # the session's budgets count on the evaluation's clock, unless the run says wall (or predates the field)
+    assert [m.budget_clock for m in made] == ["cpu", "cpu"]
+    cl.run_episode("astar", c, cl.ClosedLoopConfig(timeout_s=1.0, latency=False, budgets_on_clock=False), seed=0)
+    cl.run_episode("astar", c, cl.ClosedLoopConfig(timeout_s=1.0, latency=False, clock="wall"), seed=0)
+    assert [m.budget_clock for m in made[2:]] == ["wall", "wall"]
+    assert cl.ClosedLoopConfig.from_dict({"timeout_s": 5.0}).budgets_on_clock is False  # recorded before session 16
+    assert cl.ClosedLoopConfig().budgets_on_clock is True
 
 
 # ---- statistics over courses x repeats -----------------------------------------------------------------

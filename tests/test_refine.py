@@ -396,6 +396,31 @@ def test_tiny_time_limit_falls_back_to_the_warm_start(flat_model, backend, solve
     assert "time limit" in res.reason and res.fallback_kind == "time_limit"
 
 
+@pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
+def test_the_refinement_budget_counts_on_its_clock(flat_model, backend, solver, monkeypatch):
+    """max_time_s on the wall clock counts time the process spends waiting (another job on the
+    core); on the CPU clock it does not. A solve that waits 1.2 s beside a ~0.1 s solve under a
+    1 s budget: a time-limit fallback on "wall", accepted on "cpu"."""
+    import time
+
+    real = refine_mod.solve_with_backend
+
+    def waiting(*a, **k):
+        time.sleep(1.2)  # wall time passes, this process's CPU time does not
+        return real(*a, **k)
+
+    monkeypatch.setattr(refine_mod, "solve_with_backend", waiting)
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.0)
+    goal = (float(ws.states[-1, 0]), 1.0)
+    wall = refine(RefineProblem(flat_model, start, goal, cfg(backend, solver, max_time_s=1.0)), ws)
+    cpu = refine(RefineProblem(flat_model, start, goal, cfg(backend, solver, max_time_s=1.0, clock="cpu")), ws)
+    assert wall.fallback_kind == "time_limit"
+    assert cpu.status == "ok", cpu.reason
+    with pytest.raises(ConfigError, match="clock"):
+        RefineConfig(clock="sundial")
+
+
 def test_snopt_stops_at_its_time_limit():
     """SNOPT's own time limit binds (it needs a "Timing level" above Drake's default 0, else
     the solve ran to convergence whatever the limit): a 40-knot problem that converges in

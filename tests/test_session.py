@@ -296,3 +296,21 @@ def test_session_astar_keeps_off_the_map_edge() -> None:
     mid = (path[:, 0] > 1.0) & (path[:, 0] < 2.0)
     assert mid.any() and float(path[mid, 1].min()) >= 0.3
     assert session.costmap.cost.max() == 0.0  # the published costmap has no band: it is A*'s alone
+
+
+def test_budget_clock_is_checked_and_reaches_the_refinement(monkeypatch):
+    """``budget_clock`` names a clock (InvalidInputError otherwise, before any work), and a
+    refinement preset's closed-loop refinement runs on it."""
+    import tnt_drake.api.session as session_mod
+
+    with pytest.raises(InvalidInputError, match="budget_clock"):
+        PlannerSession("tnt_mppi_drake", (1.0, 1.0), budget_clock="sundial")
+    seen = []
+    real = session_mod.refine
+    monkeypatch.setattr(session_mod, "refine", lambda problem, warm: seen.append(problem.config.clock)
+                        or real(problem, warm))
+    emap = ElevationMap(np.zeros((60, 120), np.float32), 0.02)
+    for clock in ("cpu", "wall"):
+        s = PlannerSession("tnt_mppi_drake", (2.0, 0.6), budget_clock=clock, warmup=False, map_period_s=None)
+        s.update_map(emap, (0.4, 0.6, 0.0))
+    assert seen == ["cpu", "wall"]

@@ -63,6 +63,7 @@ from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntErr
 from tnt_drake.planners.astar import plan_astar
 from tnt_drake.planners.grid import coarsen_costmap, with_edge_band
 from tnt_drake.planners.refine import FALLBACK_KINDS, refine, warm_start_from_path
+from tnt_drake.planners.refine_transcription import CLOCKS
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
 from tnt_drake.vehicle.params import V4W, VehicleParams, footprint_corners
@@ -193,12 +194,22 @@ class PlannerSession:
         recovery: back off and re-plan when the vehicle is wedged or stalling
             (:mod:`tnt_drake.api.recovery`; status ``recovering`` while it reverses). None
             (the default): no recovery.
+        budget_clock: the clock of a map update's budget and its refinement
+            (:data:`~tnt_drake.planners.refine_transcription.CLOCKS`): ``"wall"`` (the
+            default: real time, what a robot has) or ``"cpu"`` (this process's CPU seconds:
+            the closed-loop evaluation's clock, so other jobs on a shared machine do not cut
+            the refinement short). The step budget and MPPI's deadline stay on the wall
+            clock (they have not bound in any evaluation).
     """
 
     def __init__(self, planner: str | PlannerPreset, goal_xy: Sequence[float], step_budget_s: float = 0.05,
                  goal_radius_m: float = 0.2, refine_budget_s: float = 1.0, params: VehicleParams = V4W,
                  seed: int = 0, map_period_s: float | None = 0.5, stall_time_s: float = 5.0,
-                 stall_progress_m: float = 0.05, warmup: bool = True, recovery: RecoveryConfig | None = None):
+                 stall_progress_m: float = 0.05, warmup: bool = True, recovery: RecoveryConfig | None = None,
+                 budget_clock: str = "wall"):
+        if budget_clock not in CLOCKS:
+            raise InvalidInputError(f"budget_clock must be one of {sorted(CLOCKS)}, got {budget_clock!r}")
+        self.budget_clock = budget_clock
         self.preset = load_preset(planner) if isinstance(planner, str) else planner
         if self.preset.refine is not None and self.preset.mppi is None:
             raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
@@ -302,6 +313,8 @@ class PlannerSession:
         (and stops) until a later map allows a plan. Bad arguments raise InvalidInputError.
         """
         t0 = time.perf_counter()
+        clock = CLOCKS[self.budget_clock]
+        c0 = clock()  # the map period's budget (== t0's clock unless budget_clock is "cpu")
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"update_map needs an ElevationMap, got {type(emap).__name__}")
         check_resources(self.preset, emap.shape)  # the map's size against the memory limit
@@ -364,7 +377,7 @@ class PlannerSession:
                 guide_l = _from_pose(guide_l, pose[:2], self._plan_from_l)
                 self.stack = build_mppi_stack(self.preset, emap, self._cmap_l, self.params, seed=self.seed,
                                               model=model)
-                refined = (self._refine(state, time.perf_counter() - t0, model) if self.preset.refine is not None
+                refined = (self._refine(state, clock() - c0, model) if self.preset.refine is not None
                            else None)
                 guide_xy = refined.states[:, :2] if refined is not None else guide_l
                 self.stack.planner.reset(state, self._goal_l,
@@ -424,7 +437,8 @@ class PlannerSession:
             self.last_error = "refinement skipped: no time left in the map period"
             self.stats["refinements_skipped"] += 1
             return None
-        cfg = dataclasses.replace(cfg, max_time_s=budget, knots=cfg.closed_loop_knots or cfg.knots)
+        cfg = dataclasses.replace(cfg, max_time_s=budget, knots=cfg.closed_loop_knots or cfg.knots,
+                                  clock=self.budget_clock)
         model = model if model is not None else terrain_model(self._emap_l, self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:

@@ -78,6 +78,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--recovery", action="store_true",
                    help="the planner backs off and re-plans round the spot when the vehicle is wedged or stalling "
                         "(tnt_drake.api.recovery; off by default)")
+    p.add_argument("--wall-clock-budgets", action="store_true",
+                   help="the planner's map-update and refinement budgets count wall time, not --clock's "
+                        "(the behaviour before session 16; run folders recorded before then resume only with it)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--report-only", action="store_true", help="rewrite the report from finished episodes; run none")
     p.add_argument("--record", action="store_true",
@@ -141,7 +144,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
                               clock=args.clock, latency=not args.no_latency, local_maps=not args.global_map,
                               crop_local_maps=not args.uncropped_local_maps, wall_budget_factor=args.wall_budget_factor,
                               max_start_tilt_deg=None if args.any_start_tilt else args.max_start_tilt_deg,
-                              recovery=args.recovery)
+                              recovery=args.recovery, budgets_on_clock=not args.wall_clock_budgets)
     courses, rejected = [], []
     if args.maps:  # user input first: its errors (exit 2) before any slow work
         c, r = map_courses(args.maps, args.course_seed)

@@ -101,6 +101,11 @@ class ClosedLoopConfig:
         recovery: the session backs off and re-plans when the vehicle is wedged or stalling
             (:mod:`tnt_drake.api.recovery`, its default settings). Off by default; run
             folders recorded before the field existed read as off.
+        budgets_on_clock: the session's map-update and refinement budgets count on ``clock``
+            (``PlannerSession(budget_clock=...)``), so that other jobs on a shared machine do
+            not cut the refinement short (session 15: 22 % of the closed-loop refinements
+            accepted with a job beside the run, 47 % without). False: on the wall clock, the
+            rule before session 16, which run folders recorded before the field read as.
     """
 
     timeout_s: float = 40.0
@@ -117,6 +122,7 @@ class ClosedLoopConfig:
     end_on_stall: bool = True
     max_start_tilt_deg: float | None = math.degrees(MAX_START_TILT_RAD)
     recovery: bool = False
+    budgets_on_clock: bool = True
 
     def __post_init__(self) -> None:
         p = "ClosedLoopConfig"
@@ -128,7 +134,7 @@ class ClosedLoopConfig:
         check_number(self, "wall_budget_factor", prefix=p, ge=1, le=20)
         for name in ("start_jitter_m", "start_yaw_jitter_deg"):
             check_number(self, name, prefix=p, ge=0)
-        for name in ("latency", "local_maps", "crop_local_maps", "end_on_stall", "recovery"):
+        for name in ("latency", "local_maps", "crop_local_maps", "end_on_stall", "recovery", "budgets_on_clock"):
             check_bool(self, name, prefix=p)
         if self.max_start_tilt_deg is not None:
             check_number(self, "max_start_tilt_deg", prefix=p, gt=0, le=90)
@@ -141,6 +147,8 @@ class ClosedLoopConfig:
             kept["crop_local_maps"] = False  # recorded before the field existed (session 10): uncropped
         if "max_start_tilt_deg" not in d:
             kept["max_start_tilt_deg"] = None  # recorded before the field existed (session 11): no tilt rule
+        if "budgets_on_clock" not in d:
+            kept["budgets_on_clock"] = False  # recorded before the field existed (session 16): wall-clock budgets
         return cls(**kept)
 
 
@@ -238,7 +246,8 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
         recorder.start(emap, {"planner": planner, "course": course.course_id, "seed": seed})
     session = PlannerSession(preset, (gx, gy), step_budget_s=config.step_budget_fraction * dt * config.wall_budget_factor,
                              goal_radius_m=config.goal_radius_m, seed=seed,
-                             recovery=RecoveryConfig() if config.recovery else None)
+                             recovery=RecoveryConfig() if config.recovery else None,
+                             budget_clock=config.clock if config.budgets_on_clock else "wall")
 
     def cut_map() -> Any:
         if not config.local_maps:

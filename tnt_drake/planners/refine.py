@@ -77,7 +77,6 @@ from __future__ import annotations
 
 import copy
 import math
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -89,6 +88,7 @@ from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
 from tnt_drake.planners.refine_transcription import (
     BACKENDS,
+    CLOCKS,
     NX_PLANAR,
     SOLVERS,
     FloatLookups,
@@ -625,7 +625,8 @@ def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
         raise InvalidInputError(f"warm_start must be a WarmStart, got {type(warm_start).__name__} "
                                 "(use WarmStart.from_mppi / from_trajectory / from_rollout)")
     cfg = problem.config
-    t0 = time.perf_counter()
+    now = CLOCKS[cfg.clock]
+    t0 = now()
     # T may grow to a factor of the warm start's duration, or of the straight-line time when the
     # warm start is short of the goal (an MPPI run that stopped early)
     straight_s = math.hypot(problem.goal[0] - problem.start[0], problem.goal[1] - problem.start[1]) / (
@@ -635,11 +636,11 @@ def refine(problem: RefineProblem, warm_start: WarmStart) -> RefineResult:
     z_ws, z0 = initial_guess(tr, warm_start)
     cost_ws = tr.cost(z_ws)
     check_ws = problem.check(warm_start.t - warm_start.t[0], warm_start.states, warm_start.controls)
-    elapsed = time.perf_counter() - t0
+    elapsed = now() - t0
     outcome = None
     if elapsed < cfg.max_time_s:
         outcome = solve_with_backend(tr, z0, cfg, cfg.max_time_s - elapsed, warm_start.multipliers)
-    total_time = time.perf_counter() - t0
+    total_time = now() - t0
 
     refined = None
     cost_ref = math.nan

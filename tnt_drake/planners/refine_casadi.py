@@ -29,7 +29,6 @@ solves, so the multipliers keep their meaning.
 
 from __future__ import annotations
 
-import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any
@@ -37,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import InvalidInputError
-from tnt_drake.planners.refine_transcription import RefineConfig, SolveOutcome, Transcription, evaluate_block
+from tnt_drake.planners.refine_transcription import CLOCKS, RefineConfig, SolveOutcome, Transcription, evaluate_block
 
 CACHE_SIZE = 4  # compiled problems kept (each holds references to its model and fields)
 # IPOPT's warm-start settings for a solve from given multipliers: start at the given point
@@ -141,9 +140,10 @@ def build_opti(tr: Transcription, config: RefineConfig, warm_start: bool = False
     if only_hi.size:
         opti.subject_to(z[only_hi.tolist()] <= tr.upper[only_hi])
     tol = config.solver_tolerance
-    # The wall-time limit is part of the compiled solver, so it is the whole budget; refine()
-    # rejects a result that, with its setup, ends after max_time_s.
-    ipopt_opts = {"max_iter": int(config.max_iterations), "max_wall_time": float(config.max_time_s), "tol": tol,
+    # The time limit (on the config's clock) is part of the compiled solver, so it is the whole
+    # budget; refine() rejects a result that, with its setup, ends after max_time_s.
+    time_key = "max_cpu_time" if config.clock == "cpu" else "max_wall_time"
+    ipopt_opts = {"max_iter": int(config.max_iterations), time_key: float(config.max_time_s), "tol": tol,
                   "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": config.hessian}
     if warm_start:
         ipopt_opts.update(WARM_START_IPOPT)
@@ -193,7 +193,8 @@ def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_l
     ``time_left_s`` is not handed to the (cached) solver, whose limit is ``max_time_s``;
     the caller judges the total time. The outcome carries this solve's multipliers.
     """
-    t0 = time.perf_counter()
+    now = CLOCKS[config.clock]
+    t0 = now()
     entry, _ = compiled_for(tr, config)
     if multipliers is not None:
         n_rows = int(entry.opti.ng)
@@ -212,7 +213,7 @@ def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_l
     opti.set_initial(z, z0)
     if multipliers is not None:
         opti.set_initial(opti.lam_g, lam0)
-    setup = time.perf_counter() - t0
+    setup = now() - t0
     zsol: np.ndarray | None
     lam: np.ndarray | None = None
     try:
@@ -228,7 +229,7 @@ def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_l
     status = str(stats.get("return_status", "unknown"))
     success = bool(stats.get("success", False))
     return SolveOutcome(zsol, success, f"IPOPT: {status}", int(stats.get("iter_count", -1)),
-                        time.perf_counter() - t0, timed_out="time" in status.lower(), setup_time_s=setup,
+                        now() - t0, timed_out="time" in status.lower(), setup_time_s=setup,
                         multipliers=lam if success else None)
 
 

@@ -25,14 +25,20 @@ from __future__ import annotations
 import os
 import re
 import tempfile
-import time
 from typing import Any
 
 import numpy as np
 
 from tnt_drake.costfield.autodiff import Dual, is_autodiff
 from tnt_drake.errors import ConfigError
-from tnt_drake.planners.refine_transcription import FloatLookups, RefineConfig, RowBlock, SolveOutcome, Transcription
+from tnt_drake.planners.refine_transcription import (
+    CLOCKS,
+    FloatLookups,
+    RefineConfig,
+    RowBlock,
+    SolveOutcome,
+    Transcription,
+)
 from tnt_drake.vehicle.jacobian_kernels import field_value_grad
 
 # SNOPT's exit codes (SNOPT 7 user guide, "EXIT conditions"), for readable fallback reasons.
@@ -372,7 +378,8 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
     """Solve ``tr`` from ``z0`` with Drake's ``"snopt"`` or ``"ipopt"`` within ``time_left_s``."""
     from pydrake.solvers import CommonSolverOption, IpoptSolver, SnoptSolver, SolverOptions
 
-    t0 = time.perf_counter()
+    now = CLOCKS[config.clock]
+    t0 = now()
     if solver not in ("snopt", "ipopt"):
         raise ConfigError(f"the Drake backend solves with 'snopt' or 'ipopt', got {solver!r}")
     nlp = SnoptSolver() if solver == "snopt" else IpoptSolver()
@@ -382,10 +389,11 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
     prog, z, _ = build_program(tr, z0, compiled=config.drake_evaluator == "casadi")
     opts = SolverOptions()
     sid = nlp.solver_id()
-    limit = max(1e-3, time_left_s - (time.perf_counter() - t0))
+    limit = max(1e-3, time_left_s - (now() - t0))
     tol = config.solver_tolerance
     if solver == "ipopt":
-        for key, value in (("max_iter", int(config.max_iterations)), ("max_wall_time", float(limit)), ("tol", tol),
+        time_key = "max_cpu_time" if config.clock == "cpu" else "max_wall_time"
+        for key, value in (("max_iter", int(config.max_iterations)), (time_key, float(limit)), ("tol", tol),
                            ("constr_viol_tol", tol), ("print_level", 0), ("file_print_level", 3), ("sb", "yes")):
             opts.SetOption(sid, key, value)
     else:
@@ -398,7 +406,7 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
                            ("Time limit", float(limit)), ("Timing level", 1), ("Major optimality tolerance", tol),
                            ("Major feasibility tolerance", tol)):
             opts.SetOption(sid, key, value)
-    setup = time.perf_counter() - t0
+    setup = now() - t0
     fd, log = tempfile.mkstemp(prefix="tnt_refine_", suffix=".log")
     os.close(fd)
     try:
@@ -416,8 +424,7 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
         status = f"SNOPT {info}: {SNOPT_INFO.get(info, 'see the SNOPT manual')}"
         timed_out = info == 34
     zsol = np.asarray(result.GetSolution(z), dtype=np.float64)
-    return SolveOutcome(zsol, bool(result.is_success()), status, iterations, time.perf_counter() - t0, timed_out,
-                        setup)
+    return SolveOutcome(zsol, bool(result.is_success()), status, iterations, now() - t0, timed_out, setup)
 
 
 __all__ = ["SNOPT_INFO", "BlockEvaluator", "CompiledBlock", "DrakeCallbacks", "DualLookups", "MergedEvaluator",

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +24,11 @@ BACKENDS = ("drake", "casadi")
 SOLVERS = ("auto", "ipopt", "snopt")
 HESSIANS = ("exact", "limited-memory")
 DRAKE_EVALUATORS: tuple[str, ...] = ("casadi", "numpy")
+# What a refinement's max_time_s counts. "wall": real time, what a robot has. "cpu": this
+# process's CPU seconds, what the closed-loop evaluation measures on a shared machine, so a
+# neighbour's load does not cut the refinement short there (session 16: 22 % of the
+# refinements accepted with a job beside the run, 73 % without).
+CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 NX_PLANAR = 3  # x, y, yaw: the transcription's pose (z, roll, pitch follow from it)
 
 
@@ -37,8 +43,8 @@ class RefineConfig:
         solver: ``"snopt"`` or ``"ipopt"`` for Drake; CasADi always uses IPOPT. ``"auto"``
             picks SNOPT for Drake (faster than Drake's limited-memory IPOPT, DESIGN.md) and
             IPOPT for CasADi.
-        max_time_s: wall-time budget of one refinement (problem setup and solve); a
-            solve that ends later is rejected (fallback).
+        max_time_s: time budget of one refinement (problem setup and solve), on ``clock``;
+            a solve that ends later is rejected (fallback).
         max_iterations: IPOPT iterations / SNOPT major iterations.
         solver_tolerance: optimality and feasibility tolerance handed to the solver.
         w_time_per_s: weight of the total time T.
@@ -90,6 +96,10 @@ class RefineConfig:
         closed_loop_knots: the knots of the refinement in closed loop
             (:class:`~tnt_drake.api.session.PlannerSession`, once per map update, within what
             is left of the map period); None = ``knots``. Offline plans always use ``knots``.
+        clock: what ``max_time_s`` counts (:data:`CLOCKS`): ``"wall"`` (real time, the
+            default) or ``"cpu"`` (this process's CPU seconds; IPOPT's ``max_cpu_time``).
+            SNOPT's own time limit counts CPU seconds either way; with ``"wall"`` the
+            refinement's total is still judged on the wall clock.
     """
 
     knots: int = 40
@@ -116,6 +126,7 @@ class RefineConfig:
     hessian: str = "exact"
     drake_evaluator: str = "numpy"
     closed_loop_knots: int | None = None
+    clock: str = "wall"
 
     def __post_init__(self) -> None:
         check_number(self, "knots", prefix="refine", integer=True, ge=3)
@@ -136,6 +147,7 @@ class RefineConfig:
         check_number(self, "max_duration_factor", prefix="refine", ge=1)
         check_choice(self, "hessian", HESSIANS, prefix="refine")
         check_choice(self, "drake_evaluator", DRAKE_EVALUATORS, prefix="refine")
+        check_choice(self, "clock", tuple(CLOCKS), prefix="refine")
         if self.closed_loop_knots is not None:
             check_number(self, "closed_loop_knots", prefix="refine", integer=True, ge=3)
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
