@@ -26,8 +26,10 @@ HESSIANS = ("exact", "limited-memory")
 DRAKE_EVALUATORS: tuple[str, ...] = ("casadi", "numpy")
 # What a refinement's max_time_s counts. "wall": real time, what a robot has. "cpu": this
 # process's CPU seconds, what the closed-loop evaluation measures on a shared machine, so a
-# neighbour's load does not cut the refinement short there (session 16: 22 % of the
-# refinements accepted with a job beside the run, 73 % without).
+# neighbour's load does not cut the refinement short there (session 15's contended run: 22 %
+# of the closed-loop refinements accepted; quiet runs 47-84 %). Process CPU time, as IPOPT's
+# max_cpu_time counts it (the evaluation's own step timer reads the thread's: the same in its
+# single-threaded workers).
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
 NX_PLANAR = 3  # x, y, yaw: the transcription's pose (z, roll, pitch follow from it)
 
