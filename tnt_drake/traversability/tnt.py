@@ -54,7 +54,7 @@ from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.models.checkpoints import load_model_file, resolve_model_path
 from tnt_drake.models.tnt.labels import CHANNELS, N_CHANNELS
-from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS, load_encoder
+from tnt_drake.models.tnt.map_encoder import DEFAULT_WEIGHTS, cached_on_tensors, load_encoder
 from tnt_drake.paths import TRAVERSABILITY_DIR
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
@@ -251,19 +251,11 @@ def _label_range_affine(enc: Any, channels: list[int]) -> tuple[torch.Tensor, to
     normalisation: (mean + std y - lo) / (hi - lo) = (std / span) y + (mean - lo) / span.
 
     Kept on the encoder per channel selection, and recomputed when any of the four label
-    buffers was written in place or replaced since (their version counters and storage are
-    part of the key: a loaded state dict, new label statistics, a module moved): 50 us a
-    costmap otherwise (issue 13)."""
+    buffers was written in place or replaced since (:func:`cached_on_tensors`: a loaded state
+    dict, new label statistics, a module moved): 50 us a costmap otherwise (issue 13)."""
     buffers = (enc.label_mean, enc.label_std, enc.label_lo, enc.label_hi)
-    key = (tuple(int(c) for c in channels), *((b._version, b.data_ptr()) for b in buffers))
-    cache = enc.__dict__.setdefault("_label_range_affine_cache", {})
-    if key not in cache:
-        if len(cache) > 64:
-            cache.clear()
-        # the entry holds the buffers too: while it lives their storage cannot be reused by a
-        # replacement, so a data pointer in the key names one tensor
-        cache[key] = (_label_range_affine_of(enc, channels), buffers)
-    return cache[key][0]
+    return cached_on_tensors(enc, "_label_range_affine_cache", (tuple(int(c) for c in channels),), buffers,
+                             lambda: _label_range_affine_of(enc, channels))
 
 
 def _label_range_affine_of(enc: Any, channels: list[int]) -> tuple[torch.Tensor, torch.Tensor]:

@@ -37,7 +37,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -411,6 +411,27 @@ def _blur_band(n: int, sigma_cells: float, stride: int) -> tuple[np.ndarray, np.
     return lo, np.stack([m[i, a:a + k] for i, a in enumerate(lo)]).astype(np.float32)
 
 
+def cached_on_tensors(owner: Any, name: str, key: tuple, sources: Sequence[Any], build: Callable[[], Any],
+                      max_entries: int = 64) -> Any:
+    """``build()``, kept in ``owner.__dict__[name]`` under ``key`` plus the (version counter,
+    storage) of every tensor in ``sources``: writing any of them in place, or replacing it,
+    makes a new key, so no stale value is returned. The entry holds the sources too: while it
+    lives their storage cannot be reused by another tensor, so a data pointer in a key names
+    one tensor. A source that is not a tensor, or an inference tensor (no version counter),
+    means ``build()`` uncached."""
+    try:
+        versions = tuple((t._version, t.data_ptr()) for t in sources)
+    except (AttributeError, RuntimeError):  # not a tensor; an inference tensor
+        return build()
+    cache = owner.__dict__.setdefault(name, {})
+    full_key = (*key, *versions)
+    if full_key not in cache:
+        if len(cache) > max_entries:
+            cache.clear()
+        cache[full_key] = (build(), tuple(sources))
+    return cache[full_key][0]
+
+
 class MapEncoderV2(nn.Module):
     """``e(E)``, version 2: what the TNT issue asks of an encoder without artefacts.
 
@@ -563,31 +584,19 @@ class MapEncoderV2(nn.Module):
         return sel, scale, shift
 
     def _inference_head(self, channels: Sequence[int] | None, affine: tuple[Any, Any] | None) -> _InferenceHead:
-        """:class:`_InferenceHead` of a channel selection and affine map, kept on the module.
+        """:class:`_InferenceHead` of a channel selection and affine map, kept on the module
+        (:func:`cached_on_tensors`: rebuilt when a training step, a loaded state dict, new
+        label statistics or the caller writes any tensor it is folded from).
 
         Building it is a dozen small torch calls (0.3-0.5 ms, about a tenth of a 320 x 260
-        costmap, issue 13) for the same few numbers every call. The key holds the selection and
-        the (version counter, storage) of every tensor the head is folded from (the caller's
-        affine, the label buffers, the head's weight and bias), so a training step, a loaded
-        state dict or new label statistics rebuild it; the entry holds those tensors, so a
-        storage cannot be reused by another tensor while its pointer is in a key. An affine
-        given as anything but two tensors, or holding an inference tensor (no version counter),
-        is not cached."""
+        costmap, issue 13) for the same few numbers every call. An affine given as anything
+        but two tensors, or holding an inference tensor (no version counter), is not cached."""
         sources = [self.label_mean, self.label_std, self.head.weight, self.head.bias]
         if affine is not None:
             sources += list(affine)
-        try:
-            versions = tuple((t._version, t.data_ptr()) for t in sources)
-        except (AttributeError, RuntimeError):  # not a tensor; an inference tensor
-            return _InferenceHead.build(self, *self._selection_affine(channels, affine))
         picked = None if channels is None else tuple(int(c) for c in np.asarray(channels).reshape(-1))
-        key = (picked, affine is None, *versions)
-        cache = self.__dict__.setdefault("_inference_head_cache", {})
-        if key not in cache:
-            if len(cache) > 64:
-                cache.clear()
-            cache[key] = (_InferenceHead.build(self, *self._selection_affine(channels, affine)), sources)
-        return cache[key][0]
+        return cached_on_tensors(self, "_inference_head_cache", (picked, affine is None), sources,
+                                 lambda: _InferenceHead.build(self, *self._selection_affine(channels, affine)))
 
     def _selected_inference(self, features: torch.Tensor, angles: torch.Tensor, head: _InferenceHead) -> torch.Tensor:
         """:meth:`working_grid_normalised`'s tail without autograd, from the channels-last
