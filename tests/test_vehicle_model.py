@@ -230,7 +230,30 @@ def test_casadi_attitude_is_twice_differentiable():
         jp = model.attitude_from_planar_with_jacobian(*(np.array([1.3, 1.6, 0.4]) + d)[:, None])[1][0, 1]
         jm = model.attitude_from_planar_with_jacobian(*(np.array([1.3, 1.6, 0.4]) - d)[:, None])[1][0, 1]
         fd[:, j] = (jp - jm) / (2 * eps)
+
     np.testing.assert_allclose(hess, fd, atol=1e-4 * max(1.0, np.abs(fd).max()))
+
+
+def test_casadi_attitude_takes_the_callers_height_lookup():
+    """``heights=``: the caller's lookup replaces the terrain spline, on SX too. A model on
+    rough terrain handed the tilted plane h = 0.2 x gives the attitude the numpy backend
+    computes on a map of that plane, so its own terrain does not enter."""
+    model = QuasiStatic6DoF(_rough_map(seed=6))
+    plane = QuasiStatic6DoF(_plane_map(0.2, 0.0))
+    calls = []
+
+    def heights(xs, ys):
+        calls.append(len(xs))
+        return [0.2 * x for x in xs]
+
+    x, y, yaw = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("yaw")
+    f = ca.Function("f", [x, y, yaw], [ca.vertcat(*model.casadi_attitude_from_planar(x, y, yaw, heights=heights))])
+    assert calls == [4]
+    pts = np.array([[1.0, 1.2, 0.0], [1.4, 1.5, 0.7], [1.1, 1.3, -2.0]])
+    got = np.array([np.array(f(*p)).ravel() for p in pts])
+    want = np.stack(plane.attitude_numpy(pts[:, 0], pts[:, 1], pts[:, 2]), -1)
+    np.testing.assert_allclose(got[:, 1:], want[:, 1:], atol=1e-6)  # roll, pitch (the map stores float32)
+    np.testing.assert_allclose(got[:, 0], want[:, 0], atol=1e-6)  # z
 
 
 def test_6dof_casadi_step_matches_torch_step():

@@ -476,14 +476,20 @@ class QuasiStatic6DoF(KinematicAckermann):
         return np.stack([autodiff_from_partials(zrp[:, k], jac[:, k], grads) for k in range(3)], -1)
 
     # CasADi ----------------------------------------------------------------------------------
-    def casadi_attitude_from_planar(self, x: Any, y: Any, yaw: Any) -> tuple[Any, Any, Any]:
-        """Symbolic ``(z, roll, pitch)`` for MX scalars (or numbers), twice differentiable."""
-        if self._casadi_field is None:
-            self._casadi_field = self.field.casadi_function("terrain_height")
-        f = self._casadi_field
+    def casadi_attitude_from_planar(self, x: Any, y: Any, yaw: Any, heights: Any = None) -> tuple[Any, Any, Any]:
+        """Symbolic ``(z, roll, pitch)`` for MX scalars (or numbers), twice differentiable.
 
-        def heights(xs, ys):
-            return [f(a, b) for a, b in zip(xs, ys, strict=True)]
+        ``heights(xs, ys)``: the four wheels' heights from their world coordinates (lists);
+        default the terrain's spline (:meth:`GridField.casadi_function`). A caller may pass
+        its own, e.g. to keep the lookups out of an SX graph (``benchmarks/bench_casadi_split.py``).
+        """
+        if heights is None:
+            if self._casadi_field is None:
+                self._casadi_field = self.field.casadi_function("terrain_height")
+            f = self._casadi_field
+
+            def heights(xs, ys):
+                return [f(a, b) for a, b in zip(xs, ys, strict=True)]
 
         return _attitude(x, y, yaw, heights, self.params, _CasadiOps)
 
