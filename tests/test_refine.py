@@ -10,6 +10,8 @@ the heading to a cone that excludes the goal's direction, so no trajectory exist
 from __future__ import annotations
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,6 +33,8 @@ from tnt_drake.planners.smoothing_qp import control_step_limits, smooth_controls
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
 from tnt_drake.vehicle.params import V4W, VehicleParams
+
+REPO = Path(__file__).resolve().parent.parent
 
 RES = 0.05
 BACKENDS = [("drake", "snopt"), ("drake", "ipopt"), ("casadi", "ipopt")]
@@ -721,3 +725,40 @@ def test_attitude_is_constrained_between_knots_too():
     np.testing.assert_allclose(vals[:, 1], pitch, atol=1e-9)
     np.testing.assert_allclose(mid.upper[0], [V4W.max_roll_rad - problem.config.attitude_margin_rad,
                                               V4W.max_pitch_rad - problem.config.attitude_margin_rad])
+
+
+def test_the_split_casadi_benchmark_builds_the_same_nlp():
+    """``benchmarks/bench_casadi_split.py`` times the CasADi problem rebuilt as SX functions
+    with the spline lookups as MX calls; its comparison means something only if that is the
+    same NLP: the same objective, and the same constraint rows in the same order, at a point."""
+    import importlib.util
+
+    import casadi as ca
+
+    from tnt_drake.planners.refine_casadi import build_opti
+
+    spec = importlib.util.spec_from_file_location("bench_casadi_split", REPO / "benchmarks" / "bench_casadi_split.py")
+    split = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        spec.loader.exec_module(split)
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    tr, z = _wavy_transcription(seed=3, knots=6)
+    values = []
+    for opti_of in (build_opti, split.build_split_opti):
+        entry = opti_of(tr, tr.problem.config)
+        opti = entry.opti
+        opti.set_value(entry.start, tr.problem.start)
+        opti.set_value(entry.goal, np.asarray(tr.problem.goal, dtype=np.float64))
+        opti.set_value(entry.t_max, tr.t_bounds[1])
+        opti.set_initial(entry.z, z)
+        f = float(opti.debug.value(opti.f, opti.initial()))
+        g = np.asarray(opti.debug.value(opti.g, opti.initial()), dtype=np.float64).ravel()
+        jac = np.asarray(ca.DM(opti.debug.value(ca.jacobian(opti.g, entry.z), opti.initial())))
+        values.append((f, g, jac))
+    (f0, g0, j0), (f1, g1, j1) = values
+    assert g0.shape == g1.shape and g0.size > 10
+    np.testing.assert_allclose(f1, f0, rtol=1e-12)
+    np.testing.assert_allclose(g1, g0, atol=1e-12)
+    np.testing.assert_allclose(j1, j0, atol=1e-10)
