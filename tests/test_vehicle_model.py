@@ -230,7 +230,6 @@ def test_casadi_attitude_is_twice_differentiable():
         jp = model.attitude_from_planar_with_jacobian(*(np.array([1.3, 1.6, 0.4]) + d)[:, None])[1][0, 1]
         jm = model.attitude_from_planar_with_jacobian(*(np.array([1.3, 1.6, 0.4]) - d)[:, None])[1][0, 1]
         fd[:, j] = (jp - jm) / (2 * eps)
-
     np.testing.assert_allclose(hess, fd, atol=1e-4 * max(1.0, np.abs(fd).max()))
 
 

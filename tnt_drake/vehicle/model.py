@@ -477,11 +477,12 @@ class QuasiStatic6DoF(KinematicAckermann):
 
     # CasADi ----------------------------------------------------------------------------------
     def casadi_attitude_from_planar(self, x: Any, y: Any, yaw: Any, heights: Any = None) -> tuple[Any, Any, Any]:
-        """Symbolic ``(z, roll, pitch)`` for MX scalars (or numbers), twice differentiable.
+        """Symbolic ``(z, roll, pitch)`` for MX scalars or columns (or numbers), twice differentiable.
 
         ``heights(xs, ys)``: the four wheels' heights from their world coordinates (lists);
-        default the terrain's spline (:meth:`GridField.casadi_function`). A caller may pass
-        its own, e.g. to keep the lookups out of an SX graph (``benchmarks/bench_casadi_split.py``).
+        default the terrain's spline (:meth:`GridField.casadi_function`, MX only). A caller may
+        pass its own, e.g. to trace the rest on SX with the lookups left out
+        (``benchmarks/bench_casadi_split.py``).
         """
         if heights is None:
             if self._casadi_field is None:
