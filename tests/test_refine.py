@@ -86,7 +86,7 @@ def test_config_validation_and_preset_table():
                 {"w_trav_per_s": -1.0}, {"max_time_s": 0.0}, {"max_iterations": 0}, {"allow_reverse": 1},
                 {"max_duration_factor": 0.5}, {"goal_tolerance_m": math.nan}, {"hessian": "bfgs"},
                 {"lethal_inflation_cells": -1}, {"lethal_inflation_cells": 1.5}, {"closed_loop_knots": 2},
-                {"closed_loop_knots": 20.5}):
+                {"closed_loop_knots": 20.5}, {"closed_loop_warm_start": "mppi"}):
         with pytest.raises(ConfigError):
             RefineConfig(**bad)
     with pytest.raises(ConfigError, match=r"refine\.backend must be one of 'drake', 'casadi', got 'acados'"):
@@ -96,6 +96,8 @@ def test_config_validation_and_preset_table():
     assert RefineConfig.from_table({"knots": 20, "backend": "casadi"}).knots == 20
     assert RefineConfig.from_table({"closed_loop_knots": 20}).closed_loop_knots == 20
     assert RefineConfig().closed_loop_knots is None
+    assert RefineConfig().closed_loop_warm_start == "path"
+    assert RefineConfig.from_table({"closed_loop_warm_start": "previous"}).closed_loop_warm_start == "previous"
     with pytest.raises(ConfigError, match="unknown key"):
         RefineConfig.from_table({"knotz": 20})
 
@@ -762,3 +764,31 @@ def test_the_split_casadi_benchmark_builds_the_same_nlp():
     np.testing.assert_allclose(f1, f0, rtol=1e-12)
     np.testing.assert_allclose(g1, g0, atol=1e-12)
     np.testing.assert_allclose(j1, j0, atol=1e-10)
+
+
+def test_a_warm_start_continues_the_previous_refinement_from_the_robot(flat_model):
+    """warm_start_continuing: cut at the sample nearest the robot, which takes the robot's
+    pose, re-timed from 0; continued along the path to a goal it does not reach; None when
+    the robot has left it."""
+    from tnt_drake.planners.refine import warm_start_continuing
+
+    prev = straight_warm_start(flat_model, (0.3, 0.9, 0.0), 1.5)  # east along y = 0.9
+    end = prev.states[-1]
+    start = (0.62, 0.91, 0.05 + 2.0 * math.pi)  # a heading one turn off the trajectory's
+    ws = warm_start_continuing(prev, flat_model, None, start, end[:2])  # the goal at its end: no tail
+    k = int(np.argmin(np.hypot(prev.states[:, 0] - 0.62, prev.states[:, 1] - 0.91)))
+    assert len(ws.t) == len(prev.t) - k and ws.t[0] == 0.0 and (np.diff(ws.t) > 0).all()
+    np.testing.assert_allclose(ws.states[0], [0.62, 0.91, 0.05], atol=1e-12)  # unwrapped to the trajectory's
+    np.testing.assert_allclose(ws.states[1:], prev.states[k + 1:])
+    np.testing.assert_allclose(ws.controls, prev.controls[k:])
+    assert ws.source == "previous refinement"
+    # a goal beyond its end: continued by pure pursuit along the path, ending near that goal
+    goal = (2.5, 0.9)
+    path = np.array([[0.6, 0.9], [2.5, 0.9]])
+    longer = warm_start_continuing(prev, flat_model, path, start, goal)
+    assert len(longer.t) > len(ws.t) and (np.diff(longer.t) > 0).all()
+    np.testing.assert_allclose(longer.states[: len(ws.t)], ws.states)
+    assert math.hypot(*(longer.states[-1, :2] - np.array(goal))) <= 0.1 + 1e-9
+    # the robot has left the trajectory, or too little of it is left ahead
+    assert warm_start_continuing(prev, flat_model, path, (0.6, 1.3, 0.0), goal) is None
+    assert warm_start_continuing(prev, flat_model, path, tuple(end), goal) is None

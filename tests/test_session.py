@@ -150,6 +150,41 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     assert sum(failing.stats[f"refinement_fallbacks_{k}"] for k in FALLBACK_KINDS) == 1
 
 
+
+def test_a_closed_loop_refinement_can_start_from_the_previous_one() -> None:
+    """``[refine] closed_loop_warm_start = "previous"``: the next map update's refinement
+    starts from the last accepted one, cut at the robot. The second map has another origin
+    (a robot-centred map): the previous trajectory is carried over in the map frame, so the
+    robot is found on it (with the 0.3 m offset between the two local frames left in, it would
+    be 0.3 m off it, beyond the 0.25 m a warm start may be off, and start afresh)."""
+    import dataclasses as dc
+
+    from tnt_drake.api.presets import load_preset
+
+    p = load_preset("tnt_mppi_drake")
+    p = dc.replace(p, costmap="quasi-static", refine={**p.refine, "closed_loop_warm_start": "previous"})
+    session = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=None)
+    session.update_map(flat(), state(0.4, 0.6)[:6])
+    assert session.last_refine is not None and session.last_refine.status == "ok", session.last_error
+    assert session.stats["refinements_from_previous"] == 0
+    moved = ElevationMap(np.zeros((80, 150), np.float32), 0.02, (0.0, -0.3))  # y from -0.3 to 1.3 m
+    session.update_map(moved, state(0.7, 0.61)[:6])
+    assert session.stats["refinements_from_previous"] == 1
+    assert session.last_refine is not None and session.last_refine.status == "ok", session.last_error
+    # the result is in the local frame of the new map: the robot at y = 0.61 + 0.3
+    np.testing.assert_allclose(session.last_refine.states[0, :2], [0.7, 0.91], atol=1e-6)
+    assert np.abs(session.last_refine.states[:, 1] - 0.9).max() < 0.03
+    # and back on the first map: the second result, stored in the map frame, is found again
+    session.update_map(flat(), state(1.0, 0.6)[:6])
+    assert session.stats["refinements_from_previous"] == 2 and session.last_refine.status == "ok"
+    # the default starts every refinement afresh
+    fresh = PlannerSession(dc.replace(p, refine={**p.refine, "closed_loop_warm_start": "path"}), (2.6, 0.6),
+                           step_budget_s=30.0, refine_budget_s=20.0, map_period_s=None)
+    fresh.update_map(flat(), state(0.4, 0.6)[:6])
+    fresh.update_map(moved, state(0.7, 0.61)[:6])
+    assert fresh.stats["refinements_from_previous"] == 0 and fresh.stats["refinements_accepted"] == 2
+
+
 def _pillars(heights: np.ndarray, rows: slice, cols: slice, every: int = 3, height: float = 0.3) -> None:
     """Thin tall pillars (steps the impassable rule marks lethal, cells around them too)."""
     heights[rows, cols][::every, ::every] = height

@@ -62,7 +62,7 @@ from tnt_drake.checks import finite_pair
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.planners.astar import plan_astar
 from tnt_drake.planners.grid import coarsen_costmap, with_edge_band
-from tnt_drake.planners.refine import FALLBACK_KINDS, refine, warm_start_from_path
+from tnt_drake.planners.refine import FALLBACK_KINDS, WarmStart, refine, warm_start_continuing, warm_start_from_path
 from tnt_drake.planners.refine_transcription import CLOCKS
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.dynamics import NX, S
@@ -222,6 +222,8 @@ class PlannerSession:
         self.goal_radius_m = float(goal_radius_m)
         self.refine_budget_s = float(refine_budget_s)
         self.last_refine = None  # the RefineResult of the last map update (refinement presets)
+        # the last accepted refinement in the map frame (closed_loop_warm_start = "previous")
+        self._previous_refined: WarmStart | None = None
         self.params = params
         self.seed = int(seed)
         self.emap: ElevationMap | None = None
@@ -247,9 +249,11 @@ class PlannerSession:
         self.goal_unknown = False
         # refinement presets: refinements run, accepted (ok) and skipped (no time left in the map
         # period, or the refiner refused its inputs with a TntError); the ones that fell back,
-        # counted by why (refinement_fallbacks_<kind>, one key per refine.FALLBACK_KINDS)
+        # counted by why (refinement_fallbacks_<kind>, one key per refine.FALLBACK_KINDS); how many
+        # started from the previous accepted refinement (refine.closed_loop_warm_start = "previous")
         self.stats = {"steps": 0, "deadline_hits": 0, "late_steps": 0, "held": 0, "map_updates_over_period": 0,
                       "refinements": 0, "refinements_accepted": 0, "refinements_skipped": 0,
+                      "refinements_from_previous": 0,
                       **{f"refinement_fallbacks_{kind}": 0 for kind in FALLBACK_KINDS}}
         self._iter_s: list[float] = []  # recent MPPI iteration times (s)
         self._overhead_s: list[float] = []  # recent per-call overheads (shift, guidance, evaluation)
@@ -442,7 +446,15 @@ class PlannerSession:
         model = model if model is not None else terrain_model(self._emap_l, self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
         try:
-            warm = warm_start_from_path(model, self._path_l, start, self._goal_l)
+            warm = None
+            if cfg.closed_loop_warm_start == "previous" and self._previous_refined is not None:
+                prev = self._previous_refined  # map frame -> this update's local frame
+                shift = np.array([*self.origin_xy, 0.0])
+                warm = warm_start_continuing(WarmStart(prev.t, prev.states - shift, prev.controls), model,
+                                             self._path_l, start, self._goal_l)
+                self.stats["refinements_from_previous"] += int(warm is not None)
+            if warm is None:
+                warm = warm_start_from_path(model, self._path_l, start, self._goal_l)
             result = refine(refine_problem(self.preset, model, self._cmap_l, start, self._goal_l, cfg), warm)
         except TntError as exc:
             self.last_refine = None
@@ -453,6 +465,10 @@ class PlannerSession:
         accepted = result.ok and len(result.t) >= 2
         self.stats["refinements"] += 1
         self.stats["refinements_accepted"] += int(accepted)
+        if accepted:
+            shift = np.array([*self.origin_xy, 0.0])
+            self._previous_refined = WarmStart(result.t, np.asarray(result.states) + shift, result.controls,
+                                               source="refine")
         if not result.ok:
             self.stats[f"refinement_fallbacks_{result.fallback_kind}"] += 1
         return result if accepted else None

@@ -276,6 +276,38 @@ def warm_start_from_path(model: Any, path_xy: Any, start: Sequence[float], goal:
     return WarmStart.from_rollout(st_np[: end + 1], ctrl_np[:end], model.dt, source="path")
 
 
+def warm_start_continuing(previous: WarmStart, model: Any, path_xy: Any, start: Sequence[float],
+                          goal: Sequence[float], *, max_offset_m: float = 0.25, goal_radius_m: float = 0.1
+                          ) -> WarmStart | None:
+    """A closed-loop re-plan's warm start from the last accepted refinement (``previous``, in
+    this problem's frame): cut at its sample nearest ``start``, that sample replaced by
+    ``start``, re-timed from 0, and, where it ends farther than ``goal_radius_m`` from ``goal``
+    (a robot-centred map moves the sub-goal), continued by the pure-pursuit rollout along
+    ``path_xy`` from its end (:func:`warm_start_from_path`).
+
+    None when the robot is farther than ``max_offset_m`` from every sample of ``previous``,
+    or fewer than three samples are left ahead of it: the caller then starts afresh.
+    """
+    st = np.asarray(previous.states, dtype=np.float64)
+    x0, y0, yaw0 = (float(v) for v in start[:3])
+    d = np.hypot(st[:, 0] - x0, st[:, 1] - y0)
+    k = int(np.argmin(d))
+    if d[k] > max_offset_m or len(st) - k < 3:
+        return None
+    t = np.asarray(previous.t[k:], dtype=np.float64) - float(previous.t[k])
+    states = st[k:].copy()
+    # the robot's own heading, unwrapped to the trajectory's so that resampling does not spin
+    states[0] = (x0, y0, states[0, 2] + math.remainder(yaw0 - states[0, 2], 2.0 * math.pi))
+    controls = np.asarray(previous.controls[k:], dtype=np.float64)
+    end = states[-1]
+    if math.hypot(end[0] - goal[0], end[1] - goal[1]) > goal_radius_m:
+        tail = warm_start_from_path(model, path_xy, tuple(end), goal, goal_radius_m=goal_radius_m)
+        t = np.concatenate([t, t[-1] + (tail.t[1:] - tail.t[0])])
+        states = np.concatenate([states, tail.states[1:]])
+        controls = np.concatenate([controls, tail.controls])
+    return WarmStart(t, states, controls, source="previous refinement")
+
+
 # ---- the problem ------------------------------------------------------------------------------
 @dataclass
 class CheckReport:
@@ -704,5 +736,6 @@ __all__ = [
     "initial_guess",
     "refine",
     "solve_with_backend",
+    "warm_start_continuing",
     "warm_start_from_path",
 ]

@@ -24,6 +24,7 @@ BACKENDS = ("drake", "casadi")
 SOLVERS = ("auto", "ipopt", "snopt")
 HESSIANS = ("exact", "limited-memory")
 DRAKE_EVALUATORS: tuple[str, ...] = ("casadi", "numpy")
+CLOSED_LOOP_WARM_STARTS: tuple[str, ...] = ("path", "previous")
 # What a refinement's max_time_s counts. "wall": real time, what a robot has. "cpu": this
 # process's CPU seconds, what the closed-loop evaluation measures on a shared machine, so a
 # neighbour's load does not cut the refinement short there (session 15's contended run: 22 %
@@ -98,6 +99,12 @@ class RefineConfig:
         closed_loop_knots: the knots of the refinement in closed loop
             (:class:`~tnt_drake.api.session.PlannerSession`, once per map update, within what
             is left of the map period); None = ``knots``. Offline plans always use ``knots``.
+        closed_loop_warm_start: what a closed-loop refinement starts from (:data:`CLOSED_LOOP_WARM_STARTS`):
+            ``"path"``, a fresh pure-pursuit rollout along the map update's A* path
+            (:func:`~tnt_drake.planners.refine.warm_start_from_path`), or ``"previous"``, the
+            last accepted refinement cut at the robot and continued along the path
+            (:func:`~tnt_drake.planners.refine.warm_start_continuing`; the fresh rollout when
+            there is none or the robot is off it). Offline plans ignore it.
         clock: what ``max_time_s`` counts (:data:`CLOCKS`): ``"wall"`` (real time, the
             default) or ``"cpu"`` (this process's CPU seconds; IPOPT's ``max_cpu_time``).
             SNOPT's own time limit counts CPU seconds either way; with ``"wall"`` the
@@ -128,6 +135,7 @@ class RefineConfig:
     hessian: str = "exact"
     drake_evaluator: str = "numpy"
     closed_loop_knots: int | None = None
+    closed_loop_warm_start: str = "path"
     clock: str = "wall"
 
     def __post_init__(self) -> None:
@@ -152,6 +160,7 @@ class RefineConfig:
         check_choice(self, "clock", tuple(CLOCKS), prefix="refine")
         if self.closed_loop_knots is not None:
             check_number(self, "closed_loop_knots", prefix="refine", integer=True, ge=3)
+        check_choice(self, "closed_loop_warm_start", CLOSED_LOOP_WARM_STARTS, prefix="refine")
         for name in ("allow_reverse", "enforce_rate_limits", "smooth_warm_start"):
             check_bool(self, name, prefix="refine")
 
