@@ -104,7 +104,9 @@ class RefineConfig:
             (:func:`~tnt_drake.planners.refine.warm_start_from_path`), or ``"previous"``, the
             last accepted refinement cut at the robot and continued along the path
             (:func:`~tnt_drake.planners.refine.warm_start_continuing`; the fresh rollout when
-            there is none or the robot is off it). Offline plans ignore it.
+            there is none or the robot is off it). Offline plans ignore it. On validation
+            courses "previous" changed neither acceptance nor map-update time (session 17,
+            ``benchmarks/results/evaluation/refine_warm_trial/``), so "path" stays the default.
         clock: what ``max_time_s`` counts (:data:`CLOCKS`): ``"wall"`` (real time, the
             default) or ``"cpu"`` (this process's CPU seconds; IPOPT's ``max_cpu_time``).
             SNOPT's own time limit counts CPU seconds either way; with ``"wall"`` the
