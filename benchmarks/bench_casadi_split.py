@@ -143,32 +143,7 @@ def build_split_opti(tr: Any, config: Any, warm_start: bool = False) -> Any:
     opti.minimize(outs[0])
     for (_, lo, hi), expr in zip(t["rows"], outs[1:], strict=True):
         rc._add_bounded(opti, expr, lo, hi)
-    # the variable bounds and parameters exactly as the shipped builder sets them
-    start_idx = [int(tr.ix(0, j)) for j in range(3)]
-    opti.subject_to(z[start_idx] == p_start)
-    opti.subject_to(opti.bounded(tr.t_bounds[0], z[tr.t_index], p_tmax))
-    rest = np.ones(tr.nz, dtype=bool)
-    rest[start_idx] = False
-    rest[tr.t_index] = False
-    lo_ok, hi_ok = np.isfinite(tr.lower) & rest, np.isfinite(tr.upper) & rest
-    both = np.nonzero(lo_ok & hi_ok)[0]
-    if both.size:
-        opti.subject_to(opti.bounded(tr.lower[both], z[both.tolist()], tr.upper[both]))
-    only_lo, only_hi = np.nonzero(lo_ok & ~hi_ok)[0], np.nonzero(hi_ok & ~lo_ok)[0]
-    if only_lo.size:
-        opti.subject_to(z[only_lo.tolist()] >= tr.lower[only_lo])
-    if only_hi.size:
-        opti.subject_to(z[only_hi.tolist()] <= tr.upper[only_hi])
-    tol = config.solver_tolerance
-    time_key = "max_cpu_time" if config.clock == "cpu" else "max_wall_time"
-    ipopt_opts = {"max_iter": int(config.max_iterations), time_key: float(config.max_time_s), "tol": tol,
-                  "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": config.hessian}
-    if warm_start:
-        ipopt_opts.update(rc.WARM_START_IPOPT)
-    opti.solver("ipopt", {"print_time": False, "detect_simple_bounds": True, "error_on_fail": False}, ipopt_opts)
-    p = tr.problem
-    refs = (p.model, p.model.field if p.has_attitude else None, p.cost_field)
-    return rc.CompiledOpti(refs, opti, z, p_start, p_goal, p_tmax)
+    return rc.finish_opti(tr, config, opti, z, p_start, p_goal, p_tmax, warm_start)  # as the shipped builder
 
 
 @contextlib.contextmanager

@@ -123,6 +123,15 @@ def build_opti(tr: Transcription, config: RefineConfig, warm_start: bool = False
     for block in tr.constraints:
         for i, out in enumerate(evaluate_block(block, z, lk, _take_mx)):
             _add_bounded(opti, out, block.lower[:, i], block.upper[:, i])
+    return finish_opti(tr, config, opti, z, p_start, p_goal, p_tmax, warm_start)
+
+
+def finish_opti(tr: Transcription, config: RefineConfig, opti: Any, z: Any, p_start: Any, p_goal: Any, p_tmax: Any,
+                warm_start: bool = False) -> CompiledOpti:
+    """What every build of the problem shares once its cost and row constraints are in
+    ``opti``: the fixed start pose and the time bound (on the parameters), the variable
+    bounds, IPOPT and its options; the :class:`CompiledOpti` to cache. (``build_opti`` and
+    ``benchmarks/bench_casadi_split.py``'s SX-split builder.)"""
     start_idx = [int(tr.ix(0, j)) for j in range(3)]
     opti.subject_to(z[start_idx] == p_start)
     opti.subject_to(opti.bounded(tr.t_bounds[0], z[tr.t_index], p_tmax))
@@ -233,4 +242,5 @@ def solve_casadi(tr: Transcription, z0: np.ndarray, config: RefineConfig, time_l
                         multipliers=lam if success else None)
 
 
-__all__ = ["CACHE_SIZE", "WARM_START_IPOPT", "CasadiLookups", "CompiledOpti", "build_opti", "clear_cache", "compiled_for", "solve_casadi"]
+__all__ = ["CACHE_SIZE", "WARM_START_IPOPT", "CasadiLookups", "CompiledOpti", "build_opti", "clear_cache", "compiled_for",
+           "finish_opti", "solve_casadi"]
