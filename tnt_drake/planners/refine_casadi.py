@@ -36,7 +36,14 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import InvalidInputError
-from tnt_drake.planners.refine_transcription import CLOCKS, RefineConfig, SolveOutcome, Transcription, evaluate_block
+from tnt_drake.planners.refine_transcription import (
+    CLOCKS,
+    IPOPT_TIME_LIMIT,
+    RefineConfig,
+    SolveOutcome,
+    Transcription,
+    evaluate_block,
+)
 
 CACHE_SIZE = 4  # compiled problems kept (each holds references to its model and fields)
 # IPOPT's warm-start settings for a solve from given multipliers: start at the given point
@@ -151,7 +158,7 @@ def finish_opti(tr: Transcription, config: RefineConfig, opti: Any, z: Any, p_st
     tol = config.solver_tolerance
     # The time limit (on the config's clock) is part of the compiled solver, so it is the whole
     # budget; refine() rejects a result that, with its setup, ends after max_time_s.
-    time_key = "max_cpu_time" if config.clock == "cpu" else "max_wall_time"
+    time_key = IPOPT_TIME_LIMIT[config.clock]
     ipopt_opts = {"max_iter": int(config.max_iterations), time_key: float(config.max_time_s), "tol": tol,
                   "constr_viol_tol": tol, "print_level": 0, "sb": "yes", "hessian_approximation": config.hessian}
     if warm_start:

@@ -33,6 +33,7 @@ from tnt_drake.costfield.autodiff import Dual, is_autodiff
 from tnt_drake.errors import ConfigError
 from tnt_drake.planners.refine_transcription import (
     CLOCKS,
+    IPOPT_TIME_LIMIT,
     FloatLookups,
     RefineConfig,
     RowBlock,
@@ -392,7 +393,7 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
     limit = max(1e-3, time_left_s - (now() - t0))
     tol = config.solver_tolerance
     if solver == "ipopt":
-        time_key = "max_cpu_time" if config.clock == "cpu" else "max_wall_time"
+        time_key = IPOPT_TIME_LIMIT[config.clock]
         for key, value in (("max_iter", int(config.max_iterations)), (time_key, float(limit)), ("tol", tol),
                            ("constr_viol_tol", tol), ("print_level", 0), ("file_print_level", 3), ("sb", "yes")):
             opts.SetOption(sid, key, value)

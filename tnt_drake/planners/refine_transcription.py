@@ -32,6 +32,8 @@ CLOSED_LOOP_WARM_STARTS: tuple[str, ...] = ("path", "previous")
 # max_cpu_time counts it (the evaluation's own step timer reads the thread's: the same in its
 # single-threaded workers).
 CLOCKS: dict[str, Callable[[], float]] = {"wall": time.perf_counter, "cpu": time.process_time}
+# IPOPT's time-limit option on each clock (both back ends hand it max_time_s under this key)
+IPOPT_TIME_LIMIT: dict[str, str] = {"wall": "max_wall_time", "cpu": "max_cpu_time"}
 NX_PLANAR = 3  # x, y, yaw: the transcription's pose (z, roll, pitch follow from it)
 
 
