@@ -34,6 +34,7 @@ from bench_refine import cached_warm_start, problems, refine_case  # noqa: E402
 RESULTS = REPO / "benchmarks" / "results" / "refine_levers.md"
 DUAL = "_dual_jacobians"  # variant flags, not RefineConfig keys
 UNMERGED = "_one_binding_per_block"
+SNOPT_EXTRA = "_snopt_options"  # SNOPT options beyond the back end's (name: value)
 
 
 @contextlib.contextmanager
@@ -66,6 +67,8 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
     "drake/snopt (default)": ("drake", "snopt", {}),
     "drake/snopt, tol 1e-4": ("drake", "snopt", {"solver_tolerance": 1e-4}),
     "drake/snopt, N = 30": ("drake", "snopt", {"knots": 30}),
+    "drake/snopt, tol 1e-3": ("drake", "snopt", {"solver_tolerance": 1e-3}),
+    "casadi/ipopt L-BFGS, tol 1e-3": ("casadi", "ipopt", {"hessian": "limited-memory", "solver_tolerance": 1e-3}),
     "drake/snopt, tol 1e-4, compiled CasADi blocks": ("drake", "snopt",
                                                       {"solver_tolerance": 1e-4, "drake_evaluator": "casadi"}),
     "casadi/ipopt L-BFGS, tol 1e-4, N = 30": ("casadi", "ipopt", {"hessian": "limited-memory", "solver_tolerance": 1e-4,
@@ -77,7 +80,41 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
     "drake/snopt, tol 1e-4, one binding per block": ("drake", "snopt", {"solver_tolerance": 1e-4, UNMERGED: True}),
     "drake/snopt, tol 1e-4, dual-number Jacobians, one binding per block (session 6)": (
         "drake", "snopt", {"solver_tolerance": 1e-4, DUAL: True, UNMERGED: True}),
+    # SNOPT's own options (session 18), at tnt_mppi_drake's tol 1e-4: its log shows no scaling,
+    # a limited-memory Hessian of 10 updates (more than 75 variables), a major step limit of 2
+    "drake/snopt, tol 1e-4, Scale option 1": ("drake", "snopt", {"solver_tolerance": 1e-4,
+                                                                  SNOPT_EXTRA: {"Scale option": 1}}),
+    "drake/snopt, tol 1e-4, Scale option 2": ("drake", "snopt", {"solver_tolerance": 1e-4,
+                                                                  SNOPT_EXTRA: {"Scale option": 2}}),
+    "drake/snopt, tol 1e-4, Hessian updates 20": ("drake", "snopt", {"solver_tolerance": 1e-4,
+                                                                      SNOPT_EXTRA: {"Hessian updates": 20}}),
+    "drake/snopt, tol 1e-4, Linesearch tolerance 0.99": ("drake", "snopt", {
+        "solver_tolerance": 1e-4, SNOPT_EXTRA: {"Linesearch tolerance": 0.99}}),
+    "drake/snopt, tol 1e-4, Major step limit 10": ("drake", "snopt", {"solver_tolerance": 1e-4,
+                                                                       SNOPT_EXTRA: {"Major step limit": 10.0}}),
 }
+
+
+@contextlib.contextmanager
+def snopt_options(extra: dict):
+    """While active, every SNOPT solve also gets ``extra`` (SNOPT option name: value)."""
+    if not extra:
+        yield
+        return
+    from pydrake.solvers import SnoptSolver
+
+    solve = SnoptSolver.Solve
+
+    def with_extra(self, prog, initial_guess=None, solver_options=None):
+        for key, value in extra.items():
+            solver_options.SetOption(self.solver_id(), key, value)
+        return solve(self, prog, initial_guess, solver_options)
+
+    SnoptSolver.Solve = with_extra
+    try:
+        yield
+    finally:
+        SnoptSolver.Solve = solve
 
 
 @contextlib.contextmanager
@@ -101,14 +138,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--warm-cache", type=Path, default=None)
-    ap.add_argument("--only", default="", help="comma-separated substrings: run only the variants matching one")
+    ap.add_argument("--only", action="append", default=[],
+                    help="run only the variants whose name contains this (repeatable; names contain commas)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args(argv)
     import torch
 
     torch.set_num_threads(args.threads)
     variants = {k: v for k, v in VARIANTS.items()
-                if not args.only or any(s and s in k for s in args.only.split(","))}
+                if not args.only or any(s and s in k for s in args.only)}
     load0 = os.getloadavg()[0]
     t_run = time.perf_counter()
     res: dict[str, dict[str, dict]] = {k: {} for k in variants}
@@ -118,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg = {"knots": 40, "max_time_s": 60.0, **over}
             dual = bool(cfg.pop(DUAL, False))
             unmerged = bool(cfg.pop(UNMERGED, False))
-            with dual_jacobians(dual), one_binding_per_block(unmerged):
+            extra = cfg.pop(SNOPT_EXTRA, {})
+            with dual_jacobians(dual), one_binding_per_block(unmerged), snopt_options(extra):
                 runs = [refine_case(case, ws, backend, solver, **cfg)
                         for _ in range(args.repeats + (backend == "casadi"))]
             if backend == "casadi":

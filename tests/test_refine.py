@@ -729,23 +729,30 @@ def test_attitude_is_constrained_between_knots_too():
                                               V4W.max_pitch_rad - problem.config.attitude_margin_rad])
 
 
+def _benchmark_module(name: str):
+    """``benchmarks/NAME.py`` as a module (benchmarks/ is not a package: its scripts import each other by path)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses look their module up there
+    sys.path.insert(0, str(REPO / "benchmarks"))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(REPO / "benchmarks"))
+    return module
+
+
 def test_the_split_casadi_benchmark_builds_the_same_nlp():
     """``benchmarks/bench_casadi_split.py`` times the CasADi problem rebuilt as SX functions
     with the spline lookups as MX calls; its comparison means something only if that is the
     same NLP: the same objective, and the same constraint rows in the same order, at a point."""
-    import importlib.util
-
     import casadi as ca
 
     from tnt_drake.planners.refine_casadi import build_opti
 
-    spec = importlib.util.spec_from_file_location("bench_casadi_split", REPO / "benchmarks" / "bench_casadi_split.py")
-    split = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(REPO / "benchmarks"))
-    try:
-        spec.loader.exec_module(split)
-    finally:
-        sys.path.remove(str(REPO / "benchmarks"))
+    split = _benchmark_module("bench_casadi_split")
     tr, z = _wavy_transcription(seed=3, knots=6)
     values = []
     for opti_of in (build_opti, split.build_split_opti):
@@ -764,6 +771,54 @@ def test_the_split_casadi_benchmark_builds_the_same_nlp():
     np.testing.assert_allclose(f1, f0, rtol=1e-12)
     np.testing.assert_allclose(g1, g0, atol=1e-12)
     np.testing.assert_allclose(j1, j0, atol=1e-10)
+
+
+def test_the_rti_trial_steps_on_the_refinement_nlp_itself():
+    """``benchmarks/trial_rti.py`` (a trial, not adopted): its step QP is the NLP's
+    linearisation (J's gradient and the constraint rows' Jacobian match central differences of
+    the transcription), its accepted iterates never raise the l1 merit, and its closed-loop shift
+    moves the plan on in time (T shortened, the first knot where the plan was dt later)."""
+    rti_mod = _benchmark_module("trial_rti")
+    tr, z = _wavy_transcription(seed=5, knots=6)
+    rti = rti_mod.RtiSqp(tr, z)
+    z = rti.z.copy()  # clipped into the bounds (the first knot at the start)
+    J, grad, c, jac = rti.linearisation()
+
+    def rows(zz):
+        return np.concatenate([v.reshape(-1) for v in tr.constraint_values(zz).values()])
+
+    eps = 1e-6
+    eye = np.eye(tr.nz)
+    np.testing.assert_allclose(J, tr.cost(z), rtol=1e-12)
+    np.testing.assert_allclose(c, rows(z), atol=1e-12)
+    fd_grad = np.array([(tr.cost(z + eps * e) - tr.cost(z - eps * e)) / (2 * eps) for e in eye])
+    fd_jac = np.stack([(rows(z + eps * e) - rows(z - eps * e)) / (2 * eps) for e in eye], 1)
+    np.testing.assert_allclose(grad, fd_grad, atol=1e-6)
+    np.testing.assert_allclose(jac, fd_jac, atol=1e-6)
+
+    projected = rti_mod.RtiSqp(tr, z, rti_mod.RtiSettings(hessian="projected", penalty=10.0))
+    for run in (projected, rti):  # accepted iterates never raise the merit, with either Hessian
+        merits = [run.step().merit for _ in range(12)]
+        assert all(b <= a + 1e-12 for a, b in zip(merits, merits[1:], strict=False)), merits
+        assert merits[-1] < merits[0]
+
+    # the projected Hessian's differences on a quadratic are its exact Hessian:
+    # w |U[k+1] - U[k]|^2 over the columns (thr_k, st_k, thr_k+1, st_k+1)
+    smooth = next(t for t in rti.cost_terms if t.block.name == "smoothness")
+    w = tr.problem.config.w_smooth_per_step
+    np.testing.assert_allclose(smooth.hessians(rti.z, rti.lookups)[3, 0],
+                               2 * w * np.array([[1, 0, -1, 0], [0, 1, 0, -1], [-1, 0, 1, 0], [0, -1, 0, 1]]),
+                               atol=1e-6)
+
+    X, U, T = tr.unpack(rti.z)
+    times = np.linspace(0.0, T, tr.n)
+    rti.shift(0.3 * T / (tr.n - 1))  # 0.3 of the first interval
+    X1, _, T1 = tr.unpack(rti.z)
+    assert T1 == pytest.approx(T - 0.3 * T / (tr.n - 1))
+    for j in range(2):
+        assert X1[0, j] == pytest.approx(np.interp(0.3 * times[1], times, X[:, j]))
+    rti.shift(0.1, pose=np.array([0.6, 0.55, 0.1]))  # a closed loop's measured pose fixes the first knot
+    np.testing.assert_allclose(tr.unpack(rti.z)[0][0], [0.6, 0.55, 0.1])
 
 
 def test_a_warm_start_continues_the_previous_refinement_from_the_robot(flat_model):

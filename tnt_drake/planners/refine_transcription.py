@@ -94,10 +94,10 @@ class RefineConfig:
             ``casadi.Function`` of its variables, evaluated in place through CasADi's buffer
             interface: the same spline and model as the CasADi backend, the same iterates to
             round-off). Since session 7 the numpy path's lookups are compiled
-            (:mod:`tnt_drake.vehicle.jacobian_kernels`) and it is the faster one: 0.685 s
-            against 1.073 s median on the 11 benchmark problems at tol 1e-4 (load 1.1-2.0,
-            ``benchmarks/results/refine_levers.md``); the CasADi functions are also built
-            per solve. Hence not the default.
+            (:mod:`tnt_drake.vehicle.jacobian_kernels`) and it is the faster one: 0.322 s
+            against 0.551 s median on the 11 benchmark problems at tol 1e-4 (session 18,
+            load 0.7-1.0, ``benchmarks/results/refine_levers.md``); the CasADi functions are
+            also built per solve. Hence not the default.
         closed_loop_knots: the knots of the refinement in closed loop
             (:class:`~tnt_drake.api.session.PlannerSession`, once per map update, within what
             is left of the map period); None = ``knots``. Offline plans always use ``knots``.
