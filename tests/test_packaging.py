@@ -50,6 +50,34 @@ def test_wheel_carries_presets_weights_maps_and_py_typed(wheel: Path) -> None:
     assert wheel.name.startswith(f"tnt_drake-{tnt_drake.__version__}-")
 
 
+def test_the_script_runs_the_console_entry(wheel: Path) -> None:
+    """``tnt-drake`` is :func:`~tnt_drake.cli.main.console` (main, then the collector frozen
+    before the shutdown), not ``main`` itself."""
+    archive = zipfile.ZipFile(wheel)
+    (entry,) = [n for n in archive.namelist() if n.endswith("entry_points.txt")]
+    assert "tnt-drake = tnt_drake.cli.main:console" in archive.read(entry).decode()
+
+
+def test_console_imports_the_command_with_the_collector_paused_then_freezes_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    import gc
+
+    from tnt_drake.cli import main as cli
+
+    calls: list[str] = []
+    monkeypatch.setattr(cli.sys, "argv", ["tnt-drake", "generate", "--help"])
+    monkeypatch.setattr(cli.importlib, "import_module",
+                        lambda name: calls.append(f"import {name}, collector on: {gc.isenabled()}"))
+    monkeypatch.setattr(cli, "main", lambda: calls.append("main") or 3)
+    monkeypatch.setattr(cli.gc, "freeze", lambda: calls.append("freeze"))
+    assert cli.console() == 3
+    assert calls == ["import tnt_drake.cli.terrain_cmd, collector on: False", "freeze", "main", "freeze"]
+    assert gc.isenabled()
+    calls.clear()
+    monkeypatch.setattr(cli.sys, "argv", ["tnt-drake", "--version"])  # no command: nothing imported ahead
+    assert cli.console() == 3
+    assert calls == ["main", "freeze"]
+
+
 def test_version_is_set_in_one_place() -> None:
     project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]
     assert "version" not in project and "version" in project["dynamic"]

@@ -10,6 +10,7 @@ SIGTERM / SIGINT / ``--max-wall-s`` exits 143 / 130 / 124 (:mod:`tnt_drake.shutd
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 
@@ -95,5 +96,37 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console() -> int:
+    """The ``tnt-drake`` script (and ``python -m tnt_drake.cli.main``): :func:`main`, with the
+    garbage collector kept off the objects that live until the process ends.
+
+    Why: importing a command's stack (torch above all) creates about a million objects that
+    live as long as the process, and Python's collector traverses them again and again: in its
+    full collections while they are being imported, and once more when the interpreter shuts
+    down. That took 0.55-0.8 s of each ``tnt-drake plan``'s shutdown (0.4 s after a bare
+    ``import torch``), and 0.2-0.3 s more during its imports (session 18,
+    ``benchmarks/results/plan.md``). So the command's module is imported with the collector
+    paused and then frozen out of its reach (``gc.freeze()``, a documented API), and everything
+    alive when the command returns is frozen before the shutdown. Nothing else changes:
+    collections go on during the command, objects freed by reference counting are freed,
+    atexit handlers, thread joins and module teardown still run (Python never promised
+    ``__del__`` at exit for objects still alive). Only the process's entry does this:
+    :func:`main` called in-process (tests, scripts) leaves the collector alone.
+    """
+    first = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
+    if first in COMMAND_MODULES:
+        gc.disable()
+        try:
+            importlib.import_module(COMMAND_MODULES[first])
+        except ImportError:
+            pass  # main() reports it, or skips a command group that is not built
+        finally:
+            gc.enable()
+        gc.freeze()
+    code = main()
+    gc.freeze()
+    return code
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(console())
