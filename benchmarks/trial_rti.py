@@ -51,6 +51,8 @@ Why it was not adopted (session 18; ``benchmarks/results/rti_trial*.md``):
   SNOPT's (or below it) on 5 of the 11 problems; median 1.046x with Clarabel, 1.049x with
   OSQP (``rti_trial_projected_clarabel.md``, ``rti_trial_projected_osqp.md``). The long
   diagonal routes stay 1.14-1.58x behind after 60 steps, some with a violation of 1e-3.
+  The curvature matters too: the BFGS with rho = 10 ends a median 1.10x
+  (``rti_trial_clarabel_rho10.md``).
   Those steps take 19-88 ms, not 10: on ``testbed_hard/mid`` 77 ms a step, of which OSQP
   58 ms (a median 1,800 ADMM iterations), the difference Hessians 16 ms, the evaluation 2 ms.
 
