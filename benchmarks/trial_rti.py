@@ -72,9 +72,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from tnt_drake.costfield.autodiff import Dual
 from tnt_drake.errors import InvalidInputError
-from tnt_drake.planners.refine_drake import DualLookups
+from tnt_drake.planners.refine_drake import DualLookups, row_values_and_gradients
 from tnt_drake.planners.refine_transcription import RowBlock, Transcription
 
 # OSQP's settings for the step QP: a step needs a few digits, not 1e-9; polishing costs a second
@@ -154,37 +153,25 @@ class _BlockTerms:
         self.p = block.n_outputs
         self.B = None if block.linear else np.broadcast_to(init * np.eye(m), (r, self.p, m, m)).copy()
 
+    def columns(self, z: np.ndarray) -> list[np.ndarray]:
+        return [z[self.index[:, j]] for j in range(self.index.shape[1])]
+
     def evaluate(self, z: np.ndarray, lookups: DualLookups) -> tuple[np.ndarray, np.ndarray]:
         """Values ``[R, p]`` and column gradients ``[R, p, m]`` at ``z``."""
-        r, m = self.index.shape
-        outs = self.block.fn(Dual.seed([z[self.index[:, j]] for j in range(m)]), lookups)
-        f = np.empty((r, self.p))
-        g = np.zeros((r, self.p, m))
-        for i, o in enumerate(outs):
-            if isinstance(o, Dual):
-                f[:, i] = o.v
-                g[:, i] = o.d
-            else:  # an output that does not depend on the variables
-                f[:, i] = o
-        return f, g
+        return row_values_and_gradients(self.block, self.columns(z), lookups)
 
     def hessians(self, z: np.ndarray, lookups: DualLookups, eps: float = 1e-5) -> np.ndarray:
         """Each row output's Hessian in its columns ``[R, p, m, m]``: central differences of the
         exact column gradients, one column of every row at a time (rows are independent)."""
         r, m = self.index.shape
-        cols = [z[self.index[:, j]] for j in range(m)]
+        cols = self.columns(z)
         H = np.empty((r, self.p, m, m))
         for j in range(m):
             grads = []
             for sign in (1.0, -1.0):
                 moved = list(cols)
                 moved[j] = cols[j] + sign * eps
-                outs = self.block.fn(Dual.seed(moved), lookups)
-                g = np.zeros((r, self.p, m))
-                for i, o in enumerate(outs):
-                    if isinstance(o, Dual):
-                        g[:, i] = o.d
-                grads.append(g)
+                grads.append(row_values_and_gradients(self.block, moved, lookups)[1])
             H[..., j] = (grads[0] - grads[1]) / (2.0 * eps)
         return 0.5 * (H + np.swapaxes(H, -1, -2))
 

@@ -98,6 +98,23 @@ class DualLookups:
         return xn, yn, yawn
 
 
+def row_values_and_gradients(block: RowBlock, cols: list[np.ndarray], lookups: DualLookups
+                             ) -> tuple[np.ndarray, np.ndarray]:
+    """``block``'s outputs ``[R, p]`` at the columns ``cols`` (its m local variables, [R] each)
+    and each row output's derivatives in its own columns ``[R, p, m]`` (forward-mode Duals)."""
+    r, m = len(cols[0]), len(cols)
+    outs = block.fn(Dual.seed(cols), lookups)
+    f = np.empty((r, len(outs)))
+    g = np.zeros((r, len(outs), m))
+    for i, o in enumerate(outs):
+        if isinstance(o, Dual):
+            f[:, i] = o.v
+            g[:, i] = o.d
+        else:  # an output that does not depend on the variables
+            f[:, i] = o
+    return f, g
+
+
 def _chain_to_inputs(jac: np.ndarray, grad: np.ndarray) -> np.ndarray:
     """``jac @ grad``; Drake's solvers pass the identity as ``grad`` (derivatives wrt the
     binding's own variables), so that common case skips the dense product."""
@@ -215,31 +232,23 @@ class BlockEvaluator(DrakeCallbacks):
     def nb(self) -> int:
         return int(self.vars_idx.size)
 
-    def _outputs(self, vals: np.ndarray, dual: bool) -> list[Any]:
-        loc = self.local
-        cols = [vals[loc[:, j]] for j in range(loc.shape[1])]
-        if dual:
-            return self.block.fn(Dual.seed(cols), self.dual_lookups)
-        return self.block.fn(cols, self.float_lookups)
+    def _columns(self, vals: np.ndarray) -> list[np.ndarray]:
+        """The block's m local columns ([R] each) from its variables' values ``vals[nb]``."""
+        return [vals[self.local[:, j]] for j in range(self.local.shape[1])]
 
     def value_and_jacobian(self, vals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Outputs ``F[R * p]`` (row-major: row r, output i at ``r * p + i``) and ``dF/dz_b [R * p, nb]``."""
-        outs = self._outputs(vals, dual=True)
-        r, m = self.local.shape
-        p = len(outs)
-        f = np.empty((r, p))
+        loc = self.local
+        f, g = row_values_and_gradients(self.block, self._columns(vals), self.dual_lookups)
+        r, p = f.shape
         jac = np.zeros((r * p, self.nb))
         rows = np.arange(r) * p
-        for i, o in enumerate(outs):
-            if isinstance(o, Dual):
-                f[:, i] = o.v
-                np.add.at(jac, (rows[:, None] + i, self.local), np.broadcast_to(o.d, (r, m)))
-            else:  # an output that does not depend on the variables
-                f[:, i] = o
+        for i in range(p):  # add.at: a variable in two of a row's columns sums
+            np.add.at(jac, (rows[:, None] + i, loc), g[:, i])
         return f.reshape(-1), jac
 
     def values(self, vals: np.ndarray) -> np.ndarray:
-        outs = self._outputs(vals, dual=False)
+        outs = self.block.fn(self._columns(vals), self.float_lookups)
         r = self.local.shape[0]
         return np.stack([np.broadcast_to(np.asarray(o, dtype=np.float64), (r,)) for o in outs], 1).reshape(-1)
 
@@ -429,4 +438,4 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
 
 
 __all__ = ["SNOPT_INFO", "BlockEvaluator", "CompiledBlock", "DrakeCallbacks", "DualLookups", "MergedEvaluator",
-           "build_program", "solve_drake"]
+           "build_program", "row_values_and_gradients", "solve_drake"]
