@@ -100,12 +100,13 @@ def console() -> int:
     """The ``tnt-drake`` script (and ``python -m tnt_drake.cli.main``): :func:`main`, with the
     garbage collector kept off the objects that live until the process ends.
 
-    Why: importing a command's stack (torch above all) creates about a million objects that
-    live as long as the process, and Python's collector traverses them again and again: in its
-    full collections while they are being imported, and once more when the interpreter shuts
-    down. That took 0.55-0.8 s of each ``tnt-drake plan``'s shutdown (0.4 s after a bare
-    ``import torch``), and 0.2-0.3 s more during its imports (session 18,
-    ``benchmarks/results/plan.md``). So the command's module is imported with the collector
+    Why: importing a command's stack (torch above all) leaves some 280,000 objects the
+    collector tracks, which live as long as the process, and the collector traverses them
+    again and again: while they are being imported, during the command, and at the
+    interpreter's shutdown, whose collections also free them one by one. In ``tnt-drake plan``
+    (session 18, ``benchmarks/results/plan.md``) the shutdown took 0.55-0.8 s (0.4 s after a
+    bare ``import torch``; 0.15 s frozen), the collections 0.21 s while ``plan_cmd`` was
+    imported and 0.14 s during the command. So the command's module is imported with the collector
     paused and then frozen out of its reach (``gc.freeze()``, a documented API), and everything
     alive when the command returns is frozen before the shutdown. Nothing else changes:
     collections go on during the command, objects freed by reference counting are freed,
