@@ -82,11 +82,13 @@ def test_float32_agreement_6dof_with_cost_to_go(testbed):
     assert 0 < int((ref_states[:, 1:, S.X] > 1.0).any(1).sum()) < 800
 
 
-@pytest.mark.parametrize("dynamics,use_ctg,interp", [("6dof", True, "bicubic"), ("6dof", False, "bilinear"),
-                                                      ("kinematic", True, "bilinear")])
-def test_float64_agreement_is_roundoff(testbed, dynamics, use_ctg, interp):
-    """In float64 the two paths differ by round-off only: same formulas, same tables."""
-    dyn, cost = models(testbed, dynamics, use_ctg, interp, length_per_m=0.5)
+@pytest.mark.parametrize("dynamics,use_ctg,interp,trav_throttle", [("6dof", True, "bicubic", 0.0),
+                                                                    ("6dof", False, "bilinear", 3.0),
+                                                                    ("kinematic", True, "bilinear", 0.0)])
+def test_float64_agreement_is_roundoff(testbed, dynamics, use_ctg, interp, trav_throttle):
+    """In float64 the two paths differ by round-off only: same formulas, same tables (the
+    throttle-weighted traversability cost included)."""
+    dyn, cost = models(testbed, dynamics, use_ctg, interp, length_per_m=0.5, trav_throttle_per_m=trav_throttle)
     x0 = state(0.5, 0.8, 0.3, torch.float64)
     x0[S.ROLL], x0[S.PITCH] = 0.05, -0.02  # the first step's angular rates start from these
     u, up = controls(300, 30, torch.float64, seed=3), torch.tensor([0.1, 0.4], dtype=torch.float64)

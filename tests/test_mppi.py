@@ -409,6 +409,22 @@ def test_traversability_term_is_the_astar_edge_cost():
     assert float(step_length(a, a)[0]) == pytest.approx(0.0, abs=1e-4)
 
 
+def test_the_throttle_weighted_traversability_cost_makes_slow_crossings_cheaper():
+    """``trav_throttle_per_m``: ds * c * throttle^2 on top of the per-metre cost; the same step
+    costs more at full throttle than at half, reverse counts as forward, and 0 is the plain term."""
+    cost = np.full((N, N), 0.25, dtype=np.float32)
+    field = GridField.from_costmap(costmap_from(np.zeros((N, N), dtype=bool), cost), interp="bilinear")
+    term = TraversabilityTerm(field, 1.0, 4.0, trav_throttle_per_m=2.0)
+    a, b = _pair((1.0, 1.0), (1.3, 1.4))
+    u = torch.tensor([[0.5, 0.3], [1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])
+    up = torch.zeros(4, 2)
+    got = term.step(a.expand(4, -1), b.expand(4, -1), u, up)
+    expect = [0.5 * (1.0 + (4.0 + 2.0 * t * t) * 0.25) for t in (0.5, 1.0, -1.0, 0.0)]
+    np.testing.assert_allclose(got.numpy(), expect, rtol=1e-5)
+    plain = TraversabilityTerm(field, 1.0, 4.0)
+    assert float(plain.step(a, b, u[1:2], up[:1])[0]) == pytest.approx(expect[3], rel=1e-6)
+
+
 def test_lethal_and_off_map_steps_cost_the_hard_penalty():
     cm = block_costmap()
     model = build_cost_model(cm, GridField.from_costmap(cm, interp="bilinear"), 0.1, use_cost_to_go=False,

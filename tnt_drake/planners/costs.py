@@ -54,6 +54,11 @@ class CostWeights:
     Attributes:
         length_per_m: cost per metre travelled (A*'s distance term; default 0, module doc).
         trav_per_m: cost per metre travelled per unit of traversability cost (A*'s ``w_trav``).
+        trav_throttle_per_m: cost per metre travelled per unit of traversability cost and of
+            squared throttle: ``ds * c * throttle^2``. Why: a cost per metre alone never pays
+            for slowing down on rough cells (the same metres cost the same at any speed), and
+            rollovers are most of the closed-loop failures on hard courses; this term makes a
+            slow crossing of a costly cell cheaper than a fast one. 0 (off) by default.
         goal_per_m_s: Euclidean distance to the goal (m) integrated over time (s): urgency,
             and the only progress signal within a step or two of the goal.
         attitude_soft_per_rad2_s: squared excess of |roll| / |pitch| over the soft limits
@@ -77,6 +82,7 @@ class CostWeights:
 
     length_per_m: float = 0.0
     trav_per_m: float = 4.0
+    trav_throttle_per_m: float = 0.0
     goal_per_m_s: float = 0.5
     attitude_soft_per_rad2_s: float = 50.0
     soft_roll_rad: float | None = None
@@ -156,26 +162,32 @@ class CellMask:
 
 
 class TraversabilityTerm:
-    """``ds * (length_per_m + trav_per_m * c(x, y)) + hard_penalty * lethal(x, y)`` per step.
+    """``ds * (length_per_m + (trav_per_m + trav_throttle_per_m * throttle^2) * c(x, y))
+    + hard_penalty * lethal(x, y)`` per step.
 
     ``c`` is the continuous cost field (a :class:`~tnt_drake.costfield.GridField`, or any
     object with a batched ``value(xy[..., 2]) -> [...]``) at the new position; ``ds`` the
-    step's planar length. This is A*'s edge cost, so running and cost-to-go add up.
+    step's planar length; ``throttle`` the step's command. Without the throttle part this is
+    A*'s edge cost, so running and cost-to-go add up.
     """
 
     name = "traversability"
 
     def __init__(self, field: Any, length_per_m: float, trav_per_m: float, lethal: CellMask | None = None,
-                 hard_penalty: float = 1.0e4):
+                 hard_penalty: float = 1.0e4, trav_throttle_per_m: float = 0.0):
         self.field = field
         self.length_per_m = float(length_per_m)
         self.trav_per_m = float(trav_per_m)
+        self.trav_throttle_per_m = float(trav_throttle_per_m)
         self.lethal = lethal if (lethal is not None and lethal.any) else None
         self.hard_penalty = float(hard_penalty)
 
     def step(self, prev: torch.Tensor, cur: torch.Tensor, u: torch.Tensor, u_prev: torch.Tensor) -> torch.Tensor:
         xy = _xy(cur)
-        cost = step_length(prev, cur) * (self.length_per_m + self.trav_per_m * self.field.value(xy))
+        w = self.trav_per_m
+        if self.trav_throttle_per_m:
+            w = w + self.trav_throttle_per_m * u[..., 0] * u[..., 0]
+        cost = step_length(prev, cur) * (self.length_per_m + w * self.field.value(xy))
         if self.lethal is not None:
             cost = cost + self.hard_penalty * self.lethal.at(xy).to(cost.dtype)
         return cost
@@ -485,7 +497,7 @@ def _attitude_term(c: CostContext) -> AttitudeTerm:
 # several terms share: the cost of one step that breaks a hard limit, whichever it breaks.
 RUNNING_TERMS: dict[str, Callable[[CostContext], RunningTerm]] = {
     "traversability": lambda c: TraversabilityTerm(c.field, c.weights.length_per_m, c.weights.trav_per_m, c.lethal,
-                                                   c.weights.hard_penalty),
+                                                   c.weights.hard_penalty, c.weights.trav_throttle_per_m),
     "goal": lambda c: GoalDistanceTerm(c.weights.goal_per_m_s, c.dt),
     "attitude": _attitude_term,
     "smoothness": lambda c: SmoothnessTerm(c.weights.smooth_per_step),

@@ -81,7 +81,8 @@ _CTG_ON, _CTG_W, _CTG_OX, _CTG_OY, _CTG_RES, _CTG_W_CELLS, _CTG_H_CELLS = 61, 62
 _CTG_B0, _CTG_B1, _CTG_B2, _CTG_B3, _CTG_FILL = 68, 69, 70, 71, 72
 _TD_ON, _TD_W, _TD_GX, _TD_GY = 73, 74, 75, 76
 _BHA, _BHB = 77, 78  # the bounds term's footprint half length and half width
-_N_PARAMS = 79
+_TRAV_THR_W = 79  # the traversability term's throttle-squared weight
+_N_PARAMS = 80
 _EPS = _LENGTH_EPS_M2
 
 
@@ -298,7 +299,7 @@ def _running(p, ctable, lethal, px, py, x, y, roll, pitch, cyaw, syaw, u0, u1, u
         dx = x - px
         dy = y - py
         ds = math.sqrt(dx * dx + dy * dy + _EPS)
-        c += ds * (p[_LEN_W] + p[_TRAV_W] * _field_value(ctable, p, _CF, x, y))
+        c += ds * (p[_LEN_W] + (p[_TRAV_W] + p[_TRAV_THR_W] * u0 * u0) * _field_value(ctable, p, _CF, x, y))
         if p[_LETHAL_ON] > 0.0:
             col = math.floor((x - p[_LETH_OX]) / p[_LETH_RES])
             row = math.floor((y - p[_LETH_OY]) / p[_LETH_RES])
@@ -638,6 +639,7 @@ class FusedRollout:
                 if type(term.field) is not GridField:
                     raise NotFusable(f"cost field of type {type(term.field).__name__}")
                 p[_TRAV_ON], p[_LEN_W], p[_TRAV_W] = 1.0, term.length_per_m, term.trav_per_m
+                p[_TRAV_THR_W] = term.trav_throttle_per_m
                 ctable = _pack_field(p, _CF, term.field)
                 if term.lethal is not None:
                     m = term.lethal
