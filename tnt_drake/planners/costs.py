@@ -58,7 +58,10 @@ class CostWeights:
             squared throttle: ``ds * c * throttle^2``. Why: a cost per metre alone never pays
             for slowing down on rough cells (the same metres cost the same at any speed), and
             rollovers are most of the closed-loop failures on hard courses; this term makes a
-            slow crossing of a costly cell cheaper than a fast one. 0 (off) by default.
+            slow crossing of a costly cell cheaper than a fast one. 0 (off) by default: on
+            validation courses 4 and 12 cut neither rollovers nor failures and cost 14 % and
+            45 % more time, for 13-32 % smaller attitude changes per step (session 18,
+            ``benchmarks/results/evaluation/throttle_cost_trial/``).
         goal_per_m_s: Euclidean distance to the goal (m) integrated over time (s): urgency,
             and the only progress signal within a step or two of the goal.
         attitude_soft_per_rad2_s: squared excess of |roll| / |pitch| over the soft limits
