@@ -270,7 +270,6 @@ class RtiSqp:
         diag = np.arange(self.nx)
         self.P, self._p_slot = _csc_pattern(np.concatenate([*pr, diag]), np.concatenate([*pc, diag]),
                                             (self.nx, self.nx))
-        self._grad_old: list[np.ndarray] | None = None
         self._eval = self._evaluate(self.z)
         # (candidate, the QP's predicted merit decrease, whether it is a second-order correction)
         self._pending: tuple[np.ndarray, float, bool] | None = None
@@ -399,11 +398,12 @@ class RtiSqp:
             actual = self._eval["merit"] - ev_c["merit"]
             accepted = bool(np.isfinite(ev_c["merit"]) and actual >= 0.1 * predicted)
             if accepted:
-                old = self._term_gradients(self._eval, self._y)
-                new = self._term_gradients(ev_c, self._y)
-                s = cand - self.z
-                for t, g0, g1 in zip(self.cost_terms + self.con_terms, old, new, strict=True):
-                    t.update(s[t.index], g1 - g0)
+                if self.settings.hessian == "bfgs":  # "projected" recomputes the matrices at each iterate
+                    old = self._term_gradients(self._eval, self._y)
+                    new = self._term_gradients(ev_c, self._y)
+                    s = cand - self.z
+                    for t, g0, g1 in zip(self.cost_terms + self.con_terms, old, new, strict=True):
+                        t.update(s[t.index], g1 - g0)
                 self.z, self._eval = cand, ev_c
                 if actual >= 0.75 * predicted:
                     self.radius = min(1.0, 2.0 * self.radius)

@@ -445,11 +445,11 @@ class PlannerSession:
                                   clock=self.budget_clock)
         model = model if model is not None else terrain_model(self._emap_l, self.params)
         start = (float(state[S.X]), float(state[S.Y]), float(state[S.YAW]))
+        shift = np.array([*self.origin_xy, 0.0])  # this update's local frame -> the map frame
         try:
             warm = None
             if cfg.closed_loop_warm_start == "previous" and self._previous_refined is not None:
                 prev = self._previous_refined  # map frame -> this update's local frame
-                shift = np.array([*self.origin_xy, 0.0])
                 warm = warm_start_continuing(WarmStart(prev.t, prev.states - shift, prev.controls), model,
                                              self._path_l, start, self._goal_l)
                 self.stats["refinements_from_previous"] += int(warm is not None)
@@ -466,7 +466,6 @@ class PlannerSession:
         self.stats["refinements"] += 1
         self.stats["refinements_accepted"] += int(accepted)
         if accepted:
-            shift = np.array([*self.origin_xy, 0.0])
             self._previous_refined = WarmStart(result.t, np.asarray(result.states) + shift, result.controls,
                                                source="refine")
         if not result.ok:
