@@ -445,6 +445,45 @@ def test_snopt_stops_at_its_time_limit():
     assert cut.timed_out and cut.solver_status.startswith("SNOPT 34") and cut.iterations < free.iterations
 
 
+def test_snopt_skips_its_derivative_check_and_reaches_the_same_point(monkeypatch):
+    """SNOPT runs with "Verify level" -1: its start-up derivative check (level 0, SNOPT's
+    default) costs function calls and changes no iterate, so the same solve with level 0 ends
+    at the same point in the same iterations, with more constraint evaluations."""
+    from pydrake.solvers import SnoptSolver
+
+    from tnt_drake.planners import refine_drake
+    from tnt_drake.planners.refine_drake import solve_drake
+
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.05 * np.sin(3 * x) * np.cos(2 * y)))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(model, start, 2.0)
+    problem = RefineProblem(model, start, (float(ws.states[-1, 0]), 1.3), cfg("drake", "snopt", knots=20))
+    tr = problem.transcribe(3 * ws.duration_s)
+    _, z0 = initial_guess(tr, ws)
+    calls = [0]
+    constraint = refine_drake.DrakeCallbacks.constraint
+
+    def counted(self, zb):
+        calls[0] += 1
+        return constraint(self, zb)
+
+    monkeypatch.setattr(refine_drake.DrakeCallbacks, "constraint", counted)
+    shipped = solve_drake(tr, z0, "snopt", problem.config, 30.0)
+    calls_shipped, calls[0] = calls[0], 0
+    solve = SnoptSolver.Solve
+
+    def verify_level_0(self, prog, initial_guess=None, solver_options=None):
+        solver_options.SetOption(self.solver_id(), "Verify level", 0)
+        return solve(self, prog, initial_guess, solver_options)
+
+    monkeypatch.setattr(SnoptSolver, "Solve", verify_level_0)
+    checked = solve_drake(tr, z0, "snopt", problem.config, 30.0)
+    assert shipped.success and checked.success
+    assert shipped.iterations == checked.iterations
+    np.testing.assert_allclose(shipped.z, checked.z, rtol=0, atol=1e-12)
+    assert calls_shipped < calls[0]
+
+
 @pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
 def test_goal_outside_the_reachable_heading_cone_falls_back(backend, solver):
     """On a uniform 29 deg side slope with max_roll 0.3 rad, |cos yaw| <= tan(0.3) / tan(0.5):

@@ -1,16 +1,24 @@
 """The paper's two pairs pooled over issue 15's clean runs with the same presets (course seeds
-5, 6 and 7): one paired test over all their episodes, and a 95 % interval of the success
+5, 6 and 7; 8 from session 19): one paired test over all their episodes, and a 95 % interval of the success
 difference that resamples courses (each with its repeats), with the package's own statistics
 (``tnt_drake.eval.metrics``). Generated course ids are prefixed with their run (each run drew
-new terrain); a scan is one course over the three runs (the same 12 scans every time), its
+new terrain); a scan is one course over the runs (the same 12 scans every time), its
 repeats numbered apart.
 
     python benchmarks/results/evaluation/clean_pooled/pooled.py runs/s15/clean_s5 runs/s16/clean_s6 \
         runs/s17/clean_s7 > benchmarks/results/evaluation/clean_pooled/POOLED.md
+
+A run is its folder (``episodes/*.json``) or the ``results.csv`` its report wrote (one row per
+episode), so the pooling can be redone from the committed tables once the episode folders are
+gone (session 19 checked that both give the same table for seeds 5-7):
+
+    python benchmarks/results/evaluation/clean_pooled/pooled.py \
+        benchmarks/results/evaluation/clean_seed{5,6,7,8}/results.csv
 """
 
 from __future__ import annotations
 
+import csv
 import glob
 import json
 import sys
@@ -23,19 +31,37 @@ PAIRS = (("tnt_tal_mppi", "tal_mppi"), ("tnt_mppi", "qs_mppi"))
 
 
 def group(e: dict) -> str:
+    if "group" in e:  # read from a results.csv
+        return e["group"]
     c = e["course"]
     if c.get("difficulty") is None:
         return "scans"
     return {0.25: "easy", 0.35: "medium", 0.45: "hard"}[c["difficulty"]]
 
 
+def episodes_of(run: str) -> list[dict]:
+    """The episodes of one run: its folder's episode files, or its results.csv's episode rows
+    (the fields the pairing reads: planner, course id, group, repeat, outcome, time)."""
+    if run.endswith(".csv"):
+        with open(run, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        # an episode row carries no validity flag; its planner rows count the valid ones
+        if any(r["n_valid"] != r["n_episodes"] for r in rows if r["row"] == "planner"):
+            raise SystemExit(f"{run}: has invalid episodes, which its rows do not mark; pool the episode folder")
+        return [{"planner": r["planner"], "course": {"course_id": r["course"]},
+                 "group": "scans" if r["group"] == "map" else r["group"],  # a user map: the real scans here
+                 "repeat": int(r["repeat"]), "outcome": r["outcome"],
+                 "time_s": float(r["time_s"]) if r["time_s"] else None}
+                for r in rows if r["row"] == "episode"]
+    return [json.loads(Path(f).read_text()) for f in sorted(glob.glob(f"{run}/episodes/*.json"))]
+
+
 def load(folders: list[str]) -> list[dict]:
     keep = {p for pair in PAIRS for p in pair}
     out = []
     for i, folder in enumerate(folders):
-        run = Path(folder).name
-        for f in sorted(glob.glob(f"{folder}/episodes/*.json")):
-            e = json.loads(Path(f).read_text())
+        run = Path(folder).parent.name if folder.endswith(".csv") else Path(folder).name
+        for e in episodes_of(folder):
             if e["planner"] not in keep:
                 continue
             if group(e) == "scans":
@@ -67,7 +93,7 @@ def row(episodes: list[dict], a: str, b: str, label: str) -> str:
 def main(folders: list[str]) -> int:
     episodes = load(folders)
     print("# The paper's pairs pooled over issue 15's clean runs\n")
-    print(f"Runs: {', '.join(f'`{f}`' for f in folders)} (course seeds 5, 6, 7; the same presets and models). "
+    print(f"Runs: {', '.join(f'`{f}`' for f in folders)} (one clean course seed each; the same presets and models). "
           "Pooled: every episode pair of the runs; the interval is a 95 % percentile bootstrap of the success "
           "difference resampling courses with their repeats (a scan counts as one course over the runs); McNemar exact over the episode pairs, Wilcoxon "
           "signed-rank over the courses; time ratio on the pairs both finished.\n")
