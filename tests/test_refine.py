@@ -29,6 +29,7 @@ from tnt_drake.planners.refine import (
     initial_guess,
     refine,
 )
+from tnt_drake.planners.refine_transcription import Transcription
 from tnt_drake.planners.smoothing_qp import control_step_limits, smooth_controls_qp
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.model import KinematicAckermann, QuasiStatic6DoF
@@ -427,18 +428,25 @@ def test_the_refinement_budget_counts_on_its_clock(flat_model, backend, solver, 
         RefineConfig(clock="sundial")
 
 
+def _wavy_snopt_problem(knots: int) -> tuple[RefineProblem, Transcription, np.ndarray]:
+    """(problem, transcription, start point) of a Drake / SNOPT refinement over gentle waves
+    that takes SNOPT tens of iterations (about 80 at 40 knots)."""
+    model = QuasiStatic6DoF(height_field(lambda x, y: 0.05 * np.sin(3 * x) * np.cos(2 * y)))
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(model, start, 2.0)
+    problem = RefineProblem(model, start, (float(ws.states[-1, 0]), 1.3), cfg("drake", "snopt", knots=knots))
+    tr = problem.transcribe(3 * ws.duration_s)
+    _, z0 = initial_guess(tr, ws)
+    return problem, tr, z0
+
+
 def test_snopt_stops_at_its_time_limit():
     """SNOPT's own time limit binds (it needs a "Timing level" above Drake's default 0, else
     the solve ran to convergence whatever the limit): a 40-knot problem that converges in
     ~80 iterations stops with info 34 after a few under a 0.02 s limit."""
     from tnt_drake.planners.refine_drake import solve_drake
 
-    model = QuasiStatic6DoF(height_field(lambda x, y: 0.05 * np.sin(3 * x) * np.cos(2 * y)))
-    start = (0.3, 1.0, 0.0)
-    ws = straight_warm_start(model, start, 2.0)
-    problem = RefineProblem(model, start, (float(ws.states[-1, 0]), 1.3), cfg("drake", "snopt", knots=40))
-    tr = problem.transcribe(3 * ws.duration_s)
-    _, z0 = initial_guess(tr, ws)
+    problem, tr, z0 = _wavy_snopt_problem(knots=40)
     free = solve_drake(tr, z0, "snopt", problem.config, 30.0)
     cut = solve_drake(tr, z0, "snopt", problem.config, 0.02)
     assert free.success and not free.timed_out and free.iterations > 20
@@ -454,12 +462,7 @@ def test_snopt_skips_its_derivative_check_and_reaches_the_same_point(monkeypatch
     from tnt_drake.planners import refine_drake
     from tnt_drake.planners.refine_drake import solve_drake
 
-    model = QuasiStatic6DoF(height_field(lambda x, y: 0.05 * np.sin(3 * x) * np.cos(2 * y)))
-    start = (0.3, 1.0, 0.0)
-    ws = straight_warm_start(model, start, 2.0)
-    problem = RefineProblem(model, start, (float(ws.states[-1, 0]), 1.3), cfg("drake", "snopt", knots=20))
-    tr = problem.transcribe(3 * ws.duration_s)
-    _, z0 = initial_guess(tr, ws)
+    problem, tr, z0 = _wavy_snopt_problem(knots=20)
     calls = [0]
     constraint = refine_drake.DrakeCallbacks.constraint
 
@@ -748,8 +751,6 @@ def test_attitude_is_constrained_between_knots_too():
     """The refinement has an attitude row block at every interval's midpoint (issue 12: pitch
     reached 43.4 deg between knots); its values are the model's roll/pitch there, bounded by
     the same limits as the knots'."""
-    from tnt_drake.planners.refine import Transcription
-
     model = QuasiStatic6DoF(height_field(lambda x, y: 0.3 * y))
     start = (0.3, 1.0, 0.0)
     ws = straight_warm_start(model, start, 1.0)
