@@ -92,8 +92,8 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
         "solver_tolerance": 1e-4, SNOPT_EXTRA: {"Linesearch tolerance": 0.99}}),
     "drake/snopt, tol 1e-4, Major step limit 10": ("drake", "snopt", {"solver_tolerance": 1e-4,
                                                                        SNOPT_EXTRA: {"Major step limit": 10.0}}),
-    # session 19: SNOPT's start-up check of the derivatives (Verify level 0, two extra function
-    # calls) off; the tests check every block's Jacobian against finite differences instead.
+    # session 19: SNOPT's start-up check of the derivatives (Verify level 0: an extra function
+    # evaluation and its check) off; the tests check every block's Jacobian against finite differences instead.
     # Measured while the back end still ran level 0 (refine_levers_verify.md); -1 is its default
     # since, so these rows now equal "tol 1e-4" and "tol 1e-3" without it
     "drake/snopt, tol 1e-4, Verify level -1": ("drake", "snopt", {"solver_tolerance": 1e-4,

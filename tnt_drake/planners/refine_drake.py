@@ -412,10 +412,11 @@ def solve_drake(tr: Transcription, z0: np.ndarray, solver: str, config: RefineCo
         # (0.48 s against a 0.02 s limit on a 40-knot problem; session 16), refine() then
         # discarding the late result. SNOPT's limit counts CPU seconds from its start, checked
         # once a major iteration. Level 1 is enough, and cost nothing measurable.
-        # "Verify level" -1: no start-up check of the derivatives (SNOPT's default 0 spends two
-        # more function calls on it, 4 % of a solve; the iterates are the same either way,
-        # benchmarks/results/refine_levers_verify.md). The tests check every block's Jacobian
-        # against finite differences instead (tests/test_refine.py).
+        # "Verify level" -1: no start-up check of the derivatives (SNOPT's default 0 spends an
+        # extra evaluation of the functions and a check on it: 0.315 -> 0.303 s median over the
+        # 11 benchmark problems, benchmarks/results/refine_levers_verify.md; the iterates are the
+        # same either way). The tests check every block's Jacobian against finite differences
+        # instead (tests/test_refine.py).
         for key, value in (("Major iterations limit", int(config.max_iterations)), ("Iterations limit", 1_000_000),
                            ("Time limit", float(limit)), ("Timing level", 1), ("Verify level", -1),
                            ("Major optimality tolerance", tol), ("Major feasibility tolerance", tol)):
