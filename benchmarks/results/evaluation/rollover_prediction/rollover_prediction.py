@@ -40,6 +40,7 @@ from scipy.stats import mannwhitneyu
 
 from tnt_drake.eval.courses import Course
 from tnt_drake.models.kinodynamics.tal import TALDynamics
+from tnt_drake.sim.frames import rpy_to_matrix
 from tnt_drake.vehicle.dynamics import rollout
 from tnt_drake.vehicle.model import QuasiStatic6DoF
 from tnt_drake.vehicle.params import V4W
@@ -53,10 +54,10 @@ def first_state(pose: np.ndarray, k: int) -> np.ndarray:
     """The 12-dim state at pose index ``k`` (k >= 1): the pose, and the body twist from the
     backward difference of poses k - 1 and k (linear velocity in the body frame, angular
     velocity of the relative rotation; the simulator's own convention, ``sim/world.py``)."""
-    r0 = Rotation.from_euler("ZYX", pose[k - 1, [5, 4, 3]])
-    r1 = Rotation.from_euler("ZYX", pose[k, [5, 4, 3]])
-    v_body = r1.as_matrix().T @ ((pose[k, :3] - pose[k - 1, :3]) / DT)
-    w_body = (r0.inv() * r1).as_rotvec() / DT
+    r0 = rpy_to_matrix(*pose[k - 1, 3:6])  # the simulator's own frame convention
+    r1 = rpy_to_matrix(*pose[k, 3:6])
+    v_body = r1.T @ ((pose[k, :3] - pose[k - 1, :3]) / DT)
+    w_body = Rotation.from_matrix(r0.T @ r1).as_rotvec() / DT
     return np.concatenate([pose[k], v_body, w_body])
 
 
