@@ -60,22 +60,45 @@ def test_the_script_runs_the_console_entry(wheel: Path) -> None:
 
 def test_console_imports_the_command_with_the_collector_paused_then_freezes_it(monkeypatch: pytest.MonkeyPatch) -> None:
     import gc
+    import types
 
     from tnt_drake.cli import main as cli
 
     calls: list[str] = []
-    monkeypatch.setattr(cli.sys, "argv", ["tnt-drake", "generate", "--help"])
-    monkeypatch.setattr(cli.importlib, "import_module",
-                        lambda name: calls.append(f"import {name}, collector on: {gc.isenabled()}"))
+
+    def fake_import(name: str) -> types.SimpleNamespace:
+        calls.append(f"import {name}, collector on: {gc.isenabled()}")
+        return types.SimpleNamespace(RUN_STACK=("tnt_drake.api.planning",) if name.endswith("plan_cmd") else ())
+
+    monkeypatch.setattr(cli.sys, "argv", ["tnt-drake", "plan", "--quiet"])
+    monkeypatch.setattr(cli.importlib, "import_module", fake_import)
     monkeypatch.setattr(cli, "main", lambda: calls.append("main") or 3)
     monkeypatch.setattr(cli.gc, "freeze", lambda: calls.append("freeze"))
     assert cli.console() == 3
-    assert calls == ["import tnt_drake.cli.terrain_cmd, collector on: False", "freeze", "main", "freeze"]
+    # the command's module and then the stack its run needs (RUN_STACK), both with the collector off
+    assert calls == ["import tnt_drake.cli.plan_cmd, collector on: False",
+                     "import tnt_drake.api.planning, collector on: False", "freeze", "main", "freeze"]
     assert gc.isenabled()
-    calls.clear()
-    monkeypatch.setattr(cli.sys, "argv", ["tnt-drake", "--version"])  # no command: nothing imported ahead
-    assert cli.console() == 3
-    assert calls == ["main", "freeze"]
+    for argv in (["tnt-drake", "--version"], ["tnt-drake", "plan", "--help"], ["tnt-drake", "generate", "-h"]):
+        calls.clear()
+        monkeypatch.setattr(cli.sys, "argv", argv)  # no command, or only its help: nothing imported ahead
+        assert cli.console() == 3
+        assert calls == ["main", "freeze"], argv
+
+
+def test_help_and_version_do_not_import_the_planning_stack() -> None:
+    """``--help`` of the planning and data commands, the overview and ``--version`` answer
+    without torch, numba or drake (each of them costs seconds to import)."""
+    code = ("import sys, contextlib, io\n"
+            "from tnt_drake.cli.main import main\n"
+            "for argv in (['--version'], ['--help'], ['plan', '--help'], ['import', '--help'], ['evaluate', '--help'],"
+            " ['collect', '--help'], ['label', '--help'], ['train', 'kinodynamics', '--help']):\n"
+            "    with contextlib.redirect_stdout(io.StringIO()):\n"
+            "        assert main(argv) == 0, argv\n"
+            "print(' '.join(m for m in ('torch', 'numba', 'pydrake', 'mujoco') if m in sys.modules) or 'none')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "none"
 
 
 def test_version_is_set_in_one_place() -> None:

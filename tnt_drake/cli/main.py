@@ -69,7 +69,11 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = glue_negative_values(argv)  # `--goal -1,0.6`: negative coordinates, not an option
     first = next((a for a in argv if not a.startswith("-")), None)
-    parser = build_parser(only=first if first in COMMAND_MODULES else None)
+    if first in COMMAND_MODULES:
+        only = first
+    else:  # `tnt-drake --version` needs no command's parser; the overview (--help) needs them all
+        only = "" if first is None and "--version" in argv else None
+    parser = build_parser(only=only)
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # usage errors (already reported as one error line) and --help
@@ -96,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def _asks_for_help(argv: list[str]) -> bool:
+    return any(a in ("-h", "--help", "--version") for a in argv)
+
+
 def console() -> int:
     """The ``tnt-drake`` script (and ``python -m tnt_drake.cli.main``): :func:`main`, with the
     garbage collector kept off the objects that live until the process ends.
@@ -106,19 +114,23 @@ def console() -> int:
     interpreter's shutdown, whose collections also free them one by one. In ``tnt-drake plan``
     (session 18, ``benchmarks/results/plan.md``) the shutdown took 0.55-0.8 s (0.4 s after a
     bare ``import torch``; 0.15 s frozen), the collections 0.21 s while ``plan_cmd`` was
-    imported and 0.14 s during the command. So the command's module is imported with the collector
-    paused and then frozen out of its reach (``gc.freeze()``, a documented API), and everything
-    alive when the command returns is frozen before the shutdown. Nothing else changes:
-    collections go on during the command, objects freed by reference counting are freed,
-    atexit handlers, thread joins and module teardown still run (Python never promised
-    ``__del__`` at exit for objects still alive). Only the process's entry does this:
+    imported and 0.14 s during the command. So the command's module, and the modules its run
+    needs (its ``RUN_STACK``: command modules import their stack lazily, so that ``--help``
+    stays fast), are imported with the collector paused and then frozen out of its reach
+    (``gc.freeze()``, a documented API), and everything alive when the command returns is
+    frozen before the shutdown. Nothing else changes: collections go on during the command,
+    objects freed by reference counting are freed, atexit handlers, thread joins and module
+    teardown still run (Python never promised ``__del__`` at exit for objects still alive). Only the process's entry does this:
     :func:`main` called in-process (tests, scripts) leaves the collector alone.
     """
-    first = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
-    if first in COMMAND_MODULES:
+    argv = sys.argv[1:]
+    first = next((a for a in argv if not a.startswith("-")), None)
+    if first in COMMAND_MODULES and not _asks_for_help(argv):
         gc.disable()
         try:
-            importlib.import_module(COMMAND_MODULES[first])
+            module = importlib.import_module(COMMAND_MODULES[first])
+            for name in getattr(module, "RUN_STACK", ()):
+                importlib.import_module(name)
         except ImportError:
             pass  # main() reports it, or skips a command group that is not built
         finally:

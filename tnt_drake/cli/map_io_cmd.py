@@ -17,15 +17,20 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError
-from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.io_formats import ImportConfig, read_elevation, write_heights
-from tnt_drake.traversability.codes import write_costmap
+
+if TYPE_CHECKING:
+    # lazy: the map stack (scipy, and torch through the costmaps) loads only when a command runs
+    from tnt_drake.terrain.elevation_map import ElevationMap
+    from tnt_drake.terrain.io_formats import ImportConfig
+
+# imported before the run with the garbage collector paused (tnt_drake.cli.main.console)
+RUN_STACK = ("tnt_drake.terrain.io_formats", "tnt_drake.traversability.registry")
 
 NAV2_FREE_THRESH = 0.25
 NAV2_OCCUPIED_THRESH = 0.65
@@ -54,6 +59,9 @@ def add_map_input_options(p: argparse.ArgumentParser) -> None:
 
 
 def import_options(args: argparse.Namespace) -> ImportConfig:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
+    from tnt_drake.terrain.io_formats import ImportConfig
+
     for flag in ("resolution_m", "full_scale_m", "scale_m", "offset_m", "nodata", "time"):
         value = getattr(args, flag, None)
         if value is not None and not math.isfinite(value):
@@ -68,6 +76,7 @@ def load_map_input(path: str, args: argparse.Namespace) -> ElevationMap:
     """An ElevationMap from any supported input (bag, image, GeoTIFF, cloud, .npz)."""
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.ros.bags import is_bag
+    from tnt_drake.terrain.io_formats import read_elevation
 
     if is_bag(path):
         # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
@@ -148,6 +157,8 @@ def _costmap_of(emap: ElevationMap, name: str) -> Any:
 
 def run_export(args: argparse.Namespace) -> int:
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
+    from tnt_drake.terrain.io_formats import write_heights
+    from tnt_drake.traversability.codes import write_costmap
     from tnt_drake.traversability.registry import check_costmap_name
 
     if args.costmap is not None:

@@ -15,6 +15,11 @@ from tnt_drake.paths import DEFAULT_MAP
 
 DEFAULT_PLANNER = "tnt_mppi_drake"  # TNT-guided MPPI + Drake refinement: the whole pipeline
 
+# what a plan imports (torch, numba, drake, scipy), which this module itself does not, so that
+# `tnt-drake plan --help` stays fast; the script entry imports it before the run with the
+# garbage collector paused (tnt_drake.cli.main.console)
+RUN_STACK = ("tnt_drake.api.planning", "tnt_drake.terrain.io_formats", "tnt_drake.viz.raster")
+
 
 def _xy_list(text: str) -> list[float]:
     try:

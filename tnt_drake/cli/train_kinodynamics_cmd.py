@@ -15,22 +15,17 @@ import datetime as _dt
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-
-from tnt_drake.data.dataset import CollectedData
 from tnt_drake.errors import ConfigError, InvalidInputError
-from tnt_drake.models.cards import write_model_card
-from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
-from tnt_drake.models.kinodynamics.data import load_split, with_mirrored
-from tnt_drake.models.kinodynamics.evaluate import evaluate, markdown_table
-from tnt_drake.models.kinodynamics.tal import TALDynamics
-from tnt_drake.models.kinodynamics.train import TALTrainConfig, count_parameters, train_tal, train_wmvct
-from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
-from tnt_drake.models.training import TrainConfig, TrainResult
 from tnt_drake.paths import MODELS_DIR
-from tnt_drake.vehicle.model import QuasiStatic6DoF
+
+if TYPE_CHECKING:
+    import torch  # lazy: torch loads only when training runs
+
+    # lazy: torch and the training stack load only when training runs (`tnt-drake --help` stays fast)
+    from tnt_drake.data.dataset import CollectedData
+    from tnt_drake.models.training import TrainConfig, TrainResult
 
 MODEL_CHOICES = ("tal", "wmvct", "both")
 TITLES = {"tal": "TAL-like terrain-attentive 6-DoF kinodynamics", "wmvct": "WM-VCT-like decomposed kinodynamics"}
@@ -96,6 +91,9 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def _meta(kind: str, args: argparse.Namespace, data: CollectedData, splits: dict[str, Any], net: torch.nn.Module,
           result: TrainResult, cfg: TrainConfig, extra: dict[str, Any]) -> dict[str, Any]:
+    # lazy: the training stack loads only when training runs (`tnt-drake --help` stays fast)
+    from tnt_drake.models.kinodynamics.train import count_parameters
+
     return {
         "kind": kind, "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "command": canonical_command(args),
@@ -114,6 +112,10 @@ def _meta(kind: str, args: argparse.Namespace, data: CollectedData, splits: dict
 
 
 def _card(kind: str, out_dir: Path, meta: dict[str, Any], eval_result: dict[str, Any] | None) -> Path:
+    # lazy: the training stack loads only when training runs (`tnt-drake --help` stays fast)
+    from tnt_drake.models.cards import write_model_card
+    from tnt_drake.models.kinodynamics.evaluate import markdown_table
+
     ds, tr = meta["dataset"], meta["training"]
     sections: dict[str, Any] = {
         "Data": {"dataset": ds["path"], "fingerprint": ds["fingerprint"], "driving minutes": round(ds["minutes"], 2),
@@ -146,6 +148,19 @@ def _card(kind: str, out_dir: Path, meta: dict[str, Any], eval_result: dict[str,
 
 
 def run_train(args: argparse.Namespace) -> int:
+    import torch  # lazy: torch loads only when training runs
+
+    # lazy: the training stack loads only when training runs (`tnt-drake --help` stays fast)
+    from tnt_drake.data.dataset import CollectedData
+    from tnt_drake.models.checkpoints import file_size_bytes, save_model_file
+    from tnt_drake.models.kinodynamics.data import load_split, with_mirrored
+    from tnt_drake.models.kinodynamics.evaluate import evaluate
+    from tnt_drake.models.kinodynamics.tal import TALDynamics
+    from tnt_drake.models.kinodynamics.train import TALTrainConfig, train_tal, train_wmvct
+    from tnt_drake.models.kinodynamics.wmvct import WMVCTDynamics
+    from tnt_drake.models.training import TrainConfig
+    from tnt_drake.vehicle.model import QuasiStatic6DoF
+
     _check_args(args)
     cfg = TrainConfig(epochs=args.epochs, lr=args.lr, patience=args.patience, max_minutes=args.max_minutes,
                       seed=args.seed, threads=args.threads)

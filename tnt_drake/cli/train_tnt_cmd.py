@@ -18,8 +18,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import torch
-
 from tnt_drake.errors import ConfigError
 from tnt_drake.paths import MODELS_DIR
 
@@ -104,6 +102,8 @@ def _dpose_dynamics(spec: str, dt: float) -> tuple[Any, str]:
 
 def train_uncertainty(args: argparse.Namespace) -> int:
     """``tnt-drake train uncertainty``: train dvel and/or dpose, write weights and model cards."""
+    import torch  # lazy: torch loads only when training runs
+
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.data.dataset import CollectedData, dataset_summary, split_terrains
     from tnt_drake.models.cards import write_model_card

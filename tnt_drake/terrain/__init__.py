@@ -7,22 +7,21 @@ The generator's dispatcher is imported from its module,
 ``generate`` here would shadow the ``tnt_drake.terrain.generate`` module attribute.
 """
 
+from tnt_drake.lazy import lazy_exports
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.generate import (
-    GENERATOR_VERSION,
-    KINDS,
-    CorridorConfig,
-    FlatConfig,
-    OutdoorConfig,
-    RockTestbedConfig,
-    StepConfig,
-    TerrainConfig,
-    TiltedPlaneConfig,
-    make_cfg,
-    punch_unknown,
-)
-from tnt_drake.terrain.scan import import_scan
-from tnt_drake.terrain.unknown import UnknownPolicy, fill_unknown
+
+# the rest load on first use: the generator imports scipy.ndimage (about 0.4 s), which
+# `import tnt_drake.terrain.elevation_map` (this package's __init__ runs first) should not pay
+_GENERATE = "tnt_drake.terrain.generate"
+_LAZY = {
+    **{name: _GENERATE for name in ("GENERATOR_VERSION", "KINDS", "CorridorConfig", "FlatConfig", "OutdoorConfig",
+                                    "RockTestbedConfig", "StepConfig", "TerrainConfig", "TiltedPlaneConfig",
+                                    "make_cfg", "punch_unknown")},
+    "import_scan": "tnt_drake.terrain.scan",
+    "UnknownPolicy": "tnt_drake.terrain.unknown",
+    "fill_unknown": "tnt_drake.terrain.unknown",
+}
+__getattr__, __dir__ = lazy_exports(globals(), _LAZY)
 
 __all__ = [
     "ElevationMap",

@@ -7,9 +7,7 @@ so ``import tnt_drake.vehicle.params`` does not pay for importing torch and scip
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
+from tnt_drake.lazy import lazy_exports
 from tnt_drake.vehicle.params import PITCH_PAIRS, ROLL_PAIRS, V4W, WHEEL_NAMES, VehicleParams
 
 _LAZY = {
@@ -26,15 +24,4 @@ _LAZY = {
 
 __all__ = ["VehicleParams", "V4W", "WHEEL_NAMES", "ROLL_PAIRS", "PITCH_PAIRS", *_LAZY]
 
-
-def __getattr__(name: str) -> Any:
-    module = _LAZY.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
+__getattr__, __dir__ = lazy_exports(globals(), _LAZY)

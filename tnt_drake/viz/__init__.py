@@ -7,8 +7,7 @@ Drake.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from tnt_drake.lazy import lazy_exports
 
 _EXPORTS: dict[str, str] = {
     "plot_plan": "tnt_drake.viz.plot",
@@ -22,12 +21,4 @@ _EXPORTS: dict[str, str] = {
 
 __all__ = sorted(_EXPORTS)
 
-
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(globals(), _EXPORTS)
