@@ -132,6 +132,24 @@ def _plan(*extra):
     return lambda tmp, out: ["plan", *[e(tmp) if callable(e) else e for e in extra], "--out", str(out), "--quiet"]
 
 
+def _generate(setting: str):
+    return lambda tmp, out: ["generate", "--seed", "1", "--difficulty", "0.5", "--out", str(out / "g.npz"),
+                             "--set", setting]
+
+
+def _blocked_out(tmp: Path, name: str) -> Path:
+    """An output folder (among the inputs, so that the table sees anything written) in which
+    a folder sits where the command's file ``name`` goes."""
+    (tmp / "o" / name).mkdir(parents=True)
+    return tmp / "o"
+
+
+def _garbage_bag(tmp: Path) -> Path:
+    (tmp / "bag").mkdir()
+    (tmp / "bag" / "metadata.yaml").write_text("just a string, not a bag's metadata\n")
+    return tmp / "bag"
+
+
 # row: id -> (argv builder, exit code, substring expected in the error line)
 CASES = {
     "map_missing": (_plan(lambda t: str(t / "nope.npz")), 2, "not found"),
@@ -179,7 +197,7 @@ CASES = {
     "map_too_big": (_plan(lambda t: str(_small_map(t, np.zeros((5000, 5000), np.float32), "big.npz"))), 2,
                     "memory limit"),
     "costmap_unknown": (_plan("--costmap", "magic"), 2, "unknown costmap"),
-    "seed_not_int": (_plan("--seed", "x"), 2, "invalid int"),
+    "seed_not_int": (_plan("--seed", "x"), 2, "whole number"),
     "color_by_bad": (_plan("--color-by", "rainbow"), 2, "invalid choice"),
     "out_is_file": (lambda t, out: ["plan", "--out", str(_preset(t, "x", "file.txt")), "--quiet"], 2,
                     "not a folder"),
@@ -204,6 +222,37 @@ CASES = {
     "unknown_command": (lambda t, out: ["fly"], 2, "invalid choice"),
     "collect_folder_in_use": (lambda t, out: ["collect", "--minutes", "0.1", "--out", str(_held_folder(t)),
                                               "--quiet"], 2, "in use by pid"),
+    # session 20's new-user review: each was a traceback, a late failure or a stray write before
+    "generate_number_for_a_range": (_generate("rock_radius_m=0.05"), 2, "two finite numbers"),
+    "generate_range_for_a_number": (_generate("resolution_m=[1,2]"), 2, "finite number"),
+    "generate_max_height_negative": (_generate("max_height_m=-0.2"), 2, "max_height_m"),
+    "export_out_under_a_file": (lambda t, out: ["export", str(_small_map(t)), "--out",
+                                                str(_preset(t, "x", "file.txt") / "y.tif")], 2, "not a folder"),
+    "export_storage_without_bag": (lambda t, out: ["export", str(_small_map(t)), "--out", str(out / "x.png"),
+                                                   "--storage", "sqlite3"], 2, "ros2bag"),
+    "export_costmap_name_with_folders": (lambda t, out: ["export-costmap", str(_small_map(t)), "--format", "nav2",
+                                                         "--out", str(out), "--name", "../evil"], 2, "plain file stem"),
+    "export_costmap_out_is_file": (lambda t, out: ["export-costmap", str(_small_map(t)), "--format", "nav2", "--out",
+                                                   str(_preset(t, "x", "file.txt"))], 2, "not a folder"),
+    "evaluate_out_is_file": (lambda t, out: ["evaluate", "--planners", "astar", "--courses", "1", "--seeds", "1",
+                                             "--out", str(_preset(t, "x", "file.txt"))], 2, "not a folder"),
+    "evaluate_report_only_before_any_run": (lambda t, out: ["evaluate", "--planners", "astar", "--report-only",
+                                                            "--out", str(out)], 2, "no finished episodes"),
+    "probe_out_not_npz": (lambda t, out: ["probe", str(_small_map(t)), "--out", str(out / "pr.txt"), "--quiet"], 2,
+                          ".npz"),
+    "seed_too_large": (_plan("--seed", "99999999999999999999999"), 2, "2**63"),
+    "seed_negative": (_plan("--seed", "-1"), 2, "2**63"),
+    "plan_file_blocked_by_a_folder": (lambda t, out: ["plan", "--planner", "astar", "--html", "--out",
+                                                      str(_blocked_out(t, "plan.html")), "--quiet"], 2, "is a folder"),
+    "bag_out_under_a_file": (_plan("--planner", "astar", "--bag-out", lambda t: str(_preset(t, "x", "f.txt") / "b")),
+                             2, "--bag-out"),
+    "bag_time_nan": (lambda t, out: ["import", str(_garbage_bag(t)), "--topic", "/map", "--time", "nan",
+                                     "--out", str(out / "b.npz")], 2, "--time"),
+    "bag_metadata_garbage": (lambda t, out: ["import", str(_garbage_bag(t)), "--topic", "/map",
+                                             "--out", str(out / "b.npz")], 2, "cannot read bag"),
+    "collect_map_hz_zero": (lambda t, out: ["collect", "--minutes", "0.05", "--map-hz", "0", "--out", str(out),
+                                            "--quiet"], 2, "map_update_hz"),
+    "label_threads_zero": (lambda t, out: ["label", "--data", str(t), "--threads", "0"], 2, "--threads"),
 }
 HOLDERS: list[subprocess.Popen] = []
 

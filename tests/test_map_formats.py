@@ -379,6 +379,11 @@ def test_export_costmap_nav2_loads_as_the_occupancy_grid(tmp_path: Path, capsys)
     _, pgm_path = write_nav2(cmap, tmp_path / "direct", "c", emap.unknown)
     direct = read_pgm(pgm_path)
     assert direct[0, 0] == 100 and direct[-1, -1] == 255 and direct[-1, 0] == 0
+    # a YAML that cannot be written takes its new image with it: no PGM without its YAML
+    (tmp_path / "blocked" / "c.yaml").mkdir(parents=True)
+    with pytest.raises(OSError):
+        write_nav2(cmap, tmp_path / "blocked", "c", emap.unknown)
+    assert sorted(p.name for p in (tmp_path / "blocked").iterdir()) == ["c.yaml"]
 
 
 def test_export_costmap_bad_inputs(tmp_path: Path, capsys) -> None:

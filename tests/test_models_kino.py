@@ -475,6 +475,19 @@ def test_train_command_errors_exit_2(tmp_path: Path, capsys) -> None:
     assert cli_main(["train", "kinodynamics", "--data", str(tmp_path), "--model", "big"]) == 2
 
 
+def test_train_command_refuses_episodes_too_short_for_the_horizon(tmp_path: Path, capsys) -> None:
+    """A complete dataset whose episodes are shorter than the 25-step future: one error line
+    naming the splits, exit 2, and no --out or --work-dir folder made (was a torch.cat traceback)."""
+    root = write_dataset(tmp_path / "ds", steps=12)
+    out, work = tmp_path / "models", tmp_path / "runs"
+    code = cli_main(["train", "kinodynamics", "--data", str(root), "--out", str(out), "--epochs", "1",
+                     "--work-dir", str(work), "--model", "wmvct"])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err
+    assert "train, val, test have no start row with a 25-step future" in err
+    assert not out.exists() and not work.exists()
+
+
 def test_train_command_writes_weights_and_cards(tmp_path: Path, capsys) -> None:
     root = write_dataset(tmp_path / "ds")
     out = tmp_path / "models"

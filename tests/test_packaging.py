@@ -101,6 +101,14 @@ def test_help_and_version_do_not_import_the_planning_stack() -> None:
     assert proc.stdout.strip() == "none"
 
 
+def test_manifest_script_refuses_a_missing_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from tnt_drake.models.manifest import main as manifest_main
+
+    assert manifest_main([str(tmp_path / "nope")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert not (tmp_path / "nope").exists()  # was: created, with an empty manifest, and exit 0
+
+
 def test_version_is_set_in_one_place() -> None:
     project = tomllib.loads((REPO_ROOT / "pyproject.toml").read_text())["project"]
     assert "version" not in project and "version" in project["dynamic"]

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 from typing import Any
 
 from tnt_drake import shutdown
+from tnt_drake.cli.outputs import check_out_folder
 from tnt_drake.data.workers import add_backend_arguments, check_backend
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.optional import require
@@ -123,6 +123,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     check_backend(args.backend, args.address)
     planners = parse_planners(args.planners)
+    out = check_out_folder(args.out)  # before the courses are settled (seconds each)
+    if args.report_only and (not out.is_dir() or not load_episodes(out)):
+        raise InvalidInputError(f"--report-only: no finished episodes in {out}; run without --report-only first")
     user = bool(args.maps) or args.courses_file is not None
     n_generated = (0 if user else 8) if args.courses is None else args.courses
     if n_generated < 0 or (n_generated == 0 and not user):
@@ -164,7 +167,6 @@ def run_evaluate(args: argparse.Namespace) -> int:
         sys.stderr.write(f"[evaluate] rejected course {cid}: {why}\n")
     if not courses:
         raise InvalidInputError("no course is left to drive: every one was rejected (see above)")
-    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "courses.md").write_text(courses_table(courses, rejected, training[1]))
     errors: list[dict[str, Any]] = []

@@ -11,12 +11,15 @@ from pathlib import Path
 from tnt_drake import shutdown
 from tnt_drake.cli.train_tnt_cmd import THREADS_HELP
 from tnt_drake.data.workers import add_backend_arguments
+from tnt_drake.errors import InvalidInputError
 
 
 def _label(args: argparse.Namespace) -> int:
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.models.tnt.labels import label_folder
 
+    if args.threads < 1:
+        raise InvalidInputError(f"--threads must be >= 1, got {args.threads}")
     summary = label_folder(args.data, stride=args.stride, dvel_path=args.dvel, dpose_path=args.dpose,
                            threads=args.threads, force=args.force, workers=args.workers, backend=args.backend,
                            address=args.address)

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from tnt_drake.atomic import atomic_write
+from tnt_drake.cli.outputs import check_out_file, check_out_folder
 from tnt_drake.errors import InvalidInputError
 
 if TYPE_CHECKING:
@@ -58,14 +59,18 @@ def add_map_input_options(p: argparse.ArgumentParser) -> None:
                    help="ROS 2 bag: take the last message at or before T seconds (bag time, or from its start)")
 
 
-def import_options(args: argparse.Namespace) -> ImportConfig:
-    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
-    from tnt_drake.terrain.io_formats import ImportConfig
-
+def _check_finite_options(args: argparse.Namespace) -> None:
     for flag in ("resolution_m", "full_scale_m", "scale_m", "offset_m", "nodata", "time"):
         value = getattr(args, flag, None)
         if value is not None and not math.isfinite(value):
             raise InvalidInputError(f"--{flag.replace('_', '-')} must be a finite number, got {value}")
+
+
+def import_options(args: argparse.Namespace) -> ImportConfig:
+    # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
+    from tnt_drake.terrain.io_formats import ImportConfig
+
+    _check_finite_options(args)
     return ImportConfig(resolution_m=args.resolution_m, origin_xy=tuple(args.origin) if args.origin else None,
                          scale_m=args.scale_m, offset_m=args.offset_m, nodata=args.nodata,
                          full_scale_m=args.full_scale_m, reduce=args.reduce, convert_colour=args.convert_colour,
@@ -78,6 +83,7 @@ def load_map_input(path: str, args: argparse.Namespace) -> ElevationMap:
     from tnt_drake.ros.bags import is_bag
     from tnt_drake.terrain.io_formats import read_elevation
 
+    _check_finite_options(args)
     if is_bag(path):
         # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
         from tnt_drake.ros.bags import read_elevation as read_bag_elevation
@@ -118,7 +124,8 @@ def register(subparsers: Any) -> None:
     e.add_argument("--costmap", default=None, help="export this costmap of the map (tnt, quasi-static, geometric)")
     e.add_argument("--format", choices=("auto", "ros2bag"), default="auto",
                    help="auto: from --out's extension; ros2bag: a ROS 2 bag folder")
-    e.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap", help="ROS 2 bag storage (mcap)")
+    e.add_argument("--storage", choices=("mcap", "sqlite3"), default=None,
+                   help="ROS 2 bag storage, with --format ros2bag (mcap)")
     e.add_argument("--frame-id", default="map", help="ROS frame of the exported messages (map)")
     add_map_input_options(e)
     e.set_defaults(func=run_export)
@@ -163,12 +170,18 @@ def run_export(args: argparse.Namespace) -> int:
 
     if args.costmap is not None:
         check_costmap_name(args.costmap)
+    if args.storage is not None and args.format != "ros2bag":
+        raise InvalidInputError(f"--storage {args.storage} applies to --format ros2bag only")
+    storage = args.storage or "mcap"
     out = Path(args.out)
     if args.format == "ros2bag":
         if out.exists():
             raise InvalidInputError(f"--out {out} exists already; a bag is written into a new folder")
+        check_out_folder(out)
     elif out.suffix.lower() not in (".tif", ".tiff", ".png"):
         raise InvalidInputError(f"--out must end in .tif, .tiff or .png (or use --format ros2bag), got {out}")
+    else:
+        check_out_file(out)
     emap = load_map_input(args.map, args)
     cmap = _costmap_of(emap, args.costmap) if args.costmap else None
     if args.format == "ros2bag":
@@ -178,8 +191,8 @@ def run_export(args: argparse.Namespace) -> int:
 
         store = convert.typestore()
         msgs = map_messages(store, emap, cmap, frame_id=args.frame_id)
-        path = write_bag(out, msgs, storage=args.storage)
-        print(f"wrote {path}: {', '.join(sorted({m[0] for m in msgs}))} ({args.storage})")
+        path = write_bag(out, msgs, storage=storage)
+        print(f"wrote {path}: {', '.join(sorted({m[0] for m in msgs}))} ({storage})")
         return 0
     path = write_costmap(cmap, out, unknown=emap.unknown) if cmap is not None else write_heights(emap, out)
     what = f"{cmap.name} costmap" if cmap is not None else "heights"
@@ -211,9 +224,12 @@ def run_export_costmap(args: argparse.Namespace) -> int:
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.ros.bags import is_bag
 
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InvalidInputError(f"--out {out} exists and is not a folder")
+    out = check_out_folder(args.out)
+    stem = args.name or Path(args.map).stem or "costmap"
+    if Path(stem).name != stem or stem in (".", ".."):
+        raise InvalidInputError(f"--name {stem!r} must be a plain file stem, without folders (the files go in --out)")
+    for suffix in (".yaml", ".pgm"):
+        check_out_file(out / f"{stem}{suffix}")
     unknown = None
     if is_bag(args.map) and args.topic:
         # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
@@ -229,7 +245,6 @@ def run_export_costmap(args: argparse.Namespace) -> int:
     else:
         emap = load_map_input(args.map, args)
         cmap, unknown = _costmap_of(emap, args.costmap), emap.unknown
-    stem = args.name or Path(args.map).stem or "costmap"
     yaml_path, pgm_path = write_nav2(cmap, out, stem, unknown)
     print(f"wrote {yaml_path} and {pgm_path}: {cmap.name} costmap, {cmap.shape[0]} x {cmap.shape[1]} cells "
           f"at {cmap.resolution_m:g} m")
@@ -246,6 +261,7 @@ def write_nav2(cmap: Any, folder: Path, stem: str, unknown: np.ndarray | None = 
     pgm = np.ascontiguousarray(np.flipud(pgm))  # map_server puts the image's top row at the largest y
     h, w = pgm.shape
     header = f"P5\n# tnt-drake {cmap.name} costmap: 0..98 cost, 100 impassable, 255 unknown\n{w} {h}\n255\n"
+    pgm_existed = (folder / f"{stem}.pgm").exists()
     pgm_path = atomic_write(folder / f"{stem}.pgm", lambda fh: fh.write(header.encode("ascii") + pgm.tobytes()))
     ox, oy = cmap.origin_xy
     yaml = (
@@ -263,5 +279,10 @@ def write_nav2(cmap: Any, folder: Path, stem: str, unknown: np.ndarray | None = 
         f"occupied_thresh: {NAV2_OCCUPIED_THRESH}\n"
         f"free_thresh: {NAV2_FREE_THRESH}\n"
     )
-    yaml_path = atomic_write(folder / f"{stem}.yaml", lambda fh: fh.write(yaml), binary=False)
+    try:
+        yaml_path = atomic_write(folder / f"{stem}.yaml", lambda fh: fh.write(yaml), binary=False)
+    except BaseException:
+        if not pgm_existed:  # no image without its YAML
+            pgm_path.unlink(missing_ok=True)
+        raise
     return yaml_path, pgm_path

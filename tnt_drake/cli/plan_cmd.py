@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from tnt_drake.cli.map_io_cmd import add_map_input_options, load_map_input, map_messages
+from tnt_drake.cli.outputs import check_out_file, check_out_folder
 from tnt_drake.errors import InvalidInputError, NoPathError
 from tnt_drake.paths import DEFAULT_MAP
 
@@ -26,6 +27,16 @@ def _xy_list(text: str) -> list[float]:
         return [float(v) for v in text.split(",")]
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers like 0.3,0.6, got {text!r}") from exc
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
+    if not 0 <= value < 2**63:  # torch's and numpy's generators take a signed 64-bit seed
+        raise argparse.ArgumentTypeError(f"must lie in 0 .. 2**63 - 1, got {value}")
+    return value
 
 
 # argparse reads "-1,0.6" as an option; a value that looks like numbers is rewritten as
@@ -49,23 +60,6 @@ def glue_negative_values(argv: list[str]) -> list[str]:
     return out
 
 
-def check_out_writable(out: Path) -> None:
-    """``--out`` must be a folder (or creatable as one) that this user can write."""
-    if out.is_symlink():
-        return  # replaced, not followed, when written (atomic writes)
-    if out.exists():
-        if not out.is_dir():
-            raise InvalidInputError(f"--out {out} exists and is not a folder")
-        if not os.access(out, os.W_OK | os.X_OK):
-            raise InvalidInputError(f"--out {out}: this user cannot write into that folder")
-        return
-    parent = out.parent
-    while not parent.exists() and parent != parent.parent:
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise InvalidInputError(f"cannot create output folder {out}: {parent} is not a folder this user can write")
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "plan",
@@ -80,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--planner", default=DEFAULT_PLANNER, help=f"planner preset in planners/ (default {DEFAULT_PLANNER})")
     p.add_argument("--costmap", default=None, help="override the preset's costmap (geometric, quasi-static)")
     p.add_argument("--out", default="out/plan", help="output folder (default out/plan)")
-    p.add_argument("--seed", type=int, default=0, help="random seed for sampling planners")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed for sampling planners (0 to 2**63 - 1)")
     p.add_argument("--figure", action="store_true",
                    help="write plan.png as the matplotlib figure (metric axes, colour bars, legend; about 1 s slower "
                    "than the default raster picture)")
@@ -119,10 +113,13 @@ def _run(args: argparse.Namespace) -> int:
         if not args.quiet:
             sys.stderr.write(f"[plan] {msg}\n")
 
-    out = Path(args.out)
-    check_out_writable(out)
-    if args.bag_out is not None and Path(args.bag_out).exists():
-        raise InvalidInputError(f"--bag-out {args.bag_out} exists already; a bag is written into a new folder")
+    out = check_out_folder(args.out)
+    for name in ("trajectory.json", "plan.png", *(("plan.html",) if args.html else ())):
+        check_out_file(out / name, flag="--out")  # a folder in the way fails now, not after the plan
+    if args.bag_out is not None:
+        if Path(args.bag_out).exists():
+            raise InvalidInputError(f"--bag-out {args.bag_out} exists already; a bag is written into a new folder")
+        check_out_folder(args.bag_out, flag="--bag-out")
     if args.models is not None:
         # lazy: the models package loads only when plan runs (main imports this module for every command)
         from tnt_drake.models.checkpoints import MODELS_ENV
@@ -140,12 +137,24 @@ def _run(args: argparse.Namespace) -> int:
     if traj.status == "failed":
         raise NoPathError(traj.info.get("failure_reason", "no trajectory within the vehicle's limits"))
     created = not out.exists()
+    before = set() if created else {p.name for p in out.iterdir()}
     try:
         out.mkdir(parents=True, exist_ok=True)
         return _write_outputs(args, emap, result, traj, out, say)
-    except OSError as exc:
+    except (OSError, InvalidInputError) as exc:
+        # nothing of a failed write stays: the folder if this run made it, else what this run added
         if created:
             shutil.rmtree(out, ignore_errors=True)
+        else:
+            for path in out.iterdir():
+                if path.name in before:
+                    continue
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+        if isinstance(exc, InvalidInputError):
+            raise
         raise InvalidInputError(f"cannot write into output folder {out}: {exc}") from exc
 
 

@@ -172,6 +172,10 @@ def run_train(args: argparse.Namespace) -> int:
               for name in ("train", "val", "test")}
     sys.stderr.write(f"train kinodynamics: {data.n_steps} steps on {len(data.terrain_ids)} terrains; start rows "
                      + ", ".join(f"{k} {v.n} ({len(v.maps)} terrains)" for k, v in splits.items()) + "\n")
+    empty = [k for k, v in splits.items() if v.n == 0]
+    if empty:  # before any folder is made
+        raise ConfigError(f"split(s) {', '.join(empty)} have no start row with a {horizon}-step future: the episodes "
+                          f"of {args.data} are too short; collect more driving (--minutes, --max-episode-s)")
     train_split = splits["train"] if args.no_mirror else with_mirrored(splits["train"])
     kinds = ("tal", "wmvct") if args.model == "both" else (args.model,)
     args.out.mkdir(parents=True, exist_ok=True)

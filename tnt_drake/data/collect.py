@@ -41,6 +41,7 @@ from tnt_drake.data.teleop import TeleopConfig, Teleoperator
 from tnt_drake.data.terrains import build_terrain, parse_terrain_spec
 from tnt_drake.data.workers import check_backend, limit_torch_threads, report, run_tasks
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
+from tnt_drake.sim.config import SimConfig
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.vehicle.params import V4W
 
@@ -101,6 +102,11 @@ class CollectConfig:
         object.__setattr__(self, "seed", int(self.seed))
         object.__setattr__(self, "local_map_cells", int(self.local_map_cells))
         _check_overrides(TeleopConfig, self.teleop, "teleop")
+        _check_overrides(SimConfig, self.sim, "sim")
+        # the values too, now: a bad one found by the first shard's worker would leave a manifest
+        # behind that refuses the corrected rerun ("collected with different arguments")
+        TeleopConfig(**self.teleop)
+        SimConfig(**self.sim)
 
     @property
     def n_shards(self) -> int:
@@ -167,10 +173,9 @@ def _capture_map(sim: Any, ep: _Episode, obs: Any, cfg: CollectConfig, rng: np.r
 
 def _make_sim(emap: ElevationMap, cfg: CollectConfig) -> tuple[Any, Any]:
     # lazy: MuJoCo loads only where physics runs (tnt_drake.data imports neither it nor torch)
-    from tnt_drake.sim import SimConfig, VehicleSim
+    from tnt_drake.sim import VehicleSim
 
-    _check_overrides(SimConfig, cfg.sim, "sim")
-    sim_cfg = SimConfig(**cfg.sim)
+    sim_cfg = SimConfig(**cfg.sim)  # checked already by CollectConfig
     return VehicleSim(emap, params=V4W, config=sim_cfg), sim_cfg
 
 

@@ -354,11 +354,14 @@ def probe_traversability(emap: ElevationMap, config: ProbeConfig | None = None, 
 
 
 def check_out_path(path: str | Path) -> Path:
-    """The ``.npz`` path ``path`` will be written to; :class:`InvalidInputError` if its folder is not writable.
+    """The ``.npz`` path ``path`` will be written to (``.npz`` added to a name without an
+    extension); :class:`InvalidInputError` if it has another extension or its folder is not writable.
 
     Called before probing, so a bad ``--out`` fails in a second rather than after the runs.
     """
     path = Path(path)
+    if path.suffix not in ("", ".npz"):  # no extension gets .npz, as numpy's savez does; another one is a mistake
+        raise InvalidInputError(f"--out must name a .npz file, got {str(path)!r}")
     if path.suffix != ".npz":
         path = path.with_suffix(".npz")
     if path.is_dir():

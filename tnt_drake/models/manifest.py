@@ -8,6 +8,7 @@ manifest current by itself. See :mod:`tnt_drake.models.checkpoints`.
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from tnt_drake.models.checkpoints import write_manifest
 
@@ -15,6 +16,9 @@ from tnt_drake.models.checkpoints import write_manifest
 def main(argv: list[str]) -> int:
     if len(argv) > 1 or (argv and argv[0].startswith("-")):
         sys.stderr.write("usage: python -m tnt_drake.models.manifest [DIR]\n")
+        return 2
+    if argv and not Path(argv[0]).is_dir():
+        sys.stderr.write(f"error: {argv[0]} is not a folder of model files\n")
         return 2
     print(f"wrote {write_manifest(argv[0] if argv else None)}")
     return 0

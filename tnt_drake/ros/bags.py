@@ -9,6 +9,7 @@ relative to it); the last message on the topic when no time is given.
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -48,10 +49,12 @@ def read_message(path: str | os.PathLike[str], topic: str, time_s: float | None 
                  msgtypes: Iterable[str] | None = None) -> BagMessage:
     """The message on ``topic`` at (the last one at or before) ``time_s``; see the module docstring."""
     require("rosbags", "ros", "reading a ROS 2 bag")
-    from rosbags.highlevel import AnyReader
+    from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.rosbag2 import ReaderError
 
     path = Path(path)
+    if time_s is not None and not math.isfinite(float(time_s)):
+        raise InvalidInputError(f"--time must be a finite number of seconds, got {time_s}")
     if not path.exists():
         raise MapFormatError(f"bag not found: {path}")
     store = convert.typestore()
@@ -82,7 +85,7 @@ def read_message(path: str | os.PathLike[str], topic: str, time_s: float | None 
             except Exception as exc:  # rosbags raises plain errors on unknown or malformed types
                 raise MapFormatError(f"{path}: cannot decode {conn.msgtype} on {topic}: {exc}") from exc
             return BagMessage(topic, conn.msgtype, int(stamp), msg)
-    except ReaderError as exc:
+    except (ReaderError, AnyReaderError) as exc:  # a truncated file, bad metadata.yaml (AnyReaderError wraps them)
         raise MapFormatError(f"cannot read bag {path}: {exc}") from exc
 
 

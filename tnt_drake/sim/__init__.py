@@ -5,11 +5,21 @@ field of the elevation map; ``reset`` / ``step`` drive it with robot commands an
 :class:`SimObservation`; ``local_elevation_map`` is the onboard mapper's stand-in.
 """
 
+from tnt_drake.lazy import lazy_exports
 from tnt_drake.sim.config import SimConfig
 from tnt_drake.sim.events import EVENT_KINDS, EpisodeEvent
-from tnt_drake.sim.hfield import HeightField, height_field
-from tnt_drake.sim.vehicle_mjcf import ackermann_split
-from tnt_drake.sim.world import SimObservation, VehicleSim, state_vector
+
+# MuJoCo and scipy load on first use, so that checking a SimConfig (``tnt_drake.sim.config``,
+# this __init__ runs first) does not import the simulator
+_LAZY = {
+    "HeightField": "tnt_drake.sim.hfield",
+    "height_field": "tnt_drake.sim.hfield",
+    "ackermann_split": "tnt_drake.sim.vehicle_mjcf",
+    "SimObservation": "tnt_drake.sim.world",
+    "VehicleSim": "tnt_drake.sim.world",
+    "state_vector": "tnt_drake.sim.world",
+}
+__getattr__, __dir__ = lazy_exports(globals(), _LAZY)
 
 __all__ = [
     "SimConfig",

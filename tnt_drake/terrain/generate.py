@@ -72,8 +72,11 @@ class TerrainConfig:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, tuple):
-                if len(value) != 2 or not all(_is_finite_number(v) for v in value):
+            # the field's kind (a (low, high) pair or one number) comes from its default, so that
+            # a number given for a pair (or a pair for a number) is refused here, not mid-generation
+            default = value if f.default is dataclasses.MISSING else f.default
+            if isinstance(default, tuple):
+                if not isinstance(value, tuple) or len(value) != 2 or not all(_is_finite_number(v) for v in value):
                     raise ConfigError(f"{type(self).__name__}.{f.name} must be two finite numbers, got {value!r}")
             elif not _is_finite_number(value):
                 raise ConfigError(f"{type(self).__name__}.{f.name} must be a finite number, got {value!r}")
@@ -216,6 +219,8 @@ class RockTestbedConfig(TerrainConfig):
         _check_range(self.exponent, "exponent", positive=True)
         if not (0.0 <= self.sink[0] <= self.sink[1] < 0.95):
             raise ConfigError(f"sink must be an interval inside [0, 0.95), got {self.sink}")
+        if self.max_height_m <= 0:
+            raise ConfigError(f"max_height_m must be > 0 (the cap on a rock's height), got {self.max_height_m}")
         if not 0.0 <= self.rock_height_spread < 1.0:
             raise ConfigError(f"rock_height_spread must lie in [0, 1), got {self.rock_height_spread}")
         if self.smoothing_m < 0:
@@ -268,6 +273,8 @@ class OutdoorConfig(TerrainConfig):
         _check_range(self.exponent, "exponent", positive=True)
         if not (0.0 <= self.sink[0] <= self.sink[1] < 0.95):
             raise ConfigError(f"sink must be an interval inside [0, 0.95), got {self.sink}")
+        if self.max_height_m <= 0:
+            raise ConfigError(f"max_height_m must be > 0 (the cap on a rock's height), got {self.max_height_m}")
         out = {
             "slope_rad": lerp(self.slope_range_rad, difficulty),
             "rocks_per_m2": lerp(self.rocks_per_m2_range, difficulty),
