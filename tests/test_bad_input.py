@@ -252,6 +252,11 @@ CASES = {
                                              "--out", str(out / "b.npz")], 2, "cannot read bag"),
     "collect_map_hz_zero": (lambda t, out: ["collect", "--minutes", "0.05", "--map-hz", "0", "--out", str(out),
                                             "--quiet"], 2, "map_update_hz"),
+    "generate_out_under_a_file": (lambda t, out: ["generate", "--seed", "1", "--difficulty", "0.3", "--out",
+                                                  str(_preset(t, "x", "file.txt") / "g.npz")], 2, "not a folder"),
+    "probe_map_is_a_folder": (lambda t, out: ["probe", str(_blocked_out(t, "a.npz") / "a.npz"), "--out",
+                                              str(out / "p.npz"), "--quiet"], 2, "is a folder"),
+    "unknown_option_points_at_the_command": (_plan("--nope"), 2, "tnt-drake plan --help"),
     "label_threads_zero": (lambda t, out: ["label", "--data", str(t), "--threads", "0"], 2, "--threads"),
 }
 HOLDERS: list[subprocess.Popen] = []

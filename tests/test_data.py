@@ -880,3 +880,16 @@ def test_collect_records_teleop_overrides_and_a_resume_must_match(sim_dataset: P
     err = capsys.readouterr().err
     assert "different arguments" in err and "lookahead_m" in err, err
     assert _snapshot(ds) == before
+
+
+def test_progress_line_shows_counts_as_integers_and_minutes_to_two_decimals() -> None:
+    import io
+
+    from tnt_drake.data.progress import Progress
+
+    runs = Progress(3584, "runs", "probe", stream=io.StringIO())
+    runs.set(2884)
+    assert runs.line().startswith("probe: 2884/3584 runs [")  # was 2884.00/3584.00
+    minutes = Progress(1.0, "driving-min", "collect", stream=io.StringIO())
+    minutes.set(0.37)
+    assert minutes.line().startswith("collect: 0.37/1.00 driving-min [")

@@ -306,7 +306,9 @@ def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     assert rows[0]["planner"] == "astar" and rows[0]["course"].startswith("c0") and rows[0]["repeat"] == "0"
     assert rows[0]["outcome"] in ("goal_reached", "timeout", "stuck", "rollover", "out_of_map")
     assert float(rows[0]["time_s"]) <= 2.0 + 1e-6
-    assert "| astar |" in (out / "table.md").read_text()
+    table = (out / "table.md").read_text()
+    assert "| astar |" in table
+    assert "Paired success comparison" not in table  # one planner: no pair, no empty table
     for png in ("success.png", "time.png", "attitude.png"):
         assert (out / png).stat().st_size > 1000
     episode = next((out / "episodes").glob("astar__c0*__r0.json"))

@@ -38,8 +38,10 @@ COMMAND_MODULES: dict[str, str] = {
 class _Parser(argparse.ArgumentParser):
     """argparse, but usage errors exit 2 with one ``error:`` line (as every other error)."""
 
+    help_hint: str | None = None  # the command whose help to point at (set on the top-level parser)
+
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"error: {message} (see `{self.prog} --help`)\n")
+        sys.stderr.write(f"error: {message} (see `{self.help_hint or self.prog} --help`)\n")
         raise SystemExit(2)
 
 
@@ -74,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
     else:  # `tnt-drake --version` needs no command's parser; the overview (--help) needs them all
         only = "" if first is None and "--version" in argv else None
     parser = build_parser(only=only)
+    if first in COMMAND_MODULES:  # `tnt-drake plan --nope`: the top-level parser reports unknown options
+        parser.help_hint = f"tnt-drake {first}"
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # usage errors (already reported as one error line) and --help

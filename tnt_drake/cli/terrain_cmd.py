@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.cli.outputs import check_out_file
 from tnt_drake.errors import InvalidInputError
 from tnt_drake.terrain.elevation_map import ElevationMap
 
@@ -86,7 +87,7 @@ def _out_path(raw: str) -> Path:
         raise InvalidInputError(f"--out must name a .npz file, got {raw!r}")
     if out.is_dir():
         raise InvalidInputError(f"--out {raw!r} is a directory; give a file name ending in .npz")
-    return out
+    return check_out_file(out)  # a file where a folder should be, or no write access: now, not after the work
 
 
 def _save(emap: ElevationMap, out: Path) -> None:

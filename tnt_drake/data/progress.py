@@ -20,6 +20,13 @@ def _fmt_duration(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+def _fmt_amounts(done: float, total: float) -> str:
+    """``DONE/TOTAL``: counts (runs, maps) as integers, other amounts (driving-minutes) to 2 decimals."""
+    if float(done).is_integer() and float(total).is_integer():
+        return f"{done:.0f}/{total:.0f}"
+    return f"{done:.2f}/{total:.2f}"
+
+
 class Progress:
     """Progress towards ``total`` units (driving-minutes, probe runs, ...).
 
@@ -81,7 +88,8 @@ class Progress:
         frac = self.done / self.total
         filled = int(round(frac * self.width))
         bar = "#" * filled + "-" * (self.width - filled)
-        return f"{self.label}: {self.done:.2f}/{self.total:.2f} {self.unit} [{bar}] {100 * frac:3.0f}% | {self.stats()}"
+        return (f"{self.label}: {_fmt_amounts(self.done, self.total)} {self.unit} [{bar}] "
+                f"{100 * frac:3.0f}% | {self.stats()}")
 
     def _draw(self, force: bool) -> None:
         if not self.enabled:

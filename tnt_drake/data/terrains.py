@@ -67,6 +67,8 @@ def parse_terrain_spec(text: str) -> TerrainSpec:
     text = text.strip()
     as_path = Path(text).expanduser()
     if text.endswith(".npz") or "/" in text or as_path.exists():
+        if as_path.is_dir():
+            raise MapFormatError(f"terrain map {as_path} is a folder, not a map .npz file")
         if not as_path.is_file():
             raise MapFormatError(f"terrain map file not found: {as_path}")
         return TerrainSpec(text, path=as_path.resolve())

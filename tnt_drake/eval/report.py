@@ -289,7 +289,8 @@ def write_report(out_dir: Path, episodes: Sequence[dict[str, Any]], planners: Se
     if twins:
         text += "\nThe paper's comparisons (each TNT preset against its no-TNT twin):\n\n" + \
             paired_table(episodes, names, twins)
-    text += "\nPaired success comparison, every pair (same courses, same seeds):\n\n" + paired_table(episodes, names)
+    if len(names) > 1:  # one planner has no pair
+        text += "\nPaired success comparison, every pair (same courses, same seeds):\n\n" + paired_table(episodes, names)
     if len(groups) > 1:
         for g in groups:
             sub = [e for e in episodes if course_group(e["course"]) == g]
