@@ -35,6 +35,7 @@ RESULTS = REPO / "benchmarks" / "results" / "refine_levers.md"
 DUAL = "_dual_jacobians"  # variant flags, not RefineConfig keys
 UNMERGED = "_one_binding_per_block"
 SNOPT_EXTRA = "_snopt_options"  # SNOPT options beyond the back end's (name: value)
+IPOPT_EXTRA = "_ipopt_options"  # IPOPT options beyond the CasADi back end's (name: value)
 
 
 @contextlib.contextmanager
@@ -100,6 +101,12 @@ VARIANTS: dict[str, tuple[str, str, dict]] = {
                                                                    SNOPT_EXTRA: {"Verify level": -1}}),
     "drake/snopt, tol 1e-3, Verify level -1": ("drake", "snopt", {"solver_tolerance": 1e-3,
                                                                    SNOPT_EXTRA: {"Verify level": -1}}),
+    # session 20: IPOPT's adaptive barrier update (Mehrotra-style probing of mu each iteration)
+    # instead of the default monotone Fiacco-McCormick decrease, which can cut the iterations
+    "casadi/ipopt L-BFGS, tol 1e-4, mu_strategy adaptive": ("casadi", "ipopt", {
+        "hessian": "limited-memory", "solver_tolerance": 1e-4, IPOPT_EXTRA: {"mu_strategy": "adaptive"}}),
+    "casadi/ipopt exact, tol 1e-4, mu_strategy adaptive": ("casadi", "ipopt", {
+        "solver_tolerance": 1e-4, IPOPT_EXTRA: {"mu_strategy": "adaptive"}}),
 }
 
 
@@ -123,6 +130,32 @@ def snopt_options(extra: dict):
         yield
     finally:
         SnoptSolver.Solve = solve
+
+
+@contextlib.contextmanager
+def ipopt_options(extra: dict):
+    """While active, every IPOPT solve that CasADi's Opti sets up also gets ``extra``."""
+    if not extra:
+        yield
+        return
+    import casadi
+
+    from tnt_drake.planners import refine_casadi
+
+    solver = casadi.Opti.solver
+
+    def with_extra(self, name, plugin_opts=None, solver_opts=None):
+        return solver(self, name, plugin_opts or {}, {**(solver_opts or {}), **extra})
+
+    # the compiled problems are cached by (transcription, RefineConfig), which these options are
+    # not part of: built afresh inside, and not left in the cache for the other variants
+    refine_casadi.clear_cache()
+    casadi.Opti.solver = with_extra
+    try:
+        yield
+    finally:
+        casadi.Opti.solver = solver
+        refine_casadi.clear_cache()
 
 
 @contextlib.contextmanager
@@ -165,7 +198,9 @@ def main(argv: list[str] | None = None) -> int:
             dual = bool(cfg.pop(DUAL, False))
             unmerged = bool(cfg.pop(UNMERGED, False))
             extra = cfg.pop(SNOPT_EXTRA, {})
-            with dual_jacobians(dual), one_binding_per_block(unmerged), snopt_options(extra):
+            extra_ipopt = cfg.pop(IPOPT_EXTRA, {})
+            with dual_jacobians(dual), one_binding_per_block(unmerged), snopt_options(extra), \
+                    ipopt_options(extra_ipopt):
                 runs = [refine_case(case, ws, backend, solver, **cfg)
                         for _ in range(args.repeats + (backend == "casadi"))]
             if backend == "casadi":
