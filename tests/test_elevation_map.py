@@ -334,3 +334,14 @@ def test_the_unknown_mask_is_computed_once_and_read_only():
         mask[0, 0] = True
     other = dataclasses.replace(emap, heights=np.zeros((4, 5), np.float32))
     assert not other.unknown.any()  # a new map computes its own
+
+
+def test_meta_overflow_and_saving_onto_a_folder_are_map_errors(tmp_path):
+    h = np.zeros((4, 4), np.float32)
+    with pytest.raises(MapFormatError, match="meta must be a dict"):
+        ElevationMap(h, 0.1, meta="notes")
+    with pytest.raises(MapFormatError, match="float32's range"):  # was: silently inf
+        ElevationMap(np.full((4, 4), 1e40), 0.1)
+    (tmp_path / "m.npz").mkdir()
+    with pytest.raises(MapFormatError, match="it is a folder"):  # was: IsADirectoryError
+        ElevationMap(h, 0.1).save(tmp_path / "m.npz")

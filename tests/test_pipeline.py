@@ -198,3 +198,18 @@ def test_presets_by_name_from_the_planners_path_folders(tmp_path: Path, monkeypa
     assert load_preset("my_tnt").mppi_spec.config.num_samples == 96
     assert load_preset("qs_mppi").costmap == "quasi-static"  # the shipped one wins
     assert {"my_tnt", "qs_mppi", "tnt_mppi"} <= set(available_presets())
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"start": [[0.4, 0.65]]}, "sequence of numbers"), ({"start": "0.4,0.65"}, "sequence of numbers"),
+    ({"start": 0.4}, "x, y"), ({"seed": 2**70}, "seed"), ({"seed": "a"}, "seed"),
+    ({"planner": None}, "preset name"), ({"params": "V4W"}, "VehicleParams"), ({"limits": 5}, "ResourceLimits"),
+])
+def test_plan_refuses_malformed_arguments_with_input_errors(kwargs, needle) -> None:
+    from tnt_drake.errors import InvalidInputError
+
+    emap = ElevationMap.load(TERRAIN_DIR / "testbed_medium.npz")
+    with pytest.raises(InvalidInputError, match=needle):  # were TypeError, ValueError, AttributeError
+        plan(emap, **kwargs)
+    with pytest.raises(InvalidInputError, match="needs an ElevationMap"):
+        plan(emap.heights)

@@ -349,3 +349,60 @@ def test_budget_clock_is_checked_and_reaches_the_refinement(monkeypatch):
         s = PlannerSession("tnt_mppi_drake", (2.0, 0.6), budget_clock=clock, warmup=False, map_period_s=None)
         s.update_map(emap, (0.4, 0.6, 0.0))
     assert seen == ["cpu", "wall"]
+
+
+# ---- session 20's API review: bad arguments and a refused map update ----------------------------------
+def test_a_refused_map_update_leaves_the_session_as_it_was() -> None:
+    """A map no costmap can be built on (no known cell) raises, and the previous map, origin
+    and path stay in force together (was: the new origin with the old path, still 'ok')."""
+    s = PlannerSession("astar", (2.5, 0.6), warmup=False)
+    good = flat()
+    s.update_map(good, (0.3, 0.6, 0.0))
+    path, origin = s.path_xy.copy(), s.origin_xy
+    bad = ElevationMap(np.full((60, 60), np.nan, np.float32), 0.02, (1.0, 0.2))
+    with pytest.raises(InvalidInputError, match="no known cell"):
+        s.update_map(bad, (1.3, 0.5, 0.0))
+    assert s.emap is good and s.origin_xy == origin and np.array_equal(s.path_xy, path)
+    assert s.costmap.origin_xy == origin
+    assert s.step(state(0.3, 0.6)).status == "ok"
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"goal_radius_m": math.nan}, "goal_radius_m"), ({"goal_radius_m": -1.0}, "goal_radius_m"),
+    ({"refine_budget_s": -1.0}, "refine_budget_s"), ({"refine_budget_s": math.nan}, "refine_budget_s"),
+    ({"stall_progress_m": -0.1}, "stall_progress_m"), ({"stall_progress_m": math.nan}, "stall_progress_m"),
+    ({"step_budget_s": "0.05"}, "step_budget_s"), ({"seed": -1}, "seed"), ({"seed": math.nan}, "seed"),
+    ({"seed": 2**70}, "seed"), ({"params": "V4W"}, "params"),
+])
+def test_session_arguments_are_checked(kwargs, needle) -> None:
+    with pytest.raises(InvalidInputError, match=needle):
+        PlannerSession("astar", (2.5, 0.6), warmup=False, **kwargs)
+
+
+def test_step_and_update_refuse_malformed_inputs() -> None:
+    s = PlannerSession("astar", (2.5, 0.6), warmup=False)
+    s.update_map(flat(), (0.3, 0.6, 0.0))
+    with pytest.raises(InvalidInputError, match="t_s must be a finite number"):  # NaN would stop the stall clock
+        s.step(state(0.3, 0.6), t_s=math.nan)
+    with pytest.raises(InvalidInputError, match="shape"):
+        s.step(np.zeros((2, 6)))
+    with pytest.raises(InvalidInputError, match="got None"):
+        s.step(None)
+    with pytest.raises(InvalidInputError, match="pose must be numbers"):
+        s.update_map(flat(), "0.3,0.6")
+
+
+def test_a_step_budget_spent_before_the_first_call_holds_instead_of_crashing() -> None:
+    """With a budget below one iteration the session holds the last command (deadline hit);
+    the warm-up gave it an iteration estimate, so the first step does not start MPPI."""
+    s = PlannerSession("mppi", (2.5, 0.6), step_budget_s=1e-5)
+    s.update_map(flat(), (0.3, 0.6, 0.0))
+    cmds = [s.step(state(0.3, 0.6)) for _ in range(3)]  # was: ValueError from max() of nothing
+    assert all(c.deadline_hit and c.status == "ok" for c in cmds)
+    assert cmds[0].compute_time_s < 0.005
+
+
+def test_sub_goal_stays_on_a_map_narrower_than_its_margins() -> None:
+    tiny = flat(20, 20, 0.01)  # 0.2 m: narrower than two 0.15 m margins
+    gx, gy = sub_goal(tiny, (0.1, 0.1), (2.5, 0.6))
+    assert tiny.contains(gx, gy) and gx > 0.1

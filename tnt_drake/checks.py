@@ -18,3 +18,22 @@ def finite_pair(value: Any, what: str) -> tuple[float, float]:
     if arr.size != 2 or not np.isfinite(arr).all():
         raise InvalidInputError(f"{what} must be two finite numbers (x, y), got {value!r}")
     return float(arr[0]), float(arr[1])
+
+
+SEED_LIMIT = 2**63  # torch's and numpy's generators take a signed 64-bit seed
+
+
+def check_seed(value: Any, what: str = "seed") -> int:
+    """``value`` as a sampler seed: a whole number in 0 .. 2**63 - 1 (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or not 0 <= int(value) < SEED_LIMIT:
+        raise InvalidInputError(f"{what} must be a whole number in 0 .. 2**63 - 1, got {value!r}")
+    return int(value)
+
+
+def finite_number(value: Any, what: str) -> float:
+    """``value`` as a finite float; :class:`InvalidInputError` naming ``what`` otherwise (a
+    string, None, NaN or inf)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(value):
+        raise InvalidInputError(f"{what} must be a finite number, got {value!r}")
+    return float(value)

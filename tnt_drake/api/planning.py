@@ -27,6 +27,7 @@ from tnt_drake.api.pipeline import (
 )
 from tnt_drake.api.presets import PlannerPreset, load_preset
 from tnt_drake.api.safety import ResourceLimits, check_connected, check_resources, check_trajectory
+from tnt_drake.checks import check_seed
 from tnt_drake.errors import InvalidInputError, OutOfMapError
 from tnt_drake.planners.astar import plan_astar
 from tnt_drake.planners.trajectory import Trajectory
@@ -58,7 +59,13 @@ def parse_pose(value: Sequence[float] | None, what: str, allow_yaw: bool) -> tup
     """Validate (x, y[, yaw]) given by a user; raise InvalidInputError if malformed."""
     if value is None:
         return None
-    vals = tuple(float(v) for v in value)
+    try:
+        vals = tuple(float(v) for v in np.asarray(value, dtype=float).reshape(-1)) if np.ndim(value) <= 1 else None
+    except (TypeError, ValueError):
+        vals = None
+    if vals is None:
+        raise InvalidInputError(f"{what} must be a sequence of numbers (x, y{'[, yaw]' if allow_yaw else ''}), "
+                                f"got {value!r}")
     if len(vals) not in ((2, 3) if allow_yaw else (2,)):
         want = "x, y or x, y, yaw" if allow_yaw else "x, y"
         raise InvalidInputError(f"{what} must be {want}, got {len(vals)} value(s)")
@@ -140,6 +147,16 @@ def plan(
     has passed :func:`~tnt_drake.api.safety.check_trajectory`; one that fails it on every
     candidate comes back with status ``failed`` and the problems in ``info["check"]``.
     """
+    if not isinstance(emap, ElevationMap):
+        raise InvalidInputError(f"plan needs an ElevationMap (ElevationMap.load(path), or one built from heights), "
+                                f"got {type(emap).__name__}")
+    if not isinstance(planner, (str, PlannerPreset)):
+        raise InvalidInputError(f"planner must be a preset name or a PlannerPreset, got {type(planner).__name__}")
+    if not isinstance(params, VehicleParams):
+        raise InvalidInputError(f"params must be VehicleParams, got {type(params).__name__}")
+    if limits is not None and not isinstance(limits, ResourceLimits):
+        raise InvalidInputError(f"limits must be ResourceLimits or None, got {type(limits).__name__}")
+    seed = check_seed(seed)
     preset = load_preset(planner) if isinstance(planner, str) else planner
     if costmap is not None:
         preset = dataclasses.replace(preset, costmap=check_costmap_name(costmap))

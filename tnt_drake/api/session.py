@@ -58,7 +58,8 @@ from tnt_drake.api.planning import shift_map
 from tnt_drake.api.presets import PlannerPreset, load_preset
 from tnt_drake.api.recovery import Recovery, RecoveryConfig
 from tnt_drake.api.safety import ResourceLimits, check_resources
-from tnt_drake.checks import finite_pair
+from tnt_drake.checks import check_seed, finite_number, finite_pair
+from tnt_drake.config import check_number
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError, TntError
 from tnt_drake.planners.astar import plan_astar
 from tnt_drake.planners.grid import coarsen_costmap, with_edge_band
@@ -97,8 +98,10 @@ def sub_goal(emap: ElevationMap, xy: Sequence[float], goal_xy: Sequence[float], 
     """The goal itself when it lies on the map (``margin_m`` inside its edges); else the last
     point of the segment robot -> goal that does."""
     x0, x1, y0, y1 = emap.bounds
-    lo = np.array([x0 + margin_m, y0 + margin_m])
-    hi = np.array([x1 - margin_m, y1 - margin_m])
+    # on a map narrower than two margins, a quarter of its extent (the box stays on the map)
+    mx, my = min(margin_m, 0.25 * (x1 - x0)), min(margin_m, 0.25 * (y1 - y0))
+    lo = np.array([x0 + mx, y0 + my])
+    hi = np.array([x1 - mx, y1 - my])
     p, g = np.asarray(xy[:2], float), np.asarray(goal_xy[:2], float)
     if np.all(g >= lo) and np.all(g <= hi):
         return float(g[0]), float(g[1])
@@ -215,17 +218,24 @@ class PlannerSession:
             raise ConfigError(f"preset {self.preset.name}: a [refine] stage needs an [mppi] stage in closed loop")
         check_resources(self.preset, (1, 1))  # K x T and knots, before anything is allocated
         g = finite_pair(goal_xy, "goal")
-        if not (math.isfinite(step_budget_s) and step_budget_s > 0):
-            raise InvalidInputError(f"step_budget_s must be > 0, got {step_budget_s}")
         self.goal_xy = g
-        self.step_budget_s = float(step_budget_s)
-        self.goal_radius_m = float(goal_radius_m)
-        self.refine_budget_s = float(refine_budget_s)
+        self.step_budget_s = step_budget_s
+        self.goal_radius_m = goal_radius_m
+        self.refine_budget_s = refine_budget_s
+        self.stall_time_s = stall_time_s
+        self.stall_progress_m = stall_progress_m
+        for name, bounds in (("step_budget_s", {"gt": 0.0}), ("goal_radius_m", {"ge": 0.0}),
+                             ("refine_budget_s", {"ge": 0.0}), ("stall_time_s", {"gt": 0.0}),
+                             ("stall_progress_m", {"ge": 0.0})):
+            check_number(self, name, prefix="PlannerSession", **bounds)
+            setattr(self, name, float(getattr(self, name)))
         self.last_refine = None  # the RefineResult of the last map update (refinement presets)
         # the last accepted refinement in the map frame (closed_loop_warm_start = "previous")
         self._previous_refined: WarmStart | None = None
+        if not isinstance(params, VehicleParams):
+            raise InvalidInputError(f"params must be VehicleParams, got {type(params).__name__}")
         self.params = params
-        self.seed = int(seed)
+        self.seed = check_seed(seed)
         self.emap: ElevationMap | None = None
         self.costmap = None  # the last map update's costmap, in the map frame (as the map given)
         self._cmap_l = None  # the same costmap in the local frame (map origin subtracted)
@@ -239,13 +249,8 @@ class PlannerSession:
         self.map_updates = 0
         self.last_update_s = 0.0
         self.last_error: str | None = None
-        if map_period_s is not None and not (math.isfinite(map_period_s) and map_period_s > 0):
-            raise InvalidInputError(f"map_period_s must be > 0 or None, got {map_period_s}")
-        if not (math.isfinite(stall_time_s) and stall_time_s > 0):
-            raise InvalidInputError(f"stall_time_s must be > 0, got {stall_time_s}")
         self.map_period_s = map_period_s
-        self.stall_time_s = float(stall_time_s)
-        self.stall_progress_m = float(stall_progress_m)
+        check_number(self, "map_period_s", prefix="PlannerSession", gt=0.0, allow_none=True)
         self.goal_unknown = False
         # refinement presets: refinements run, accepted (ok) and skipped (no time left in the map
         # period, or the refiner refused its inputs with a TntError); the ones that fell back,
@@ -279,7 +284,15 @@ class PlannerSession:
             state[[S.X, S.Y]] = (0.2, 0.6)
             stack.planner.reset(state, (1.0, 0.6))
             stack.planner.command(state)
+            t_call = time.perf_counter()
             stack.planner.command(state)
+            # the second (compiled) call seeds the step-time estimates, so that the first real
+            # step already knows what an iteration costs and never starts one it cannot finish
+            res = stack.planner.last_result
+            if res is not None and res.iteration_times_s:
+                iters = list(res.iteration_times_s)
+                self._iter_s = iters[-TIMING_WINDOW:]
+                self._overhead_s = [max(0.0, time.perf_counter() - t_call - sum(iters))]
 
     def _record_timing(self, total_s: float) -> None:
         res = self.stack.planner.last_result if self.stack is not None else None
@@ -313,8 +326,11 @@ class PlannerSession:
         (``x, y[, yaw]``, a 6-DoF pose or a 12-dim state): rebuild the costmap, the A* guide and
         the planner on it.
 
-        Raises nothing for an unplannable map: the next :meth:`step` answers ``no_path``
-        (and stops) until a later map allows a plan. Bad arguments raise InvalidInputError.
+        Raises nothing for an unplannable map (no path, a start in a lethal cell): the next
+        :meth:`step` answers ``no_path`` (and stops) until a later map allows a plan. Bad
+        arguments raise InvalidInputError, and so does a map no costmap can be built on (no
+        known cell, a resolution the encoder refuses); either leaves the session exactly as
+        it was (the previous map and plan stay in force).
         """
         t0 = time.perf_counter()
         clock = CLOCKS[self.budget_clock]
@@ -322,26 +338,34 @@ class PlannerSession:
         if not isinstance(emap, ElevationMap):
             raise InvalidInputError(f"update_map needs an ElevationMap, got {type(emap).__name__}")
         check_resources(self.preset, emap.shape)  # the map's size against the memory limit
-        pose = np.asarray(pose, dtype=float).reshape(-1)
-        if pose.size not in (2, 3, 6, NX) or not np.isfinite(pose).all():
+        try:
+            pose = np.asarray(pose, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise InvalidInputError(f"pose must be numbers (x, y[, yaw], a 6-DoF pose or a 12-entry state), got "
+                                    f"{pose!r}") from exc
+        if pose.ndim != 1 or pose.size not in (2, 3, 6, NX) or not np.isfinite(pose).all():
             raise InvalidInputError(f"pose must be finite x, y[, yaw], a 6-DoF pose or a state of 12 entries, got "
                                     f"{pose.tolist()}")
         state = self._state12(pose, allow_short=True) if pose.size != 2 else self._state12([*pose, 0.0], True)
-        self.emap = emap
-        self._pose_at_update = pose
         # Plan in a local frame whose origin is the map's origin (subtracted once, in float64):
         # MPPI works in float32, which cannot resolve centimetres at UTM-sized coordinates.
         ox, oy = emap.origin_xy
+        emap_l = shift_map(emap, -ox, -oy) if (ox, oy) != (0.0, 0.0) else emap
+        # The costmap before anything of the session changes: a map it cannot be built on (no
+        # known cell, a resolution the encoder refuses) raises here with the session as it was,
+        # its previous map and plan still in force, never half of each.
+        cmap_l = build_costmap(self.preset, emap_l, self.params)
+        if self.recovery is not None:  # the spots recoveries backed away from cost at least their zone cost
+            cmap_l = self.recovery.apply(cmap_l, (float(ox), float(oy)))
+        self.emap = emap
+        self._pose_at_update = pose
         self.origin_xy = (float(ox), float(oy))
-        emap = shift_map(emap, -ox, -oy) if (ox, oy) != (0.0, 0.0) else emap
-        self._emap_l = emap
+        self._emap_l = emap = emap_l
         pose = pose.copy()
         pose[:2] -= (ox, oy)
         state = state.copy()
         state[[S.X, S.Y]] -= (ox, oy)
-        self._cmap_l = build_costmap(self.preset, emap, self.params)
-        if self.recovery is not None:  # the spots recoveries backed away from cost at least their zone cost
-            self._cmap_l = self.recovery.apply(self._cmap_l, self.origin_xy)
+        self._cmap_l = cmap_l
         # what A* searches: the costmap with its edge band (the footprint reaches past a path on the edge)
         self._astar_cmap_l = with_edge_band(self._cmap_l, self.preset.astar.edge_band_m)
         self.costmap = dataclasses.replace(self._cmap_l, origin_xy=(ox, oy))
@@ -488,10 +512,14 @@ class PlannerSession:
     def _state12(self, state: Sequence[float], allow_short: bool = False) -> np.ndarray:
         """A 12-entry state; poses (x, y, yaw) and 6-DoF poses only where ``allow_short``
         (``update_map``), never as a state to control from (their velocities are unknown)."""
+        if state is None:
+            raise InvalidInputError("state must be numbers, got None")
         try:
-            s = np.asarray(state, dtype=float).reshape(-1)
+            s = np.asarray(state, dtype=float)
         except (TypeError, ValueError) as exc:
             raise InvalidInputError(f"state must be numbers, got {state!r}") from exc
+        if s.ndim != 1:  # a [2, 6] array is not a state, however many entries it has
+            raise InvalidInputError(f"state must be a flat sequence of numbers, got an array of shape {s.shape}")
         if not np.isfinite(s).all():
             raise InvalidInputError(f"state must be finite, got {s.tolist()}")
         if s.size == NX:
@@ -521,7 +549,9 @@ class PlannerSession:
         """
         t0 = time.perf_counter()
         s = self._state12(state)
-        cmd = self._step(s, t0, time.monotonic() if t_s is None else float(t_s))
+        # a NaN time would stop the stall clock for good (every comparison with it is false)
+        now = time.monotonic() if t_s is None else finite_number(t_s, "t_s")
+        cmd = self._step(s, t0, now)
         self.stats["steps"] += 1
         self.stats["deadline_hits"] += int(cmd.deadline_hit)
         self.stats["late_steps"] += int(cmd.compute_time_s > self.step_budget_s)
@@ -586,7 +616,8 @@ class PlannerSession:
             self.stats["held"] += 1
             # forget the slowest measurement, so that one slow call (a loaded machine) cannot
             # hold the robot forever: after at most TIMING_WINDOW holds the planner runs again
-            self._iter_s.remove(max(self._iter_s))
+            if self._iter_s:  # (none yet when the budget is gone before the first call)
+                self._iter_s.remove(max(self._iter_s))
             if self._overhead_s:
                 self._overhead_s.remove(max(self._overhead_s))
             thr, steer = self._last_cmd

@@ -9,6 +9,7 @@ import shutil
 import sys
 from pathlib import Path
 
+from tnt_drake.checks import SEED_LIMIT
 from tnt_drake.cli.map_io_cmd import add_map_input_options, load_map_input, map_messages
 from tnt_drake.cli.outputs import check_out_file, check_out_folder
 from tnt_drake.errors import InvalidInputError, NoPathError
@@ -19,7 +20,8 @@ DEFAULT_PLANNER = "tnt_mppi_drake"  # TNT-guided MPPI + Drake refinement: the wh
 # what a plan imports (torch, numba, drake, scipy), which this module itself does not, so that
 # `tnt-drake plan --help` stays fast; the script entry imports it before the run with the
 # garbage collector paused (tnt_drake.cli.main.console)
-RUN_STACK = ("tnt_drake.api.planning", "tnt_drake.terrain.io_formats", "tnt_drake.viz.raster")
+RUN_STACK = ("tnt_drake.api.planning", "tnt_drake.planners.refine_drake", "tnt_drake.terrain.io_formats",
+             "tnt_drake.viz.raster")
 
 
 def _xy_list(text: str) -> list[float]:
@@ -34,7 +36,7 @@ def _seed(text: str) -> int:
         value = int(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
-    if not 0 <= value < 2**63:  # torch's and numpy's generators take a signed 64-bit seed
+    if not 0 <= value < SEED_LIMIT:
         raise argparse.ArgumentTypeError(f"must lie in 0 .. 2**63 - 1, got {value}")
     return value
 
@@ -72,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--start", type=_xy_list, help="X,Y[,YAW] in metres/radians (default: west end, mid-height)")
     p.add_argument("--goal", type=_xy_list, help="X,Y in metres (default: east end, mid-height)")
     p.add_argument("--planner", default=DEFAULT_PLANNER, help=f"planner preset in planners/ (default {DEFAULT_PLANNER})")
-    p.add_argument("--costmap", default=None, help="override the preset's costmap (geometric, quasi-static)")
+    p.add_argument("--costmap", default=None, help="override the preset's costmap (tnt, quasi-static, geometric)")
     p.add_argument("--out", default="out/plan", help="output folder (default out/plan)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed for sampling planners (0 to 2**63 - 1)")
     p.add_argument("--figure", action="store_true",

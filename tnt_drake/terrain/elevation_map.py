@@ -61,7 +61,10 @@ class ElevationMap(GridFrame):
             raise MapFormatError(f"heights must be floating point, got dtype {heights.dtype}")
         if np.isinf(heights).any():
             raise MapFormatError("heights contain +-inf; use NaN for unknown cells")
-        heights = np.ascontiguousarray(heights, dtype=np.float32)
+        with np.errstate(over="ignore"):
+            heights = np.ascontiguousarray(heights, dtype=np.float32)
+        if np.isinf(heights).any():  # float64 heights beyond float32's range
+            raise MapFormatError("heights exceed float32's range (|h| > 3.4e38 m); they are metres")
         heights.setflags(write=False)
         object.__setattr__(self, "heights", heights)
         res = _finite_float(self.resolution_m, "resolution")
@@ -73,6 +76,8 @@ class ElevationMap(GridFrame):
             raise MapFormatError(f"origin must be (x, y), got {self.origin_xy!r}")
         ox, oy = (_finite_float(v, "origin") for v in origin)
         object.__setattr__(self, "origin_xy", (ox, oy))
+        if not isinstance(self.meta, dict):
+            raise MapFormatError(f"meta must be a dict (JSON-serialisable provenance), got {type(self.meta).__name__}")
         object.__setattr__(self, "meta", dict(self.meta))
 
     # ---- geometry -------------------------------------------------------------------
@@ -115,10 +120,13 @@ class ElevationMap(GridFrame):
 
     # ---- I/O --------------------------------------------------------------------------
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the map as ``.npz`` atomically (a temp file renamed into place)."""
+        """Write the map as ``.npz`` atomically (a temp file renamed into place); another
+        extension is replaced by ``.npz`` (the returned path says where it went)."""
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(".npz")
+        if path.is_dir():
+            raise MapFormatError(f"cannot save the map to {path}: it is a folder")
         meta = np.asarray(json.dumps(self.meta, default=str))
         return atomic_write(path, lambda fh: np.savez_compressed(
             fh, heights=self.heights, resolution=np.float64(self.resolution_m),
