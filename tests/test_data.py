@@ -570,6 +570,9 @@ def test_collect_writes_a_complete_dataset_the_loader_reads(sim_dataset: Path) -
     np.testing.assert_allclose(data.cmd_twist[moving, 1], wz, atol=1e-4)
     lm = data.local_map(int(data.map_index[-1]))
     assert lm.shape == (64, 64) and lm.resolution_m == pytest.approx(0.008)
+    assert data.terrain_map(1).shape == data.terrain_map(data.terrain_ids[1]).shape
+    with pytest.raises(InvalidInputError, match="terrain index 99 out of range"):  # was a raw IndexError
+        data.terrain_map(99)
     ds = TransitionDataset(sim_dataset, split="all", horizon=10, with_local_map=True)
     assert len(ds) > 0
     for i in (0, len(ds) // 2, len(ds) - 1):

@@ -317,6 +317,8 @@ def test_bad_starts_and_commands_raise_typed_errors():
     sim.reset(0.75, 0.75, 0.0)
     with pytest.raises(InvalidInputError, match="finite"):
         sim.step(float("nan"), 0.0)
+    with pytest.raises(InvalidInputError, match="finite numbers"):  # was a raw TypeError
+        sim.step("a", 0.0)
     with pytest.raises(InvalidInputError):
         VehicleSim(np.zeros((10, 10)))
     with pytest.raises(InvalidInputError, match="radius_m"):

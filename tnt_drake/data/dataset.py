@@ -197,6 +197,8 @@ class CollectedData:
 
     def terrain_map(self, terrain: int | str) -> ElevationMap:
         """The world map of a terrain (by index into ``terrain_ids`` or by id)."""
+        if isinstance(terrain, (int, np.integer)) and not -len(self.terrain_ids) <= terrain < len(self.terrain_ids):
+            raise InvalidInputError(f"terrain index {terrain} out of range [0, {len(self.terrain_ids)})")
         tid = self.terrain_ids[terrain] if isinstance(terrain, (int, np.integer)) else terrain
         path = self.root / sh.TERRAINS_DIR / f"{tid}.npz"
         if not path.is_file():

@@ -360,8 +360,12 @@ class VehicleSim:
             raise InvalidInputError("call reset() before step()")
         if self._event is not None:
             raise InvalidInputError(f"the episode has ended ({self._event.kind} at t={self._event.t:.2f} s); call reset()")
-        if not (np.isfinite(throttle) and np.isfinite(steering)):
-            raise InvalidInputError(f"throttle and steering must be finite, got ({throttle!r}, {steering!r})")
+        try:
+            finite = bool(np.isfinite(float(throttle)) and np.isfinite(float(steering)))
+        except (TypeError, ValueError):  # a string, None, a sequence
+            finite = False
+        if not finite:
+            raise InvalidInputError(f"throttle and steering must be finite numbers, got ({throttle!r}, {steering!r})")
         cfg, p = self.config, self.params
         cmd = np.clip(np.array([throttle, steering], dtype=float), -1.0, 1.0)
         v_cmd = float(p.throttle_to_speed(cmd[0]))
