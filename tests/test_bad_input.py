@@ -144,6 +144,14 @@ def _blocked_out(tmp: Path, name: str) -> Path:
     return tmp / "o"
 
 
+def _png(tmp: Path, bits: int) -> Path:
+    from PIL import Image
+
+    px = (np.arange(100).reshape(10, 10) + 1).astype(np.uint8 if bits == 8 else np.uint16)
+    Image.fromarray(px).save(tmp / f"h{bits}.png")
+    return tmp / f"h{bits}.png"
+
+
 def _garbage_bag(tmp: Path) -> Path:
     (tmp / "bag").mkdir()
     (tmp / "bag" / "metadata.yaml").write_text("just a string, not a bag's metadata\n")
@@ -257,6 +265,10 @@ CASES = {
     "probe_map_is_a_folder": (lambda t, out: ["probe", str(_blocked_out(t, "a.npz") / "a.npz"), "--out",
                                               str(out / "p.npz"), "--quiet"], 2, "is a folder"),
     "unknown_option_points_at_the_command": (_plan("--nope"), 2, "tnt-drake plan --help"),
+    "nodata_on_an_8_bit_scan": (lambda t, out: ["import", str(_png(t, 8)), "--nodata", "300", "--out",
+                                                str(out / "s.npz")], 2, "8-bit scan marks unknown cells with 0"),
+    "nodata_outside_16_bits": (lambda t, out: ["import", str(_png(t, 16)), "--nodata", "70000", "--out",
+                                               str(out / "s.npz")], 2, "16-bit pixel value"),
     "label_threads_zero": (lambda t, out: ["label", "--data", str(t), "--threads", "0"], 2, "--threads"),
 }
 HOLDERS: list[subprocess.Popen] = []

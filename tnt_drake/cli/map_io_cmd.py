@@ -48,7 +48,7 @@ def add_map_input_options(p: argparse.ArgumentParser) -> None:
                    help="8-bit images: height of pixel 255; 16-bit: default scale = this / 65535 (0.6)")
     g.add_argument("--scale-m", type=float, default=None, help="16-bit/float/GeoTIFF: metres per pixel unit")
     g.add_argument("--offset-m", type=float, default=None, help="16-bit/float/GeoTIFF: metres added after scaling")
-    g.add_argument("--nodata", type=float, default=None, help="integer images: pixel value meaning unknown (0)")
+    g.add_argument("--nodata", type=float, default=None, help="16-bit images: pixel value meaning unknown (0; 8-bit scans always use 0)")
     g.add_argument("--reduce", choices=("max", "mean"), default="max", help="point clouds: z per cell (max)")
     g.add_argument("--convert-colour", action="store_true",
                    help="accept a colour 8-bit image by converting it to luminance (refused otherwise)")

@@ -127,6 +127,9 @@ def read_heightmap_image(path: Path, opts: ImportConfig) -> ElevationMap:
         if opts.scale_m is not None or opts.offset_m is not None:
             raise InvalidInputError(f"{path}: an 8-bit image uses the scan encoding (v / 255 * --full-scale-m); "
                                     "--scale-m/--offset-m apply to 16-bit and float images")
+        if opts.nodata is not None and opts.nodata != 0:  # it was ignored silently
+            raise InvalidInputError(f"{path}: an 8-bit scan marks unknown cells with 0; --nodata applies to 16-bit "
+                                    f"and float images, got {opts.nodata:g}")
         return import_scan(path, full_scale_m=opts.full_scale_m,
                            resolution_m=_resolution(opts, saved), origin_xy=_origin(opts, saved),
                            convert_colour=opts.convert_colour, licence=opts.licence)
@@ -151,6 +154,9 @@ def read_heightmap_image(path: Path, opts: ImportConfig) -> ElevationMap:
         scale = _finite(opts.scale_m if opts.scale_m is not None else default_scale, "--scale-m")
         offset = _finite(opts.offset_m if opts.offset_m is not None else default_offset, "--offset-m")
         nodata = opts.nodata if opts.nodata is not None else (saved.get("nodata", 0) if saved else 0)
+        if not (float(nodata).is_integer() and 0 <= nodata <= 65535):
+            raise InvalidInputError(f"{path}: --nodata must be a 16-bit pixel value (a whole number in 0..65535), "
+                                    f"got {nodata:g}")
         raw = values.astype(np.float64)
         unknown = raw == nodata
         encoding = f"16-bit pixel v -> v * {scale:g} + {offset:g} m; v = {nodata:g} unknown"
