@@ -124,8 +124,9 @@ def console() -> int:
     (``gc.freeze()``, a documented API), and everything alive when the command returns is
     frozen before the shutdown. Nothing else changes: collections go on during the command,
     objects freed by reference counting are freed, atexit handlers, thread joins and module
-    teardown still run (Python never promised ``__del__`` at exit for objects still alive). Only the process's entry does this:
-    :func:`main` called in-process (tests, scripts) leaves the collector alone.
+    teardown still run (Python never promised ``__del__`` at exit for objects still alive).
+    Only the process's entry does this: :func:`main` called in-process (tests, scripts) leaves
+    the collector alone.
     """
     argv = sys.argv[1:]
     first = next((a for a in argv if not a.startswith("-")), None)

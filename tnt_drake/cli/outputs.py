@@ -45,7 +45,7 @@ def check_out_folder(out: str | os.PathLike[str], flag: str = "--out") -> Path:
             raise InvalidInputError(f"{flag} {out} exists and is not a folder")
         reason = _writable(out)
         if reason is not None:
-            raise InvalidInputError(f"{flag} {out}: this user cannot write into that folder ({reason})")
+            raise InvalidInputError(f"cannot write into {flag} {out}: {reason}")
         return out
     reason = _writable(_nearest_existing(out.parent))
     if reason is not None:

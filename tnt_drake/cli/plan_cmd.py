@@ -9,7 +9,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from tnt_drake.checks import SEED_LIMIT
+from tnt_drake.checks import check_seed
 from tnt_drake.cli.map_io_cmd import add_map_input_options, load_map_input, map_messages
 from tnt_drake.cli.outputs import check_out_file, check_out_folder
 from tnt_drake.errors import InvalidInputError, NoPathError
@@ -33,12 +33,10 @@ def _xy_list(text: str) -> list[float]:
 
 def _seed(text: str) -> int:
     try:
-        value = int(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from exc
-    if not 0 <= value < SEED_LIMIT:
-        raise argparse.ArgumentTypeError(f"must lie in 0 .. 2**63 - 1, got {value}")
-    return value
+        return check_seed(int(text))
+    except ValueError as exc:  # not a whole number, or outside 0 .. 2**63 - 1 (InvalidInputError is one)
+        raise argparse.ArgumentTypeError(str(exc) if isinstance(exc, InvalidInputError)
+                                         else f"expected a whole number, got {text!r}") from exc
 
 
 # argparse reads "-1,0.6" as an option; a value that looks like numbers is rewritten as
