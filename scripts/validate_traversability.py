@@ -63,6 +63,7 @@ from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.terrain.unknown import UnknownPolicy
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.traversability.registry import COSTMAPS, with_impassable
+from tnt_drake.vehicle.params import V4W
 
 PREDICTORS = ("tnt", "tnt-labels", "quasi-static", "geometric")
 PLANNED = tuple(f"{p}+impassable" for p in PREDICTORS)  # the same maps as the planner's registry builds them
@@ -94,7 +95,7 @@ def predictor_cost(name: str, emap: ElevationMap) -> np.ndarray:
         return tnt_costmap(emap, UnknownPolicy("fill"), weights=TNT_WEIGHTS[0]).cost
     if name == "tnt-labels":
         return direct_labels_cost(emap)
-    return COSTMAPS[name](emap, UnknownPolicy("fill")).cost
+    return COSTMAPS[name](emap, UnknownPolicy("fill"), V4W).cost
 
 
 _NETS: list[object] = []  # the shipped dvel and dpose nets, once loaded (direct_labels_cost)

@@ -1,5 +1,6 @@
 """Quasi-static roll/pitch over the map: tilted planes with known answers, signs, consistency."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -257,3 +258,21 @@ def test_heading_mean_bad_inputs():
         heading_mean_roll_pitch(emap, stride=0)
     with pytest.raises(InvalidInputError, match="padded heights"):
         heading_mean_roll_pitch_padded(np.zeros((2, 12), np.float32), RES, [0.0])
+
+
+def test_the_registry_builds_the_quasi_static_and_geometric_costmaps_for_the_vehicle_it_is_given():
+    """build_costmap(params=P) is P's costmap, not V4W's (the vehicle had reached only the
+    impassable class, so plan(params=...) and PlannerSession(params=...) planned on V4W's costs)."""
+    from tnt_drake.traversability.geometric import geometric_costmap
+    from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
+    from tnt_drake.traversability.registry import build_costmap
+
+    emap = plane(0.0, math.tan(0.15), h=120, w=120)
+    strict = dataclasses.replace(V4W, max_roll_rad=0.1, max_pitch_rad=0.1, ground_clearance_m=0.01)
+    qs = build_costmap("quasi-static", emap, params=strict)
+    np.testing.assert_array_equal(qs.cost[~qs.lethal], quasi_static_costmap(emap, params=strict).cost[~qs.lethal])
+    assert not np.array_equal(qs.cost, build_costmap("quasi-static", emap).cost)
+    assert qs.meta["roll_limit_rad"] == pytest.approx(0.1)
+    geo = build_costmap("geometric", emap, params=strict)
+    ref = geometric_costmap(emap, params=strict)
+    np.testing.assert_array_equal(geo.cost[~geo.lethal], ref.cost[~geo.lethal])

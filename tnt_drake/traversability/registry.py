@@ -29,19 +29,22 @@ from tnt_drake.traversability.tnt import tnt_costmap
 from tnt_drake.vehicle.params import V4W, VehicleParams
 
 
-def _geometric(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
-    return geometric_costmap(emap, policy=policy)
+def _geometric(emap: ElevationMap, policy: UnknownPolicy, params: VehicleParams) -> Costmap:
+    return geometric_costmap(emap, policy=policy, params=params)
 
 
-def _quasi_static(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
-    return quasi_static_costmap(emap, policy=policy)
+def _quasi_static(emap: ElevationMap, policy: UnknownPolicy, params: VehicleParams) -> Costmap:
+    return quasi_static_costmap(emap, policy=policy, params=params)
 
 
-def _tnt(emap: ElevationMap, policy: UnknownPolicy) -> Costmap:
+def _tnt(emap: ElevationMap, policy: UnknownPolicy, params: VehicleParams) -> Costmap:
+    # the learned map is the V4W crawler's (its training data); another vehicle's geometry and
+    # limits reach it through the impassable class (with_impassable) only
     return tnt_costmap(emap, policy=policy)
 
 
-COSTMAPS: dict[str, Callable[[ElevationMap, UnknownPolicy], Costmap]] = {
+# name -> builder(map, unknown policy, vehicle)
+COSTMAPS: dict[str, Callable[[ElevationMap, UnknownPolicy, VehicleParams], Costmap]] = {
     "geometric": _geometric,
     "quasi-static": _quasi_static,
     "tnt": _tnt,
@@ -81,5 +84,5 @@ def build_costmap(name: str, emap: ElevationMap, policy: UnknownPolicy | None = 
             raise ConfigError(f"tnt_weights ({tnt_weights!r}) applies only to the 'tnt' costmap, not {name!r}")
         cmap = tnt_costmap(emap, policy=policy, weights=str(tnt_weights))
     else:
-        cmap = COSTMAPS[name](emap, policy)
+        cmap = COSTMAPS[name](emap, policy, params)
     return with_impassable(cmap, emap, params)
