@@ -524,9 +524,11 @@ def test_cost_to_go_terminal_is_the_coarse_astar_value():
     model = build_cost_model(cm, GridField.from_costmap(cm, interp="bilinear"), 0.1, goal_xy=(2.5, 1.5))
     far = model.terminal_cost(state(0.5, 1.5)[None])
     near = model.terminal_cost(state(2.0, 1.5)[None])
-    # on a zero-cost map the cost-to-go is the distance (here along a straight grid row)
-    assert float(far[0]) == pytest.approx(2.0, abs=0.15)
-    assert float(near[0]) == pytest.approx(0.5, abs=0.15)
+    # on a zero-cost map the cost-to-go is the distance (here along a straight grid row), up to
+    # the coarse grid's offset of the goal cell, which is the same for both points
+    assert float(far[0]) == pytest.approx(2.0, abs=0.05)
+    assert float(near[0]) == pytest.approx(0.5, abs=0.05)
+    assert float(far[0] - near[0]) == pytest.approx(1.5, abs=1e-3)
     with pytest.raises(OutOfMapError):
         model.set_goal((5.0, 1.0))
 
@@ -606,13 +608,18 @@ def test_guided_with_gradient_steps_plans_under_inference_mode_and_autograd():
 
 
 # ---- configuration and input errors ------------------------------------------------------------
-@pytest.mark.parametrize("bad", [
-    {"num_samples": 1}, {"horizon": 0}, {"temperature": 0.0}, {"sigma": (0.1,)}, {"sigma": (0.1, -1.0)},
-    {"noise_correlation": 1.0}, {"seed": -1}, {"shift_fill": "last"}, {"dtype": "float16"}, {"device": "tpu"},
-    {"control_cost": -1.0}, {"guidance": {"lookahead": 1.0}}, {"guidance": {"guide_fraction": 1.0}},
+@pytest.mark.parametrize("bad, field", [
+    ({"num_samples": 1}, "num_samples"), ({"horizon": 0}, "horizon"), ({"temperature": 0.0}, "temperature"),
+    ({"sigma": (0.1,)}, "sigma"), ({"sigma": (0.1, -1.0)}, "sigma"), ({"noise_correlation": 1.0}, "noise_correlation"),
+    ({"seed": -1}, "seed"), ({"shift_fill": "last"}, "shift_fill"), ({"dtype": "float16"}, "dtype"),
+    ({"device": "tpu"}, "device"), ({"control_cost": -1.0}, "control_cost"),
+    ({"guidance": {"lookahead_m": 0.0}}, "lookahead_m"), ({"guidance": {"guide_fraction": 1.0}}, "guide_fraction"),
+    ({"guidance": {"speed": 1.5}}, "speed"), ({"guidance": {"slow_radius_m": -1.0}}, "slow_radius_m"),
+    ({"guidance": {"grad_lr": 0.0}}, "grad_lr"), ({"guidance": {"grad_steps": -1}}, "grad_steps"),
+    ({"guidance": {"lookahead": 1.0}}, "unknown key"),
 ])
-def test_bad_config_raises_config_error(bad):
-    with pytest.raises(ConfigError):
+def test_bad_config_raises_config_error(bad, field):
+    with pytest.raises(ConfigError, match=field):  # the error names the field at fault
         MPPIConfig(**bad)
 
 

@@ -75,8 +75,8 @@ def test_plan_default_needs_no_arguments(tmp_path: Path, capsys, monkeypatch) ->
     assert (tmp_path / "out" / "plan" / "trajectory.json").is_file()
     assert (tmp_path / "out" / "plan" / "plan.png").is_file()
     info = json.loads((tmp_path / "out" / "plan" / "trajectory.json").read_text())["info"]
-    if "mppi_s" in info:  # the default preset runs MPPI: its iterations are recorded beside its time
-        assert info["mppi_iterations"] >= info["mppi_steps"] >= 1
+    # the default preset (tnt_mppi_drake) runs MPPI: its iterations are recorded beside its time
+    assert info["mppi_s"] > 0 and info["mppi_iterations"] >= info["mppi_steps"] >= 1
 
 
 def test_plan_figure_writes_the_matplotlib_png(tmp_path: Path, capsys) -> None:
@@ -167,7 +167,8 @@ def test_no_traversable_path_exits_3(tmp_path: Path, capsys) -> None:
     out = tmp_path / "out"
     code, _, err = run_cli(capsys, "plan", str(path), "--planner", str(preset), "--start", "0.2,0.4",
                            "--goal", "1.0,0.4", "--out", str(out))
-    assert_clean_error(code, err, 3, "")
+    assert_clean_error(code, err, 3, "impassable cells separate them")
+    assert "unknown and lethal by the preset's unknown policy" in err  # it says why the cells are impassable
     assert not out.exists()
     # the same map under the default (high-cost) policy is crossable
     code, _, err = run_cli(capsys, "plan", str(path), "--planner", "astar_fine", "--start", "0.2,0.4",

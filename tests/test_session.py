@@ -318,7 +318,8 @@ def test_nearest_passable_known_answers() -> None:
     # diagonal moves connect regions, as A*'s do
     diag = np.ones((10, 10), bool)
     diag[5, 5] = diag[6, 6] = diag[4, 4] = False
-    assert nearest_passable(emap, diag, (0.45, 0.55), reach=(0.65, 0.65)) is not None
+    # (8-connected: the cell itself, 0.1 m away; 4-connected labelling would answer (0.65, 0.65))
+    assert nearest_passable(emap, diag, (0.45, 0.55), reach=(0.65, 0.65)) == pytest.approx((0.45, 0.45))
 
 
 def test_session_astar_keeps_off_the_map_edge() -> None:

@@ -92,11 +92,20 @@ def test_budget_too_small_for_one_iteration_holds_and_says_so(mppi_session):
 
 
 def test_deadline_flags_are_honest(mppi_session):
+    """With room to spare (0.5 s for a few-millisecond step) no command is flagged and nothing
+    counts as late; with no room (1 us) every command is flagged and counted: the flag follows
+    the budget both ways (a check of one direction alone passes for a flag stuck at True)."""
     s = mppi_session
-    for _ in range(5):
-        cmd = s.step(state(0.4, 0.6))
-        assert cmd.deadline_hit or cmd.compute_time_s <= s.step_budget_s
-    assert s.stats["late_steps"] <= s.stats["deadline_hits"]
+    s.step_budget_s = 0.5
+    before = dict(s.stats)
+    roomy = [s.step(state(0.4, 0.6)) for _ in range(5)]
+    assert not any(c.deadline_hit for c in roomy) and all(c.compute_time_s < 0.5 for c in roomy)
+    assert s.stats["deadline_hits"] == before["deadline_hits"] and s.stats["late_steps"] == before["late_steps"]
+    s.step_budget_s = 1e-6
+    tight = [s.step(state(0.4, 0.6)) for _ in range(3)]
+    assert all(c.deadline_hit for c in tight)
+    assert s.stats["deadline_hits"] == before["deadline_hits"] + 3
+    s.step_budget_s = 0.5
 
 
 @pytest.mark.parametrize("preset", ["astar_fine", "mppi"])
