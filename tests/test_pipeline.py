@@ -3,6 +3,7 @@ stages are built in one place, in one order, once per map."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -213,3 +214,65 @@ def test_plan_refuses_malformed_arguments_with_input_errors(kwargs, needle) -> N
         plan(emap, **kwargs)
     with pytest.raises(InvalidInputError, match="needs an ElevationMap"):
         plan(emap.heights)
+
+
+# ---- plan()'s fallback chain (session 20's review of the suite: no test had pinned it) ------------
+def _flat_preset(**mppi):
+    return PlannerPreset("short_mppi", costmap="quasi-static",
+                         mppi={"dynamics": "kinematic", "num_samples": 32, "horizon": 8, "use_cost_to_go": False,
+                               **mppi})
+
+
+def test_mppi_short_of_the_goal_falls_back_to_the_astar_path() -> None:
+    emap = ElevationMap(np.zeros((40, 100), np.float32), 0.02)
+    result = plan(emap, (0.3, 0.4, 0.0), (1.7, 0.4), planner=_flat_preset(max_steps=2))
+    traj = result.trajectory
+    assert traj.status == "fallback"
+    assert traj.info["fallback_reason"].startswith("MPPI ended") and "after 2 steps" in traj.info["fallback_reason"]
+    assert traj.info["cost_objective"].startswith("A* path cost")  # the A* path, resampled for driving
+    np.testing.assert_allclose([traj.x[0], traj.y[0]], result.astar_xy[0], atol=1e-9)
+    np.testing.assert_allclose([traj.x[-1], traj.y[-1]], result.astar_xy[-1], atol=1e-9)
+    assert traj.info["check"]["problems"] == []
+
+
+def test_a_refined_trajectory_failing_the_dense_check_gives_back_the_mppi_one(monkeypatch) -> None:
+    """The refiner's answer is checked too: one through the map edge is rejected, and the MPPI
+    trajectory it started from comes back as the fallback, saying why."""
+    from tnt_drake.api import planning
+
+    emap = ElevationMap(np.zeros((40, 100), np.float32), 0.02)
+    real = planning.run_refinement
+
+    def off_the_map(*args, **kwargs):
+        traj = real(*args, **kwargs)
+        y = np.asarray(traj.y, float).copy()
+        y[len(y) // 2] = -1.0  # one sample off the map's south edge
+        return dataclasses.replace(traj, y=y)
+
+    monkeypatch.setattr(planning, "run_refinement", off_the_map)
+    preset = dataclasses.replace(_flat_preset(max_steps=60), name="refined",
+                                 refine=load_preset("tnt_mppi_drake").refine)
+    result = plan(emap, (0.3, 0.4, 0.0), (1.7, 0.4), planner=preset)
+    traj = result.trajectory
+    assert traj.status == "fallback"
+    assert traj.info["fallback_reason"] == "the refined trajectory failed the dense check"
+    assert traj.info["rejected"] and "map" in traj.info["rejected"][0]
+    assert traj.info["check"]["problems"] == [] and np.all(np.asarray(traj.y) > 0)
+
+
+def test_every_candidate_failing_the_dense_check_is_a_failed_plan_that_says_why(monkeypatch) -> None:
+    from tnt_drake.api import planning
+    from tnt_drake.api.safety import check_trajectory
+
+    emap = ElevationMap(np.zeros((40, 100), np.float32), 0.02)
+
+    def always_fails(*args, **kwargs):
+        rep = check_trajectory(*args, **kwargs)
+        return dataclasses.replace(rep, problems=(*rep.problems, "roll beyond the limit (test)"))
+
+    monkeypatch.setattr(planning, "check_trajectory", always_fails)
+    result = plan(emap, (0.3, 0.4, 0.0), (1.7, 0.4), planner="astar")
+    traj = result.trajectory
+    assert traj.status == "failed"
+    assert traj.info["failure_reason"].startswith("no candidate trajectory stays within the vehicle's limits")
+    assert "roll beyond the limit (test)" in traj.info["failure_reason"]

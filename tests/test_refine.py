@@ -305,6 +305,44 @@ def test_check_finds_dynamics_attitude_and_lethal_violations(flat_model):
     assert "roll" in tight.check(ws.t, ws.states, ws.controls).violations  # heading east across a 17 deg slope
 
 
+def test_check_finds_every_other_rule_of_the_acceptance_gate(flat_model):
+    """Each rule of RefineProblem.check fires on its own violation (session 20's review of the
+    suite: only dynamics, lethal, roll and map had been made to fire)."""
+    start = (0.3, 1.0, 0.0)
+    ws = straight_warm_start(flat_model, start, 2.0)
+    goal = (ws.states[-1, 0], 1.0)
+    rated = cfg(enforce_rate_limits=True)
+    assert RefineProblem(flat_model, start, goal, rated).check(ws.t, ws.states, ws.controls).ok
+
+    def violations(problem, t=ws.t, states=ws.states, controls=ws.controls):
+        return set(problem.check(t, states, controls).violations)
+
+    # start and goal: the same trajectory judged against another start or a goal 0.3 m past its end
+    assert violations(RefineProblem(flat_model, (0.3, 1.05, 0.0), goal, rated)) == {"start"}
+    assert violations(RefineProblem(flat_model, start, (goal[0] + 0.3, 1.0), rated)) == {"goal"}
+    ok = RefineProblem(flat_model, start, goal, rated)
+    nan = ws.states.copy()
+    nan[3, 0] = np.nan
+    assert violations(ok, states=nan) == {"finite"}
+    # controls beyond their bounds (the states then no longer follow them either)
+    fast = ws.controls.copy()
+    fast[:, 0] = 1.2
+    assert "throttle" in violations(ok, controls=fast)
+    steer = ws.controls.copy()
+    steer[4, 1] = 1.5
+    assert "steering" in violations(ok, controls=steer)
+    # a throttle step of 1 between two knot intervals breaks the acceleration limit
+    jump = ws.controls.copy()
+    jump[6:, 0] = np.clip(jump[6:, 0] - 1.0, -1.0, 1.0)
+    assert "rate" in violations(ok, controls=jump)
+    assert "rate" not in violations(RefineProblem(flat_model, start, goal, cfg(enforce_rate_limits=False)),
+                                    controls=jump)
+    # pitch: heading east up a 17 deg east-rising slope with a 0.2 rad pitch limit
+    steep = RefineProblem(QuasiStatic6DoF(height_field(lambda x, y: 0.3 * x), VehicleParams(max_pitch_rad=0.2)),
+                          start, goal, cfg())
+    assert "pitch" in violations(steep) and "roll" not in violations(steep)
+
+
 # ---- solves -----------------------------------------------------------------------------------
 def test_flat_map_straight_line_at_full_speed_same_optimum_in_every_backend(flat_model):
     start, length = (0.3, 1.0, 0.0), 2.2
