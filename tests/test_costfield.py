@@ -327,3 +327,19 @@ def test_coefficients_and_table_match_scipy_and_einsum(shape):
         win = np.lib.stride_tricks.sliding_window_view(c, (s, s))
         want = np.einsum("pa,ijab,qb->ijpq", basis, win, basis).reshape(-1, s * s)
         np.testing.assert_allclose(power_basis_table(c, basis), want, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"cost": np.full((3, 3), 1.5)}, r"\[0, 1\]"), ({"cost": np.full((3, 3), -0.1)}, r"\[0, 1\]"),
+    ({"cost": np.full((3, 3), np.nan)}, "finite"), ({"lethal": np.zeros((3, 4), bool)}, "equal 2-D shapes"),
+    ({"cost": np.zeros(9)}, "equal 2-D shapes"), ({"unknown": np.zeros((2, 3), bool)}, "unknown mask"),
+    ({"resolution_m": 0.0}, "resolution"), ({"resolution_m": np.nan}, "resolution"),
+    ({"origin_xy": (0.0, np.inf)}, "origin"), ({"origin_xy": (0.0, 0.0, 0.0)}, "origin"),
+])
+def test_costmap_refuses_malformed_fields(kwargs, needle) -> None:
+    """Every costmap (built by an estimator or by a user) passes this check (the resolution and
+    origin were not checked before session 20)."""
+    fields = {"cost": np.zeros((3, 3)), "lethal": np.zeros((3, 3), bool), "resolution_m": 0.1, "origin_xy": (0.0, 0.0),
+              **kwargs}
+    with pytest.raises(InvalidInputError, match=needle):
+        Costmap(**fields)

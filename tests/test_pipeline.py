@@ -276,3 +276,16 @@ def test_every_candidate_failing_the_dense_check_is_a_failed_plan_that_says_why(
     assert traj.status == "failed"
     assert traj.info["failure_reason"].startswith("no candidate trajectory stays within the vehicle's limits")
     assert "roll beyond the limit (test)" in traj.info["failure_reason"]
+
+
+@pytest.mark.parametrize("preset, needle", [
+    (PlannerPreset("p", mppi={"dynamics": "tal", "dt_s": 0.1}), "trained with dt = 0.05 s"),
+    (PlannerPreset("p", mppi={"dynamics": "wmvct", "dt_s": 0.1}), "trained with dt = 0.05 s"),
+    (PlannerPreset("p", refine={"knots": 8}), r"needs an \[mppi\] stage"),
+])
+def test_inconsistent_presets_are_refused_before_planning(preset, needle) -> None:
+    from tnt_drake.errors import InvalidInputError
+
+    emap = ElevationMap(np.zeros((40, 100), np.float32), 0.02)
+    with pytest.raises(InvalidInputError, match=needle):
+        plan(emap, (0.3, 0.4, 0.0), (1.7, 0.4), planner=preset)

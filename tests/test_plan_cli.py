@@ -213,3 +213,45 @@ def test_random_maps_never_raise_unhandled(seed: int, hole_fraction: float, pres
     assert math.isfinite(traj.cost)
     assert np.isfinite(traj.x).all() and np.isfinite(traj.y).all()
     assert emap.contains(traj.x, traj.y).all()
+
+
+def test_a_plan_no_candidate_of_which_passes_the_check_exits_3_and_writes_nothing(tmp_path: Path, capsys,
+                                                                                  monkeypatch) -> None:
+    import dataclasses
+
+    from tnt_drake.api import planning
+    from tnt_drake.api.safety import check_trajectory
+
+    def always_fails(*args, **kwargs):
+        rep = check_trajectory(*args, **kwargs)
+        return dataclasses.replace(rep, problems=(*rep.problems, "roll beyond the limit (test)"))
+
+    monkeypatch.setattr(planning, "check_trajectory", always_fails)
+    out = tmp_path / "out"
+    code, _, err = run_cli(capsys, "plan", "--planner", "astar", "--out", str(out), "--quiet")
+    assert_clean_error(code, err, 3, "no candidate trajectory stays within the vehicle's limits")
+    assert not out.exists()
+
+
+def test_a_failed_write_leaves_the_output_folder_as_it_was(tmp_path: Path, capsys, monkeypatch) -> None:
+    """plan.png is written, then trajectory.json fails (a full disk, say): exit 2, and what this
+    run added is removed while what the folder held stays."""
+    from tnt_drake.planners.trajectory import Trajectory
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("kept")
+
+    def disk_full(self, path):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Trajectory, "save_json", disk_full)
+    code, _, err = run_cli(capsys, "plan", "--planner", "astar", "--out", str(out), "--quiet")
+    assert_clean_error(code, err, 2, "cannot write into output folder")
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    assert (out / "notes.txt").read_text() == "kept"
+    monkeypatch.undo()
+    new = tmp_path / "new"
+    monkeypatch.setattr(Trajectory, "save_json", disk_full)
+    code, _, err = run_cli(capsys, "plan", "--planner", "astar", "--out", str(new), "--quiet")
+    assert code == 2 and not new.exists()  # a folder this run made goes entirely

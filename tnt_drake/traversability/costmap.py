@@ -55,8 +55,14 @@ class Costmap(GridFrame):
         lethal.setflags(write=False)
         object.__setattr__(self, "cost", cost)
         object.__setattr__(self, "lethal", lethal)
-        object.__setattr__(self, "resolution_m", float(self.resolution_m))
-        object.__setattr__(self, "origin_xy", (float(self.origin_xy[0]), float(self.origin_xy[1])))
+        res = float(self.resolution_m)
+        if not (np.isfinite(res) and res > 0):
+            raise InvalidInputError(f"costmap resolution must be a finite number > 0 m per cell, got {self.resolution_m}")
+        origin = np.asarray(self.origin_xy, dtype=float).ravel()
+        if origin.size != 2 or not np.isfinite(origin).all():
+            raise InvalidInputError(f"costmap origin must be two finite numbers (x, y), got {self.origin_xy!r}")
+        object.__setattr__(self, "resolution_m", res)
+        object.__setattr__(self, "origin_xy", (float(origin[0]), float(origin[1])))
 
     @property
     def shape(self) -> tuple[int, int]:
