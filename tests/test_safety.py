@@ -182,10 +182,11 @@ def test_fuzz_no_ok_trajectory_exceeds_a_limit(planner, scale, row0, col0, sx, g
 
 # ---- UTM-sized coordinates ----------------------------------------------------------------------------------
 SMALL = ElevationMap(np.array(MEDIUM.heights)[40:125, 0:230], MEDIUM.resolution_m)
-FAST_PRESETS = ["astar", "mppi", "tnt_mppi"]
-SLOW_PRESETS = ["astar_fine", "astar_tnt", "mppi_6dof", "qs_mppi", "mppi_geometric", "tal_mppi", "tnt_tal_mppi", "wmvct_mppi",
-                "tnt_mppi_drake", "tnt_mppi_casadi",
-                "tnt_mppi_drake_ipopt"]
+# every preset but one runs in the default suite (about 1 s each; the CLI's default tnt_mppi_drake
+# among them); wmvct_mppi takes about 9 s and stays with the slow tests
+FAST_PRESETS = ["astar", "mppi", "tnt_mppi", "astar_fine", "astar_tnt", "mppi_6dof", "qs_mppi", "mppi_geometric",
+                "tal_mppi", "tnt_tal_mppi", "tnt_mppi_drake", "tnt_mppi_casadi", "tnt_mppi_drake_ipopt"]
+SLOW_PRESETS = ["wmvct_mppi"]
 
 
 def _utm_case(preset: str) -> None:
