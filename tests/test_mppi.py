@@ -714,3 +714,41 @@ def test_the_guide_steers_by_the_one_pure_pursuit_law(compiled):
         steers.append(steering_to(x, y, yaw, target, V4W, min_distance_m=1e-3))
         assert float(ctrl[b, 0, 1]) == pytest.approx(steers[-1], abs=1e-9)
     assert max(abs(s) for s in steers) > 0.2  # the pose is off the path: it really steers
+
+
+def test_the_control_cost_makes_one_update_independent_of_the_nominal():
+    """Information-theoretic MPPI (control_cost 1): with cost |v - a|^2 and v ~ N(U, s^2), the
+    term gamma U Sigma^-1 (v - U) cancels the prior's pull toward U, so one update from any U
+    gives a 2 s^2 / (lambda + 2 s^2), as from U = 0; without it the update keeps U's pull,
+    (U / s^2 + 2 a / lambda) / (1 / s^2 + 2 / lambda)."""
+    a, sig, lam, u0 = 0.5, 0.3, 0.36, 0.2
+
+    def one_update(control_cost: float) -> float:
+        cfg = MPPIConfig(num_samples=20000, horizon=4, temperature=lam, sigma=(sig, sig), noise_correlation=0.0,
+                         seed=0, control_cost=control_cost)
+        mppi = MPPI(KinematicAckermann(), QuadraticControlCost((a, a)), cfg)
+        mppi.set_nominal(torch.full((4, 2), u0))
+        with torch.inference_mode():
+            mppi.iterate(state(0.0, 0.0), torch.zeros(2))
+        return float(mppi.U.mean())
+
+    assert one_update(1.0) == pytest.approx(a * 2 * sig**2 / (lam + 2 * sig**2), abs=0.01)
+    assert one_update(0.0) == pytest.approx((u0 / sig**2 + 2 * a / lam) / (1 / sig**2 + 2 / lam), abs=0.01)
+
+
+def test_every_sample_infinite_keeps_the_nominal_and_bad_nominals_are_refused():
+    class Infinite(QuadraticControlCost):
+        def rollout_cost(self, states, controls, u_prev):
+            return torch.full((controls.shape[0],), math.inf, dtype=controls.dtype)
+
+    cfg = MPPIConfig(num_samples=64, horizon=4, seed=0)
+    mppi = MPPI(KinematicAckermann(), Infinite((0.5, 0.5)), cfg)
+    nominal = torch.full((4, 2), 0.25)
+    mppi.set_nominal(nominal)
+    with torch.inference_mode():
+        mppi.iterate(state(0.0, 0.0), torch.zeros(2))
+    assert torch.equal(mppi.U, nominal.to(mppi.U.dtype))
+    with pytest.raises(InvalidInputError, match="shape"):
+        mppi.set_nominal(torch.zeros(5, 2))
+    with pytest.raises(InvalidInputError, match="finite"):
+        mppi.set_nominal(torch.full((4, 2), math.nan))

@@ -135,11 +135,17 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     assert len(session.last_refine.t) == (cfg.closed_loop_knots or cfg.knots)
     cmd = session.step(state(0.4, 0.6))
     assert cmd.status == "ok" and cmd.throttle > 0.3 and abs(cmd.steering) < 0.3
-    # a map period with no time left for it: the refinement is skipped, and counted
+    # a refinement budget too small for it: the refinement is skipped, and counted
     short = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=0.01, map_period_s=None)
     short.update_map(flat(), state(0.4, 0.6)[:6])
     assert short.last_refine is None and "skipped" in (short.last_error or "")
     assert (short.stats["refinements"], short.stats["refinements_skipped"]) == (0, 1)
+    # a map period with no time left for it (its 0.8 share of 0.05 s is spent before refining): the
+    # same skip, from the period's cap although the refinement budget is ample
+    capped = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=0.05)
+    capped.update_map(flat(), state(0.4, 0.6)[:6])
+    assert capped.last_refine is None and "no time left in the map period" in (capped.last_error or "")
+    assert capped.stats["refinements_skipped"] == 1 and capped.stats["map_updates_over_period"] in (0, 1)
     # a refinement that runs and falls back is counted by why (here: one iteration allowed)
     one_it = dc.replace(p, refine={**p.refine, "max_iterations": 1})
     failing = PlannerSession(one_it, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=None)
@@ -407,3 +413,17 @@ def test_sub_goal_stays_on_a_map_narrower_than_its_margins() -> None:
     tiny = flat(20, 20, 0.01)  # 0.2 m: narrower than two 0.15 m margins
     gx, gy = sub_goal(tiny, (0.1, 0.1), (2.5, 0.6))
     assert tiny.contains(gx, gy) and gx > 0.1
+
+
+def test_a_state_the_planner_refuses_holds_with_a_stop_and_says_why(monkeypatch) -> None:
+    from tnt_drake.errors import NoPathError
+
+    s = PlannerSession("mppi", (2.5, 0.6))
+    s.update_map(flat(), (0.3, 0.6, 0.0))
+
+    def refuse(*args, **kwargs):
+        raise NoPathError("the state lies in a lethal cell (test)")
+
+    monkeypatch.setattr(s.stack.planner, "command", refuse)
+    cmd = s.step(state(0.3, 0.6))
+    assert cmd.status == "hold" and cmd.is_stop and s.last_error == "the state lies in a lethal cell (test)"
