@@ -186,6 +186,17 @@ def test_preset_unknown_key_is_an_error(tmp_path: Path) -> None:
         load_preset(bad)
 
 
+PLANNED: list[str] = []  # the examples of the fuzz below that planned (not refused)
+
+
+def test_random_maps_never_raise_unhandled() -> None:
+    """The fuzz below, and at least one of its examples planned: a fuzz whose every example is
+    refused would pass while checking nothing."""
+    PLANNED.clear()
+    _random_map_case()
+    assert PLANNED, "every random map was refused: the fuzz checked no trajectory"
+
+
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 2**31 - 1),
@@ -193,10 +204,12 @@ def test_preset_unknown_key_is_an_error(tmp_path: Path) -> None:
     preset=st.sampled_from(["astar", "astar_fine"]),
     data=st.data(),
 )
-def test_random_maps_never_raise_unhandled(seed: int, hole_fraction: float, preset: str, data) -> None:
+def _random_map_case(seed: int, hole_fraction: float, preset: str, data) -> None:
     rng = np.random.default_rng(seed)
     h, w = data.draw(st.integers(4, 40)), data.draw(st.integers(4, 40))
-    heights = rng.normal(0.0, 0.05, (h, w)).cumsum(axis=1).astype(np.float32)
+    # a random walk of about 6 degrees per cell: rough enough to refuse some, gentle enough to plan
+    # on (with 0.05 m per cell, before session 20, none of a run's 25 examples planned: all refused)
+    heights = rng.normal(0.0, 0.005, (h, w)).cumsum(axis=1).astype(np.float32)
     heights[rng.random((h, w)) < hole_fraction] = np.nan
     if np.isnan(heights).all():
         heights[0, 0] = 0.0
@@ -213,6 +226,7 @@ def test_random_maps_never_raise_unhandled(seed: int, hole_fraction: float, pres
     assert math.isfinite(traj.cost)
     assert np.isfinite(traj.x).all() and np.isfinite(traj.y).all()
     assert emap.contains(traj.x, traj.y).all()
+    PLANNED.append(preset)
 
 
 def test_a_plan_no_candidate_of_which_passes_the_check_exits_3_and_writes_nothing(tmp_path: Path, capsys,

@@ -152,11 +152,22 @@ def _oracle_attitude(emap: ElevationMap, traj: Trajectory) -> tuple[float, float
     return float(rp.roll.abs().max()), float(rp.pitch.abs().max())
 
 
+CHECKED: list[str] = []  # the fuzz examples below whose trajectory was checked (not refused)
+
+
+def test_fuzz_no_ok_trajectory_exceeds_a_limit():
+    """The fuzz below, and at least one example was checked (a fuzz whose every example is
+    refused would pass while checking nothing)."""
+    CHECKED.clear()
+    _fuzz_case()
+    assert CHECKED, "every fuzz example was refused: no trajectory was checked"
+
+
 @settings(max_examples=8, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 @given(planner=st.sampled_from(["astar", "astar_fine", "mppi"]), scale=st.floats(1.0, 2.5),
        row0=st.integers(0, 60), col0=st.integers(0, 200), sx=st.floats(0.1, 0.3), gx=st.floats(0.7, 0.9),
        sy=st.floats(0.2, 0.8), gy=st.floats(0.2, 0.8), seed=st.integers(0, 3))
-def test_fuzz_no_ok_trajectory_exceeds_a_limit(planner, scale, row0, col0, sx, gx, sy, gy, seed):
+def _fuzz_case(planner, scale, row0, col0, sx, gx, sy, gy, seed):
     """Random crops of the hard course, heights scaled up to 2.5x, random start and goal: every
     trajectory that comes back ok (or fallback) stays on the map, off lethal cells and within
     the roll and pitch limits, checked on a resampling 2x denser than plan()'s own check."""
@@ -178,6 +189,7 @@ def test_fuzz_no_ok_trajectory_exceeds_a_limit(planner, scale, row0, col0, sx, g
     assert not res.costmap.lethal[np.asarray(rows), np.asarray(cols)].any()
     roll, pitch = _oracle_attitude(emap, traj)
     assert roll <= V4W.max_roll_rad + 2e-3 and pitch <= V4W.max_pitch_rad + 2e-3, (roll, pitch)
+    CHECKED.append(planner)
 
 
 # ---- UTM-sized coordinates ----------------------------------------------------------------------------------
