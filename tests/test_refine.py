@@ -372,6 +372,22 @@ def test_flat_map_straight_line_at_full_speed_same_optimum_in_every_backend(flat
     np.testing.assert_allclose(traj.roll, 0.0, atol=1e-12)
 
 
+def test_allow_reverse_backs_straight_to_a_goal_behind(flat_model):
+    """A goal 0.6 m straight behind the start: with allow_reverse the refiner backs up in a
+    straight line (throttle < 0 throughout, no steering); without it throttle stays >= 0."""
+    start = (1.5, 1.0, 0.0)
+    ws = rollout(flat_model, start, np.tile([-0.5, 0.0], (12, 1)), 0.1)  # 0.6 m backwards
+    goal = (float(ws.states[-1, 0]), 1.0)
+    res = refine(RefineProblem(flat_model, start, goal, cfg(allow_reverse=True, w_trav_per_s=0.0)), ws)
+    assert res.status == "ok", res.reason
+    assert (res.controls[:, 0] < 0).all() and np.abs(res.controls[:, 1]).max() < 1e-3
+    np.testing.assert_allclose(res.states[:, 1], 1.0, atol=1e-4)  # straight back along the row
+    forward = refine(RefineProblem(flat_model, start, goal, cfg(allow_reverse=False, w_trav_per_s=0.0)), ws)
+    # without reverse the backing warm start is infeasible (throttle >= 0), and nothing backing up
+    # is accepted: the refiner falls back (it cannot turn round within 15 knots here)
+    assert forward.status == "fallback" and "did not converge" in forward.reason
+
+
 @pytest.mark.parametrize("backend,solver", FAST_BACKENDS)
 def test_high_cost_blob_on_the_line_is_avoided(flat_model, backend, solver):
     cx, cy, sigma = 1.5, 1.05, 0.2
