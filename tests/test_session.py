@@ -427,3 +427,34 @@ def test_a_state_the_planner_refuses_holds_with_a_stop_and_says_why(monkeypatch)
     monkeypatch.setattr(s.stack.planner, "command", refuse)
     cmd = s.step(state(0.3, 0.6))
     assert cmd.status == "hold" and cmd.is_stop and s.last_error == "the state lies in a lethal cell (test)"
+
+
+def test_a_refine_preset_without_mppi_is_refused_in_closed_loop() -> None:
+    from tnt_drake.api.presets import PlannerPreset
+    from tnt_drake.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"\[refine\] stage needs an \[mppi\] stage"):
+        PlannerSession(PlannerPreset("p", refine={"knots": 8}), (2.5, 0.6), warmup=False)
+
+
+def test_plain_mppi_carries_its_controls_across_a_map_update(monkeypatch) -> None:
+    """An unguided preset starts a new map's planner from the previous one's controls (the
+    module's warm start), not from zeros: the nominal before the new stack's warm iteration is
+    the old one."""
+    s = PlannerSession("mppi", (2.5, 0.6))
+    s.update_map(flat(), (0.3, 0.6, 0.0))
+    for _ in range(3):
+        s.step(state(0.3, 0.6))
+    from tnt_drake.planners.mppi import MPPI
+
+    before = s.stack.planner.mppi.U.clone()
+    seen = {}
+    real = MPPI.set_nominal
+
+    def spy(self, controls):
+        seen["nominal"] = torch.as_tensor(controls).clone()
+        return real(self, controls)
+
+    monkeypatch.setattr(MPPI, "set_nominal", spy)
+    s.update_map(flat(), (0.3, 0.6, 0.0))
+    assert torch.equal(seen["nominal"], before) and bool(before.abs().sum() > 0)
