@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.config import is_number
 from tnt_drake.errors import InvalidInputError
 
 
@@ -33,7 +34,6 @@ def check_seed(value: Any, what: str = "seed") -> int:
 def finite_number(value: Any, what: str) -> float:
     """``value`` as a finite float; :class:`InvalidInputError` naming ``what`` otherwise (a
     string, None, NaN or inf)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(value):
+    if not is_number(value):
         raise InvalidInputError(f"{what} must be a finite number, got {value!r}")
     return float(value)

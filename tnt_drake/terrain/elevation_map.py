@@ -28,7 +28,7 @@ import numpy as np
 
 from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import MapFormatError, OutOfMapError
-from tnt_drake.terrain.grid_frame import GridFrame
+from tnt_drake.terrain.grid_frame import GridFrame, checked_frame
 
 REQUIRED_FIELDS = ("heights", "resolution", "origin")
 
@@ -67,15 +67,9 @@ class ElevationMap(GridFrame):
             raise MapFormatError("heights exceed float32's range (|h| > 3.4e38 m); they are metres")
         heights.setflags(write=False)
         object.__setattr__(self, "heights", heights)
-        res = _finite_float(self.resolution_m, "resolution")
-        if res <= 0:
-            raise MapFormatError(f"resolution must be > 0 m per cell, got {res}")
+        res, origin = checked_frame(self.resolution_m, self.origin_xy, MapFormatError)
         object.__setattr__(self, "resolution_m", res)
-        origin = np.asarray(self.origin_xy, dtype=object).ravel()
-        if origin.size != 2:
-            raise MapFormatError(f"origin must be (x, y), got {self.origin_xy!r}")
-        ox, oy = (_finite_float(v, "origin") for v in origin)
-        object.__setattr__(self, "origin_xy", (ox, oy))
+        object.__setattr__(self, "origin_xy", origin)
         if not isinstance(self.meta, dict):
             raise MapFormatError(f"meta must be a dict (JSON-serialisable provenance), got {type(self.meta).__name__}")
         object.__setattr__(self, "meta", dict(self.meta))
@@ -189,13 +183,3 @@ class ElevationMap(GridFrame):
             return cls(heights, float(resolution.reshape(())), tuple(origin.reshape(2).tolist()), meta)
         except MapFormatError as exc:
             raise MapFormatError(f"{path}: {exc}") from exc
-
-
-def _finite_float(value: Any, what: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise MapFormatError(f"{what} must be a number, got {value!r}") from exc
-    if not np.isfinite(out):
-        raise MapFormatError(f"{what} must be finite, got {out}")
-    return out

@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.errors import InvalidInputError
+
 
 def cell_index(x: Any, y: Any, origin_xy: Sequence[float], resolution_m: float,
                floor: Callable[[Any], Any] = np.floor) -> tuple[Any, Any]:
@@ -24,6 +26,31 @@ def cell_index(x: Any, y: Any, origin_xy: Sequence[float], resolution_m: float,
     col = floor((x - origin_xy[0]) / resolution_m)
     row = floor((y - origin_xy[1]) / resolution_m)
     return row, col
+
+
+def checked_frame(resolution_m: Any, origin_xy: Any,
+                  error: type[InvalidInputError] = InvalidInputError) -> tuple[float, tuple[float, float]]:
+    """``(resolution, (ox, oy))`` as floats, or ``error`` naming the field: the resolution a
+    finite number > 0 m per cell, the origin two finite numbers. One check for every gridded
+    layer (an ElevationMap raises MapFormatError, a Costmap InvalidInputError)."""
+    res = _finite_float(resolution_m, "resolution", error)
+    if res <= 0:
+        raise error(f"resolution must be > 0 m per cell, got {res}")
+    origin = np.asarray(origin_xy, dtype=object).ravel()
+    if origin.size != 2:
+        raise error(f"origin must be (x, y), got {origin_xy!r}")
+    ox, oy = (_finite_float(v, "origin", error) for v in origin)
+    return res, (ox, oy)
+
+
+def _finite_float(value: Any, what: str, error: type[InvalidInputError]) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError) as exc:
+        raise error(f"{what} must be a number, got {value!r}") from exc
+    if not np.isfinite(out):
+        raise error(f"{what} must be finite, got {out}")
+    return out
 
 
 class GridFrame:

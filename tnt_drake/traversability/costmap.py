@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from tnt_drake.errors import InvalidInputError
-from tnt_drake.terrain.grid_frame import GridFrame
+from tnt_drake.terrain.grid_frame import GridFrame, checked_frame
 from tnt_drake.traversability.impassable import NAV2_LETHAL, NAV2_MAX_COST, NAV2_UNKNOWN
 
 
@@ -55,14 +55,9 @@ class Costmap(GridFrame):
         lethal.setflags(write=False)
         object.__setattr__(self, "cost", cost)
         object.__setattr__(self, "lethal", lethal)
-        res = float(self.resolution_m)
-        if not (np.isfinite(res) and res > 0):
-            raise InvalidInputError(f"costmap resolution must be a finite number > 0 m per cell, got {self.resolution_m}")
-        origin = np.asarray(self.origin_xy, dtype=float).ravel()
-        if origin.size != 2 or not np.isfinite(origin).all():
-            raise InvalidInputError(f"costmap origin must be two finite numbers (x, y), got {self.origin_xy!r}")
+        res, origin = checked_frame(self.resolution_m, self.origin_xy)
         object.__setattr__(self, "resolution_m", res)
-        object.__setattr__(self, "origin_xy", (float(origin[0]), float(origin[1])))
+        object.__setattr__(self, "origin_xy", origin)
 
     @property
     def shape(self) -> tuple[int, int]:
