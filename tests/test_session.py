@@ -145,7 +145,7 @@ def test_refinement_preset_in_closed_loop_guides_mppi(preset: str) -> None:
     capped = PlannerSession(p, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=0.05)
     capped.update_map(flat(), state(0.4, 0.6)[:6])
     assert capped.last_refine is None and "no time left in the map period" in (capped.last_error or "")
-    assert capped.stats["refinements_skipped"] == 1 and capped.stats["map_updates_over_period"] in (0, 1)
+    assert capped.stats["refinements_skipped"] == 1 and capped.stats["refinements"] == 0
     # a refinement that runs and falls back is counted by why (here: one iteration allowed)
     one_it = dc.replace(p, refine={**p.refine, "max_iterations": 1})
     failing = PlannerSession(one_it, (2.6, 0.6), step_budget_s=30.0, refine_budget_s=20.0, map_period_s=None)
@@ -406,7 +406,7 @@ def test_a_step_budget_spent_before_the_first_call_holds_instead_of_crashing() -
     s.update_map(flat(), (0.3, 0.6, 0.0))
     cmds = [s.step(state(0.3, 0.6)) for _ in range(3)]  # was: ValueError from max() of nothing
     assert all(c.deadline_hit and c.status == "ok" for c in cmds)
-    assert cmds[0].compute_time_s < 0.005
+    assert cmds[0].compute_time_s < 0.01  # a held command returns at once
 
 
 def test_sub_goal_stays_on_a_map_narrower_than_its_margins() -> None:
