@@ -67,10 +67,10 @@ def _check_finite_options(args: argparse.Namespace) -> None:
 
 
 def import_options(args: argparse.Namespace) -> ImportConfig:
+    """The image / cloud options of ``args`` (checked finite by :func:`load_map_input`)."""
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.terrain.io_formats import ImportConfig
 
-    _check_finite_options(args)
     return ImportConfig(resolution_m=args.resolution_m, origin_xy=tuple(args.origin) if args.origin else None,
                          scale_m=args.scale_m, offset_m=args.offset_m, nodata=args.nodata,
                          full_scale_m=args.full_scale_m, reduce=args.reduce, convert_colour=args.convert_colour,
