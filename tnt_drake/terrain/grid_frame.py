@@ -33,17 +33,18 @@ def checked_frame(resolution_m: Any, origin_xy: Any,
     """``(resolution, (ox, oy))`` as floats, or ``error`` naming the field: the resolution a
     finite number > 0 m per cell, the origin two finite numbers. One check for every gridded
     layer (an ElevationMap raises MapFormatError, a Costmap InvalidInputError)."""
-    res = _finite_float(resolution_m, "resolution", error)
+    res = finite_float(resolution_m, "resolution", error)
     if res <= 0:
         raise error(f"resolution must be > 0 m per cell, got {res}")
     origin = np.asarray(origin_xy, dtype=object).ravel()
     if origin.size != 2:
         raise error(f"origin must be (x, y), got {origin_xy!r}")
-    ox, oy = (_finite_float(v, "origin", error) for v in origin)
+    ox, oy = (finite_float(v, "origin", error) for v in origin)
     return res, (ox, oy)
 
 
-def _finite_float(value: Any, what: str, error: type[InvalidInputError]) -> float:
+def finite_float(value: Any, what: str, error: type[InvalidInputError] = InvalidInputError) -> float:
+    """``value`` as a finite float, or ``error`` saying it is not a number or not finite."""
     try:
         out = float(value)
     except (TypeError, ValueError) as exc:

@@ -39,7 +39,7 @@ from tnt_drake.atomic import atomic_write
 from tnt_drake.errors import InvalidInputError, MapFormatError
 from tnt_drake.optional import require
 from tnt_drake.terrain.elevation_map import ElevationMap
-from tnt_drake.terrain.grid_frame import cell_index
+from tnt_drake.terrain.grid_frame import cell_index, finite_float
 from tnt_drake.terrain.scan import check_image_size, import_scan
 
 IMAGE_SUFFIXES = (".png", ".bmp")
@@ -141,8 +141,8 @@ def read_heightmap_image(path: Path, opts: ImportConfig) -> ElevationMap:
     if saved and saved.get("kind") == "costmap":
         raise MapFormatError(f"{path} is a costmap written by tnt-drake export, not a heightmap")
     if is_float:
-        scale = _finite(opts.scale_m, "--scale-m") if opts.scale_m is not None else 1.0
-        offset = _finite(opts.offset_m, "--offset-m") if opts.offset_m is not None else 0.0
+        scale = finite_float(opts.scale_m, "--scale-m") if opts.scale_m is not None else 1.0
+        offset = finite_float(opts.offset_m, "--offset-m") if opts.offset_m is not None else 0.0
         raw = values.astype(np.float64)
         unknown = ~np.isfinite(raw)
         if opts.nodata is not None:
@@ -151,8 +151,8 @@ def read_heightmap_image(path: Path, opts: ImportConfig) -> ElevationMap:
     else:
         default_scale = saved.get("scale_m") if saved else opts.full_scale_m / 65535.0
         default_offset = saved.get("offset_m") if saved else 0.0
-        scale = _finite(opts.scale_m if opts.scale_m is not None else default_scale, "--scale-m")
-        offset = _finite(opts.offset_m if opts.offset_m is not None else default_offset, "--offset-m")
+        scale = finite_float(opts.scale_m if opts.scale_m is not None else default_scale, "--scale-m")
+        offset = finite_float(opts.offset_m if opts.offset_m is not None else default_offset, "--offset-m")
         nodata = opts.nodata if opts.nodata is not None else (saved.get("nodata", 0) if saved else 0)
         if not (float(nodata).is_integer() and 0 <= nodata <= 65535):
             raise InvalidInputError(f"{path}: --nodata must be a 16-bit pixel value (a whole number in 0..65535), "
@@ -235,8 +235,8 @@ def read_geotiff(path: Path, opts: ImportConfig) -> ElevationMap:
     unknown = ~np.isfinite(band)
     if nodata is not None and np.isfinite(nodata):
         unknown |= band == nodata
-    scale = band_scale * (_finite(opts.scale_m, "--scale-m") if opts.scale_m is not None else 1.0)
-    offset = band_offset + (_finite(opts.offset_m, "--offset-m") if opts.offset_m is not None else 0.0)
+    scale = band_scale * (finite_float(opts.scale_m, "--scale-m") if opts.scale_m is not None else 1.0)
+    offset = band_offset + (finite_float(opts.offset_m, "--offset-m") if opts.offset_m is not None else 0.0)
     heights = band * scale + offset
     heights[unknown] = np.nan
     if res_y < 0:  # north-up: raster row 0 is the north edge, the map's last row
@@ -287,7 +287,7 @@ def bin_points(points: np.ndarray, opts: ImportConfig, source: Path | None = Non
         raise MapFormatError(f"{where}the point cloud has no (finite) point")
     res = _positive(opts.resolution_m if opts.resolution_m is not None else DEFAULT_RESOLUTION_M, "--resolution-m")
     if opts.origin_xy is not None:
-        ox, oy = (_finite(v, "--origin") for v in opts.origin_xy)
+        ox, oy = (finite_float(v, "--origin") for v in opts.origin_xy)
     else:
         ox, oy = float(pts[:, 0].min()), float(pts[:, 1].min())
     rows, cols = (a.astype(np.int64) for a in cell_index(pts[:, 0], pts[:, 1], (ox, oy), res))
@@ -482,21 +482,13 @@ def _resolution(opts: ImportConfig, saved: dict[str, Any]) -> float:
 def _origin(opts: ImportConfig, saved: dict[str, Any]) -> tuple[float, float]:
     raw = opts.origin_xy if opts.origin_xy is not None else saved.get("origin_xy", (0.0, 0.0))
     x, y = raw
-    return _finite(x, "--origin"), _finite(y, "--origin")
+    return finite_float(x, "--origin"), finite_float(y, "--origin")
 
 
-def _finite(value: Any, what: str) -> float:
-    try:
-        out = float(value)
-    except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{what} must be a number, got {value!r}") from exc
-    if not math.isfinite(out):
-        raise InvalidInputError(f"{what} must be finite, got {value!r}")
-    return out
 
 
 def _positive(value: Any, what: str) -> float:
-    out = _finite(value, what)
+    out = finite_float(value, what)
     if out <= 0:
         raise InvalidInputError(f"{what} must be > 0, got {value!r}")
     return out
