@@ -350,3 +350,49 @@ def test_shipped_planning_weights_are_the_recorded_blend_of_the_fitted_ones():
     alpha = float(re.search(r"alpha = ([0-9.]+) chosen", text).group(1))
     expect = blend_with_roll_pitch(load_weights("fitted"), alpha)
     np.testing.assert_allclose(load_weights("default").values, expect.values, atol=1e-9)
+
+
+@pytest.mark.parametrize("config", [SMALL, EncoderConfig(arch="v2", cell_m=0.032, channels=(4,), dilations=(1, 2))],
+                         ids=["v1", "v2"])
+def test_resumed_training_is_bitwise_the_uninterrupted_one(tmp_path, config):
+    """Validation runs the convolutions channels-last (eval mode); training must go back to NCHW,
+    or an uninterrupted run trains on in the other layout than a resumed (fresh) model does, and
+    their round-off grows apart (1.06e-2 over 8 epochs in tests/test_shutdown.py, before the fix)."""
+    from tnt_drake.models.checkpoints import load_model_file
+
+    gen = torch.Generator().manual_seed(3)
+
+    def labelled(seed: int) -> LabelledMap:
+        emap = _map((64, 64), res=0.008, seed=seed)
+        return LabelledMap(emap.heights, emap.resolution_m, torch.rand(N_CHANNELS, 16, 16, generator=gen), 4, str(seed))
+
+    train, val = [labelled(k) for k in range(3)], [labelled(9)]
+    cfg = TrainConfig(epochs=3, lr=3e-3, patience=100, seed=0, threads=1, log_every_s=1e9)
+    quiet = io.StringIO()
+
+    def run(ckpt, **kw):
+        train_encoder_on_labels(config, train, val, cfg, crop=8, crops_per_map=2, checkpoint=ckpt, stream=quiet, **kw)
+        return load_model_file(ckpt, "encoder")  # the last epoch's weights (the result is the best epoch's)
+
+    whole = run(tmp_path / "a.pt")
+    assert run(tmp_path / "b.pt", stop_after=1)["training"]["epoch"] == 1
+    resumed = run(tmp_path / "b.pt", resume=True)
+    assert resumed["training"]["epoch"] == whole["training"]["epoch"] == 3
+    a, b = whole["state_dict"], resumed["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in a), {k: float((a[k] - b[k]).abs().max()) for k in a}
+
+
+def test_inference_layout_is_channels_last_in_eval_only():
+    net = MapEncoder(SMALL)
+    emap = _map((32, 32))
+    convs = [p for p in net.parameters() if p.dim() == 4]
+    with torch.no_grad():
+        net.predict_normalised(emap.heights, emap.resolution_m)  # train mode: the layout stays NCHW
+    assert all(p.is_contiguous() for p in convs)
+    net.eval()
+    with torch.no_grad():
+        net.predict_normalised(emap.heights, emap.resolution_m)
+    assert all(p.is_contiguous(memory_format=torch.channels_last) and not p.is_contiguous() for p in convs
+               if p.shape[2:] != (1, 1))
+    net.train()
+    assert all(p.is_contiguous() for p in convs)

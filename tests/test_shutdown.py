@@ -433,19 +433,12 @@ def test_sigterm_label_then_train_checkpoints_and_resume_gives_the_same_weights(
     assert pa["meta"]["best_epoch"] == pb["meta"]["best_epoch"]
     a, b = pa["state_dict"], pb["state_dict"]
     assert a.keys() == b.keys()
-    # Not bitwise: the resumed encoder run ends up to ~2e-6 away from the uninterrupted one
-    # (weights of order 0.1; the first difference is in the last float32 digit, already at
-    # 335793a, and 8 epochs grow it). The kinodynamic and uncertainty resumes are bitwise
-    # (tests/test_models_kino.py, below); where the encoder's last-bit difference comes from
-    # is not found yet. A real resume bug (a batch replayed or skipped, a lost optimiser
-    # state) would move them by about a learning-rate step (~1e-3), far above the 1e-5 bound.
+    # Bitwise: training always runs in the NCHW layout (MapEncoder.train). Before session 21 the
+    # weights stayed channels-last after the first validation, so an uninterrupted run trained on
+    # in that layout and a resumed one (a fresh model) in NCHW; the layouts' round-off, grown over
+    # the remaining epochs, ended the resumed weights 1.06e-2 away.
     diffs = {k: float((a[k].double() - b[k].double()).abs().max()) for k in a}
-    worst = max(diffs.values())
-    if worst >= 1e-5:
-        # Found in session 20, and already so at its first commit 52c6f39: the resumed weights end
-        # 1.06e-2 from the uninterrupted run's (both keep best epoch 4), a resume-level gap, not
-        # the last-bit one above. Cause not found. Everything before this line still has to pass.
-        pytest.xfail(f"known defect: resumed encoder weights {worst:.3g} from the uninterrupted run (bound 1e-5)")
+    assert max(diffs.values()) == 0.0, diffs
 
 
 @needs_linux

@@ -255,13 +255,27 @@ class MapEncoder(nn.Module):
         return F.interpolate(y, size=size, mode="bilinear", align_corners=False)[0]
 
     def _inference_layout(self, x: torch.Tensor) -> torch.Tensor:
-        """Inference (no grad) runs the convolutions channels-last (NHWC): 1.3-1.6x faster on
-        the CPU here for the same values (to float round-off). The weights are converted once,
-        in place; the layout changes no result, training included."""
+        """Inference (no grad, eval mode) runs the convolutions channels-last (NHWC): 1.3-1.6x
+        faster on the CPU here for the same values (to float round-off). The weights are
+        converted once, in place, and back by :meth:`train` (below)."""
+        if self.training:
+            return x
         if not getattr(self, "_channels_last", False):
             self.to(memory_format=torch.channels_last)
             self._channels_last = True
         return x.contiguous(memory_format=torch.channels_last)
+
+    def train(self, mode: bool = True) -> MapEncoder:
+        """Training always runs in the standard (NCHW) layout. The two layouts' convolutions
+        differ in float round-off, and the training loop validates (eval mode, channels-last)
+        between epochs: had the weights stayed channels-last, an uninterrupted run would train
+        on from epoch 2 in that layout, while a resumed one (a fresh model, loaded in NCHW)
+        trains in NCHW, and the chaotic growth of that round-off over the remaining epochs
+        ended the resumed weights 1e-2 from the uninterrupted ones (tests/test_shutdown.py)."""
+        if mode and getattr(self, "_channels_last", False):
+            self.to(memory_format=torch.contiguous_format)
+            self._channels_last = False
+        return nn.Module.train(self, mode)
 
     def denormalise(self, y: torch.Tensor, channels: Sequence[int] | None = None) -> torch.Tensor:
         """Normalised ``[14, ...]`` (or ``[len(channels), ...]``) -> physical channel values."""
@@ -474,6 +488,7 @@ class MapEncoderV2(nn.Module):
 
     set_label_stats = MapEncoder.set_label_stats
     _inference_layout = MapEncoder._inference_layout
+    train = MapEncoder.train
     denormalise = MapEncoder.denormalise
     predict = MapEncoder.predict
 
@@ -765,7 +780,7 @@ def augment_labelled_crop(heights: np.ndarray, labels: torch.Tensor, stride: int
 def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val: list[LabelledMap],
                             train_cfg: TrainConfig, crop: int | None = 64, crops_per_map: int = 2,
                             checkpoint: str | Path | None = None, resume: bool = False,
-                            stream: Any = None) -> tuple[MapEncoder, TrainResult]:
+                            stop_after: int | None = None, stream: Any = None) -> tuple[MapEncoder, TrainResult]:
     """Fit a :class:`MapEncoder` to labelled maps (module docstring); best weights by validation MSE."""
     if not train or not val:
         raise InvalidInputError(f"need training and validation maps, got {len(train)} and {len(val)}")
@@ -799,7 +814,7 @@ def train_encoder_on_labels(config: EncoderConfig, train: list[LabelledMap], val
 
     result = fit(net, train_cfg, batches=batches, loss_fn=loss_fn, validate=validate, kind=KIND,
                  model_config=config.to_dict(), name="train encoder", checkpoint=checkpoint, resume=resume,
-                 stream=stream)
+                 stop_after=stop_after, stream=stream)
     net.requires_grad_(False)
     return net, result
 
