@@ -317,6 +317,23 @@ def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     assert cli_main(args + ["--no-plots"]) == 0
     assert "0 to run, 1 already finished (skipped)" in capsys.readouterr().err
     assert episode.stat().st_mtime_ns == stamp
+    assert "Every planner finished all 1 episodes." in (out / "table.md").read_text()
+    # a SIGKILL between the atomic writer's two steps leaves a hidden temp file, whole or torn:
+    # it is no episode (pathlib's glob("*.json") matches it), and the next run clears it
+    whole, torn = out / "episodes" / ".tmp-whole.json", out / "episodes" / ".tmp-torn.json"
+    whole.write_bytes(episode.read_bytes())
+    torn.write_text('{"planner": "ast')
+    assert cli_main(args + ["--no-plots", "--report-only"]) == 0
+    assert "1 episodes on 1 course" in (out / "table.md").read_text() and whole.exists()
+    assert cli_main(args + ["--no-plots"]) == 0
+    err = capsys.readouterr().err
+    assert "removed .tmp-torn.json" in err and "removed .tmp-whole.json" in err
+    assert not whole.exists() and not torn.exists() and episode.stat().st_mtime_ns == stamp
+    # fewer episodes than courses x seeds: the report says so
+    assert args[5:7] == ["--seeds", "1"]
+    assert cli_main([*args[:6], "2", *args[7:], "--no-plots", "--report-only"]) == 0
+    assert "Incomplete: astar 1/2 episodes finished" in (out / "table.md").read_text()
+    assert "warning: incomplete: astar 1/2" in capsys.readouterr().err
     # other settings into the same folder: refused
     assert cli_main(args[:-4] + ["--timeout-s", "3", "--out", str(out)]) == 2
     assert "other settings" in capsys.readouterr().err

@@ -30,7 +30,7 @@ from tnt_drake.eval.courses import (
     map_courses,
     settle_check,
 )
-from tnt_drake.eval.metrics import clustered_ci, paired_comparison, wilcoxon_p
+from tnt_drake.eval.metrics import clustered_ci, paired_comparison, wilcoxon_p, wilson_interval
 from tnt_drake.terrain.elevation_map import ElevationMap
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -326,8 +326,13 @@ def test_a_stalled_planner_ends_the_episode_and_the_stall_clock_is_simulated_tim
 
 
 def test_clustered_ci_known_answers():
-    assert clustered_ci([[1, 0, 1]]) == (pytest.approx(2 / 3), pytest.approx(2 / 3))  # one course: no spread
-    assert clustered_ci([[1, 1], [1, 1, 1]]) == (1.0, 1.0)
+    assert clustered_ci([[1, 0, 1]]) == pytest.approx(wilson_interval(2, 3))  # one course: its repeats
+    assert clustered_ci([[0.2, 0.4]]) == (pytest.approx(0.3), pytest.approx(0.3))  # not successes: the point
+    # every episode a success (or a failure): Wilson with one trial per course, not a point
+    assert clustered_ci([[1, 1], [1, 1, 1]]) == pytest.approx(wilson_interval(2, 2))
+    assert clustered_ci([[0, 0, 0]] * 20) == pytest.approx(wilson_interval(0, 20))
+    assert clustered_ci([[0, 0, 0]] * 20)[1] > 0.1  # 0/60 episodes on 20 courses is not "0.00-0.00"
+    assert clustered_ci([[0.5, 0.5], [0.5]]) == (0.5, 0.5)  # equal values inside (0, 1): nothing to resample
     assert all(math.isnan(v) for v in clustered_ci([]))
     # two courses, one always succeeds, one never: resampled means are 0, 1/2, 1 -> (0, 1)
     assert clustered_ci([[1, 1, 1], [0, 0, 0]]) == (0.0, 1.0)
@@ -340,6 +345,27 @@ def test_wilcoxon_known_answers():
     assert wilcoxon_p([0, 0, 0]) == 1.0
     assert wilcoxon_p([1, 1, 1, 1, 1]) == pytest.approx(2 / 32)  # exact: all 5 signs positive
     assert wilcoxon_p([1, -1]) == pytest.approx(1.0)
+
+
+def test_wilcoxon_with_ties_is_the_exact_permutation_test():
+    """Per-course differences of success fractions tie (thirds over 3 repeats). Known answers:
+    scipy's exact method where nothing ties, scipy's (slow) full permutation method where
+    values tie; and float noise in equal differences must not break the ties."""
+    from scipy import stats
+
+    rng = np.random.default_rng(0)
+    for n in (1, 4, 9, 14):
+        d = rng.normal(size=n)
+        assert wilcoxon_p(d) == pytest.approx(stats.wilcoxon(d, method="exact").pvalue, rel=1e-12)
+    for n in (5, 8, 11):
+        d = rng.choice([-2 / 3, -1 / 3, 1 / 3, 2 / 3, 1.0], size=n)
+        want = stats.wilcoxon(d, method=stats.PermutationMethod(n_resamples=2**n)).pvalue
+        assert wilcoxon_p(d) == pytest.approx(want, rel=1e-12)
+    # 7 courses +1/3 and 1 course -1/3: mid-ranks all 4.5; 18 of the 256 sign patterns are as extreme
+    assert wilcoxon_p([1 / 3] * 7 + [-1 / 3]) == pytest.approx(18 / 256)
+    assert wilcoxon_p([1 - 2 / 3] * 7 + [-1 / 3]) == pytest.approx(18 / 256)  # 1 - 2/3 != 1/3 in float
+    assert wilcoxon_p(np.r_[[0.5] * 40, [-0.5] * 12]) == pytest.approx(  # above the exact range: scipy's
+        stats.wilcoxon(np.r_[[0.5] * 40, [-0.5] * 12], method="approx").pvalue)
 
 
 def test_paired_comparison_over_courses_and_repeats():
@@ -358,6 +384,27 @@ def test_paired_comparison_over_courses_and_repeats():
     assert res["p_courses"] == pytest.approx(2 / 64)  # exact Wilcoxon, 6 positive differences
     assert res["p_value"] == pytest.approx(2 * 0.5**12)  # McNemar 12-0
     assert res["time_ratio"] == pytest.approx(0.8)
+
+
+def test_paired_comparison_differences_tie_exactly_and_attitude_is_over_pairs_both_finished():
+    def rec(planner, course, repeat, ok, pitch):
+        return {"planner": planner, "course": {"course_id": course}, "repeat": repeat, "valid": True,
+                "outcome": "goal_reached" if ok else "rollover", "time_s": 10.0,
+                "metrics": {"mean_abs_roll_rad": pitch / 2, "mean_abs_pitch_rad": pitch}}
+
+    eps = []
+    for c in range(7):  # a: 3/3, b: 2/3 on courses 0-3; a: 1/3, b: 0/3 on 4-6 -> every difference +1/3
+        for r in range(3):
+            a_ok, b_ok = (True, r < 2) if c < 4 else (r == 0, False)
+            eps += [rec("a", f"c{c}", r, a_ok, 0.1 if a_ok else 0.5), rec("b", f"c{c}", r, b_ok, 0.1 if b_ok else 0.3)]
+    eps += [rec("a", "c7", r, r > 0, 0.1) for r in range(3)] + [rec("b", "c7", r, True, 0.2) for r in range(3)]
+    res = paired_comparison(eps, "a", "b")
+    assert res["courses_a_better"] == 7 and res["courses_b_better"] == 1
+    assert res["p_courses"] == pytest.approx(18 / 256)  # the seven +1/3 tie (float means would not)
+    # pairs both finished: courses 0-3 repeats 0-1 (a 0.1, b 0.1) and c7 repeats 1-2 (a 0.1, b 0.2)
+    assert res["both"] == 10
+    assert res["pitch_both_a"] == pytest.approx(0.1) and res["pitch_both_b"] == pytest.approx((8 * 0.1 + 2 * 0.2) / 10)
+    assert res["roll_both_b"] == pytest.approx(res["pitch_both_b"] / 2)
 
 
 # ---- resume: a killed run loses only the episodes in flight --------------------------------------------
@@ -435,12 +482,14 @@ def test_sigkill_loses_at_most_the_episodes_in_flight(tmp_path):
                             start_new_session=True)
     episodes = tmp_path / "ev" / "episodes"
     deadline = time.monotonic() + 240
-    while not (episodes.is_dir() and len(list(episodes.glob("*.json"))) >= 2):
+    while not (episodes.is_dir() and len([f for f in episodes.glob("*.json") if not f.name.startswith(".")]) >= 2):
         assert proc.poll() is None and time.monotonic() < deadline, "the run ended before it could be killed"
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    kept = sorted(episodes.glob("*.json"))
+    # finished episodes only: a writer killed between its two steps leaves a hidden .tmp-*.json,
+    # which pathlib's "*.json" matches too (the rerun clears it; checked at the end)
+    kept = [f for f in sorted(episodes.glob("*.json")) if not f.name.startswith(".")]
     assert 2 <= len(kept) < 6
     for f in kept:
         json.loads(f.read_text())  # whole, not torn

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import json
 import math
 
 import numpy as np
@@ -215,3 +216,25 @@ def test_label_command(tmp_path):
     bad = parser.parse_args(argv[:4] + ["0"] + argv[5:])
     with pytest.raises(InvalidInputError, match="stride"):
         bad.func(bad)
+
+
+def test_folders_of_finished_files_ignore_a_killed_writers_temp_files(tmp_path):
+    """An atomic write killed between its two steps leaves ``.tmp-*<suffix>`` beside the finished
+    files; pathlib's ``glob("*.npz")`` matches it. The map list, the model manifest and the
+    clean-up see only finished files (the same helper, tnt_drake.atomic)."""
+    from tnt_drake.atomic import finished_files, remove_partial_writes
+    from tnt_drake.models.checkpoints import write_manifest
+    from tnt_drake.models.tnt.labels import map_files
+
+    ElevationMap(np.zeros((8, 8), np.float32), 0.01).save(tmp_path / "a.npz")
+    (tmp_path / ".tmp-k1x.npz").write_bytes(b"half a map")
+    assert len(list(tmp_path.glob("*.npz"))) == 2  # the hazard
+    assert [p.name for p in map_files(tmp_path)] == ["a.npz"]
+    (tmp_path / "m.pt").write_bytes(b"weights")
+    (tmp_path / ".tmp-q.pt").write_bytes(b"weig")
+    manifest = json.loads(write_manifest(tmp_path).read_text())
+    assert list(manifest["files"]) == ["m.pt"]
+    assert [p.name for p in finished_files(tmp_path, "*")] == ["MANIFEST.json", "a.npz", "m.pt"]
+    assert sorted(p.name for p in remove_partial_writes(tmp_path)) == [".tmp-k1x.npz", ".tmp-q.pt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["MANIFEST.json", "a.npz", "m.pt"]
+    assert remove_partial_writes(tmp_path / "missing") == []

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections import Counter
 from typing import Any
 
 from tnt_drake import shutdown
@@ -182,8 +183,18 @@ def run_evaluate(args: argparse.Namespace) -> int:
                 and int(e.get("repeat", 0)) < args.seeds]
     if not episodes:
         raise InvalidInputError(f"no finished episodes for these planners and courses in {out}")
+    # A planner that crashed on some episodes (not saved) or a run stopped early must not pass
+    # for a complete one: its rate would be over the episodes it survived.
+    expected = len(courses) * args.seeds
+    finished = Counter(e["planner"] for e in episodes)
+    short = [f"{p} {finished[p]}/{expected}" for p in planners if finished[p] < expected]
+    complete = (f"Incomplete: {', '.join(short)} episodes finished (the rest crashed or have not run; rerun to "
+                "complete; the paired tables use the pairs both drove). " if short
+                else f"Every planner finished all {expected} episodes. ")
+    if short:
+        sys.stderr.write(f"[evaluate] warning: incomplete: {', '.join(short)} episodes finished\n")
     write_report(out, episodes, planners, clock=config.clock, plots=not args.no_plots,
-                 header=f"Courses rejected by the start picker: {len(rejected)} (listed in courses.md). ")
+                 header=f"Courses rejected by the start picker: {len(rejected)} (listed in courses.md). {complete}")
     sys.stdout.write((out / "table.md").read_text())
     sys.stderr.write(f"[evaluate] wrote {out / 'results.csv'}, {out / 'table.md'}"
                      f"{'' if args.no_plots else ' and plots'}\n")

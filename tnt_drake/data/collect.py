@@ -33,6 +33,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from tnt_drake import shutdown
+from tnt_drake.atomic import remove_partial_writes
 from tnt_drake.config import check_bool, check_number, field_names, is_number, unknown_keys
 from tnt_drake.data import shards as sh
 from tnt_drake.data.lock import acquire_folder_lock
@@ -545,7 +546,7 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
             "rerun with the same arguments to resume, or choose a new --out"
         )
     for folder in (root, root / sh.SHARDS_DIR, root / sh.TERRAINS_DIR):
-        sh.remove_partial_writes(folder)
+        remove_partial_writes(folder)
     log = Progress(cfg.minutes, "driving-min", "collect", stream=stream, enabled=False)  # messages only
     finished = _scan_finished(root, cfg, manifest, on_corrupt, log)
     _restore_terrain_files(root, cfg, finished, log)

@@ -129,16 +129,6 @@ def atomic_savez(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 
-def remove_partial_writes(folder: Path) -> list[Path]:
-    """Delete ``.tmp-*`` files a killed run left in ``folder``; return what was removed."""
-    removed = []
-    if folder.is_dir():
-        for p in sorted(folder.glob(".tmp-*")):
-            p.unlink(missing_ok=True)
-            removed.append(p)
-    return removed
-
-
 # ---- shards --------------------------------------------------------------------------
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.npz"

@@ -56,7 +56,9 @@ from typing import Any
 import numpy as np
 
 from tnt_drake import shutdown
+from tnt_drake.atomic import finished_files, remove_partial_writes
 from tnt_drake.config import check_bool, check_choice, check_number
+from tnt_drake.data.lock import acquire_folder_lock
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_write_bytes
 from tnt_drake.data.workers import check_backend, run_tasks
@@ -395,7 +397,7 @@ def _atomic_write_json(path: Path, obj: Any) -> None:
 def load_episodes(out: Path) -> list[dict[str, Any]]:
     """Every finished episode record under ``out/episodes``."""
     recs = []
-    for p in sorted((Path(out) / "episodes").glob("*.json")):
+    for p in finished_files(Path(out) / "episodes", "*.json"):
         try:
             recs.append(json.loads(p.read_text()))
         except (OSError, json.JSONDecodeError) as exc:
@@ -435,61 +437,70 @@ def run_evaluation(planners: Sequence[str], courses: Sequence[Course], out: Path
     check_backend(backend, address)
     out = Path(out)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
-    settings = {"version": RECORD_VERSION, "config": asdict(config), "course_seed": int(course_seed)}
-    run_file = out / "run.json"
-    if run_file.is_file():
-        old = json.loads(run_file.read_text())
-        old_config = asdict(ClosedLoopConfig.from_dict(old["config"])) if isinstance(old.get("config"), dict) else None
-        if (old_config != settings["config"] or old.get("course_seed") != settings["course_seed"]
-                or old.get("version") != RECORD_VERSION):
-            raise ConfigError(f"{out} holds a run with other settings ({old.get('config')}, course seed "
-                              f"{old.get('course_seed')}); use a new --out folder or the same settings")
-    else:
-        _atomic_write_json(run_file, settings)
-    tasks, skipped = [], 0
-    for course in courses:
-        want = json.loads(json.dumps(course.to_dict()))
-        for repeat in range(repeats):
-            for planner in planners:
-                done_file = out / "episodes" / f"{episode_key(planner, course, repeat)}.json"
-                if done_file.is_file():
-                    try:
-                        have = json.loads(done_file.read_text()).get("course")
-                    except (OSError, json.JSONDecodeError) as exc:
-                        raise ConfigError(f"cannot read episode record {done_file} ({exc}); delete it to rerun "
-                                          "that episode") from exc
-                    if have != want:
-                        raise ConfigError(f"{done_file} was driven on another course {course.course_id} "
-                                          f"({have}, now {want}); use a new --out folder")
-                    skipped += 1
-                    continue
-                tasks.append({"planner": planner, "course": course.to_dict(), "config": asdict(config),
-                              "repeat": repeat, "seed": episode_seed(course.course_id, repeat, course_seed),
-                              "record_dir": str(record_dir) if record_dir is not None else None})
-    total = len(tasks)
-    say(f"[evaluate] {len(planners)} planner(s) x {len(courses)} course(s) x {repeats} repeat(s): {total} to run, "
-        f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
-    errors: list[dict[str, Any]] = []
-    done = [0]
-    bar = Progress(max(total, 1), "episodes", "evaluate", enabled=False)  # rate and ETA for the lines below
+    # One run per folder (a second gets exit 2, naming the holder); the kernel drops the lock
+    # however this process ends. Owning the folder, the run may clear the temp files a killed
+    # run left (its episodes in flight), which would otherwise sit beside the finished ones.
+    lock = acquire_folder_lock(out, "evaluation")
+    try:
+        for partial in remove_partial_writes(out / "episodes"):
+            say(f"[evaluate] removed {partial.name}, an episode file a killed run left unfinished")
+        settings = {"version": RECORD_VERSION, "config": asdict(config), "course_seed": int(course_seed)}
+        run_file = out / "run.json"
+        if run_file.is_file():
+            old = json.loads(run_file.read_text())
+            old_config = asdict(ClosedLoopConfig.from_dict(old["config"])) if isinstance(old.get("config"), dict) else None
+            if (old_config != settings["config"] or old.get("course_seed") != settings["course_seed"]
+                    or old.get("version") != RECORD_VERSION):
+                raise ConfigError(f"{out} holds a run with other settings ({old.get('config')}, course seed "
+                                  f"{old.get('course_seed')}); use a new --out folder or the same settings")
+        else:
+            _atomic_write_json(run_file, settings)
+        tasks, skipped = [], 0
+        for course in courses:
+            want = json.loads(json.dumps(course.to_dict()))
+            for repeat in range(repeats):
+                for planner in planners:
+                    done_file = out / "episodes" / f"{episode_key(planner, course, repeat)}.json"
+                    if done_file.is_file():
+                        try:
+                            have = json.loads(done_file.read_text()).get("course")
+                        except (OSError, json.JSONDecodeError) as exc:
+                            raise ConfigError(f"cannot read episode record {done_file} ({exc}); delete it to rerun "
+                                              "that episode") from exc
+                        if have != want:
+                            raise ConfigError(f"{done_file} was driven on another course {course.course_id} "
+                                              f"({have}, now {want}); use a new --out folder")
+                        skipped += 1
+                        continue
+                    tasks.append({"planner": planner, "course": course.to_dict(), "config": asdict(config),
+                                  "repeat": repeat, "seed": episode_seed(course.course_id, repeat, course_seed),
+                                  "record_dir": str(record_dir) if record_dir is not None else None})
+        total = len(tasks)
+        say(f"[evaluate] {len(planners)} planner(s) x {len(courses)} course(s) x {repeats} repeat(s): {total} to run, "
+            f"{skipped} already finished (skipped), {min(workers, max(total, 1))} worker(s)")
+        errors: list[dict[str, Any]] = []
+        done = [0]
+        bar = Progress(max(total, 1), "episodes", "evaluate", enabled=False)  # rate and ETA for the lines below
 
-    def on_result(_i: int, rec: dict[str, Any]) -> None:
-        done[0] += 1
-        bar.update(1)
-        cid = rec["course"]["course_id"]
-        rep = int(rec.get("repeat", 0))
-        if rec["outcome"] == "error":
-            errors.append(rec)
-            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid} r{rep}: ERROR {rec['detail']} | "
+        def on_result(_i: int, rec: dict[str, Any]) -> None:
+            done[0] += 1
+            bar.update(1)
+            cid = rec["course"]["course_id"]
+            rep = int(rec.get("repeat", 0))
+            if rec["outcome"] == "error":
+                errors.append(rec)
+                say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid} r{rep}: ERROR {rec['detail']} | "
+                    f"{bar.stats()}")
+                return
+            _atomic_write_json(out / "episodes" / f"{episode_key(rec['planner'], cid, rep)}.json", rec)
+            m = rec["metrics"]
+            say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid} r{rep}: {rec['outcome']} at {rec['time_s']:.1f} s "
+                f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall) | "
                 f"{bar.stats()}")
-            return
-        _atomic_write_json(out / "episodes" / f"{episode_key(rec['planner'], cid, rep)}.json", rec)
-        m = rec["metrics"]
-        say(f"[evaluate] {done[0]}/{total} {rec['planner']} on {cid} r{rep}: {rec['outcome']} at {rec['time_s']:.1f} s "
-            f"(step compute median {1000 * m['compute_median_s']:.0f} ms, {rec['wall_s']:.0f} s wall) | "
-            f"{bar.stats()}")
 
-    shutdown.describe(lambda: f"{done[0] - len(errors)}/{total} episodes finished in this run ({skipped} before it), "
-                              f"each saved in {out / 'episodes'}")
-    run_tasks(_episode_task, tasks, workers, on_result, backend=backend, address=address)
-    return {"ran": total - len(errors), "skipped": skipped, "errors": errors}
+        shutdown.describe(lambda: f"{done[0] - len(errors)}/{total} episodes finished in this run ({skipped} before it), "
+                                  f"each saved in {out / 'episodes'}")
+        run_tasks(_episode_task, tasks, workers, on_result, backend=backend, address=address)
+        return {"ran": total - len(errors), "skipped": skipped, "errors": errors}
+    finally:
+        lock.release()

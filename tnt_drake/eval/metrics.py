@@ -5,7 +5,7 @@ Per episode (from the driven 20 Hz trajectory):
 * ``mean_abs_roll_rad``, ``mean_abs_pitch_rad``: mean of |roll|, |pitch| over all samples
   (t = 0 included);
 * ``mean_abs_droll_rad``, ``mean_abs_dpitch_rad``: mean |change| between consecutive
-  samples (per control period; angle differences wrapped to (-pi, pi]);
+  samples (per control period; angle differences wrapped to [-pi, pi));
 * ``mean_abs_dthrottle``, ``mean_abs_dsteering``: mean |change| of the command acting in
   consecutive control periods (normalised units, [-1, 1] commands);
 * ``compute_median_s``, ``compute_p99_s``: of the planner's per-step call times;
@@ -91,42 +91,90 @@ def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dic
     only_b = sum(sb[k] and not sa[k] for k in common)
     both = [k for k in common if sa[k] and sb[k]]
     courses = sorted({k[0] for k in common})
-    diffs = np.array([np.mean([sa[k] for k in common if k[0] == c]) - np.mean([sb[k] for k in common if k[0] == c])
-                      for c in courses], float)
+    diffs = np.array([_success_fraction_diff([k for k in common if k[0] == c], sa, sb) for c in courses], float)
     timed = [k for k in both if ea[k].get("time_s") is not None and eb[k].get("time_s") is not None]
     ta = [ea[k]["time_s"] for k in timed]
     tb = [eb[k]["time_s"] for k in timed]
-    return {"a": a, "b": b, "n_common": len(common), "n_courses": len(courses), "only_a": only_a, "only_b": only_b,
-            "both": len(both), "p_value": mcnemar_exact(only_a, only_b),
-            "courses_a_better": int(np.sum(diffs > 0)), "courses_b_better": int(np.sum(diffs < 0)),
-            "mean_diff": float(diffs.mean()) if diffs.size else float("nan"),
-            "p_courses": wilcoxon_p(diffs),
-            "time_ratio": float(np.mean(ta) / np.mean(tb)) if timed else float("nan")}
+    out = {"a": a, "b": b, "n_common": len(common), "n_courses": len(courses), "only_a": only_a, "only_b": only_b,
+           "both": len(both), "p_value": mcnemar_exact(only_a, only_b),
+           "courses_a_better": int(np.sum(diffs > 0)), "courses_b_better": int(np.sum(diffs < 0)),
+           "mean_diff": float(diffs.mean()) if diffs.size else float("nan"),
+           "p_courses": wilcoxon_p(diffs),
+           "time_ratio": float(np.mean(ta) / np.mean(tb)) if timed else float("nan")}
+    # Attitude on the pairs both finished: over all valid episodes a planner's mean |pitch| says
+    # mostly how often it failed (a failed episode's is about three times a success's).
+    for key, name in (("mean_abs_roll_rad", "roll"), ("mean_abs_pitch_rad", "pitch")):
+        for side, eps in (("a", ea), ("b", eb)):
+            vals = [eps[k]["metrics"][key] for k in both if key in (eps[k].get("metrics") or {})]
+            out[f"{name}_both_{side}"] = float(np.mean(vals)) if vals and len(vals) == len(both) else float("nan")
+    return out
+
+
+def _success_fraction_diff(keys: Sequence[tuple[str, int]], sa: dict[tuple[str, int], bool],
+                           sb: dict[tuple[str, int], bool]) -> float:
+    """A's success fraction minus B's over one course's repeats, from the integer counts: the
+    difference of two float means is not exact (1 - 2/3 != 1/3 in float), and the rank test
+    must see equal differences as ties."""
+    return (sum(sa[k] for k in keys) - sum(sb[k] for k in keys)) / len(keys)
+
+
+WILCOXON_EXACT_MAX_N = 50  # exact null distribution up to here (float counts stay exact below 2**53)
 
 
 def wilcoxon_p(diffs: Sequence[float]) -> float:
-    """Two-sided Wilcoxon signed-rank p-value of paired differences (zeros dropped,
-    ``scipy.stats.wilcoxon``, exact for small samples without ties); 1.0 when every
-    difference is 0."""
-    d = np.asarray(diffs, float)
+    """Two-sided Wilcoxon signed-rank p-value of paired differences (zeros dropped); 1.0 when
+    every difference is 0.
+
+    Per-course differences of success fractions tie often (+1/3 on many courses), and scipy's
+    exact method assumes no ties while its permutation method enumerates the 2**n sign
+    patterns one by one (12 s for n = 16 here). Up to :data:`WILCOXON_EXACT_MAX_N` non-zero
+    differences the p-value is therefore the exact permutation distribution of the statistic
+    on mid-ranks (:func:`_signed_rank_exact_p`; equal to scipy's exact method without ties and
+    to its permutation method with them, tested); above it, scipy's normal approximation with
+    its tie correction."""
+    d = np.round(np.asarray(diffs, float), 12)  # float noise must not break ties (1 - 2/3 vs 1/3)
     d = d[d != 0]
     if d.size == 0:
         return 1.0
-    return float(stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided").pvalue)
+    if d.size <= WILCOXON_EXACT_MAX_N:
+        return _signed_rank_exact_p(d)
+    return float(stats.wilcoxon(d, zero_method="wilcox", alternative="two-sided", method="approx").pvalue)
+
+
+def _signed_rank_exact_p(d: np.ndarray) -> float:
+    """Two-sided p of the signed-rank statistic T+ (the sum of the mid-ranks of |d| where d > 0)
+    under the null that every sign is a fair coin: T+'s distribution is the product of the
+    generating functions (1 + x^r) over the ranks r, here on doubled mid-ranks (integers)."""
+    ranks2 = np.rint(2.0 * stats.rankdata(np.abs(d))).astype(np.int64)
+    counts = np.zeros(int(ranks2.sum()) + 1)
+    counts[0] = 1.0
+    for r in ranks2:
+        counts[r:] += counts[:-r].copy()  # ranks are >= 1, doubled >= 2
+    centre = ranks2.sum() / 2.0
+    observed = abs(float(ranks2[d > 0].sum()) - centre)
+    as_extreme = np.abs(np.arange(counts.size) - centre) >= observed - 1e-9
+    return float(min(1.0, counts[as_extreme].sum() / counts.sum()))
 
 
 def clustered_ci(values_by_cluster: Sequence[Sequence[float]], seed: int = 0, n_resamples: int = 2000
                  ) -> tuple[float, float]:
     """95 % percentile-bootstrap interval of the mean over all values, resampling whole
-    clusters (courses, each with its repeats); (nan, nan) with no values, the point itself
-    when it cannot vary (one cluster, or every value equal)."""
+    clusters (courses, each with its repeats); (nan, nan) with no values.
+
+    Where no resample can move the mean, the rate is still not known exactly. For successes
+    (values 0 / 1) the interval is then Wilson's: with one trial per cluster where every value
+    is equal (0/60 or 6/6; a course's repeats count as one, the cautious effective sample
+    size), and over the episodes where there is one cluster. Other values: the point itself."""
     groups = [np.asarray(g, float) for g in values_by_cluster if len(g)]
     if not groups:
         return float("nan"), float("nan")
     allv = np.concatenate(groups)
     point = float(allv.mean())
-    if len(groups) == 1 or np.ptp(allv) == 0:
-        return point, point
+    binary = bool(np.all((allv == 0) | (allv == 1)))
+    if len(groups) == 1:  # one course: nothing to resample over; its repeats are all there is
+        return wilson_interval(int(allv.sum()), allv.size) if binary else (point, point)
+    if np.ptp(allv) == 0:
+        return wilson_interval(int(point) * len(groups), len(groups)) if binary else (point, point)
     sums = np.array([g.sum() for g in groups])
     counts = np.array([g.size for g in groups], float)
     idx = np.arange(len(groups))

@@ -149,14 +149,16 @@ def refinement_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str]
 def paired_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str],
                  pairs: Sequence[tuple[str, str]] | None = None) -> str:
     """Pairs of planners (every pair, or ``pairs``) on their common (course, repeat) episodes:
-    only-A / only-B successes with the exact McNemar p-value (repeats counted as independent),
-    the courses on which A's / B's success fraction over the repeats was higher with the
-    Wilcoxon signed-rank p-value over courses (the course as the unit), and A's mean traversal
-    time over B's where both succeeded. (The planners drive the same courses with the same
-    seeds, so the paired tests separate them with fewer courses than two independent success
-    intervals would.)"""
+    only-A / only-B successes with the exact McNemar p-value (repeats counted as independent,
+    which they are not: optimistic), the courses on which A's / B's success fraction over the
+    repeats was higher with the Wilcoxon signed-rank p-value over courses (the course as the
+    unit: the test to read), A's mean traversal time over B's and the mean |roll| and |pitch| of
+    each where both succeeded (over all episodes those mostly count the failures). (The
+    planners drive the same courses with the same seeds, so the paired tests separate them with
+    fewer courses than two independent success intervals would.)"""
     lines = ["| A | B | episodes | both succeed | only A | only B | McNemar exact p | courses | A better "
-             "| B better | mean diff | Wilcoxon p (courses) | time A / B |", "|" + "---|" * 13]
+             "| B better | mean diff | Wilcoxon p (courses) | time A / B | |roll| A / B [deg] | |pitch| A / B [deg] |",
+             "|" + "---|" * 15]
     todo = list(pairs) if pairs is not None else [(a, b) for i, a in enumerate(planners) for b in planners[i + 1:]]
     for a, b in todo:
         r = paired_comparison(episodes, a, b)
@@ -165,12 +167,17 @@ def paired_table(episodes: Sequence[dict[str, Any]], planners: Sequence[str],
             lines.append(f"| {a} | {b} | {r['n_common']} | {r['both']} | {r['only_a']} | {r['only_b']} "
                          f"| {r['p_value']:.3g} | {r['n_courses']} | {r['courses_a_better']} "
                          f"| {r['courses_b_better']} | {100 * r['mean_diff']:+.0f} pts | {r['p_courses']:.3g} "
-                         f"| {ratio} |")
+                         f"| {ratio} | {_both_deg(r, 'roll')} | {_both_deg(r, 'pitch')} |")
     return "\n".join(lines) + "\n"
 
 
+def _both_deg(r: dict[str, Any], name: str) -> str:
+    a, b = r[f"{name}_both_a"], r[f"{name}_both_b"]
+    return "-" if math.isnan(a) or math.isnan(b) else f"{math.degrees(a):.1f} / {math.degrees(b):.1f}"
+
+
 def plot_summary(out_dir: Path, episodes: Sequence[dict[str, Any]], summary: dict[str, dict[str, Any]]) -> list[Path]:
-    """success.png (rates with Wilson 95 % intervals), time.png (box plot of successful
+    """success.png (rates with their course-clustered 95 % intervals, as in the table), time.png (box plot of successful
     traversal times), attitude.png (mean |roll|, |pitch| per planner, mean ± std)."""
     import matplotlib
 
@@ -186,8 +193,9 @@ def plot_summary(out_dir: Path, episodes: Sequence[dict[str, Any]], summary: dic
 
     fig, ax = plt.subplots(figsize=(width, 4), constrained_layout=True)
     rate = np.array([summary[p]["success_rate"] for p in names])
-    lo = np.array([summary[p]["success_ci_lo"] for p in names])
-    hi = np.array([summary[p]["success_ci_hi"] for p in names])
+    # the clustered interval (the table's): Wilson's treats a course's repeats as independent
+    lo = np.array([summary[p].get("success_cluster_ci_lo", summary[p]["success_ci_lo"]) for p in names])
+    hi = np.array([summary[p].get("success_cluster_ci_hi", summary[p]["success_ci_hi"]) for p in names])
     ax.bar(x, rate, color="tab:blue", alpha=0.8)
     ax.errorbar(x, rate, yerr=[rate - lo, hi - rate], fmt="none", ecolor="k", capsize=5)
     for i, p in enumerate(names):
@@ -195,7 +203,7 @@ def plot_summary(out_dir: Path, episodes: Sequence[dict[str, Any]], summary: dic
                 bbox={"facecolor": "w", "alpha": 0.7, "lw": 0})
     ax.set_xticks(x, names, rotation=20)
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success rate (Wilson 95 % CI)")
+    ax.set_ylabel("success rate (95 % CI, courses resampled)")
     paths.append(out_dir / "success.png")
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)

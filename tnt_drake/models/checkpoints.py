@@ -40,7 +40,7 @@ from typing import Any, TypeVar
 import torch
 from torch import nn
 
-from tnt_drake.atomic import atomic_write, file_sha256
+from tnt_drake.atomic import atomic_write, file_sha256, finished_files
 from tnt_drake.config import unknown_keys
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.paths import MODELS_DIR
@@ -83,7 +83,7 @@ def resolve_model_path(path: str | os.PathLike[str]) -> Path:
 def write_manifest(folder: str | os.PathLike[str] | None = None) -> Path:
     """(Re)write ``folder/MANIFEST.json`` with the sha256 and size of every ``*.pt`` in it."""
     folder = Path(folder) if folder is not None else models_dir()
-    files = {p.name: {"sha256": file_sha256(p), "bytes": p.stat().st_size} for p in sorted(folder.glob("*.pt"))}
+    files = {p.name: {"sha256": file_sha256(p), "bytes": p.stat().st_size} for p in finished_files(folder, "*.pt")}
     text = json.dumps({"format": "tnt-drake-models-manifest", "files": files}, indent=2) + "\n"
     return atomic_write(folder / MANIFEST_NAME, lambda fh: fh.write(text.encode()))
 

@@ -72,7 +72,7 @@ import numpy as np
 import torch
 
 from tnt_drake import shutdown
-from tnt_drake.atomic import file_sha256
+from tnt_drake.atomic import file_sha256, finished_files
 from tnt_drake.data.progress import Progress
 from tnt_drake.data.shards import atomic_savez
 from tnt_drake.data.terrains import map_sha256
@@ -248,7 +248,7 @@ def map_files(root: str | os.PathLike[str]) -> list[Path]:
     if not root.is_dir():
         raise InvalidInputError(f"--data must be a dataset folder or a folder of .npz maps, got {root}")
     terrains = root / "terrains"
-    files = sorted((terrains if terrains.is_dir() else root).glob("*.npz"))
+    files = finished_files(terrains if terrains.is_dir() else root, "*.npz")  # not a killed writer's .tmp-*
     if not files:
         raise InvalidInputError(f"{root} holds no elevation maps (.npz in {root}/terrains or {root})")
     return files
