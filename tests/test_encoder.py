@@ -396,3 +396,18 @@ def test_inference_layout_is_channels_last_in_eval_only():
                if p.shape[2:] != (1, 1))
     net.train()
     assert all(p.is_contiguous() for p in convs)
+
+
+def test_train_encoder_refuses_an_empty_test_split(tmp_path, capsys):
+    """The card's test metrics must come from maps nothing was chosen on; with no test map they
+    had silently been the early-stopping (validation) maps'. Refused before any map is loaded."""
+    from tnt_drake.cli.main import main as cli_main
+    from tnt_drake.data.dataset import split_terrains
+
+    names = ["m3_0", "m3_1"]  # split seed 0: one train map, one validation map, no test map
+    assert split_terrains(names, 0) == {"train": ["m3_1"], "val": ["m3_0"], "test": []}
+    for name in names:
+        _map((32, 32), 0.008).save(tmp_path / f"{name}.npz")
+    rc = cli_main(["train", "encoder", "--data", str(tmp_path), "--out", str(tmp_path / "out"), "--epochs", "1"])
+    assert rc == 2 and "the test split of" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

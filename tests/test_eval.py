@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import time
 
 import numpy as np
@@ -455,3 +456,16 @@ def test_scipy_wilson_and_mcnemar_equal_the_old_formulas():
                 assert mcnemar_exact(b, c) == pytest.approx(_mcnemar_formula(b, c), rel=1e-12), (b, c)
     assert mcnemar_exact(10, 2) == pytest.approx(_mcnemar_formula(10, 2), rel=1e-12)  # README: p = 0.04
     assert mcnemar_exact(90, 110) == pytest.approx(_mcnemar_formula(90, 110), rel=1e-12)
+
+
+def test_a_second_evaluation_into_the_same_folder_is_refused(tmp_path, capsys):
+    """One run per folder (it owns the episodes' temp files it clears): exit 2 naming the holder."""
+    from tnt_drake.data.lock import acquire_folder_lock
+
+    out = tmp_path / "ev"
+    (out / "episodes").mkdir(parents=True)
+    with acquire_folder_lock(out, "evaluation"):
+        rc = cli_main(["evaluate", "--planners", "astar", "--courses", "1", "--seeds", "1", "--timeout-s", "1",
+                       "--no-plots", "--out", str(out)])
+        assert rc == 2 and f"in use by pid {os.getpid()}" in capsys.readouterr().err
+    assert not list((out / "episodes").iterdir())

@@ -843,10 +843,10 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
     torch.set_num_threads(args.threads)
     stems = [f.stem for f in map_files(args.data)]
     splits = split_terrains(stems, args.split_seed)
+    for k in ("train", "val", "test"):  # the card's test metrics come from maps nothing chose on
+        if not splits[k]:
+            raise ConfigError(f"the {k} split of {args.data} is empty ({len(stems)} maps); label more maps")
     maps = {k: load_labelled_maps(args.data, v) for k, v in splits.items()}
-    for k in ("train", "val"):
-        if not maps[k]:
-            raise ConfigError(f"the {k} split of {args.data} is empty; label more maps")
     strides = sorted({ex.stride for v in maps.values() for ex in v})
     sys.stderr.write(f"train encoder: {', '.join(f'{k} {len(v)}' for k, v in maps.items())} maps, label stride "
                      f"{strides}\n")
@@ -855,7 +855,7 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
         else EncoderConfig()
     net, result = train_encoder_on_labels(config, maps["train"], maps["val"], train_cfg, args.crop,
                                           args.crops_per_map, args.work_dir / "encoder-last.pt", args.resume)
-    test = maps["test"] or maps["val"]
+    test = maps["test"]
     metrics = evaluate_encoder(net, test)
     command = (f"tnt-drake train encoder --data {args.data} --out {args.out} --epochs {args.epochs} --max-minutes "
                f"{args.max_minutes:g} --seed {args.seed} --split-seed {args.split_seed} --lr {args.lr:g} "

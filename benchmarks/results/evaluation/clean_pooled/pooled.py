@@ -28,6 +28,7 @@ from pathlib import Path
 from tnt_drake.eval.metrics import clustered_ci, paired_comparison
 
 PAIRS = (("tnt_tal_mppi", "tal_mppi"), ("tnt_mppi", "qs_mppi"))
+ATTITUDE = ("mean_abs_roll_rad", "mean_abs_pitch_rad")
 
 
 def group(e: dict) -> str:
@@ -51,7 +52,8 @@ def episodes_of(run: str) -> list[dict]:
         return [{"planner": r["planner"], "course": {"course_id": r["course"]},
                  "group": "scans" if r["group"] == "map" else r["group"],  # a user map: the real scans here
                  "repeat": int(r["repeat"]), "outcome": r["outcome"],
-                 "time_s": float(r["time_s"]) if r["time_s"] else None}
+                 "time_s": float(r["time_s"]) if r["time_s"] else None,
+                 "metrics": {k: float(r[k]) for k in ATTITUDE if r.get(k)}}
                 for r in rows if r["row"] == "episode"]
     return [json.loads(Path(f).read_text()) for f in sorted(glob.glob(f"{run}/episodes/*.json"))]
 
@@ -85,9 +87,12 @@ def row(episodes: list[dict], a: str, b: str, label: str) -> str:
     lo, hi = clustered_ci(list(by_course.values()))
     n = pc["n_common"]
     diff = 100.0 * (pc["only_a"] - pc["only_b"]) / n
+    deg = 57.29577951308232
     return (f"| `{a}` vs `{b}` | {label} | {n} | {diff:+.1f} | {100 * lo:+.1f} to {100 * hi:+.1f} | "
-            f"{pc['only_a']} / {pc['only_b']} | {pc['p_value']:.2g} | {pc['courses_a_better']} / "
-            f"{pc['courses_b_better']} ({pc['p_courses']:.2g}) | {pc['time_ratio']:.3f} |")
+            f"{pc['courses_a_better']} / {pc['courses_b_better']} ({pc['p_courses']:.2g}) | "
+            f"{pc['only_a']} / {pc['only_b']} | {pc['p_value']:.2g} | {pc['time_ratio']:.3f} | "
+            f"{deg * pc['roll_both_a']:.1f} / {deg * pc['roll_both_b']:.1f} | "
+            f"{deg * pc['pitch_both_a']:.1f} / {deg * pc['pitch_both_b']:.1f} |")
 
 
 def main(folders: list[str]) -> int:
@@ -95,11 +100,13 @@ def main(folders: list[str]) -> int:
     print("# The paper's pairs pooled over issue 15's clean runs\n")
     print(f"Runs: {', '.join(f'`{f}`' for f in folders)} (one clean course seed each; the same presets and models). "
           "Pooled: every episode pair of the runs; the interval is a 95 % percentile bootstrap of the success "
-          "difference resampling courses with their repeats (a scan counts as one course over the runs); McNemar exact over the episode pairs, Wilcoxon "
-          "signed-rank over the courses; time ratio on the pairs both finished.\n")
-    print("| pair | courses | episode pairs | A - B [pts] | 95 % interval (courses) | only A / only B | McNemar p "
-          "| courses A / B better (Wilcoxon p) | time A / B |")
-    print("|---|---|--:|--:|--:|--:|--:|--:|--:|")
+          "difference resampling courses with their repeats (a scan counts as one course over the runs); the paired "
+          "test is the Wilcoxon signed-rank test over the courses (exact with ties, session 21), the course being the "
+          "unit; McNemar exact over the episode pairs, which counts a course's repeats as independent, is the "
+          "optimistic second; time ratio and mean |roll| / |pitch| on the pairs both finished.\n")
+    print("| pair | courses | episode pairs | A - B [pts] | 95 % interval (courses) | courses A / B better (Wilcoxon p) "
+          "| only A / only B | McNemar p | time A / B | |roll| A / B [deg] | |pitch| A / B [deg] |")
+    print("|---|---|--:|--:|--:|--:|--:|--:|--:|--:|--:|")
     for a, b in PAIRS:
         print(row(episodes, a, b, "all"))
         for g in ("easy", "medium", "hard", "scans"):
