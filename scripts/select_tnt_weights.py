@@ -42,6 +42,7 @@ import numpy as np
 from tnt_drake.api.presets import PRESETS_PATH_ENV, load_preset
 from tnt_drake.cli.main import main as cli_main
 from tnt_drake.eval.closed_loop import load_episodes
+from tnt_drake.eval.courses import SPENT_COURSE_SEEDS, VALIDATION_COURSE_SEEDS
 from tnt_drake.models.tnt.labels import CHANNELS
 from tnt_drake.traversability.tnt import ChannelWeights, blend_with_roll_pitch, load_weights
 
@@ -115,8 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--write", type=Path, default=None, help="write the chosen weights here")
     args = ap.parse_args(argv)
-    if args.course_seed == 0:
-        raise SystemExit("--course-seed 0 is the report's course set: select on another seed")
+    if args.course_seed in SPENT_COURSE_SEEDS:
+        raise SystemExit(f"--course-seed {args.course_seed} is a report course set ({SPENT_COURSE_SEEDS[args.course_seed]}): "
+                         f"select on a validation seed ({', '.join(map(str, sorted(VALIDATION_COURSE_SEEDS)))})")
     alphas = [float(a) for a in args.alphas.split(",") if a.strip()]
     if not alphas or any(not 0.0 <= a <= 1.0 for a in alphas):
         raise SystemExit(f"--alphas must be values in [0, 1], got {args.alphas!r}")

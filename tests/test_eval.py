@@ -302,6 +302,7 @@ def test_evaluate_end_to_end_and_resume(tmp_path, capsys):
     assert cli_main(args) == 0
     err = capsys.readouterr().err
     assert "1 to run, 0 already finished" in err and "1/1 astar on c0" in err and " r0: " in err
+    assert "note: course seed 0 was used before: the report courses" in err
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert [r["row"] for r in rows] == ["episode", "planner"]
     assert rows[0]["planner"] == "astar" and rows[0]["course"].startswith("c0") and rows[0]["repeat"] == "0"

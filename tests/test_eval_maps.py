@@ -527,3 +527,23 @@ def test_generated_courses_replace_rejections_by_kind_and_skip_a_shipped_map_tha
     assert {g: groups.count(g) for g in set(groups)} == {"easy": 3, "medium": 3, "hard": 3, "shipped": 3}
     assert 23 not in tried  # testbed_hard again at index 23: skipped
     assert tried == sorted(tried) and max(tried) == 15
+
+
+def test_the_course_seed_ledger_is_the_docs_one_and_guards_selection(tmp_path, capsys):
+    import importlib.util
+    import re
+
+    from tnt_drake.eval.courses import SPENT_COURSE_SEEDS, VALIDATION_COURSE_SEEDS, course_seed_use
+
+    assert not set(SPENT_COURSE_SEEDS) & set(VALIDATION_COURSE_SEEDS)
+    docs = (ROOT / "docs" / "evaluation.md").read_text()
+    nxt = int(re.search(r"The next clean check needs course seed (\d+) or\s+above", docs).group(1))
+    assert nxt == max(SPENT_COURSE_SEEDS | VALIDATION_COURSE_SEEDS) + 1
+    assert course_seed_use(nxt) is None and "validation" in course_seed_use(1)
+    spec = importlib.util.spec_from_file_location("select_tnt_weights", ROOT / "scripts" / "select_tnt_weights.py")
+    select = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(select)
+    for seed in (0, 5, 9):
+        with pytest.raises(SystemExit, match=f"--course-seed {seed} is a report course set"):
+            select.main(["--course-seed", str(seed), "--out", str(tmp_path / "sel")])
+    assert not (tmp_path / "sel").exists()

@@ -113,7 +113,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
     # lazy: a command's stack loads only when it runs (tnt-drake --help and other commands stay fast)
     from tnt_drake.eval.closed_loop import ClosedLoopConfig, load_episodes, run_evaluation
     from tnt_drake.eval.courses import (
+        SPENT_COURSE_SEEDS,
         check_held_out,
+        course_seed_use,
         courses_table,
         generated_courses,
         load_courses_file,
@@ -164,6 +166,11 @@ def run_evaluate(args: argparse.Namespace) -> int:
         rejected = r + rejected
     training = training_terrains()
     check_held_out(courses, *training)
+    used = course_seed_use(args.course_seed) if n_generated else None
+    if used is not None:  # not an error: validation runs and reruns use known seeds on purpose
+        sys.stderr.write(f"[evaluate] note: course seed {args.course_seed} was used before: {used} "
+                         f"(docs/evaluation.md); a clean check needs a seed never used "
+                         f"(> {max(SPENT_COURSE_SEEDS)})\n")
     for cid, why in rejected:
         sys.stderr.write(f"[evaluate] rejected course {cid}: {why}\n")
     if not courses:

@@ -68,6 +68,21 @@ GENERATED_DIFFICULTIES = (0.25, 0.35, 0.45)
 SHIPPED_COURSES = ("testbed_medium", "testbed_easy", "testbed_hard")
 SHIPPED_EVERY = 4  # course i is a shipped map when i % SHIPPED_EVERY == SHIPPED_EVERY - 1
 EDGE_MARGIN_M = 0.4  # start / goal distance from the west / east edges (as api.planning.default_start_goal)
+
+# What each generated course seed has been used for (the ledger of docs/evaluation.md). A choice
+# made on a seed's episodes spends it for reporting; validation seeds are where choices are made.
+VALIDATION_COURSE_SEEDS = {1: "validation (channel weights, recovery)",
+                           3: "validation from session 15 on (a fresh check in session 13)"}
+SPENT_COURSE_SEEDS = {0: "the report courses of sessions 6-13, spent by choices made on them (sessions 5, 12)",
+                      2: "a fresh check (session 10)",
+                      4: "clean run (session 14)", 5: "clean run (session 15)", 6: "clean run (session 16)",
+                      7: "clean run (session 17)", 8: "clean run (session 19)",
+                      9: "the learned-channel ablation (session 21)"}
+
+
+def course_seed_use(seed: int) -> str | None:
+    """What course seed ``seed`` was used for before (None: never; a clean check may use it)."""
+    return VALIDATION_COURSE_SEEDS.get(seed) or SPENT_COURSE_SEEDS.get(seed)
 SIDE_MARGIN_M = 0.45  # ... and this far from the north / south edges (the vehicle is ~0.3 m wide)
 MAX_START_TILT_RAD = math.radians(10.0)  # quasi-static |roll|, |pitch| allowed at the start and goal
 MAX_GOAL_TILT_RAD = math.radians(20.0)  # settled |roll|, |pitch| allowed at the goal (it need only be reachable)
