@@ -29,6 +29,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
+from tnt_drake.models.kinodynamics.train import TALTrainConfig  # noqa: E402
+
 NAMES = ("tal", "wmvct", "dvel", "dpose", "encoder")
 SECTION = "## Curves"
 
@@ -87,6 +89,12 @@ def table(hist: list[dict[str, float]], best: int) -> list[str]:
     return rows
 
 
+# What each model's validation loss is taken over (TAL validates on a fixed, evenly spread
+# subset of the validation split's start rows: TALTrainConfig.val_rows)
+VAL_LOSS_OVER = {"": "the full validation split",
+                 "tal": f"{TALTrainConfig().val_rows:,} evenly spread start rows of the validation split"}
+
+
 def add_to_card(card: Path, rows: list[str], source: str, png: Path) -> None:
     text = card.read_text()
     if SECTION in text:  # replace an earlier curves section (idempotent)
@@ -94,8 +102,8 @@ def add_to_card(card: Path, rows: list[str], source: str, png: Path) -> None:
         nxt = rest.find("\n## ")
         text = head + (rest[nxt + 1:] if nxt >= 0 else "")
     body = [SECTION, "", f"Losses per epoch (from {source}; plot: `{png}`). Train loss is the mean over the "
-            "epoch's batches, val loss the full validation split after the epoch; the weights are the best epoch's.",
-            "", *rows, ""]
+            f"epoch's batches, val loss {VAL_LOSS_OVER.get(card.stem, VAL_LOSS_OVER[''])} after the epoch; the "
+            "weights are the best epoch's.", "", *rows, ""]
     card.write_text(text.rstrip("\n") + "\n\n" + "\n".join(body))
 
 
