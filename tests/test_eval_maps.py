@@ -399,6 +399,8 @@ def test_paired_comparison_differences_tie_exactly_and_attitude_is_over_pairs_bo
             eps += [rec("a", f"c{c}", r, a_ok, 0.1 if a_ok else 0.5), rec("b", f"c{c}", r, b_ok, 0.1 if b_ok else 0.3)]
     eps += [rec("a", "c7", r, r > 0, 0.1) for r in range(3)] + [rec("b", "c7", r, True, 0.2) for r in range(3)]
     res = paired_comparison(eps, "a", "b")
+    with pytest.raises(InvalidInputError, match="two a episodes on course c0, repeat 0"):
+        paired_comparison([*eps, eps[0]], "a", "b")  # e.g. two runs pooled without renaming their courses
     assert res["courses_a_better"] == 7 and res["courses_b_better"] == 1
     assert res["p_courses"] == pytest.approx(18 / 256)  # the seven +1/3 tie (float means would not)
     # pairs both finished: courses 0-3 repeats 0-1 (a 0.1, b 0.1) and c7 repeats 1-2 (a 0.1, b 0.2)

@@ -81,7 +81,14 @@ def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dic
     of one course are not). ``time_ratio``: mean traversal time of ``a`` over ``b``'s on the
     pairs both succeeded on (NaN if none)."""
     def by_key(name: str) -> dict[tuple[str, int], dict[str, Any]]:
-        return {_key(e): e for e in episodes if e["planner"] == name and e.get("valid", True)}
+        out: dict[tuple[str, int], dict[str, Any]] = {}
+        for e in episodes:
+            if e["planner"] == name and e.get("valid", True):
+                if _key(e) in out:  # pooling runs must renumber: a silent overwrite would drop a pair
+                    raise InvalidInputError(f"two {name} episodes on course {_key(e)[0]}, repeat {_key(e)[1]}; "
+                                            "give each (course, repeat) once (pooled runs: prefix the course ids)")
+                out[_key(e)] = e
+        return out
 
     ea, eb = by_key(a), by_key(b)
     common = sorted(set(ea) & set(eb))
