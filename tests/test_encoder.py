@@ -256,7 +256,12 @@ def test_pipeline_collect_train_label_encode_cost(tmp_path):
     assert np.isfinite(load_labels(first).labels).all()
     q = argparse.ArgumentParser()
     tnt_cmd.add_encoder_args(q)
+    assert tnt_cmd.train_encoder(q.parse_args([*common, "--epochs", "2", "--crop", "16", "--no-eval",
+                                               "--out", str(tmp_path / "candidate")])) == 0
+    card = (tmp_path / "candidate" / "encoder.md").read_text()
+    assert "Not computed (`--no-eval`)" in card and "test R^2" not in card and "--no-eval`" in card
     assert tnt_cmd.train_encoder(q.parse_args([*common, "--epochs", "2", "--crop", "16"])) == 0
+    assert "| roll | " in (out / "encoder.md").read_text()  # scored: the per-channel table
     emap = ElevationMap.load(ds / "terrains" / f"{first.stem}.npz")
     cm = TntEstimator(out / "encoder.pt").costmap(emap)
     assert cm.shape == emap.shape and 0.0 <= float(cm.cost.min()) <= float(cm.cost.max()) <= 1.0

@@ -189,6 +189,9 @@ def add_encoder_args(p: argparse.ArgumentParser) -> None:
                         "(tnt_drake.models.tnt.map_encoder.MapEncoderV2)")
     p.add_argument("--width", type=int, default=None,
                    help="channels of the v2 encoder's convolution stack (default 8, the shipped width; v2 only)")
+    p.add_argument("--no-eval", action="store_true",
+                   help="do not score the held-out test maps (for candidates trained before a choice: their test "
+                        "scores would be a look at the report data)")
 
 
 def train_encoder(args: argparse.Namespace) -> int:

@@ -855,20 +855,30 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
         else EncoderConfig()
     net, result = train_encoder_on_labels(config, maps["train"], maps["val"], train_cfg, args.crop,
                                           args.crops_per_map, args.work_dir / "encoder-last.pt", args.resume)
-    test = maps["test"]
-    metrics = evaluate_encoder(net, test)
+    # --no-eval: a candidate among several, trained before the choice; its test maps stay unseen
+    # until the choice is made (then rerun the chosen command without it). A test score printed
+    # for every candidate is a look at the report data.
+    no_eval = bool(getattr(args, "no_eval", False))
+    metrics = None if no_eval else evaluate_encoder(net, maps["test"])
     command = (f"tnt-drake train encoder --data {args.data} --out {args.out} --epochs {args.epochs} --max-minutes "
                f"{args.max_minutes:g} --seed {args.seed} --split-seed {args.split_seed} --lr {args.lr:g} "
                f"--patience {args.patience} --crop {args.crop} --crops-per-map {args.crops_per_map} "
-               f"--threads {args.threads}" + (f" --arch {arch} --width {config.channels[0]}" if arch != "v1" else ""))
+               f"--threads {args.threads}" + (f" --arch {arch} --width {config.channels[0]}" if arch != "v1" else "")
+               + (" --no-eval" if no_eval else ""))
     meta = {"dataset": str(args.data), "command": command, "date": date, "test_metrics": metrics,
             "label_strides": strides, "maps": {k: len(v) for k, v in maps.items()},
             "best_epoch": result.best_epoch, "epochs_run": result.epochs_run, "stopped": result.stopped}
     args.out.mkdir(parents=True, exist_ok=True)
     path = save_model_file(args.out / "encoder.pt", KIND, config.to_dict(), net.state_dict(), meta)
-    table = ["| channel | test R^2 | RMSE | label std |", "|---|---|---|---|"]
-    table += [f"| {c} | {v['r2']:.3f} | {v['rmse']:.4g} | {v['label_std']:.4g} |"
-              for c, v in metrics["per_channel"].items()]
+    if metrics is None:
+        test_section = (f"Not computed (`--no-eval`): the {len(maps['test'])} test maps were not looked at. Score the "
+                        "chosen candidate on them once the choice is made.")
+    else:
+        table = ["| channel | test R^2 | RMSE | label std |", "|---|---|---|---|"]
+        table += [f"| {c} | {v['r2']:.3f} | {v['rmse']:.4g} | {v['label_std']:.4g} |"
+                  for c, v in metrics["per_channel"].items()]
+        test_section = (f"{metrics['cells']} labelled cells on {metrics['maps']} maps; mean R^2 "
+                        f"{metrics['mean_r2']:.3f}, normalised MSE {metrics['normalised_mse']:.3f}.\n\n" + "\n".join(table))
     about = ((
         "Version 2 (`MapEncoderV2`): a stride-1 stack of dilated residual 3x3 convolutions (replicate padding) on "
         "the map's stride-4 grid (3.2 cm on 8 mm maps) after a Gaussian anti-aliasing low-pass, fed with locally "
@@ -891,12 +901,12 @@ def run_encoder_training(args: argparse.Namespace, train_cfg: TrainConfig, date:
         "Command": f"`{command}`",
         "Model": {"config": config.to_dict(), "parameters": sum(p.numel() for p in net.parameters()),
                   "file bytes": file_size_bytes(path)},
-        "Held-out test metrics (maps never seen in training)": (
-            f"{metrics['cells']} labelled cells on {metrics['maps']} maps; mean R^2 {metrics['mean_r2']:.3f}, "
-            f"normalised MSE {metrics['normalised_mse']:.3f}.\n\n" + "\n".join(table)),
+        "Held-out test metrics (maps never seen in training)": test_section,
         "Training": {"epochs run": result.epochs_run, "best epoch": result.best_epoch, "stopped": result.stopped,
                      "wall time s": round(result.wall_s, 1), "best val MSE (normalised)": round(result.best_val, 4)},
         "Date": date,
     })
-    sys.stderr.write(f"train encoder: wrote {path} (test mean R^2 {metrics['mean_r2']:.3f})\n")
+    sys.stderr.write(f"train encoder: wrote {path} "
+                     + ("(test maps not scored: --no-eval)\n" if metrics is None else
+                        f"(test mean R^2 {metrics['mean_r2']:.3f})\n"))
     return 0
