@@ -752,3 +752,54 @@ def test_every_sample_infinite_keeps_the_nominal_and_bad_nominals_are_refused():
         mppi.set_nominal(torch.zeros(5, 2))
     with pytest.raises(InvalidInputError, match="finite"):
         mppi.set_nominal(torch.full((4, 2), math.nan))
+
+
+def test_a_closed_loop_iteration_with_no_finite_sample_reports_an_infinite_cost():
+    """evaluate_final=False (the closed-loop command path) weighs the finite samples: with none,
+    the cost is unknown (inf), not 0, the best possible value (as evaluate_final=True says)."""
+    import math
+
+    from tnt_drake.vehicle.dynamics import NX
+    from tnt_drake.vehicle.model import KinematicAckermann
+
+    class NaNCost:
+        def rollout_cost(self, states, controls, u_prev):
+            return torch.full((controls.shape[0],), math.nan, dtype=controls.dtype)
+
+    m = MPPI(KinematicAckermann(), NaNCost(), MPPIConfig(num_samples=16, horizon=4, fused=False))
+    for final in (False, True):
+        assert m.optimize(torch.zeros(NX), torch.zeros(2), 1, evaluate_final=final).cost == math.inf
+
+
+def test_the_lethal_mask_reads_cells_past_float32s_integer_range():
+    """Flat index row * w + col above 2**24 is odd-unrepresentable in float32 (MPPI's dtype):
+    a lethal cell there was never read on the torch path (CUDA, fused=False)."""
+    from tnt_drake.planners.costs import CellMask
+
+    h = w = 5001
+    mask = np.zeros((h, w), bool)
+    mask[4000, 3001] = True  # flat index 20,007,001
+    cm = CellMask(mask, 0.05, (0.0, 0.0))
+    pts = torch.tensor([[3001.5 * 0.05, 4000.5 * 0.05], [3000.5 * 0.05, 4000.5 * 0.05]])
+    for dtype in (torch.float32, torch.float64):
+        assert cm.at(pts.to(dtype)).tolist() == [True, False]
+
+
+def test_the_coarse_cost_to_go_covers_the_whole_fine_map():
+    """The coarse grid's short edges fall inside a 31 x 13.4 m map: a terminal state or a goal in
+    that strip is on the map (astar's coarse mode keeps the fine bounds), not charged the off-map
+    fill value (185.6 against 6.2) or refused, as when the coarsened map was searched as a fine one."""
+    from tnt_drake.costfield import GridField
+    from tnt_drake.planners.astar import cost_to_go
+    from tnt_drake.planners.costs import build_cost_model
+    from tnt_drake.traversability.costmap import Costmap
+
+    cmap = Costmap(np.zeros((134, 310), np.float32), np.zeros((134, 310), bool), 0.1, (0.0, 0.0))
+    field = GridField.from_costmap(cmap, interp="bilinear")
+    cm = build_cost_model(cmap, field, 0.1, goal_xy=(15.0, 6.7))
+    ctg = cm.terminal_terms[0].lookup
+    assert ctg.bounds_xy == cmap.bounds
+    pts = torch.tensor([[15.0, 0.1], [15.0, 0.3], [15.0, 13.3]])
+    ref = cost_to_go(cmap, (15.0, 6.7), coarse=True).lookup(pts)
+    assert torch.allclose(ctg.lookup(pts), ref) and float(ref.max()) < 10.0
+    build_cost_model(cmap, field, 0.1, goal_xy=(15.0, 0.1))  # a goal in the strip: on the map

@@ -941,3 +941,60 @@ def test_a_warm_start_continues_the_previous_refinement_from_the_robot(flat_mode
     # the robot has left the trajectory, or too little of it is left ahead
     assert warm_start_continuing(prev, flat_model, path, (0.6, 1.3, 0.0), goal) is None
     assert warm_start_continuing(prev, flat_model, path, tuple(end), goal) is None
+
+
+def _westward_warm_start():
+    """A previous trajectory heading west with its yaw unwrapped past pi (as rollouts keep it),
+    continued from the robot's pose, whose yaw is reported wrapped (simulator, ROS)."""
+    from tnt_drake.planners.refine import warm_start_continuing
+    from tnt_drake.terrain.elevation_map import ElevationMap
+    from tnt_drake.traversability.quasi_static_costmap import quasi_static_costmap
+
+    emap = ElevationMap(np.zeros((100, 200), np.float32), 0.02)
+    model = QuasiStatic6DoF(emap)
+    n, dt, yaw = 30, 0.1, math.pi + 0.05
+    xs = 3.5 - 0.05 * np.arange(n + 1) * math.cos(0.05)
+    ys = 1.0 - 0.05 * np.arange(n + 1) * math.sin(0.05)
+    prev = WarmStart(dt * np.arange(n + 1), np.stack([xs, ys, np.full(n + 1, yaw)], 1),
+                     np.tile([0.5 / model.params.max_speed_mps, 0.0], (n, 1)))
+    start = (float(xs[3]), float(ys[3]), yaw - 2 * math.pi)
+    goal = (float(xs[-1]), float(ys[-1]))
+    warm = warm_start_continuing(prev, model, np.stack([xs[3:], ys[3:]], 1), start, goal)
+    return model, quasi_static_costmap(emap), warm, start, goal
+
+
+def test_a_warm_start_on_another_yaw_branch_than_the_start_refines():
+    """Near +-pi the closed-loop warm start's yaw (unwrapped) and the robot's (wrapped) differ by
+    2 pi: the check compares yaw modulo 2 pi, and the NLP starts on the start's branch (it had
+    begun with a 2 pi jump between its first two knots, and SNOPT did not converge)."""
+    from tnt_drake.planners.refine import initial_guess
+
+    model, cmap, warm, start, goal = _westward_warm_start()
+    assert abs(warm.states[0, 2] - start[2] - 2 * math.pi) < 1e-9  # the two branches
+    cfg = RefineConfig(knots=12, max_time_s=8.0)
+    prob = RefineProblem.from_costmap(model, cmap, start, goal, cfg)
+    assert prob.check(warm.t, warm.states, warm.controls).violations == {}
+    tr = prob.transcribe(10.0)
+    _, z0 = initial_guess(tr, warm)
+    assert float(np.abs(tr.constraint_values(z0)["dynamics"]).max()) < 1e-9
+    res = refine(prob, warm)
+    assert res.status == "ok" and res.cost < res.warm_start_cost
+
+
+def test_the_check_compares_yaw_modulo_two_pi():
+    model = KinematicAckermann()
+    x, U, X = np.array([3.0, 1.0, math.pi - 0.2]), np.tile([0.4, 0.6], (20, 1)), []
+    X.append(x)
+    for k in range(20):
+        x = model.planar_step_with_jacobians(x[None], U[k:k + 1])[0][0]
+        X.append(x)
+    X = np.array(X)
+    wrapped = X.copy()
+    wrapped[:, 2] = (wrapped[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    assert np.ptp(wrapped[:, 2]) > 6  # it does cross pi
+    prob = RefineProblem(model, X[0], X[-1, :2], RefineConfig())
+    t = 0.1 * np.arange(21)
+    assert prob.check(t, X, U).violations == {} and prob.check(t, wrapped, U).violations == {}
+    bad = X.copy()
+    bad[5, 2] += 0.1  # a real yaw error still counts
+    assert "dynamics" in prob.check(t, bad, U).violations

@@ -458,3 +458,15 @@ def test_plain_mppi_carries_its_controls_across_a_map_update(monkeypatch) -> Non
     monkeypatch.setattr(MPPI, "set_nominal", spy)
     s.update_map(flat(), (0.3, 0.6, 0.0))
     assert torch.equal(seen["nominal"], before) and bool(before.abs().sum() > 0)
+
+
+def test_the_session_keeps_its_own_copy_of_the_pose():
+    """A robot loop that reuses its pose buffer must not move the pose a later set_goal() re-plans from."""
+    emap = ElevationMap(np.zeros((60, 150), np.float32), 0.02)
+    pose = np.array([0.4, 0.6, 0.0])
+    s = PlannerSession("astar_fine", (2.6, 0.6), warmup=False)
+    s.update_map(emap, pose)
+    pose[:] = (9.0, 9.0, 0.0)  # off the map
+    s.set_goal((2.0, 1.0))
+    assert s.last_error is None and s.path_xy is not None
+    assert np.allclose(s.path_xy[0], (0.4, 0.6), atol=0.03)

@@ -254,12 +254,13 @@ def _plan_local(emap: ElevationMap, start: Sequence[float] | None, goal: Sequenc
     stages["mppi_s"] = time.perf_counter() - t2
     stages["mppi_steps"] = rh.steps
     stages["mppi_iterations"] = rh.iterations
-    mppi_traj = trajectory_from_rollout(preset.name, rh.states.numpy(), rh.controls.numpy(), rh.dt, params,
+    mppi_traj = trajectory_from_rollout(preset.name, rh.states.detach().cpu().numpy(),
+                                        rh.controls.detach().cpu().numpy(), rh.dt, params,
                                         rh.cost, stages["mppi_s"])
     violated = bool(rh.violated.any())
     rollouts = None
     if stack.planner.last_result is not None:
-        rollouts = stack.planner.last_result.sampled_xy.numpy()
+        rollouts = stack.planner.last_result.sampled_xy.detach().cpu().numpy()  # a CUDA preset's too
 
     def fallbacks(reason: str) -> list:
         out = []

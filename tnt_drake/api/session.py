@@ -339,7 +339,7 @@ class PlannerSession:
             raise InvalidInputError(f"update_map needs an ElevationMap, got {type(emap).__name__}")
         check_resources(self.preset, emap.shape)  # the map's size against the memory limit
         try:
-            pose = np.asarray(pose, dtype=float)
+            pose = np.array(pose, dtype=float)  # a copy: a robot loop may reuse its pose buffer
         except (TypeError, ValueError) as exc:
             raise InvalidInputError(f"pose must be numbers (x, y[, yaw], a 6-DoF pose or a 12-entry state), got "
                                     f"{pose!r}") from exc

@@ -38,7 +38,7 @@ from tnt_drake.checks import finite_pair
 from tnt_drake.config import check_number, field_names
 from tnt_drake.errors import ConfigError, InvalidInputError
 from tnt_drake.planners.astar import cost_to_go as compute_ctg
-from tnt_drake.planners.grid import DEFAULT_COARSE_CELLS_LONG_AXIS, coarsen_costmap
+from tnt_drake.planners.grid import DEFAULT_COARSE_CELLS_LONG_AXIS
 from tnt_drake.terrain.grid_frame import cell_index
 from tnt_drake.vehicle.dynamics import S
 from tnt_drake.vehicle.params import V4W, VehicleParams
@@ -160,8 +160,10 @@ class CellMask:
         """``xy[..., 2]`` world points -> bool ``[...]``."""
         row, col = cell_index(xy[..., 0], xy[..., 1], (self.ox, self.oy), self.res, floor=torch.floor)
         inside = (col >= 0) & (col < self.w) & (row >= 0) & (row < self.h)
-        idx = torch.where(inside, row * self.w + col, torch.full_like(col, self.h * self.w))
-        return self.flat[idx.long()]
+        # the flat index in int64: float32 points cannot hold odd indices above 2**24 (a map of
+        # 16.7 M cells), which the fused kernel (float64) does see
+        idx = torch.where(inside, row.long() * self.w + col.long(), self.h * self.w)
+        return self.flat[idx]
 
 
 class TraversabilityTerm:
@@ -357,9 +359,9 @@ class CostModel:
         terminal: terminal terms (``terminal`` method), added at the last state.
         costmap: the :class:`~tnt_drake.traversability.costmap.Costmap` the terms were built
             from, if any; the guided planner plans its A* path through it.
-        ctg_costmap: the grid :meth:`set_goal` runs the cost-to-go Dijkstra on (the coarse
-            version of ``costmap``, say); default ``costmap``.
-        ctg_kwargs: keyword arguments for ``astar.cost_to_go`` (``w_trav``, ...).
+        ctg_costmap: the costmap :meth:`set_goal` runs the cost-to-go Dijkstra on; default
+            ``costmap`` (the coarse grid is a keyword: ``ctg_kwargs["coarse"]``).
+        ctg_kwargs: keyword arguments for ``astar.cost_to_go`` (``w_trav``, ``coarse``, ...).
     """
 
     def __init__(self, running: Sequence[RunningTerm], terminal: Sequence[TerminalTerm] = (), costmap: Any = None,
@@ -541,11 +543,15 @@ def build_cost_model(costmap: Any, field: Any, dt: float, weights: CostWeights |
     ctx = CostContext.of(costmap, field, dt, w, params)
     running: list[RunningTerm] = [factory(ctx) for factory in RUNNING_TERMS.values()]
     terminal: list[TerminalTerm] = [TERMINAL_TERMS["cost_to_go" if use_cost_to_go else "terminal_distance"](ctx)]
-    ctg_costmap = costmap
+    ctg_kwargs: dict[str, Any] = {"w_trav": float(w.trav_per_m if w_trav is None else w_trav)}
     if use_cost_to_go and ctg_grid == "coarse":
-        ctg_costmap = coarsen_costmap(costmap, coarse_cells_long_axis or DEFAULT_COARSE_CELLS_LONG_AXIS)
-    ctg_kwargs = {"w_trav": float(w.trav_per_m if w_trav is None else w_trav)}
-    model = CostModel(running, terminal, costmap=costmap, ctg_costmap=ctg_costmap, ctg_kwargs=ctg_kwargs)
+        # astar's own coarse mode, not the coarsened map searched as if it were fine: its
+        # CostToGo keeps the fine map's bounds and checks the goal on the fine map (the coarse
+        # grid's short edges may fall inside the map, and a goal or a terminal state in that
+        # strip was refused or charged the off-map fill value)
+        ctg_kwargs.update(coarse=True,
+                          coarse_cells_long_axis=coarse_cells_long_axis or DEFAULT_COARSE_CELLS_LONG_AXIS)
+    model = CostModel(running, terminal, costmap=costmap, ctg_kwargs=ctg_kwargs)
     if goal_xy is not None:
         model.set_goal(goal_xy, cost_to_go=cost_to_go)
     return model

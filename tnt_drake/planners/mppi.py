@@ -431,7 +431,8 @@ class MPPI:
                 controls = self.U.clone()
                 states = torch.einsum("k,ktn->tn", w, self._states)
                 finite = torch.isfinite(info["costs"])
-                cost = float((w[finite] * info["costs"][finite]).sum())
+                # no finite sample: the cost is unknown, not 0 (the best possible value)
+                cost = float((w[finite] * info["costs"][finite]).sum()) if bool(finite.any()) else math.inf
             vis = (self._states[self._vis_idx][..., S.X : S.Y + 1].clone() if self._vis_idx is not None
                    else torch.empty(0, self.cfg.horizon + 1, 2, dtype=self.dtype, device=self.device))
         return MPPIResult(

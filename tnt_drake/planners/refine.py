@@ -83,6 +83,7 @@ from typing import Any
 
 import numpy as np
 
+from tnt_drake.angles import wrap_angle
 from tnt_drake.costfield.field import GridField
 from tnt_drake.errors import ConfigError, InvalidInputError, OutOfMapError
 from tnt_drake.planners.guidance import GuidanceConfig, PathGuide
@@ -463,8 +464,10 @@ class RefineProblem:
         ref = copy.copy(self.model)
         ref.dt = dt_ref
         nxt, _, _ = ref.planar_step_with_jacobians(X[:-1], np.stack([U[:, 0] * dts / dt_ref, U[:, 1]], -1))
-        note("dynamics", float(np.abs(nxt - X[1:]).max()))
-        note("start", float(np.abs(X[0] - self.start).max()))
+        # yaw compared modulo 2 pi: a trajectory logged with wrapped yaw (or started on another
+        # branch than the robot's reported yaw) is the same motion
+        note("dynamics", float(np.abs(_pose_residual(nxt - X[1:])).max()))
+        note("start", float(np.abs(_pose_residual(X[0] - self.start)).max()))
         note("goal", float(math.hypot(X[-1, 0] - self.goal[0], X[-1, 1] - self.goal[1]) - cfg.goal_tolerance_m))
         lo, hi = self.throttle_bounds
         note("throttle", float(max(lo - U[:, 0].min(), U[:, 0].max() - hi)))
@@ -622,14 +625,29 @@ def solve_with_backend(tr: Transcription, z0: np.ndarray, config: RefineConfig, 
     return solve_casadi(tr, z0, config, time_left_s, multipliers)
 
 
+def _pose_residual(d: np.ndarray) -> np.ndarray:
+    """Differences of (x, y, yaw) poses ``[..., 3]`` with the yaw part wrapped to [-pi, pi)."""
+    d = np.array(d, dtype=np.float64)
+    d[..., 2] = wrap_angle(d[..., 2])
+    return d
+
+
 def initial_guess(tr: Transcription, warm: WarmStart) -> tuple[np.ndarray, np.ndarray]:
     """(z of the warm start on N knots, z the NLP starts from).
 
     The NLP starts from the resampled poses and (with ``smooth_warm_start``, unless the warm
     start carries multipliers) the OSQP-smoothed controls, clipped into the variable bounds.
+    The warm start's yaw is first moved by a multiple of 2 pi onto the start's branch: a
+    closed-loop warm start continues the previous trajectory's unwrapped yaw, while the robot
+    reports its yaw wrapped, so near +-pi the two differ by 2 pi, and the NLP's first knot
+    (pinned to the start) would sit 2 pi from the second (SNOPT then failed to converge).
     """
     cfg = tr.problem.config
     X, U, T = warm.resample(tr.n)
+    turns = round((float(tr.problem.start[2]) - float(X[0, 2])) / (2.0 * math.pi))
+    if turns:
+        X = X.copy()
+        X[:, 2] += 2.0 * math.pi * turns
     z_ws = tr.pack(X, U, T)
     U0 = U
     # (not a re-plan's warm start with multipliers: that is a solver's point already, and the
