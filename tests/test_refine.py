@@ -998,3 +998,27 @@ def test_the_check_compares_yaw_modulo_two_pi():
     bad = X.copy()
     bad[5, 2] += 0.1  # a real yaw error still counts
     assert "dynamics" in prob.check(t, bad, U).violations
+
+
+def test_the_check_sees_a_lethal_wall_between_two_samples():
+    """Samples 0.108 m apart straddle a 2 cm lethal wall: the check judges the motion between
+    them (it had looked at the samples only; in closed loop an accepted refinement guides MPPI)."""
+    from tnt_drake.terrain.elevation_map import ElevationMap
+
+    res = 0.02
+    emap = ElevationMap(np.zeros((100, 200), np.float32), res)
+    lethal = np.zeros((100, 200), bool)
+    lethal[:, 101] = True  # x in [2.02, 2.04)
+    cmap = Costmap(np.zeros((100, 200), np.float32), lethal, res, (0.0, 0.0))
+    model = QuasiStatic6DoF(emap)
+    n, dt, v = 30, 0.1, 0.9 * model.params.max_speed_mps
+    x = 0.5 + v * dt * np.arange(n + 1)
+    assert not ((x >= 2.02) & (x < 2.04)).any()  # no sample on the wall
+    states = np.stack([x, np.full(n + 1, 1.0), np.zeros(n + 1)], 1)
+    U = np.tile([0.9, 0.0], (n, 1))
+    t = dt * np.arange(n + 1)
+    prob = RefineProblem.from_costmap(model, cmap, states[0], states[-1, :2], RefineConfig())
+    assert "lethal" in prob.check(t, states, U).violations
+    clear = Costmap(np.zeros((100, 200), np.float32), np.zeros((100, 200), bool), res, (0.0, 0.0))
+    assert RefineProblem.from_costmap(model, clear, states[0], states[-1, :2], RefineConfig()).check(
+        t, states, U).violations == {}

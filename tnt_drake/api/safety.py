@@ -23,6 +23,7 @@ import numpy as np
 from scipy import ndimage
 
 from tnt_drake.errors import ConfigError, InvalidInputError, NoPathError
+from tnt_drake.planners.trajectory import dense_poses
 from tnt_drake.terrain.elevation_map import ElevationMap
 from tnt_drake.traversability.costmap import Costmap
 from tnt_drake.vehicle.model import QuasiStatic6DoF
@@ -34,24 +35,6 @@ agree with the reference quasi-static model to about 1e-4 rad; a real excess is 
 
 
 # ---- dense trajectory check --------------------------------------------------------------------
-def dense_poses(x: np.ndarray, y: np.ndarray, yaw: np.ndarray, spacing_m: float) -> np.ndarray:
-    """[M, 3] poses every <= ``spacing_m`` along the polyline through the samples (x, y
-    linear, yaw linear in its unwrapped value), the samples themselves included."""
-    x, y, yaw = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (x, y, yaw))
-    yaw = np.unwrap(yaw)
-    if x.size == 1:
-        return np.stack([x, y, yaw], axis=1)
-    seg = np.hypot(np.diff(x), np.diff(y))
-    n_sub = np.maximum(1, np.ceil(seg / spacing_m).astype(np.int64))
-    parts = []
-    for k in range(x.size - 1):
-        f = np.arange(n_sub[k]) / n_sub[k]
-        parts.append(np.stack([x[k] + f * (x[k + 1] - x[k]), y[k] + f * (y[k + 1] - y[k]),
-                               yaw[k] + f * (yaw[k + 1] - yaw[k])], axis=1))
-    parts.append(np.array([[x[-1], y[-1], yaw[-1]]]))
-    return np.concatenate(parts, axis=0)
-
-
 @dataclass(frozen=True)
 class TrajectoryCheck:
     """What :func:`check_trajectory` found on the dense resampling."""

@@ -99,7 +99,7 @@ from tnt_drake.planners.refine_transcription import (
     Transcription,
     evaluate_block,
 )
-from tnt_drake.planners.trajectory import Trajectory
+from tnt_drake.planners.trajectory import Trajectory, dense_poses
 from tnt_drake.terrain.grid_frame import cell_index
 from tnt_drake.vehicle.dynamics import NU, NX, S
 from tnt_drake.vehicle.params import VehicleParams
@@ -437,11 +437,13 @@ class RefineProblem:
         interval; intervals may differ) against the problem's rules, on the model itself:
 
         * ``dynamics``: every step re-simulated with the model's planar step for its own
-          duration (max |error| in m / rad);
-        * ``start``, ``goal`` (distance beyond ``goal_tolerance_m``), ``map`` (beyond the
-          box), ``lethal`` (a sample in a lethal cell);
+          duration (max |error| in m / rad; yaw modulo 2 pi);
+        * ``start``, ``goal`` (distance beyond ``goal_tolerance_m``);
+        * ``map`` (beyond the box), ``lethal`` (a pose in a lethal cell): on the motion between
+          the samples too (:meth:`densify`, resampled to half a cell);
         * ``throttle``, ``steering`` (beyond their bounds), ``rate`` (beyond the rate limits);
-        * ``roll``, ``pitch``: beyond the vehicle's limits at samples 1..M (6-DoF model).
+        * ``roll``, ``pitch``: beyond the vehicle's limits at samples 1..M, or by more than
+          :data:`DENSE_ATTITUDE_SLACK_RAD` between them (6-DoF model).
 
         A rule is violated when its excess is above ``check_tolerance``.
         """
@@ -477,32 +479,53 @@ class RefineProblem:
             dt_pair = dts[1:]  # the change from interval k to k+1 happens at knot k+1: allow the next interval's rate
             excess = np.maximum(np.abs(np.diff(U[:, 0])) - rt * dt_pair, np.abs(np.diff(U[:, 1])) - rs * dt_pair)
             note("rate", float(excess.max()))
+        # The map, lethal and attitude rules hold between the samples too: on the model's own
+        # motion between them (densify), resampled to half a cell. At the samples alone a
+        # trajectory whose samples 0.1 m apart straddle a 2 cm lethal wall passed, and in
+        # closed loop an accepted refinement guides MPPI with no other check.
+        _, Xd = self.densify(t, X, U)
+        Xd = dense_poses(Xd[:, 0], Xd[:, 1], Xd[:, 2], 0.5 * self._check_spacing_m())[1:]  # not the start
         if self.box is not None:
             x0, x1, y0, y1 = self.box
-            xs, ys = X[1:, 0], X[1:, 1]
+            xs, ys = Xd[:, 0], Xd[:, 1]
             note("map", float(np.max(np.maximum.reduce([x0 - xs, xs - x1, y0 - ys, ys - y1]))))
         if self.lethal is not None and np.asarray(self.lethal.lethal).any():
             lm = self.lethal
-            row, col = (a.astype(int) for a in cell_index(X[:, 0], X[:, 1], lm.origin_xy, lm.resolution_m))
+            row, col = (a.astype(int) for a in cell_index(Xd[:, 0], Xd[:, 1], lm.origin_xy, lm.resolution_m))
             h, w = lm.lethal.shape
             inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-            hit = np.zeros(len(X), dtype=bool)
+            hit = np.zeros(len(Xd), dtype=bool)
             hit[inside] = lm.lethal[row[inside], col[inside]]
             if hit.any():
                 out["lethal"] = float(hit.sum())
         if self.has_attitude:
+            # at the samples to the check's tolerance, as the NLP constrains them; between them
+            # to DENSE_ATTITUDE_SLACK_RAD more (the NLP constrains the interval midpoints too, and
+            # the attitude's curvature between them leaves millirad excesses; a limit crossed
+            # between samples is degrees)
             _, roll, pitch = self.model.attitude_numpy(X[1:, 0], X[1:, 1], X[1:, 2])
-            note("roll", float(np.abs(roll).max() - self.params.max_roll_rad))
-            note("pitch", float(np.abs(pitch).max() - self.params.max_pitch_rad))
+            _, roll_d, pitch_d = self.model.attitude_numpy(Xd[:, 0], Xd[:, 1], Xd[:, 2])
+            for name, at_samples, dense, limit in (("roll", roll, roll_d, self.params.max_roll_rad),
+                                                   ("pitch", pitch, pitch_d, self.params.max_pitch_rad)):
+                note(name, max(float(np.abs(at_samples).max()) - limit,
+                               float(np.abs(dense).max()) - limit - DENSE_ATTITUDE_SLACK_RAD))
         return CheckReport(not out, out)
+
+    def _check_spacing_m(self) -> float:
+        """The finest grid the check reads: the lethal mask's cells, else the model's height map's,
+        else 2 cm."""
+        if self.lethal is not None:
+            return float(self.lethal.resolution_m)
+        field = getattr(self.model, "_field", None)  # QuasiStatic6DoF's height field, once it has a map
+        return float(field.resolution_m) if field is not None else 0.02
 
     def densify(self, t: Any, states: Any, controls: Any, max_step_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
         """The trajectory between its samples: each interval re-simulated from its start
         sample with the model in sub-steps of at most ``max_step_s``.
 
         Returns ``t_dense[D]`` and ``states_dense[D, 3]`` (the samples' own poses at the
-        interval starts, the model's in between, and the last sample). The acceptance check
-        looks at samples only; this is for judging what happens between them.
+        interval starts, the model's in between, and the last sample). :meth:`check` judges
+        the map, lethal and attitude rules on these (resampled finer in space).
         """
         t = np.asarray(t, dtype=np.float64)
         X = np.asarray(states, dtype=np.float64)
@@ -513,17 +536,20 @@ class RefineProblem:
         h_ref = float(h.max())
         ref = copy.copy(self.model)
         ref.dt = h_ref
-        ts, xs = [], []
-        for k in range(len(U)):
-            p = X[k : k + 1]
-            u = np.array([[U[k, 0] * h[k] / h_ref, U[k, 1]]])
-            for i in range(subs[k]):
-                ts.append(t[k] + i * h[k])
-                xs.append(p[0])
-                p, _, _ = ref.planar_step_with_jacobians(p, u)
-        ts.append(t[-1])
-        xs.append(X[-1])
-        return np.array(ts), np.array(xs)
+        # every interval stepped at once, sub-step by sub-step (an interval with fewer sub-steps
+        # simply stops contributing); rows ordered interval by interval, as the time stamps are
+        m = int(subs.max())
+        poses = np.empty((m, len(U), 3))
+        p = X[:-1].copy()
+        u = np.stack([U[:, 0] * h / h_ref, U[:, 1]], -1)
+        for i in range(m):
+            poses[i] = p
+            if i + 1 < m:
+                p = ref.planar_step_with_jacobians(p, u)[0]
+        keep = (np.arange(m)[None, :] < subs[:, None]).reshape(-1)  # interval-major: already in time order
+        ts = (t[:-1][:, None] + np.arange(m)[None, :] * h[:, None]).reshape(-1)[keep]
+        xs = poses.transpose(1, 0, 2).reshape(-1, 3)[keep]
+        return np.append(ts, t[-1]), np.vstack([xs, X[-1:]])
 
     def attitude(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z, roll, pitch) [M] at ``states[M, 3]`` (zeros for the planar model)."""
@@ -534,6 +560,9 @@ class RefineProblem:
         z, roll, pitch = self.model.attitude_numpy(X[:, 0], X[:, 1], X[:, 2])
         return np.asarray(z), np.asarray(roll), np.asarray(pitch)
 
+
+# Extra attitude slack of the acceptance check between the samples (RefineProblem.check).
+DENSE_ATTITUDE_SLACK_RAD = 0.01
 
 # Why a refinement fell back (RefineResult.fallback_kind), in the order refine() tests them.
 FALLBACK_KINDS = ("time_limit", "not_converged", "non_finite", "check_failed", "higher_cost")
