@@ -470,3 +470,26 @@ def test_the_session_keeps_its_own_copy_of_the_pose():
     s.set_goal((2.0, 1.0))
     assert s.last_error is None and s.path_xy is not None
     assert np.allclose(s.path_xy[0], (0.4, 0.6), atol=0.03)
+
+
+def test_a_map_update_keeps_the_executing_command_as_the_smoothness_reference():
+    """The new MPPI stack's u_prev is the command the robot is executing (it was reset to a stop
+    on every map update, charging the first step's smoothness against (0, 0))."""
+    emap = ElevationMap(np.zeros((60, 150), np.float32), 0.02)
+
+    def st(x, y):
+        s = np.zeros(NX)
+        s[[S.X, S.Y]] = (x, y)
+        return s
+
+    s = PlannerSession("mppi", (2.6, 0.6), step_budget_s=30.0, seed=3, warmup=False, map_period_s=None)
+    s.update_map(emap, st(0.4, 0.6)[:6])
+    for k in range(3):
+        cmd = s.step(st(0.4 + 0.03 * k, 0.6))
+    assert abs(cmd.throttle) > 0.1
+    s.update_map(emap, st(0.49, 0.6)[:6])
+    assert s.stack.planner.u_prev.tolist() == pytest.approx([cmd.throttle, cmd.steering], abs=1e-6)
+    stop = s.step(st(2.6, 0.6))  # at the goal: a stop is what the robot executes next
+    assert stop.is_stop
+    s.update_map(emap, st(2.5, 0.6)[:6])
+    assert s.stack.planner.u_prev.tolist() == [0.0, 0.0]

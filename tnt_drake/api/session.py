@@ -262,7 +262,8 @@ class PlannerSession:
                       **{f"refinement_fallbacks_{kind}": 0 for kind in FALLBACK_KINDS}}
         self._iter_s: list[float] = []  # recent MPPI iteration times (s)
         self._overhead_s: list[float] = []  # recent per-call overheads (shift, guidance, evaluation)
-        self._last_cmd = (0.0, 0.0)
+        self._last_cmd = (0.0, 0.0)  # the last command that was not a stop (a held step repeats it)
+        self._sent_cmd = (0.0, 0.0)  # the last command returned, stops included: what the robot executes
         self._best_dist = math.inf
         self._best_t: float | None = None
         if recovery is not None and not isinstance(recovery, RecoveryConfig):
@@ -408,8 +409,10 @@ class PlannerSession:
                 refined = (self._refine(state, clock() - c0, model) if self.preset.refine is not None
                            else None)
                 guide_xy = refined.states[:, :2] if refined is not None else guide_l
-                self.stack.planner.reset(state, self._goal_l,
-                                         path_xy=guide_xy if self.stack.planner.guided else None)
+                # u_prev: the command the robot is executing, so that the first step on the new
+                # stack charges its smoothness against that, not against a stop (every map update)
+                self.stack.planner.reset(state, self._goal_l, path_xy=guide_xy if self.stack.planner.guided else None,
+                                         u_prev=self._sent_cmd)
                 if refined is not None:
                     self.stack.planner.mppi.set_nominal(self._controls_at_mppi_rate(refined))
                 elif previous_u is not None and not self.stack.planner.guided:
@@ -557,6 +560,7 @@ class PlannerSession:
         self.stats["late_steps"] += int(cmd.compute_time_s > self.step_budget_s)
         if not cmd.is_stop:
             self._last_cmd = (cmd.throttle, cmd.steering)
+        self._sent_cmd = (cmd.throttle, cmd.steering)
         return cmd
 
     def _backs_off_map(self, sl: np.ndarray, throttle: float) -> bool:
