@@ -896,3 +896,17 @@ def test_progress_line_shows_counts_as_integers_and_minutes_to_two_decimals() ->
     minutes = Progress(1.0, "driving-min", "collect", stream=io.StringIO())
     minutes.set(0.37)
     assert minutes.line().startswith("collect: 0.37/1.00 driving-min [")
+
+
+def test_a_refused_resume_leaves_the_folder_unlocked(tmp_path):
+    """The folder lock is dropped however collect() ends: a resume refused for other arguments
+    had kept it while the exception lived (a retry in the same process was refused)."""
+    from tnt_drake.data.lock import acquire_folder_lock
+
+    for sub in ("shards", "terrains"):
+        (tmp_path / sub).mkdir()
+    sh.write_manifest(tmp_path, collect_mod._new_manifest(CollectConfig(minutes=0.05, seed=1, terrains=("flat",))))
+    with pytest.raises(sh.DatasetFormatError, match="different arguments") as info:
+        collect(CollectConfig(minutes=0.05, seed=2, terrains=("flat",)), tmp_path, progress=False)
+    assert info.value is not None  # the exception (and collect's frame) is still alive here
+    acquire_folder_lock(tmp_path, "a retry").release()

@@ -470,3 +470,23 @@ def test_a_second_evaluation_into_the_same_folder_is_refused(tmp_path, capsys):
                        "--no-plots", "--out", str(out)])
         assert rc == 2 and f"in use by pid {os.getpid()}" in capsys.readouterr().err
     assert not list((out / "episodes").iterdir())
+
+
+class _CountingSession(_SlowSession):
+    step_cpu_s = 0.0
+    map_cpu_s = 0.0
+
+
+@pytest.mark.parametrize("latency", [False, True])
+@pytest.mark.parametrize("local_maps", [True, False])
+def test_maps_come_at_the_map_rate_whether_local_or_the_whole_world(monkeypatch, local_maps, latency):
+    """The whole world map (--global-map) goes to the planner on the local maps' 2 Hz schedule: it
+    had gone in every tick (20 Hz), twice at tick 0, since only cutting a local map served a slot."""
+    import tnt_drake.api.session as session_mod
+
+    monkeypatch.setattr(session_mod, "PlannerSession", _CountingSession)
+    course = Course("flat", "testbed_easy", None, None, (0.4, 0.652, 0.0), (2.7, 0.652))
+    cfg = cl.ClosedLoopConfig(timeout_s=2.0, local_maps=local_maps, latency=latency, start_jitter_m=0,
+                              start_yaw_jitter_deg=0)
+    rec = cl.run_episode("astar", course, cfg, seed=0)
+    assert rec["maps"]["cut_tick"] == [0, 10, 20, 30]

@@ -495,3 +495,44 @@ def test_local_map_noise_and_missing_cells():
         local_elevation_map(sim.emap, sim.filled, (1.5, 1.5), 10, 0.01, noise_std_m=0.01)
     with pytest.raises(InvalidInputError, match="missing_fraction"):
         sim.local_elevation_map(10, 0.01, missing_fraction=1.0)
+
+
+def test_a_mujoco_warning_while_settling_is_reported_by_reset(monkeypatch):
+    """A warning seen by the settle loop's observation ended the settling, and the final
+    observation no longer saw it (it is reported once): the reset read as a clean start, though
+    after mjWARN_BADQACC MuJoCo has reset the state."""
+    import mujoco
+
+    from tnt_drake.sim import VehicleSim
+    from tnt_drake.terrain.generate import generate
+
+    sim = VehicleSim(generate("flat", 0, 0.0, size_x_m=1.5, size_y_m=1.5, resolution_m=0.02))
+    real, calls = sim._advance, [0]
+
+    def advance(ctrl):
+        out = real(ctrl)
+        calls[0] += 1
+        if calls[0] == 3:  # MuJoCo warns in the third settle period
+            sim.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number += 1
+        return out
+
+    monkeypatch.setattr(sim, "_advance", advance)
+    obs = sim.reset(0.75, 0.75, 0.0, seed=0)
+    assert calls[0] == 3 and sim.done
+    assert obs.event is not None and obs.event.kind == "numerical" and "mjWARN_BADQACC" in obs.event.detail
+
+
+@pytest.mark.parametrize("tyre,hull", [(1.2, 0.35), (0.5, 1.0)])
+def test_tyre_contacts_get_the_tyre_friction_whichever_is_larger(tyre, hull):
+    """MuJoCo takes a contact's larger friction: the terrain carries the smaller of the two."""
+    from tnt_drake.sim import VehicleSim
+    from tnt_drake.terrain.generate import generate
+    from tnt_drake.vehicle.params import V4W
+
+    sim = VehicleSim(generate("flat", 0, 0.0, size_x_m=1.5, size_y_m=1.5, resolution_m=0.02),
+                     dataclasses.replace(V4W, tyre_friction=tyre, hull_friction=hull))
+    sim.reset(0.75, 0.75, 0.0, seed=0)
+    m, d = sim.model, sim.data
+    tyres = {m.geom(f"tyre_{n}").id for n in ("front_left", "front_right", "rear_left", "rear_right")}
+    mus = {round(float(c.friction[0]), 6) for c in d.contact[: d.ncon] if c.geom1 in tyres or c.geom2 in tyres}
+    assert mus == {tyre}

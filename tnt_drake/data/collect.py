@@ -537,69 +537,71 @@ def collect(cfg: CollectConfig, out: str | os.PathLike[str], workers: int = 1, o
     _validate_terrains(cfg)
     root = prepare_out_dir(Path(out))
     lock = acquire_folder_lock(root, "collector")  # one collector per folder (issue 12); dropped on exit
-    manifest = sh.read_manifest(root)
-    if manifest is None:  # new, or killed before the first manifest write: shards found are checked below
-        manifest = _new_manifest(cfg)
-    elif manifest.get("fingerprint") != cfg.fingerprint():
-        raise sh.DatasetFormatError(
-            f"{root} holds a dataset collected with different arguments ({_args_diff(manifest.get('args', {}), cfg.to_json())}); "
-            "rerun with the same arguments to resume, or choose a new --out"
-        )
-    for folder in (root, root / sh.SHARDS_DIR, root / sh.TERRAINS_DIR):
-        remove_partial_writes(folder)
-    log = Progress(cfg.minutes, "driving-min", "collect", stream=stream, enabled=False)  # messages only
-    finished = _scan_finished(root, cfg, manifest, on_corrupt, log)
-    _restore_terrain_files(root, cfg, finished, log)
-    todo = [k for k in range(cfg.n_shards) if k not in finished]
-    if stop_after is not None:
-        todo = todo[:stop_after]
-    bar = Progress(cfg.minutes, "driving-min", "collect", done=sum(float(e["minutes"]) for e in finished.values()),
-                   stream=stream, enabled=progress)
-    run_info = {"started": _now(), "workers": int(workers), "shards_before": len(finished), "new_shards": 0}
-    manifest["runs"].append(run_info)
-    wall_before = float(manifest.get("wall_time_s", 0.0))
+    try:  # whatever ends the run (a refused resume, a corrupt shard, a stop) drops the lock at once
+        manifest = sh.read_manifest(root)
+        if manifest is None:  # new, or killed before the first manifest write: shards found are checked below
+            manifest = _new_manifest(cfg)
+        elif manifest.get("fingerprint") != cfg.fingerprint():
+            raise sh.DatasetFormatError(
+                f"{root} holds a dataset collected with different arguments ({_args_diff(manifest.get('args', {}), cfg.to_json())}); "
+                "rerun with the same arguments to resume, or choose a new --out"
+            )
+        for folder in (root, root / sh.SHARDS_DIR, root / sh.TERRAINS_DIR):
+            remove_partial_writes(folder)
+        log = Progress(cfg.minutes, "driving-min", "collect", stream=stream, enabled=False)  # messages only
+        finished = _scan_finished(root, cfg, manifest, on_corrupt, log)
+        _restore_terrain_files(root, cfg, finished, log)
+        todo = [k for k in range(cfg.n_shards) if k not in finished]
+        if stop_after is not None:
+            todo = todo[:stop_after]
+        bar = Progress(cfg.minutes, "driving-min", "collect", done=sum(float(e["minutes"]) for e in finished.values()),
+                       stream=stream, enabled=progress)
+        run_info = {"started": _now(), "workers": int(workers), "shards_before": len(finished), "new_shards": 0}
+        manifest["runs"].append(run_info)
+        wall_before = float(manifest.get("wall_time_s", 0.0))
 
-    def save() -> None:
-        entries = [finished[k] for k in sorted(finished)]
-        manifest["shards"] = entries
-        manifest["totals"] = _totals(entries)
-        manifest["complete"] = len(entries) == cfg.n_shards
-        run_info["wall_s"] = time.monotonic() - t0
-        manifest["wall_time_s"] = wall_before + run_info["wall_s"]
-        manifest["updated"] = _now()
-        sh.write_manifest(root, manifest)
+        def save() -> None:
+            entries = [finished[k] for k in sorted(finished)]
+            manifest["shards"] = entries
+            manifest["totals"] = _totals(entries)
+            manifest["complete"] = len(entries) == cfg.n_shards
+            run_info["wall_s"] = time.monotonic() - t0
+            manifest["wall_time_s"] = wall_before + run_info["wall_s"]
+            manifest["updated"] = _now()
+            sh.write_manifest(root, manifest)
 
-    save()
-    shutdown.describe(lambda: f"{len(finished)}/{cfg.n_shards} shards ({sum(float(e['minutes']) for e in finished.values()):.2f}"
-                              f"/{cfg.minutes:g} driving-min) finished, all listed in {root / sh.MANIFEST_NAME}")
-    shard_progress: dict[int, float] = {}
-
-    def on_progress(key: int, amount: float) -> None:
-        shard_progress[key] = shard_progress.get(key, 0.0) + amount
-        bar.update(amount)
-
-    def on_result(i: int, entry: dict[str, Any]) -> bool:
-        k = int(entry["index"])
-        if not (root / entry["file"]).is_file():  # a Ray worker on another node wrote it to its own disk
-            raise InvalidInputError(f"shard {k} was written by a worker but {root / entry['file']} is not visible "
-                                    "here: with --backend ray, --out must be on a filesystem every node mounts")
-        finished[k] = entry
-        run_info["new_shards"] += 1
-        for d in entry["dropped"]:
-            bar.message(f"collect: shard {k}: dropped a numerically blown-up episode at t={d['t']} s "
-                        f"({d['detail']}); it is logged in the manifest")
         save()
-        return False
+        shutdown.describe(lambda: f"{len(finished)}/{cfg.n_shards} shards ({sum(float(e['minutes']) for e in finished.values()):.2f}"
+                                  f"/{cfg.minutes:g} driving-min) finished, all listed in {root / sh.MANIFEST_NAME}")
+        shard_progress: dict[int, float] = {}
 
-    tasks = [{"config": cfg.to_json(), "index": k, "out": str(root)} for k in todo]
-    try:
-        run_tasks(collect_shard, tasks, int(workers), on_result, on_progress, backend=backend, address=address)
-    finally:
-        with shutdown.critical():
-            if len(finished) < cfg.n_shards:
-                _adopt_written(root, cfg, finished)  # a worker killed between writing a shard and reporting it
+        def on_progress(key: int, amount: float) -> None:
+            shard_progress[key] = shard_progress.get(key, 0.0) + amount
+            bar.update(amount)
+
+        def on_result(i: int, entry: dict[str, Any]) -> bool:
+            k = int(entry["index"])
+            if not (root / entry["file"]).is_file():  # a Ray worker on another node wrote it to its own disk
+                raise InvalidInputError(f"shard {k} was written by a worker but {root / entry['file']} is not visible "
+                                        "here: with --backend ray, --out must be on a filesystem every node mounts")
+            finished[k] = entry
+            run_info["new_shards"] += 1
+            for d in entry["dropped"]:
+                bar.message(f"collect: shard {k}: dropped a numerically blown-up episode at t={d['t']} s "
+                            f"({d['detail']}); it is logged in the manifest")
             save()
-            bar.close()
+            return False
+
+        tasks = [{"config": cfg.to_json(), "index": k, "out": str(root)} for k in todo]
+        try:
+            run_tasks(collect_shard, tasks, int(workers), on_result, on_progress, backend=backend, address=address)
+        finally:
+            with shutdown.critical():
+                if len(finished) < cfg.n_shards:
+                    _adopt_written(root, cfg, finished)  # a worker killed between writing a shard and reporting it
+                save()
+                bar.close()
+        return manifest
+    finally:
         lock.release()
-    return manifest
 

@@ -252,7 +252,8 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
                              budget_clock=config.clock if config.budgets_on_clock else "wall")
 
     def cut_map() -> Any:
-        if not config.local_maps:
+        if not config.local_maps:  # the world map, on the local maps' schedule (it had gone in every tick)
+            sim.serve_map_slot()
             return emap
         return sim.local_elevation_map(noise_std_m=config.map_noise_std_m, crop_to_map=config.crop_local_maps)
 
@@ -290,8 +291,8 @@ def run_episode(planner: Any, course: Course, config: ClosedLoopConfig = ClosedL
         if pending_map is None and sim.map_due:
             lag = int(math.ceil(map_lag_s / dt - 1e-5)) if config.latency else 0
             pending_map = (k + lag, k, cut_map(), np.asarray(obs.pose, float).copy())
-            if lag == 0:  # (latency off) hand it over now
-                update(pending_map[2], pending_map[3], k, k)
+            if lag == 0:  # (latency off, or a last update under one tick) hand it over now
+                map_lag_s = update(pending_map[2], pending_map[3], k, k)  # (its time counts for the next)
                 pending_map = None
         # control thread
         if k >= next_call:

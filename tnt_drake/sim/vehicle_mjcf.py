@@ -249,8 +249,9 @@ def contact_default_xml(params: VehicleParams, config: SimConfig) -> str:
     """``<default>`` classes of the tyres, the chassis and the two terrain fields.
 
     MuJoCo takes the larger of a pair's two friction values. The terrain fields carry the
-    lower, hull value, so a tyre-rock pair gets ``tyre_friction`` and a hull-rock pair
-    ``hull_friction``.
+    lower of the two values, so a tyre-rock pair gets ``tyre_friction`` and a hull-rock pair
+    ``hull_friction`` whichever is larger (with the hull's on the terrain, a hull friction above
+    the tyres' had silently become the tyres').
     """
     condim = 4 if config.torsional_friction > 0 else 3
 
@@ -260,9 +261,9 @@ def contact_default_xml(params: VehicleParams, config: SimConfig) -> str:
             f'solref="{_f(*config.contact_solref)}" solimp="{_f(*config.contact_solimp)}"'
         )
 
+    terrain = min(params.tyre_friction, params.hull_friction)
     classes = (("tyre", TYRE_BIT, 0, params.tyre_friction), ("chassis", CHASSIS_BIT, 0, params.hull_friction),
-               ("terrain_wheel", 0, TYRE_BIT, params.hull_friction),
-               ("terrain_chassis", 0, CHASSIS_BIT, params.hull_friction))
+               ("terrain_wheel", 0, TYRE_BIT, terrain), ("terrain_chassis", 0, CHASSIS_BIT, terrain))
     return "".join(
         f"""
     <default class="{name}">

@@ -225,6 +225,13 @@ class VehicleSim:
         """Whether an onboard elevation-map update is due now (call :meth:`local_elevation_map`)."""
         return self._obs is not None and self.t >= self._next_map_t - 1e-9
 
+    def serve_map_slot(self) -> None:
+        """Mark the due map update as served (:attr:`map_due` turns False until the next slot)
+        without cutting a local map: for a caller that hands the planner another map (the whole
+        world map, say) on the same schedule."""
+        hz = self.config.map_update_hz
+        self._next_map_t = (math.floor(self.t * hz + 1e-6) + 1) / hz
+
     def local_elevation_map(
         self,
         size_cells: int = 360,
@@ -243,8 +250,7 @@ class VehicleSim:
         if self._obs is None:
             raise InvalidInputError("call reset() before asking for a local elevation map")
         x, y = float(self._obs.pose[0]), float(self._obs.pose[1])
-        hz = self.config.map_update_hz
-        self._next_map_t = (math.floor(self.t * hz + 1e-6) + 1) / hz
+        self.serve_map_slot()
         return sensing.local_elevation_map(
             self.emap,
             self.filled,
@@ -296,16 +302,21 @@ class VehicleSim:
         max_qacc = 0.0
         # Settle in control periods, stopping at the first event (a start on a face too steep
         # to stand on rolls over here, and the reset reports it at t = 0).
+        settle_event = None
         for _ in range(max(1, math.ceil(self.config.settle_time_s / self.config.control_period_s - 1e-9))):
             max_qacc = self._advance(hold)
-            if self._observe(zero2, zero2, max_qacc).event is not None:
+            settle_event = self._observe(zero2, zero2, max_qacc).event
+            if settle_event is not None:
                 break
         d.time = 0.0
         self._stuck.reset()
         self._next_map_t = 0.0
         self._obs = self._observe(zero2, zero2, max_qacc)
-        if self._obs.event is not None:
-            ev = self._obs.event
+        # the event that ended the settling: a MuJoCo warning is reported once, by the observation
+        # that saw it (the one in the loop), and after some (BADQACC) MuJoCo has reset the state,
+        # so the final observation alone could read as a clean start
+        ev = self._obs.event if self._obs.event is not None else settle_event
+        if ev is not None:
             self._event = EpisodeEvent(ev.kind, 0.0, f"{ev.detail} (while settling after reset)")
             self._obs = dataclasses.replace(self._obs, event=self._event)
         return self._obs
