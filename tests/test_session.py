@@ -440,7 +440,7 @@ def test_a_refine_preset_without_mppi_is_refused_in_closed_loop() -> None:
 def test_plain_mppi_carries_its_controls_across_a_map_update(monkeypatch) -> None:
     """An unguided preset starts a new map's planner from the previous one's controls (the
     module's warm start), not from zeros: the nominal before the new stack's warm iteration is
-    the old one."""
+    the old one shifted past the control it returned last (unshifted, it lagged one period)."""
     s = PlannerSession("mppi", (2.5, 0.6))
     s.update_map(flat(), (0.3, 0.6, 0.0))
     for _ in range(3):
@@ -448,6 +448,7 @@ def test_plain_mppi_carries_its_controls_across_a_map_update(monkeypatch) -> Non
     from tnt_drake.planners.mppi import MPPI
 
     before = s.stack.planner.mppi.U.clone()
+    shifted = torch.cat([before[1:], before[-1:]])  # shift_fill "repeat"
     seen = {}
     real = MPPI.set_nominal
 
@@ -457,7 +458,9 @@ def test_plain_mppi_carries_its_controls_across_a_map_update(monkeypatch) -> Non
 
     monkeypatch.setattr(MPPI, "set_nominal", spy)
     s.update_map(flat(), (0.3, 0.6, 0.0))
-    assert torch.equal(seen["nominal"], before) and bool(before.abs().sum() > 0)
+    assert s.stack.planner.mppi.cfg.shift_fill == "repeat"
+    assert torch.equal(seen["nominal"], shifted) and bool(before.abs().sum() > 0)
+    assert not torch.equal(shifted, before)
 
 
 def test_the_session_keeps_its_own_copy_of_the_pose():

@@ -392,7 +392,9 @@ class PlannerSession:
         row, col = emap.world_to_cell(*self._goal_l)
         self.goal_unknown = bool(emap.contains(*self._goal_l)) and bool(emap.unknown[int(row), int(col)])
         self.map_updates += 1
-        previous_u = self.stack.planner.mppi.U.clone() if self.stack is not None else None
+        # the old planner's controls as its next command would start from them (shifted past the
+        # control it returned last; unshifted, the new stack's nominal lagged one period)
+        previous_u = self.stack.planner.next_nominal() if self.stack is not None else None
         self.stack = None
         self._path_l = None
         self.last_error = None

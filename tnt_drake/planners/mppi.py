@@ -279,10 +279,14 @@ class MPPI:
 
     def shift(self) -> None:
         """Warm start for the next control period: drop ``U[0]``, append the fill control."""
+        self.U = self.shifted()
+
+    def shifted(self) -> torch.Tensor:
+        """``U`` as :meth:`shift` leaves it, as a new tensor (``U`` itself unchanged)."""
         new = torch.empty_like(self.U)
         new[:-1] = self.U[1:]
         new[-1] = self.U[-1] if self.cfg.shift_fill == "repeat" else 0.0
-        self.U = new
+        return new
 
     # ---- one iteration ---------------------------------------------------------------------
     def rollout_cost(self, state0: torch.Tensor, controls: torch.Tensor, u_prev: torch.Tensor,
@@ -586,6 +590,12 @@ class MPPIPlanner:
         res.guide_controls = guides
         self.last_result = res
         return res
+
+    def next_nominal(self) -> torch.Tensor:
+        """A copy of the controls the next :meth:`command` would start from: the nominal, shifted
+        past the control already returned (what another planner taking over should start from)."""
+        self._require_reset()
+        return self.mppi.shifted() if self._pending_shift else self.mppi.U.clone()
 
     def command(self, state: Any, deadline_s: float | None = None) -> tuple[float, float]:
         """Closed loop: shift the previous solution, re-optimise from ``state``, return its first control.
