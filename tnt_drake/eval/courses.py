@@ -68,6 +68,20 @@ GENERATED_DIFFICULTIES = (0.25, 0.35, 0.45)
 SHIPPED_COURSES = ("testbed_medium", "testbed_easy", "testbed_hard")
 SHIPPED_EVERY = 4  # course i is a shipped map when i % SHIPPED_EVERY == SHIPPED_EVERY - 1
 EDGE_MARGIN_M = 0.4  # start / goal distance from the west / east edges (as api.planning.default_start_goal)
+SIDE_MARGIN_M = 0.45  # ... and this far from the north / south edges (the vehicle is ~0.3 m wide)
+MAX_START_TILT_RAD = math.radians(10.0)  # quasi-static |roll|, |pitch| allowed at the start and goal
+MAX_GOAL_TILT_RAD = math.radians(20.0)  # settled |roll|, |pitch| allowed at the goal (it need only be reachable)
+MAX_SETTLE_CHECKS = 8  # candidates (most level first) settled in the simulator before a course is rejected
+# A start the car cannot leave is no course: session 15's clean run had one (c034, course seed
+# 5) that every preset ended stuck within 2 cm of, the car settled in a trench between two
+# rocks taller than its wheels. Fixed before any run that uses it (session 16): the car must
+# move DRIVE_OFF_M (the sim's own stuck threshold, in half its window) straight ahead or in
+# reverse at full throttle. It is a mobility check, not a difficulty filter: a start facing a
+# rock it cannot climb still passes if the car can back away.
+DRIVE_OFF_S = 1.5
+DRIVE_OFF_M = 0.10
+DIFFICULTY_NAMES = {0.25: "easy", 0.35: "medium", 0.45: "hard"}
+DATASETS_DIR = Path(__file__).resolve().parents[2] / "datasets"
 
 # What each generated course seed has been used for (the ledger of docs/evaluation.md). A choice
 # made on a seed's episodes spends it for reporting; validation seeds are where choices are made.
@@ -83,20 +97,6 @@ SPENT_COURSE_SEEDS = {0: "the report courses of sessions 6-13, spent by choices 
 def course_seed_use(seed: int) -> str | None:
     """What course seed ``seed`` was used for before (None: never; a clean check may use it)."""
     return VALIDATION_COURSE_SEEDS.get(seed) or SPENT_COURSE_SEEDS.get(seed)
-SIDE_MARGIN_M = 0.45  # ... and this far from the north / south edges (the vehicle is ~0.3 m wide)
-MAX_START_TILT_RAD = math.radians(10.0)  # quasi-static |roll|, |pitch| allowed at the start and goal
-MAX_GOAL_TILT_RAD = math.radians(20.0)  # settled |roll|, |pitch| allowed at the goal (it need only be reachable)
-MAX_SETTLE_CHECKS = 8  # candidates (most level first) settled in the simulator before a course is rejected
-# A start the car cannot leave is no course: session 15's clean run had one (c034, course seed
-# 5) that every preset ended stuck within 2 cm of, the car settled in a trench between two
-# rocks taller than its wheels. Fixed before any run that uses it (session 16): the car must
-# move DRIVE_OFF_M (the sim's own stuck threshold, in half its window) straight ahead or in
-# reverse at full throttle. It is a mobility check, not a difficulty filter: a start facing a
-# rock it cannot climb still passes if the car can back away.
-DRIVE_OFF_S = 1.5
-DRIVE_OFF_M = 0.10
-DIFFICULTY_NAMES = {0.25: "easy", 0.35: "medium", 0.45: "hard"}
-DATASETS_DIR = Path(__file__).resolve().parents[2] / "datasets"
 
 
 @dataclass(frozen=True)

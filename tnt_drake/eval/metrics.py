@@ -79,7 +79,10 @@ def paired_comparison(episodes: Sequence[dict[str, Any]], a: str, b: str) -> dic
     difference of their success fractions over the repeats, tested with the Wilcoxon
     signed-rank test over courses (``p_courses``; the course is the unit, which the repeats
     of one course are not). ``time_ratio``: mean traversal time of ``a`` over ``b``'s on the
-    pairs both succeeded on (NaN if none)."""
+    pairs both succeeded on (NaN if none); ``roll_both_a`` / ``_b``, ``pitch_both_a`` / ``_b``:
+    each one's mean per-episode |roll|, |pitch| on those pairs (rad; NaN if none, or if an
+    episode lacks the metric). Two valid records of one planner on one (course, repeat) are
+    refused (InvalidInputError)."""
     def by_key(name: str) -> dict[tuple[str, int], dict[str, Any]]:
         out: dict[tuple[str, int], dict[str, Any]] = {}
         for e in episodes:
