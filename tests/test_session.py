@@ -475,9 +475,10 @@ def test_the_session_keeps_its_own_copy_of_the_pose():
     assert np.allclose(s.path_xy[0], (0.4, 0.6), atol=0.03)
 
 
-def test_a_map_update_keeps_the_executing_command_as_the_smoothness_reference():
-    """The new MPPI stack's u_prev is the command the robot is executing (it was reset to a stop
-    on every map update, charging the first step's smoothness against (0, 0))."""
+def test_a_map_update_charges_the_first_steps_smoothness_against_a_stop():
+    """Pinned, a measured choice (session.py, update_map): the new MPPI stack's u_prev is (0, 0),
+    not the command the robot is executing; the latter lost 6 of 90 validation episodes for
+    qs_mppi (more rollovers). Change it only with a closed-loop measurement."""
     emap = ElevationMap(np.zeros((60, 150), np.float32), 0.02)
 
     def st(x, y):
@@ -489,10 +490,6 @@ def test_a_map_update_keeps_the_executing_command_as_the_smoothness_reference():
     s.update_map(emap, st(0.4, 0.6)[:6])
     for k in range(3):
         cmd = s.step(st(0.4 + 0.03 * k, 0.6))
-    assert abs(cmd.throttle) > 0.1
+    assert abs(cmd.throttle) > 0.1 and s.stack.planner.u_prev.tolist() == pytest.approx([cmd.throttle, cmd.steering])
     s.update_map(emap, st(0.49, 0.6)[:6])
-    assert s.stack.planner.u_prev.tolist() == pytest.approx([cmd.throttle, cmd.steering], abs=1e-6)
-    stop = s.step(st(2.6, 0.6))  # at the goal: a stop is what the robot executes next
-    assert stop.is_stop
-    s.update_map(emap, st(2.5, 0.6)[:6])
     assert s.stack.planner.u_prev.tolist() == [0.0, 0.0]

@@ -263,7 +263,6 @@ class PlannerSession:
         self._iter_s: list[float] = []  # recent MPPI iteration times (s)
         self._overhead_s: list[float] = []  # recent per-call overheads (shift, guidance, evaluation)
         self._last_cmd = (0.0, 0.0)  # the last command that was not a stop (a held step repeats it)
-        self._sent_cmd = (0.0, 0.0)  # the last command returned, stops included: what the robot executes
         self._best_dist = math.inf
         self._best_t: float | None = None
         if recovery is not None and not isinstance(recovery, RecoveryConfig):
@@ -411,10 +410,14 @@ class PlannerSession:
                 refined = (self._refine(state, clock() - c0, model) if self.preset.refine is not None
                            else None)
                 guide_xy = refined.states[:, :2] if refined is not None else guide_l
-                # u_prev: the command the robot is executing, so that the first step on the new
-                # stack charges its smoothness against that, not against a stop (every map update)
-                self.stack.planner.reset(state, self._goal_l, path_xy=guide_xy if self.stack.planner.guided else None,
-                                         u_prev=self._sent_cmd)
+                # u_prev stays (0, 0): the first step on a new map charges its smoothness against
+                # a stop, not against the command the robot is executing. That is a measured
+                # choice, not an oversight: passing the executing command instead (session 21,
+                # validation course seed 3, 90 episodes each) finished qs_mppi 50 against 56-57
+                # and tnt_mppi 60-64 against 63-65, with more rollovers. The pull toward a stop
+                # every map period acts as a brake on rough ground; an explicit speed term would
+                # be the principled replacement (not built).
+                self.stack.planner.reset(state, self._goal_l, path_xy=guide_xy if self.stack.planner.guided else None)
                 if refined is not None:
                     self.stack.planner.mppi.set_nominal(self._controls_at_mppi_rate(refined))
                 elif previous_u is not None and not self.stack.planner.guided:
@@ -562,7 +565,6 @@ class PlannerSession:
         self.stats["late_steps"] += int(cmd.compute_time_s > self.step_budget_s)
         if not cmd.is_stop:
             self._last_cmd = (cmd.throttle, cmd.steering)
-        self._sent_cmd = (cmd.throttle, cmd.steering)
         return cmd
 
     def _backs_off_map(self, sl: np.ndarray, throttle: float) -> bool:
