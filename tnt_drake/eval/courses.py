@@ -91,7 +91,7 @@ SPENT_COURSE_SEEDS = {0: "the report courses of sessions 6-13, spent by choices 
                       2: "a fresh check (session 10)",
                       4: "clean run (session 14)", 5: "clean run (session 15)", 6: "clean run (session 16)",
                       7: "clean run (session 17)", 8: "clean run (session 19)",
-                      9: "the learned-channel ablation (session 21)"}
+                      9: "the learned-channel ablation (session 21)", 10: "clean run (session 21)"}
 
 
 def course_seed_use(seed: int) -> str | None:
