@@ -908,5 +908,6 @@ def test_a_refused_resume_leaves_the_folder_unlocked(tmp_path):
     sh.write_manifest(tmp_path, collect_mod._new_manifest(CollectConfig(minutes=0.05, seed=1, terrains=("flat",))))
     with pytest.raises(sh.DatasetFormatError, match="different arguments") as info:
         collect(CollectConfig(minutes=0.05, seed=2, terrains=("flat",)), tmp_path, progress=False)
-    assert info.value is not None  # the exception (and collect's frame) is still alive here
+    kept = info.value  # the exception (and collect's frame, with the lock) stays alive during the retry
     acquire_folder_lock(tmp_path, "a retry").release()
+    del kept

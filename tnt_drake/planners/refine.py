@@ -516,8 +516,10 @@ class RefineProblem:
         else 2 cm."""
         if self.lethal is not None:
             return float(self.lethal.resolution_m)
-        field = getattr(self.model, "_field", None)  # QuasiStatic6DoF's height field, once it has a map
-        return float(field.resolution_m) if field is not None else 0.02
+        try:
+            return float(self.model.field.resolution_m)  # a 6-DoF model's height field
+        except (AttributeError, InvalidInputError):  # a planar model, or one without a map yet
+            return 0.02
 
     def densify(self, t: Any, states: Any, controls: Any, max_step_s: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
         """The trajectory between its samples: each interval re-simulated from its start
